@@ -136,15 +136,51 @@ def lod(scene, out, budget, pixel_error, first_band, picture, enforce, report):
                f"{rep['new_boundary_edges']} new boundary edges")
 
 
-@cli.command(short_help='(not built yet) Remove every face no point of the room can see through its windows.')
+@cli.command(short_help='Remove every face no point of the room can see through its windows; measure the error.')
 @click.argument("mesh", type=click.Path(dir_okay=False))
-@click.option("--scene", required=True, type=click.Path(dir_okay=False))
-@click.option("-o", "out", required=True, type=click.Path(dir_okay=False))
-@click.option("--validate", type=int, default=None, help="Measure missing pixels from N random eye points.")
+@click.option("--scene", required=True, type=click.Path(dir_okay=False), help="The scene manifest (room box, windows).")
+@click.option("-o", "out", required=True, type=click.Path(dir_okay=False), help="The culled mesh (.ply or .obj).")
+@click.option("--occluders", multiple=True, type=click.Path(dir_okay=False),
+              help="Meshes that block the view but are not culled or written (several allowed).")
+@click.option("--validate", type=int, default=0, show_default=True,
+              help="Measure missing pixels from N random eye points (independent of the sampler's).")
+@click.option("--pixel-stride", "stride", type=int, default=1, show_default=True,
+              help="Validate every S-th pixel in each direction (counts scaled by S*S).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Same seed, same result.")
+@click.option("--rays", type=int, default=None, help="Rays of the random sampling phase (default 40 per window pixel).")
+@click.option("--ring", type=int, default=1, show_default=True, help="Rings of adjacent faces kept around the faces seen.")
+@click.option("--min-new", type=int, default=None,
+              help="Stop the adaptive phases when one finds fewer new faces (default 1: when one finds none).")
+@click.option("--double-sided", is_flag=True, help="Faces are seen from both sides (thin or two-sided geometry): "
+              "no back-face pass, and hits from behind count.")
+@click.option("--curve", is_flag=True, help="With --validate: also measure the result after each sampling phase.")
+@click.option("--picture", type=click.Path(dir_okay=False), help="PNG: kept and removed faces by pass, and the hit heat map.")
 @report_option
-def cull(mesh, scene, out, validate, report):
-    """(not built yet) Remove every face no point of the room can see through its windows."""
-    _not_built("cull", "room visibility culling")
+def cull(mesh, scene, out, occluders, validate, stride, seed, rays, ring, min_new, double_sided, curve, picture, report):
+    """Remove every face that no point of the room box can see through a window.
+
+    Exact passes first (faces back-facing from all 8 box corners; faces outside every shaft
+    from the box through a window), then from-region visibility sampling with Embree (box
+    corners, random rays, adaptive phases around new finds and their silhouettes) and a
+    safety ring. --validate N renders N random eye points through every window (first hit
+    per pixel against the full model) and reports the missing pixels.
+    """
+    from pipelines.cull import cull_stage
+    from .progress import Bars
+
+    with Bars() as bars:
+        rep = cull_stage(mesh, scene, out, occluders, validate, stride, seed, rays, ring, double_sided, min_new,
+                         picture, bars, curve)
+    _write_report(report, rep)
+    passes = ", ".join(f"{p['pass']} -{p['removed']:,}" for p in rep["passes"])
+    line = (f"wrote {out}: {rep['input_triangles']:,} -> {rep['output_triangles']:,} triangles "
+            f"({100 * rep['removed_fraction']:.1f} % removed: {passes}; ring +{rep['ring']['added']:,}); "
+            f"{rep['sampling']['rays']:,} rays at {rep['sampling']['rays_per_second'] / 1e6:.2f} M/s")
+    v = rep.get("validation")
+    if v and v.get("views"):
+        line += (f"; missing pixels per view mean {v['mean_missing_px']:.2f}, max {v['max_missing_px']:.0f} "
+                 f"over {v['views']} views (stride {v['pixel_stride']})")
+    click.echo(line)
 
 
 @cli.command(short_help='Cut into spatially compact, vertex-cache-optimised buffers (numbered OBJ + one glTF).')

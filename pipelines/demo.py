@@ -16,7 +16,7 @@ from .synth import synth
 
 MARKER = ".meshprep-demo"
 #: stages of DESIGN.md's pipeline that are not built yet, in order
-PENDING = ("cull", "render")
+PENDING = ("render",)
 
 
 def demo(outdir, progress=None):
@@ -60,8 +60,18 @@ def demo(outdir, progress=None):
     rows.append(("lod", "done", f"{lod_report['input_triangles']:,} -> {lod_report['output_triangles']:,} triangles "
                  f"in {len(lod_report['bands'])} bands; worst Hausdorff {worst:.2f} px; "
                  f"{lod_report['new_boundary_edges']} new boundary edges", time.perf_counter() - t))
+    from .cull import cull_stage
+
     t = time.perf_counter()
-    buf_report = buffers_stage(out / "lod.ply", out / "buffers", progress=progress)
+    cull_report = cull_stage(out / "lod.ply", scene.path, out / "cull.ply", validate=20, stride=4,
+                             picture=out / "cull.png", progress=progress)
+    v = cull_report["validation"]
+    rows.append(("cull", "done", f"{cull_report['input_triangles']:,} -> {cull_report['output_triangles']:,} triangles "
+                 f"({100 * cull_report['removed_fraction']:.1f} % removed); missing pixels per view mean "
+                 f"{v['mean_missing_px']:.2f}, max {v['max_missing_px']:.0f} ({v['views']} views, stride 4)",
+                 time.perf_counter() - t))
+    t = time.perf_counter()
+    buf_report = buffers_stage(out / "cull.ply", out / "buffers", progress=progress)
     rows.append(("buffers", "done", f"{buf_report['buffers']} buffers <= {buf_report['largest_buffer_triangles']:,} "
                  f"triangles; vertex duplication {100 * buf_report['vertex_duplication']:.2f} %",
                  time.perf_counter() - t))
@@ -75,17 +85,18 @@ def demo(outdir, progress=None):
     from .bake import bake_stage
 
     t = time.perf_counter()
-    bake_report = bake_stage(out / "lod.ply", scene.path, out / "baked", n_rays=64, progress=progress)
+    bake_report = bake_stage(out / "cull.ply", scene.path, out / "baked", n_rays=64, progress=progress)
     rows.append(("bake", "done", f"{bake_report['vertices']:,} vertices x {bake_report['shadow_steps']} sun steps "
                  f"({bake_report['shadow_rays']:,} shadow rays, "
                  f"{bake_report['skipped_facing_away'] + bake_report['skipped_sun_down']:,} skipped); "
                  f"SH transfer 64 rays, {bake_report['bounces']} bounces", time.perf_counter() - t))
-    for name, rep in (("split", split_report), ("lod", lod_report), ("buffers", buf_report), ("sky", sky_report),
+    for name, rep in (("split", split_report), ("lod", lod_report), ("cull", cull_report), ("buffers", buf_report),
+                      ("sky", sky_report),
                       ("bake", bake_report)):
         (out / f"{name}_report.json").write_text(json.dumps(rep, indent=2, default=str) + "\n")
 
     t = time.perf_counter()
-    pics = [str(out / "split.png"), str(out / "lod.png"), str(out / "buffers" / "buffers.png"),
+    pics = [str(out / "split.png"), str(out / "lod.png"), str(out / "cull.png"), str(out / "buffers" / "buffers.png"),
             str(out / "baked" / "baked_view.png")]
     with progress.task("pictures", total=4) as advance:
         pics.append(str(pictures.scene_overview(out / "overview.png", scene, [chunks, ground],

@@ -199,3 +199,70 @@ def lod_picture(path, scene, out_mesh, report, size=(1600, 1000)):
     plotter.camera.focal_point = (0.0, 0.0, 5.0)
     plotter.camera.up = (0, 0, 1)
     return _save(plotter, path)
+
+
+#: colours of kept faces and of each cull pass's removals
+CULL_COLOURS = {"kept": (200, 200, 200), "backface": (70, 110, 230), "shaft": (240, 160, 40), "occluded": (225, 45, 45)}
+
+
+def cull_picture(path, scene, mesh, result, size=(2400, 820)):
+    """Three panels: the faces coloured by the pass that removed them seen from behind the
+    room, the same from above, and a heat map of how often sampling rays hit each face."""
+    import pyvista as pv
+
+    from meshprep.cull import PASSES
+
+    names = ["kept"] + list(PASSES)
+    colours = np.array([CULL_COLOURS[n] for n in names], np.uint8)
+    label = result.removed_by.astype(np.int64) + 1  # 0 kept
+    pv.OFF_SCREEN = True
+    plotter = pv.Plotter(off_screen=True, shape=(1, 3), window_size=list(size), border=False)
+    c = scene.room.center
+    # aim at what the room sees (a large ground would otherwise pull the view away)
+    kept_centroids = mesh.triangles()[result.kept].mean(axis=1) if result.kept.any() else mesh.vertices
+    focus = np.median(kept_centroids, axis=0)
+    reach = float(np.linalg.norm(focus - c))
+    toward = focus - c
+    toward[2] = 0
+    toward /= max(np.linalg.norm(toward), 1e-9)
+    base = _pv_mesh(type(mesh)(mesh.vertices, mesh.faces))
+    counts = {n: int((label == k).sum()) for k, n in enumerate(names)}
+    for col, (title, camera) in enumerate([
+            ("from behind the room", [tuple(c - toward * 0.25 * reach + np.array([0, 0, 0.12 * reach])),
+                                      tuple(c + toward * reach), (0, 0, 1)]),
+            ("from above", None)]):
+        plotter.subplot(0, col)
+        plotter.set_background("white")
+        poly = base.copy()
+        poly.cell_data["rgb"] = colours[label]
+        plotter.add_mesh(poly, scalars="rgb", rgb=True, preference="cell")
+        _room_actors(plotter, scene, 0.6 * reach)
+        if camera is None:  # straight down on what the room sees, and the room
+            lo = np.minimum(np.percentile(kept_centroids, 1, axis=0), scene.room.min) - 2.0
+            hi = np.maximum(np.percentile(kept_centroids, 99, axis=0), scene.room.max) + 2.0
+            plotter.view_xy()
+            plotter.reset_camera(bounds=(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]))
+        else:
+            plotter.camera_position = camera
+            plotter.camera.view_angle = 60
+        plotter.add_text(title, font_size=10, color="black")
+        if col == 0:
+            words = {"kept": "kept (grey)", "backface": "back-facing (blue)", "shaft": "outside the shafts (orange)",
+                     "occluded": "occluded (red)"}
+            plotter.add_text("\n".join(f"{words[n]}: {counts[n]:,}" for n in names), position="upper_right",
+                             font_size=9, color="black")
+    plotter.subplot(0, 2)
+    plotter.set_background("white")
+    kept_mesh, face_src, _ = mesh.submesh(result.kept)
+    heat = _pv_mesh(type(mesh)(kept_mesh.vertices, kept_mesh.faces))
+    heat.cell_data["log10 hits"] = np.log10(1.0 + result.hits[face_src])
+    plotter.add_mesh(heat, scalars="log10 hits", cmap="inferno", preference="cell",
+                     scalar_bar_args={"title": "log10(1 + rays that hit the face)", "color": "black"})
+    _room_actors(plotter, scene, 0.6 * reach)
+    plotter.camera_position = [tuple(c - toward * 0.25 * reach + np.array([0, 0, 0.12 * reach])),
+                               tuple(c + toward * reach), (0, 0, 1)]
+    plotter.camera.view_angle = 60
+    r = result.report
+    plotter.add_text(f"kept faces by sampling hits ({r['sampling']['rays']:,} rays; ring +{r['ring']['added']:,})",
+                     font_size=10, color="black")
+    return _save(plotter, path)

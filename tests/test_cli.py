@@ -6,7 +6,6 @@ import pytest
 
 COMMANDS = ["synth", "split", "lod", "cull", "buffers", "sky", "bake", "render", "run", "demo"]
 NOT_BUILT = {
-    "cull": ["m.ply", "--scene", "s.toml", "-o", "o.ply"],
     "render": ["out", "--scene", "s.toml", "--time", "12:00", "-o", "f.png"], "run": ["s.toml", "-o", "out"],
 }
 

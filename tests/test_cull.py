@@ -1,0 +1,311 @@
+"""cull: exact passes, visibility sampling, validation — against scenes whose answer is known."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import shared
+
+from meshprep.cull import (
+    PASSES,
+    VisibilityCaster,
+    WindowFrame,
+    backfacing,
+    cull,
+    face_neighbours,
+    ring,
+    scale_epsilon,
+    validate,
+)
+from meshprep.mesh import Mesh, concatenate
+from meshprep.room import RoomBox, Window
+
+BACKFACE, SHAFT, OCCLUDED = range(3)
+
+
+def grid(origin, u, v, nu, nv):
+    """A rectangle origin + s u + t v cut into nu x nv cells (two triangles each), its
+    normal along u x v."""
+    origin, u, v = (np.asarray(x, float) for x in (origin, u, v))
+    s, t = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
+    V = origin + s.reshape(-1, 1) * u + t.reshape(-1, 1) * v
+    idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    F = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return Mesh(V, F)
+
+
+def cube_walls(lo, hi, n):
+    """The six outward-facing sides of the box lo..hi, each n x n cells; returns the mesh and
+    the side (0 -x, 1 +x, 2 -y, 3 +y, 4 -z, 5 +z) of every face."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    dx, dy, dz = np.diag(hi - lo)
+    sides = [grid(lo, dz, dy, n, n), grid(lo + dx, dy, dz, n, n),  # -x, +x
+             grid(lo, dx, dz, n, n), grid(lo + dy, dz, dx, n, n),  # -y, +y
+             grid(lo, dy, dx, n, n), grid(lo + dz, dx, dy, n, n)]  # -z, +z
+    side = np.concatenate([np.full(m.n_faces, k) for k, m in enumerate(sides)])
+    return concatenate(sides), side
+
+
+def tri_overlaps_rect(tri2d, lo, hi):
+    """Whether a 2-D triangle and an axis-aligned rectangle overlap with positive area
+    (separating axis test, strict)."""
+    rect = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    axes = [np.array([1.0, 0.0]), np.array([0.0, 1.0])]
+    for k in range(3):
+        e = tri2d[(k + 1) % 3] - tri2d[k]
+        axes.append(np.array([-e[1], e[0]]))
+    for a in axes:
+        p, q = tri2d @ a, rect @ a
+        if p.max() <= q.min() + 1e-12 or q.max() <= p.min() + 1e-12:
+            return False
+    return True
+
+
+# the room of the analytic scenes: 1 x 0.5 x 0.5 m, 1 m behind a window in the plane x = 0
+BOX = RoomBox(np.array([-2.0, -0.25, 0.75]), np.array([-1.0, 0.25, 1.25]))
+
+
+def small_window(pixels=(160, 160)):
+    # seen from inside (looking +x) right is -y; u x v points back into the room (-x)
+    return Window(np.array([0.0, 0.1, 0.9]), np.array([0.0, -0.2, 0.0]), np.array([0.0, 0.0, 0.2]), pixels, "front")
+
+
+def test_closed_box_seen_through_a_window_matches_the_exact_answer():
+    walls, side = cube_walls([5, -4, -3], [9, 4, 5], 16)
+    res = cull(walls, BOX, [small_window()], random_rays=400_000, ring_k=0, seed=3)
+    # every side but the one facing the room is back-facing from all of the box: exact pass
+    assert (res.removed_by[side != 0] == BACKFACE).all()
+    # on the front wall (x = 5) the room sees exactly |y| <= 1.85, -0.85 <= z <= 2.85: the
+    # window's edges projected from the opposite, nearest box corners (x = -1)
+    front = np.flatnonzero(side == 0)
+    tri = walls.triangles()[front][:, :, 1:]
+    expected = np.array([tri_overlaps_rect(t, (-1.85, -0.85), (1.85, 2.85)) for t in tri])
+    assert 100 < expected.sum() < len(front)
+    assert np.array_equal(res.kept[front], expected)
+    # the shaft is exact here: it removes the rest of the front wall, sampling removes nothing
+    assert (res.removed_by[front[~expected]] == SHAFT).all()
+    assert not (res.removed_by == OCCLUDED).any()
+    rep = res.report
+    assert [p["pass"] for p in rep["passes"]] == list(PASSES)
+    assert rep["passes"][0]["removed"] == int((side != 0).sum())
+    assert rep["output_triangles"] == int(expected.sum())
+
+
+def test_safety_ring_adds_only_adjacent_faces_and_is_counted():
+    walls, side = cube_walls([5, -4, -3], [9, 4, 5], 16)
+    res0 = cull(walls, BOX, [small_window()], random_rays=200_000, ring_k=0, seed=1)
+    res1 = cull(walls, BOX, [small_window()], random_rays=200_000, ring_k=1, seed=1)
+    assert (res1.kept >= res0.kept).all()
+    added = res1.kept & ~res0.kept
+    assert res1.report["ring"]["added"] == int(added.sum())
+    # ring faces share a vertex with a face seen, and never come from an exact pass's removals
+    seen_vertices = set(walls.faces[res0.kept].ravel())
+    assert all(set(f) & seen_vertices for f in walls.faces[added])
+    assert not added[side != 0].any()
+
+
+def slit_scene(gap=0.02):
+    """A wall 4 m beyond the window with a vertical slit ``gap`` wide at y = 0, a back wall,
+    and a 2 x 20 cm target patch between them that only the +y corner of the room sees
+    (through the slit)."""
+    n = -1.0  # every part faces the room (-x)
+    left = grid([3, -5, -5], [0, 5 - gap / 2, 0], [0, 0, 11], 10, 22)
+    right = grid([3, gap / 2, -5], [0, 5 - gap / 2, 0], [0, 0, 11], 10, 22)
+    back = grid([7, -6, -6], [0, 12, 0], [0, 0, 13], 24, 26)
+    target = grid([6, -0.19, 0.9], [0, 0.02, 0], [0, 0, 0.2], 1, 1)
+    parts = [left, right, back, target]
+    for m in parts:  # grid normals point along u x v = +x: flip them to face the room
+        if n < 0:
+            m.faces = m.faces[:, ::-1].copy()
+    mesh = concatenate(parts)
+    is_target = np.zeros(mesh.n_faces, bool)
+    is_target[-target.n_faces:] = True
+    window = Window(np.array([0.0, 0.5, 0.5]), np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0]),
+                    (256, 256), "front")
+    return mesh, is_target, window
+
+
+def test_slit_scene_target_is_seen_only_from_one_corner():
+    mesh, is_target, window = slit_scene()
+    caster = VisibilityCaster(mesh.vertices, mesh.faces, mesh.n_faces, 20.0)
+    try:
+        eyes = {"+y corner": np.array([-1.0, 0.25, 0.75]), "centre": BOX.center,
+                "-y corner": np.array([-1.0, -0.25, 0.75])}
+        frame = WindowFrame.of(window, np.zeros(3))
+        res = validate(caster, [~is_target], [frame], np.array(list(eyes.values())), stride=1)
+    finally:
+        caster.close()
+    # the target's pixels are "missing" when it is removed: only the +y corner sees any
+    assert res["missing"][0][0] > 0 and res["missing"][0][1] == 0 and res["missing"][0][2] == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_face_seen_only_through_a_thin_gap_from_one_corner_is_kept(seed):
+    mesh, is_target, window = slit_scene()
+    res = cull(mesh, BOX, [window], random_rays=200_000, ring_k=0, seed=seed)
+    assert res.kept[is_target].any()  # found by sampling (the ring is off)
+    assert res.kept[is_target].all() or res.hits[is_target].sum() > 0
+
+
+def test_face_in_the_window_plane():
+    window = small_window()
+    # a quad in the window's own plane, exactly covering it, facing the room; and one facing away
+    facing = grid(window.origin, window.u, window.v, 2, 2)  # normal u x v: into the room
+    away = grid(window.origin, window.u, window.v, 2, 2)
+    away.faces = away.faces[:, ::-1].copy()
+    res = cull(facing, BOX, [window], random_rays=20_000, ring_k=0)
+    assert res.kept.all()
+    res = cull(away, BOX, [window], random_rays=20_000, ring_k=0)
+    assert not res.kept.any() and (res.removed_by == BACKFACE).all()
+
+
+def test_eyes_exactly_at_box_corners_see_nothing_removed():
+    walls, _ = cube_walls([5, -4, -3], [9, 4, 5], 16)
+    window = small_window()
+    res = cull(walls, BOX, [window], random_rays=100_000, ring_k=0, seed=5)
+    caster = VisibilityCaster(walls.vertices, walls.faces, walls.n_faces, 20.0)
+    try:
+        v = validate(caster, [res.kept], [WindowFrame.of(window, np.zeros(3))], BOX.corners(), stride=1)
+    finally:
+        caster.close()
+    assert len(v["missing"][0]) == 8 and v["covered"].min() > 0
+    assert v["missing"][0].max() == 0
+
+
+def test_backfacing_keeps_planes_through_a_corner():
+    box = RoomBox(np.zeros(3), np.ones(3))
+    # a face whose plane passes exactly through corner (1, 1, 1), facing away from the box
+    V = np.array([[2.0, 1.0, 1.0], [1.0, 2.0, 1.0], [1.0, 1.0, 2.0]])
+    n = np.ones(3) / np.sqrt(3)
+    V = V - ((V[0] - np.ones(3)) @ n) * n  # move the plane through (1, 1, 1)
+    F = np.array([[0, 1, 2]])
+    eps = scale_epsilon(box, V)
+    assert not backfacing(V, F, box, eps)[0]  # seen edge-on from the corner: kept
+    assert backfacing(V + 0.01 * n, F, box, eps)[0]  # 1 cm further out: behind every corner
+    assert not backfacing(V + 0.01 * n, F[:, ::-1], box, eps)[0]  # facing the box
+
+
+def test_neighbours_and_ring_on_a_grid():
+    m = grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 3, 3)
+    nb = face_neighbours(m.faces)
+    # 18 faces, 54 half-edges: 12 on the boundary, 42 paired across 21 interior edges
+    assert (nb < 0).sum() == 12 and (nb >= 0).sum() == 42
+    for f in range(m.n_faces):
+        for k, g in enumerate(nb[f]):
+            if g >= 0:
+                a, b = m.faces[f, k], m.faces[f, (k + 1) % 3]
+                assert {a, b} <= set(m.faces[g]) and f in nb[g]
+    seed = np.zeros(m.n_faces, bool)
+    seed[0] = True
+    one = ring(m.faces, seed, 1)
+    assert one[0] and one.sum() > 1
+    assert all(set(m.faces[f]) & set(m.faces[0]) for f in np.flatnonzero(one))
+    assert ring(m.faces, seed, 10).all()
+
+
+def test_same_seed_same_result_and_offset_by_a_million_metres(small_scene):
+    from meshprep.manifest import load_scene
+    from pipelines.check import load_scene_meshes
+
+    folder, _ = small_scene
+    scene = load_scene(folder / "scene.toml")
+    chunks, ground, _ = load_scene_meshes(scene)
+    mesh = concatenate([chunks, ground])
+    kw = dict(random_rays=1_000_000, seed=7)
+    a = cull(mesh, scene.room, scene.windows, **kw)
+    b = cull(mesh, scene.room, scene.windows, **kw)
+    assert np.array_equal(a.kept, b.kept) and np.array_equal(a.hits, b.hits)
+    assert a.report["sampling"]["phases"] == [dict(p, seconds=q["seconds"]) for p, q in
+                                               zip(b.report["sampling"]["phases"], a.report["sampling"]["phases"])]
+    # a georeferenced copy: the same faces survive (the caster works in the room's frame)
+    off = np.array([1e6, 1e6, 0.0])
+    moved = Mesh(mesh.vertices + off, mesh.faces)
+    box = RoomBox(scene.room.min + off, scene.room.max + off)
+    windows = [Window(w.origin + off, w.u, w.v, w.pixels, w.name) for w in scene.windows]
+    c = cull(moved, box, windows, **kw)
+    differ = int((a.kept != c.kept).sum())
+    assert differ <= 1e-4 * mesh.n_faces, differ
+    # and most of the model is gone
+    assert a.report["removed_fraction"] > 0.5
+
+
+def test_no_face_seen_by_a_validation_ray_was_removed_by_an_exact_pass(small_scene):
+    from meshprep.manifest import load_scene
+    from pipelines.check import load_scene_meshes
+
+    folder, _ = small_scene
+    scene = load_scene(folder / "scene.toml")
+    chunks, ground, _ = load_scene_meshes(scene)
+    mesh = concatenate([chunks, ground])
+    res = cull(mesh, scene.room, scene.windows, random_rays=4_000_000, seed=2, validate_views=12,
+               validate_stride=4)
+    v = res.report["validation"]
+    assert v["views"] == 24 and v["mean_model_px"] > 1e5
+    # the occlusion pass is a sampled estimate: its error is small and measured...
+    assert v["mean_missing_share"] < 2e-4, v
+    # ...but the exact passes never remove a face any ray can see
+    exact = res.removed_by == BACKFACE
+    exact |= res.removed_by == SHAFT
+    shift = scene.room.center
+    caster = VisibilityCaster(mesh.vertices - shift, mesh.faces, mesh.n_faces, 400.0)
+    try:
+        eyes = scene.room.sample(12, rng=99) - shift
+        frames = [WindowFrame.of(w, shift) for w in scene.windows]
+        check = validate(caster, [~exact], frames, eyes, stride=4)
+    finally:
+        caster.close()
+    assert check["missing"][0].max() == 0 and check["covered"].min() > 0
+
+
+def test_zurich_buildings_from_a_room_in_a_street():
+    from meshprep.meshio import load_mesh
+
+    city = load_mesh(shared("meshes", "zurich_subset_lod2.json"))
+    centre = np.array([2682080.25, 1246050.66, 434.0])  # an open spot among sheds and houses
+    box = RoomBox(centre - [0.5, 0.5, 0.3], centre + [0.5, 0.5, 0.3])
+    # a window on the box's west side, looking west (-x) along the street
+    window = Window(centre + [-0.6, -0.6, -0.4], np.array([0.0, 1.2, 0.0]), np.array([0.0, 0.0, 0.8]),
+                    (192, 128), "west")
+    # CityJSON surfaces here are not consistently oriented: two-sided
+    res = cull(city, box, [window], double_sided=True, random_rays=400_000, seed=0, validate_views=16)
+    rep = res.report
+    assert rep["passes"][0]["removed"] == 0  # no back-face pass when double-sided
+    assert rep["removed_fraction"] > 0.8 and rep["output_triangles"] > 10
+    v = rep["validation"]
+    assert v["views"] == 16 and v["mean_model_px"] > 1000
+    assert v["mean_missing_share"] < 1e-3
+    # faces removed by the shaft are never seen
+    caster = VisibilityCaster(city.vertices - box.center, city.faces, city.n_faces, 1e4, double_sided=True)
+    try:
+        eyes = box.sample(16, rng=3) - box.center
+        check = validate(caster, [res.removed_by != SHAFT], [WindowFrame.of(window, box.center)], eyes)
+    finally:
+        caster.close()
+    assert check["missing"][0].max() == 0
+
+
+def test_cull_command(small_scene, tmp_path):
+    from meshprep.cli import main
+    from meshprep.meshio import load_mesh
+
+    folder, _ = small_scene
+    scene = folder / "scene.toml"
+    chunk = min((folder / "temple").glob("*.ply"))
+    out, report, picture = tmp_path / "c.ply", tmp_path / "c.json", tmp_path / "c.png"
+    rc = main(["cull", str(chunk), "--scene", str(scene), "-o", str(out), "--occluders", str(folder / "ground.ply"),
+               "--rays", "300000", "--validate", "3", "--pixel-stride", "8", "--picture", str(picture),
+               "--report", str(report)])
+    assert rc == 0
+    rep = json.loads(report.read_text())
+    kept = load_mesh(out)
+    assert kept.n_faces == rep["output_triangles"] < rep["input_triangles"]
+    assert rep["validation"]["views"] == 6 and picture.stat().st_size > 10_000
+    for key in ("stage", "input_triangles", "output_triangles", "seconds"):
+        assert key in rep
+    # bad input: one line, exit 2, nothing written
+    bad = tmp_path / "bad.ply"
+    assert main(["cull", str(tmp_path / "missing.ply"), "--scene", str(scene), "-o", str(bad)]) == 2
+    assert main(["cull", str(chunk), "--scene", str(scene), "-o", str(tmp_path / "x.stl")]) == 2
+    assert main(["cull", str(chunk), "--scene", str(scene), "-o", str(bad), "--ring", "-1"]) == 2
+    assert not bad.exists()
