@@ -255,17 +255,70 @@ def bake(mesh, scene, outdir, n_rays, bounces, order, seed, report):
                f"{rep['rays_per_second'] / 1e6:.2f} M rays/s overall")
 
 
-@cli.command(short_help='(not built yet) Render a baked package through a window at a time of day.')
+@cli.command(short_help="Render a baked package through the windows at a time of day (PNG; stereo pairs).")
+@click.argument("outdir", type=click.Path(file_okay=False))
+@click.option("--scene", required=True, type=click.Path(dir_okay=False), help="The scene manifest (windows, room, sky).")
+@click.option("--time", "time_", required=True, help="Local time HH:MM (the nearest lapse entry is drawn).")
+@click.option("-o", "out", required=True, type=click.Path(dir_okay=False), help="The frame (.png).")
+@click.option("--exposure", type=float, default=None, help="Exposure in stops (default: the entry's automatic one).")
+@click.option("--eye", default=None, help="Eye position X,Y,Z [m] in the room (default: the room's centre).")
+@click.option("--stereo", is_flag=True, help="A left | right pair per window (off-axis from each eye).")
+@click.option("--eye-separation", type=float, default=0.064, show_default=True, help="Stereo eye separation [m].")
+@click.option("--window", default=None, help="Draw only this window (default: every window, side by side).")
+@click.option("--size", default=None, help="WIDTHxHEIGHT per view (default: the window's pixels).")
+@report_option
+def render(outdir, scene, time_, out, exposure, eye, stereo, eye_separation, window, size, report):
+    """Render a baked package (the folder `meshprep bake` wrote) through the scene's windows:
+    the seed system's vertex shader (shadow bit x Lambert + SH dot product, x albedo,
+    exposure, sRGB) in OpenGL, headless, with the sky probe on a dome."""
+    from pipelines.render import render_stage
+
+    rep = render_stage(outdir, scene, time_, out, exposure, eye, stereo, eye_separation, window, size)
+    _write_report(report, rep)
+    click.echo(f"wrote {out}: {rep['time_local']} (entry {rep['entry']}, shadow step {rep['shadow_step']}), "
+               f"{len(rep['windows'])} window(s){' in stereo' if stereo else ''}, exposure {rep['exposure_stops']:+.2f} "
+               f"stops, {rep['frame_seconds'] * 1000:.0f} ms to draw")
+
+
+@cli.command(short_help="The whole day through the windows as a video (.mp4 or .gif); reports frames per second.")
 @click.argument("outdir", type=click.Path(file_okay=False))
 @click.option("--scene", required=True, type=click.Path(dir_okay=False))
-@click.option("--time", "time_", required=True, help="Local time HH:MM.")
-@click.option("-o", "out", required=True, type=click.Path(dir_okay=False))
+@click.option("-o", "out", required=True, type=click.Path(dir_okay=False), help="DAY.mp4 (H.264) or DAY.gif.")
+@click.option("--fps", type=float, default=24, show_default=True, help="Frames per second of the video.")
+@click.option("--size", default="512x384", show_default=True, help="WIDTHxHEIGHT per view.")
+@click.option("--every", type=int, default=1, show_default=True, help="Use every N-th lapse entry.")
+@click.option("--window", default=None, help="Only this window (default: every window, side by side).")
+@click.option("--eye", default=None, help="Eye position X,Y,Z [m] (default: the room's centre).")
+@click.option("--heads", default=None, help="Head positions, one 'x y z' line per frame (a file, or - for stdin).")
+@click.option("--exposure", type=float, default=None, help="Fixed exposure in stops (default: automatic per entry).")
 @click.option("--stereo", is_flag=True)
-@click.option("--eye", default=None, help="Eye position X,Y,Z [m] inside the room.")
+@click.option("--eye-separation", type=float, default=0.064, show_default=True)
 @report_option
-def render(outdir, scene, time_, out, stereo, eye, report):
-    """(not built yet) Render a baked package through a window at a time of day."""
-    _not_built("render", "the real-time shader and renderer")
+def timelapse(outdir, scene, out, fps, size, every, window, eye, heads, exposure, stereo, eye_separation, report):
+    """The whole day through every window, one frame per lapse entry (two sky images per
+    shadow step, as the seed system played it)."""
+    from pipelines.render import timelapse_stage
+    from .progress import Bars
+
+    with Bars() as bars:
+        rep = timelapse_stage(outdir, scene, out, fps, size, window, eye, exposure, every, heads, stereo,
+                              eye_separation, bars)
+    _write_report(report, rep)
+    click.echo(f"wrote {out}: {rep['frames']} frames of {rep['views_per_frame']} view(s) at {rep['size'][0]}x"
+               f"{rep['size'][1]}; rendered at {rep['frames_per_second']:.1f} frames/s "
+               f"({rep['views_per_second']:.1f} views/s, {rep['gl_renderer'] or 'OpenGL'}), encoded in "
+               f"{rep['encode_seconds']:.1f} s")
+
+
+@cli.command(short_help="Open an interactive viewer (time slider, play/pause, exposure) where a display exists.")
+@click.argument("outdir", type=click.Path(file_okay=False))
+@click.option("--scene", required=True, type=click.Path(dir_okay=False))
+def view(outdir, scene):
+    """Interactive pyvista window on a baked package: a time slider, space to play or pause,
+    + and - for exposure. Needs a display; headless, use render or timelapse."""
+    from pipelines.render import view_stage
+
+    view_stage(outdir, scene)
 
 
 @cli.command(short_help='(not built yet) Every stage in order, cached.')

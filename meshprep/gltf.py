@@ -69,3 +69,57 @@ def write_glb(path, meshes, generator="meshprep"):
         fh.write(text)
         fh.write(struct.pack("<I4s", len(blob), b"BIN\x00"))
         fh.write(bytes(blob))
+
+
+_DTYPE = {v: k for k, v in _COMPONENT.items()}
+_WIDTH = {v: k for k, v in _TYPE.items()}
+
+
+def read_glb(path):
+    """Read a GLB written by :func:`write_glb` (or any glTF 2.0 binary whose meshes are
+    indexed triangle lists in its one BIN buffer, unstrided).
+
+    Returns a list of dict ``name``, ``indices`` (n_faces, 3) int64, ``attributes``
+    {glTF name: (n_verts, k) array}. Raises :class:`InputError` on a file that is not one.
+    """
+    from .errors import InputError
+
+    data = open(path, "rb").read()
+    if len(data) < 20 or data[:4] != b"glTF":
+        raise InputError(f"{path}: not a glTF binary (GLB) file")
+    _, version, total = struct.unpack_from("<4sII", data, 0)
+    if version != 2 or total > len(data):
+        raise InputError(f"{path}: GLB version {version}, {total} bytes declared, {len(data)} present: "
+                         "truncated or not glTF 2.0")
+    offset, doc, blob = 12, None, b""
+    while offset + 8 <= total:
+        length, kind = struct.unpack_from("<I4s", data, offset)
+        chunk = data[offset + 8:offset + 8 + length]
+        if kind == b"JSON":
+            doc = json.loads(chunk.decode("utf-8"))
+        elif kind == b"BIN\x00":
+            blob = chunk
+        offset += 8 + length
+    if doc is None:
+        raise InputError(f"{path}: GLB without a JSON chunk")
+
+    def accessor(i):
+        acc = doc["accessors"][i]
+        view = doc["bufferViews"][acc["bufferView"]]
+        if view.get("byteStride"):
+            raise InputError(f"{path}: strided buffer views are not supported")
+        dtype = np.dtype(_DTYPE[acc["componentType"]])
+        k = _WIDTH[acc["type"]]
+        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+        a = np.frombuffer(blob, dtype, acc["count"] * k, start)
+        return a.reshape(acc["count"], k) if k > 1 else a
+
+    out = []
+    for m in doc.get("meshes", []):
+        for prim in m["primitives"]:
+            if prim.get("mode", 4) != 4 or "indices" not in prim:
+                raise InputError(f"{path}: mesh {m.get('name')!r} is not an indexed triangle list")
+            out.append({"name": m.get("name", f"mesh_{len(out)}"),
+                        "indices": accessor(prim["indices"]).astype(np.int64).reshape(-1, 3),
+                        "attributes": {name: accessor(i) for name, i in prim["attributes"].items()}})
+    return out

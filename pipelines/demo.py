@@ -16,7 +16,7 @@ from .synth import synth
 
 MARKER = ".meshprep-demo"
 #: stages of DESIGN.md's pipeline that are not built yet, in order
-PENDING = ("render",)
+PENDING = ()
 
 
 def demo(outdir, progress=None):
@@ -90,6 +90,18 @@ def demo(outdir, progress=None):
                  f"({bake_report['shadow_rays']:,} shadow rays, "
                  f"{bake_report['skipped_facing_away'] + bake_report['skipped_sun_down']:,} skipped); "
                  f"SH transfer 64 rays, {bake_report['bounces']} bounces", time.perf_counter() - t))
+    from .render import render_stage, timelapse_stage
+
+    t = time.perf_counter()
+    frames = []
+    for hhmm in ("07:30", "13:15", "19:00"):
+        path = out / f"frame_{hhmm.replace(':', '')}.png"
+        frames.append(render_stage(out / "baked", scene.path, hhmm, path, size="512x384"))
+    lapse_report = timelapse_stage(out / "baked", scene.path, out / "day.mp4", size="256x192", every=2,
+                                   progress=progress)
+    rows.append(("render", "done", f"3 frames (07:30, 13:15, 19:00) through {len(scene.windows)} windows; day.mp4 "
+                 f"{lapse_report['frames']} frames at {lapse_report['frames_per_second']:.1f} frames/s",
+                 time.perf_counter() - t))
     for name, rep in (("split", split_report), ("lod", lod_report), ("cull", cull_report), ("buffers", buf_report),
                       ("sky", sky_report),
                       ("bake", bake_report)):
@@ -97,7 +109,7 @@ def demo(outdir, progress=None):
 
     t = time.perf_counter()
     pics = [str(out / "split.png"), str(out / "lod.png"), str(out / "cull.png"), str(out / "buffers" / "buffers.png"),
-            str(out / "baked" / "baked_view.png")]
+            str(out / "baked" / "baked_view.png")] + [f["output"] for f in frames] + [str(out / "day.mp4")]
     with progress.task("pictures", total=4) as advance:
         pics.append(str(pictures.scene_overview(out / "overview.png", scene, [chunks, ground],
                                                 title="meshprep demo: synthetic temple, room and windows")))

@@ -4,10 +4,8 @@ import sys
 
 import pytest
 
-COMMANDS = ["synth", "split", "lod", "cull", "buffers", "sky", "bake", "render", "run", "demo"]
-NOT_BUILT = {
-    "render": ["out", "--scene", "s.toml", "--time", "12:00", "-o", "f.png"], "run": ["s.toml", "-o", "out"],
-}
+COMMANDS = ["synth", "split", "lod", "cull", "buffers", "sky", "bake", "render", "timelapse", "view", "run", "demo"]
+NOT_BUILT = {"run": ["s.toml", "-o", "out"]}
 
 
 def meshprep(*args, cwd=None):
@@ -87,13 +85,15 @@ def test_demo_ends_with_pictures(tmp_path):
 
     r = meshprep("demo", "-o", tmp_path / "demo")
     assert r.returncode == 0, r.stderr
-    assert "not built yet" in r.stdout and "overview.png" in r.stdout
+    assert "overview.png" in r.stdout and "frame_1315.png" in r.stdout
     overview = imagecodecs.imread(tmp_path / "demo" / "overview.png")
     assert overview.shape[0] >= 600 and overview[..., :3].std() > 20  # a real picture, not blank
-    for name in ("window_east.png", "window_south.png", "sky_day.png"):
+    for name in ("window_east.png", "window_south.png", "sky_day.png", "cull.png", "frame_0730.png",
+                 "frame_1315.png", "frame_1900.png", "day.mp4"):
         assert (tmp_path / "demo" / name).stat().st_size > 5000
     rep = json.loads((tmp_path / "demo" / "demo_report.json").read_text())
-    assert rep["stage"] == "demo" and any(s["status"] == "not built yet" for s in rep["stages"])
+    assert rep["stage"] == "demo" and all(s["status"] == "done" for s in rep["stages"])
+    assert [s["stage"] for s in rep["stages"]][:6] == ["synth", "check", "split", "lod", "cull", "buffers"]
     # a second run replaces its own outputs
     assert meshprep("demo", "-o", tmp_path / "demo").returncode == 0
 

@@ -1,0 +1,308 @@
+"""The real-time half: a baked package (baked.glb + lapse.json) drawn with the seed system's
+vertex shader through a window's off-axis frustum, with a sky dome; headless through
+moderngl's EGL context (Mesa's llvmpipe here, a GPU where there is one).
+
+The vertex shader is the whole lighting model (DESIGN.md, "Shading equation"): the shadow
+bit decoded from a float word with the divide-and-check-the-rest trick, Lambert toward the
+sun, the SH dot product of transfer and sky, times albedo/π, the exposure, clamped, sRGB.
+The sky is the lapse entry's probe (equirect) on a dome around the eye, exposed the same
+way. Faces are drawn single-sided (back faces culled), as cull assumes.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from meshprep.errors import InputError
+
+VERTEX_SHADER = """
+#version 330
+uniform mat4 mvp;
+uniform int word;          // float word holding the step's shadow bit
+uniform float divisor;     // 2**bit
+uniform vec3 sun_dir;
+uniform vec3 sun_rgb;
+uniform vec3 sky_sh[9];
+uniform int n_sh;
+uniform float scale;       // 2**stops / pi
+in vec3 in_pos;
+in vec3 in_normal;
+in vec3 in_albedo;
+in vec4 in_mask;
+in vec4 in_t0;
+in vec4 in_t1;
+in vec4 in_t2;
+out vec3 v_colour;
+
+vec3 srgb(vec3 x) {  // x in [0, 1]; the piecewise sRGB curve (linear below 0.0031308)
+    vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
+    return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
+}
+
+void main() {
+    gl_Position = mvp * vec4(in_pos, 1.0);
+    float w = in_mask[word];
+    float q = floor(w / divisor);
+    float bit = q - 2.0 * floor(q / 2.0);
+    float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
+    vec3 e = bit * max(dot(in_normal, sun_dir), 0.0) * sun_rgb;
+    for (int i = 0; i < n_sh; ++i) e += t[i] * sky_sh[i];
+    vec3 x = clamp(scale * in_albedo * e, 0.0, 1.0);
+    v_colour = srgb(x);
+}
+"""
+
+FRAGMENT_SHADER = """
+#version 330
+in vec3 v_colour;
+out vec4 colour;
+void main() { colour = vec4(v_colour, 1.0); }
+"""
+
+SKY_VERTEX = """
+#version 330
+in vec2 in_xy;
+out vec2 ndc;
+void main() { ndc = in_xy; gl_Position = vec4(in_xy, 0.99999, 1.0); }
+"""
+
+SKY_FRAGMENT = """
+#version 330
+uniform mat4 inv_rot_proj;   // NDC -> world direction (eye at the origin)
+uniform sampler2D probe;     // equirect: centre column north, row 0 the zenith
+uniform float exposure;      // 2**stops
+in vec2 ndc;
+out vec4 colour;
+const float PI = 3.14159265358979;
+void main() {
+    vec4 p = inv_rot_proj * vec4(ndc, 1.0, 1.0);
+    vec3 d = normalize(p.xyz / p.w);
+    float az = atan(d.x, d.y);
+    float el = asin(clamp(d.z, -1.0, 1.0));
+    vec3 L = texture(probe, vec2(az / (2.0 * PI) + 0.5, 0.5 - el / PI)).rgb;
+    vec3 x = clamp(exposure * L, 0.0, 1.0);
+    vec3 lo = 12.92 * x;
+    vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
+    colour = vec4(mix(lo, hi, step(vec3(0.0031308), x)), 1.0);
+}
+"""
+
+
+class BakedPackage:
+    """A bake's output folder: per-buffer vertex arrays and the lapse table.
+
+    Attributes
+    ----------
+    buffers : list of dict — ``name``, ``indices`` (n_faces, 3), ``position``, ``normal``,
+        ``albedo`` (n, 3) float32, ``mask`` (n, 4) float32 (float23 words), ``transfer``
+        (n, 12) float32 (the SH transfer, zero-padded to 12)
+    lapse : dict — lapse.json
+    """
+
+    def __init__(self, buffers, lapse, folder):
+        self.buffers = buffers
+        self.lapse = lapse
+        self.folder = Path(folder)
+
+    @classmethod
+    def load(cls, folder):
+        from meshprep.gltf import read_glb
+
+        folder = Path(folder)
+        glb, lapse_path = folder / "baked.glb", folder / "lapse.json"
+        for p in (glb, lapse_path):
+            if not p.is_file():
+                raise InputError(f"{folder}: no {p.name} — give the folder `meshprep bake` wrote")
+        try:
+            lapse = json.loads(lapse_path.read_text())
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise InputError(f"{lapse_path}: not valid JSON ({exc})") from None
+        if not lapse.get("entries"):
+            raise InputError(f"{lapse_path}: no entries")
+        buffers = []
+        for m in read_glb(glb):
+            a = m["attributes"]
+            missing = [k for k in ("POSITION", "NORMAL", "COLOR_0", "_SHADOWMASK", "_SHTRANSFER") if k not in a]
+            if missing:
+                raise InputError(f"{glb}: mesh {m['name']!r} lacks {', '.join(missing)}: not a baked package")
+            n = len(a["POSITION"])
+            blocks = [np.asarray(a[k], np.float32).reshape(n, -1)
+                      for k in ("_SHTRANSFER", "_SHTRANSFER1", "_SHTRANSFER2") if k in a]
+            t = np.zeros((n, 12), np.float32)
+            flat = np.hstack(blocks)[:, :12]
+            t[:, :flat.shape[1]] = flat
+            mask = np.zeros((n, 4), np.float32)
+            m4 = np.asarray(a["_SHADOWMASK"], np.float32).reshape(n, -1)[:, :4]
+            mask[:, :m4.shape[1]] = m4
+            buffers.append({"name": m["name"], "indices": m["indices"], "position": np.asarray(a["POSITION"], np.float32),
+                            "normal": np.asarray(a["NORMAL"], np.float32),
+                            "albedo": np.asarray(a["COLOR_0"], np.float32)[:, :3],
+                            "mask": mask, "transfer": t})
+        if not buffers:
+            raise InputError(f"{glb}: no meshes")
+        return cls(buffers, lapse, folder)
+
+    def concatenated(self):
+        """Every buffer's vertex arrays stacked: dict of (n_total, k) float32 arrays, the
+        transfer cut to the lapse's SH coefficient count (4 or 9)."""
+        out = {k: np.ascontiguousarray(np.concatenate([b[k] for b in self.buffers]))
+               for k in ("position", "normal", "albedo", "mask", "transfer")}
+        out["transfer"] = np.ascontiguousarray(out["transfer"][:, :len(self.lapse["entries"][0]["sky_sh_rgb"])])
+        return out
+
+    @property
+    def vertices(self):
+        return sum(len(b["position"]) for b in self.buffers)
+
+    @property
+    def triangles(self):
+        return sum(len(b["indices"]) for b in self.buffers)
+
+    def entry_at(self, hhmm):
+        """Index of the lapse entry nearest to local time ``hhmm`` ("HH:MM")."""
+        try:
+            h, m = (int(x) for x in hhmm.split(":"))
+            if not (0 <= h < 24 and 0 <= m < 60):
+                raise ValueError
+        except ValueError:
+            raise InputError(f"--time {hhmm!r}: give local time as HH:MM (00:00 to 23:59)") from None
+        minutes = np.array([_minutes(e["time_local"]) for e in self.lapse["entries"]])
+        return int(np.argmin(np.abs(minutes - (60 * h + m))))
+
+
+def _minutes(iso):
+    t = iso.split("T")[1]
+    return int(t[0:2]) * 60 + int(t[3:5]) + int(t[6:8]) / 60
+
+
+class Renderer:
+    """Draws a :class:`BakedPackage` through windows, headless (EGL).
+
+    Vertex positions are uploaded relative to ``origin`` (the package's centre) so that
+    georeferenced scenes keep their precision in float32.
+    """
+
+    def __init__(self, package, size=(1024, 768)):
+        import moderngl
+
+        self.package = package
+        self.size = tuple(int(x) for x in size)
+        self.ctx = moderngl.create_standalone_context(backend="egl")
+        self.prog = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER)
+        self.capture = self.ctx.program(vertex_shader=VERTEX_SHADER, varyings=["v_colour"])
+        self.sky = self.ctx.program(vertex_shader=SKY_VERTEX, fragment_shader=SKY_FRAGMENT)
+        lo = np.min([b["position"].min(axis=0) for b in package.buffers], axis=0).astype(np.float64)
+        hi = np.max([b["position"].max(axis=0) for b in package.buffers], axis=0).astype(np.float64)
+        self.origin = 0.5 * (lo + hi)
+        self.vaos, self.capture_vaos, self.counts = [], [], []
+        layout = "3f 3f 3f 4f 4f 4f 4f"
+        names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2")
+        for b in package.buffers:
+            pos = (b["position"].astype(np.float64) - self.origin).astype(np.float32)
+            data = np.hstack([pos, b["normal"], b["albedo"], b["mask"], b["transfer"]]).astype("f4")
+            vbo = self.ctx.buffer(data.tobytes())
+            ibo = self.ctx.buffer(b["indices"].astype("i4").tobytes())
+            self.vaos.append(self.ctx.vertex_array(self.prog, [(vbo, layout, *names)], ibo))
+            self.capture_vaos.append((self.ctx.vertex_array(self.capture, [(vbo, layout, *names)]), len(pos)))
+            self.counts.append(len(b["indices"]) * 3)
+        quad = self.ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], "f4").tobytes())
+        self.sky_vao = self.ctx.vertex_array(self.sky, [(quad, "2f", "in_xy")])
+        self.fbo = self.ctx.framebuffer(color_attachments=[self.ctx.texture(self.size, 4)],
+                                        depth_attachment=self.ctx.depth_renderbuffer(self.size))
+        self._probe_key = None
+        self._probe_tex = None
+
+    def release(self):
+        self.ctx.release()
+
+    def _uniforms(self, prog, c):
+        prog["word"].value = int(c.word)
+        prog["divisor"].value = float(c.divisor)
+        prog["sun_dir"].value = tuple(float(x) for x in c.sun_direction)
+        prog["sun_rgb"].value = tuple(float(x) for x in c.sun_rgb)
+        sh = np.zeros((9, 3), np.float32)
+        sh[:len(c.sky_sh)] = c.sky_sh
+        prog["sky_sh"].write(sh.tobytes())
+        prog["n_sh"].value = int(len(c.sky_sh))
+        prog["scale"].value = float(c.exposure / np.pi)
+
+    def vertex_colours(self, c):
+        """The vertex shader's output colour for every vertex (transform feedback), buffer
+        after buffer: (n_total, 3) float32 — what the differential test compares."""
+        self._uniforms(self.capture, c)
+        self.capture["mvp"].write(np.eye(4, dtype="f4").tobytes())
+        self.fbo.use()  # transform feedback needs a bound framebuffer (none by default headless)
+        out = []
+        for vao, n in self.capture_vaos:
+            buf = self.ctx.buffer(reserve=n * 12)
+            vao.transform(buf, mode=self.ctx.POINTS, vertices=n)
+            out.append(np.frombuffer(buf.read(), "f4").reshape(n, 3).copy())
+            buf.release()
+        return np.concatenate(out)
+
+    def _probe(self, image):
+        key = id(image)
+        if key != self._probe_key:
+            if self._probe_tex is not None:
+                self._probe_tex.release()
+            img = np.ascontiguousarray(image[..., :3], np.float32)
+            self._probe_tex = self.ctx.texture((img.shape[1], img.shape[0]), 3, img.tobytes(), dtype="f4")
+            self._probe_tex.repeat_y = False
+            self._probe_key = key
+        return self._probe_tex
+
+    def frame(self, window, eye, c, sky_image=None):
+        """uint8 (H, W, 3) sRGB: the model (and the sky, when ``sky_image`` is an equirect
+        float image) seen from ``eye`` [m] through ``window`` with its off-axis frustum."""
+        import moderngl
+
+        eye = np.asarray(eye, np.float64)
+        P, V = window.off_axis_projection(eye, near=0.05, far=20000.0)
+        shift = np.eye(4)
+        shift[:3, 3] = self.origin
+        self.fbo.use()
+        self.ctx.viewport = (0, 0, *self.size)
+        self.ctx.clear(0.0, 0.0, 0.0, 1.0)
+        if sky_image is not None:
+            self.ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+            rot = V.copy()
+            rot[:3, 3] = 0.0
+            self.sky["inv_rot_proj"].write(np.linalg.inv(P @ rot).T.astype("f4").tobytes())
+            self.sky["exposure"].value = float(c.exposure)
+            self._probe(sky_image).use(0)
+            self.sky["probe"].value = 0
+            self.sky_vao.render(moderngl.TRIANGLES, vertices=3)
+        self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self.ctx.front_face = "ccw"
+        self._uniforms(self.prog, c)
+        self.prog["mvp"].write((P @ V @ shift).T.astype("f4").tobytes())
+        for vao, count in zip(self.vaos, self.counts):
+            vao.render(moderngl.TRIANGLES, vertices=count)
+        data = np.frombuffer(self.fbo.read(components=3), np.uint8).reshape(self.size[1], self.size[0], 3)
+        return data[::-1].copy()
+
+
+def stereo_eyes(window, eye, separation=0.064):
+    """Left and right eye positions [m]: ``eye`` ± half the separation along the window's
+    horizontal axis (the viewer faces the window, head level)."""
+    right = np.asarray(window.u, np.float64) / window.width
+    eye = np.asarray(eye, np.float64)
+    return eye - 0.5 * separation * right, eye + 0.5 * separation * right
+
+
+def read_head_positions(stream):
+    """Eye positions, one ``x y z`` line per frame (blank lines and # comments skipped),
+    from an open text stream: the stand-in for a head tracker. Yields (3,) float64."""
+    for n, line in enumerate(stream, 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.replace(",", " ").split()
+        try:
+            xyz = np.array([float(p) for p in parts], np.float64)
+        except ValueError:
+            raise InputError(f"head positions line {n}: {line!r} is not three numbers x y z") from None
+        if xyz.shape != (3,) or not np.isfinite(xyz).all():
+            raise InputError(f"head positions line {n}: {line!r} is not three finite numbers x y z")
+        yield xyz
