@@ -45,6 +45,47 @@ def pack_uint32(bits):
     return out.astype(np.uint32)
 
 
+def _shadow_tasks(rays, V, N, L, up, offset, lit, chunk=262_144):
+    """Embree path: each task (one step, one run of vertices) builds its rays, casts them
+    and writes its bits on a worker thread, in compiled GIL-free loops — the two cores
+    spend their time in Embree. Returns the rays cast."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from meshprep import raykernels as rk
+
+    base = rays.local(V + offset * N)  # float32, Embree's frame: the same origins every step
+    normals = np.ascontiguousarray(N, np.float64)
+    dirs = np.ascontiguousarray(L, np.float32)
+    local = threading.local()
+    n = len(V)
+
+    def job(task):
+        j, a = task
+        b = min(a + chunk, n)
+        buf = getattr(local, "buf", None)
+        if buf is None:
+            buf = local.buf = (np.empty((chunk, 3), np.float32), np.empty((chunk, 3), np.float32),
+                               np.empty(chunk, np.int64))
+        O, D, idx = buf
+        m = rk.sun_rays(base, normals, dirs[j], a, b, O, D, idx)
+        if m:
+            result = rays.scene.run(O[:m], D[:m], query="OCCLUDED")
+            rk.scatter_lit(lit[j], idx, result, m)
+        return m
+
+    tasks = [(int(j), a) for j in up for a in range(0, n, chunk)]
+    threads = getattr(rays, "threads", 2)
+    if threads > 1 and len(tasks) > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            counts = list(pool.map(job, tasks))
+    else:
+        counts = [job(t) for t in tasks]
+    cast = int(sum(counts))
+    rays.rays_cast += cast
+    return cast
+
+
 def shadow_bits(vertices, normals, sun_dirs, rays, offset=None):
     """Lit (True) or not per vertex and step.
 
@@ -68,47 +109,18 @@ def shadow_bits(vertices, normals, sun_dirs, rays, offset=None):
     if offset is None:
         offset = max(1e-3, 64 * 2.0**-23 * 0.5 * getattr(rays, "extent", float(np.ptp(V, axis=0).max())))
     lit = np.zeros((len(L), len(V)), bool)  # one row a step: contiguous writes
-    cast = skipped_back = 0
-    fast = hasattr(rays, "occluded_local_async")
-    base = rays.local(V + offset * N) if fast else V + offset * N  # origins: the same every step
     up = np.flatnonzero(L[:, 2] > 0)
     skipped_down = int((len(L) - len(up)) * len(V))
-    group = max(1, min(len(up), int(8_000_000 // max(len(V), 1))))  # about 8M rays a group: fewer drains
-    # two sets of ray buffers: Embree traces one group while the next one is prepared
-    buffers = [(np.empty((group * len(V), 3), base.dtype), np.empty((group * len(V), 3), base.dtype))
-               for _ in range(2)]
-    pending = None
-
-    def finish(job):
-        wait, steps, idx = job
-        blocked = wait()
-        start = 0
-        for j, i in zip(steps, idx):
-            lit[j, i] = ~blocked[start:start + len(i)]
-            start += len(i)
-
-    for k, g in enumerate(range(0, len(up), group)):
-        steps = up[g:g + group]
-        O, D = buffers[k % 2]
-        facing = (L[steps] @ N.T) > 0  # (n_group, n_verts)
-        idx = [np.flatnonzero(f) for f in facing]
-        start = 0
-        for j, i in zip(steps, idx):
-            np.take(base, i, axis=0, out=O[start:start + len(i)])
-            D[start:start + len(i)] = L[j]
-            start += len(i)
-        skipped_back += int(len(V) * len(steps) - start)
-        cast += start
-        if fast:
-            job = (rays.occluded_local_async(O[:start], D[:start]), steps, idx)
-        else:
-            result = rays.occluded(O[:start], D[:start])
-            job = (lambda r=result: r, steps, idx)
-        if pending is not None:
-            finish(pending)
-        pending = job
-    if pending is not None:
-        finish(pending)
+    if hasattr(rays, "scene") and hasattr(rays, "local"):
+        cast = _shadow_tasks(rays, V, N, L, up, offset, lit)
+    else:  # the numpy reference caster (tests)
+        cast = 0
+        base = V + offset * N
+        for j in up:
+            i = np.flatnonzero(N @ L[j] > 0)
+            lit[j, i] = ~rays.occluded(base[i], np.broadcast_to(L[j], (len(i), 3)))
+            cast += len(i)
+    skipped_back = int(len(V) * len(up) - cast)
     bits = lit.T  # (n_verts, n_steps) view
     seconds = time.perf_counter() - t0
     return bits, {"shadow_rays": int(cast), "skipped_sun_down": int(skipped_down),
