@@ -101,3 +101,21 @@ def output_dir(path, overwrite=False):
         target.__exit__(type(exc), exc, exc.__traceback__)
         raise
     target.__exit__(None, None, None)
+
+
+def write_npz(path, arrays):
+    """Arrays to a compressed .npz (what ``numpy.load`` reads), atomically and byte for
+    byte the same for the same arrays (fixed member timestamps, unlike ``savez``)."""
+    import io
+    import zipfile
+
+    import numpy as np
+
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, array in arrays.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.asanyarray(array), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, buf.getvalue())

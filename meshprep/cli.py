@@ -321,13 +321,40 @@ def view(outdir, scene):
     view_stage(outdir, scene)
 
 
-@cli.command(short_help='(not built yet) Every stage in order, cached.')
+@cli.command(short_help="Every stage in order (split, lod, cull, buffers, sky, bake, render), cached; a report.")
 @click.argument("scene", type=click.Path(dir_okay=False))
 @click.option("-o", "outdir", required=True, type=click.Path(file_okay=False))
+@click.option("--pixel-error", type=float, default=1.0, show_default=True, help="lod: error bound [px].")
+@click.option("--budget", type=int, default=None, help="lod: total triangle budget instead.")
+@click.option("--cull-rays", type=int, default=None, help="cull: random-phase rays (default 40 per window pixel).")
+@click.option("--validate", type=int, default=100, show_default=True, help="cull: validation eye points.")
+@click.option("--pixel-stride", "validate_stride", type=int, default=4, show_default=True, help="cull: validation stride.")
+@click.option("--ring", type=int, default=1, show_default=True, help="cull: safety ring.")
+@click.option("--bake-rays", type=int, default=256, show_default=True, help="bake: transfer rays per vertex.")
+@click.option("--bounces", type=int, default=4, show_default=True)
+@click.option("--order", type=click.Choice(["1", "2"]), default="1", show_default=True)
+@click.option("--frames", default="07:30,13:15,19:00", show_default=True, help="render: local times, comma-separated.")
+@click.option("--no-timelapse", is_flag=True, help="render: skip the day's video.")
+@click.option("--seed", type=int, default=0, show_default=True)
 @report_option
-def run(scene, outdir, report):
-    """(not built yet) Every stage in order, cached."""
-    _not_built("run", "the end-to-end pipeline")
+def run(scene, outdir, pixel_error, budget, cull_rays, validate, validate_stride, ring, bake_rays, bounces, order,
+        frames, no_timelapse, seed, report):
+    """Run every stage into OUTDIR/<stage>/, each cached under a content hash of its inputs
+    and parameters: a rerun skips what did not change, a changed option reruns only the
+    stages that depend on it, and an interrupted run resumes. Writes OUTDIR/report.md."""
+    from pipelines.run import RunOptions, run_pipeline
+    from .progress import Bars
+
+    times = tuple(t.strip() for t in frames.split(",") if t.strip())
+    opt = RunOptions(pixel_error=pixel_error, budget=budget, cull_rays=cull_rays, validate=validate,
+                     validate_stride=validate_stride, ring=ring, seed=seed, bake_rays=bake_rays, bounces=bounces,
+                     order=int(order), frames=times, timelapse=not no_timelapse)
+    with Bars() as bars:
+        rep = run_pipeline(scene, outdir, opt, bars)
+    _write_report(report, rep)
+    ran = [s["stage"] for s in rep["stages"] if s["ran"]]
+    click.echo(f"wrote {outdir}/report.md: {len(rep['stages'])} stages in {rep['seconds']:.1f} s; ran "
+               f"{', '.join(ran) if ran else 'none'}; cached {len(rep['stages']) - len(ran)}")
 
 
 @cli.command(short_help='Synthesise the small scene and run every stage built so far; pictures and a summary.')

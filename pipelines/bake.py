@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from meshprep.atomic import output_dir
+from meshprep.atomic import output_dir, write_npz
 from meshprep.buffers import make_buffers
 from meshprep.errors import InputError
 from meshprep.gltf import write_glb
@@ -101,8 +101,7 @@ def bake_stage(mesh_path, scene_path, outdir, n_rays=256, bounces=4, order=1, ma
             attrs.update(vec4_attributes("_SHTRANSFER", transfer[b.vert_src]))
             gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs})
         write_glb(tmp / "baked.glb", gl)
-        np.savez_compressed(tmp / "shadow_uint32.npz", **{f"buffer_{k:04d}": words[b.vert_src]
-                                                          for k, b in enumerate(buffers)})
+        write_npz(tmp / "shadow_uint32.npz", {f"buffer_{k:04d}": words[b.vert_src] for k, b in enumerate(buffers)})
         if picture:
             picture_entry = _baked_picture(tmp / "baked_view.png", scene, mesh, normals, bits, transfer, lapse)
     seconds = time.perf_counter() - t0

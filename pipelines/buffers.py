@@ -4,7 +4,7 @@ import time
 
 import numpy as np
 
-from meshprep.atomic import output_dir
+from meshprep.atomic import output_dir, write_npz
 from meshprep.buffers import make_buffers
 from meshprep.errors import InputError
 from meshprep.gltf import write_glb
@@ -32,9 +32,8 @@ def buffers_stage(mesh_path, outdir, max_triangles=20000, max_vertices=65535, fo
                 gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs})
                 advance()
         write_glb(tmp / "buffers.glb", gl)
-        np.savez_compressed(tmp / "index_maps.npz",
-                            **{f"face_src_{k:04d}": b.face_src for k, b in enumerate(buffers)},
-                            **{f"vert_src_{k:04d}": b.vert_src for k, b in enumerate(buffers)})
+        write_npz(tmp / "index_maps.npz", {**{f"face_src_{k:04d}": b.face_src for k, b in enumerate(buffers)},
+                                           **{f"vert_src_{k:04d}": b.vert_src for k, b in enumerate(buffers)}})
         if picture:
             from .pictures import buffers_picture
 

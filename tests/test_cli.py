@@ -88,14 +88,16 @@ def test_demo_ends_with_pictures(tmp_path):
     assert "overview.png" in r.stdout and "frame_1315.png" in r.stdout
     overview = imagecodecs.imread(tmp_path / "demo" / "overview.png")
     assert overview.shape[0] >= 600 and overview[..., :3].std() > 20  # a real picture, not blank
-    for name in ("window_east.png", "window_south.png", "sky_day.png", "cull.png", "frame_0730.png",
-                 "frame_1315.png", "frame_1900.png", "day.mp4"):
-        assert (tmp_path / "demo" / name).stat().st_size > 5000
+    for name in ("window_east.png", "window_south.png", "sky_day.png", "cull/cull.png", "render/frame_0730.png",
+                 "render/frame_1315.png", "render/frame_1900.png", "render/day.mp4", "report.md"):
+        assert (tmp_path / "demo" / name).stat().st_size > 1000, name
     rep = json.loads((tmp_path / "demo" / "demo_report.json").read_text())
     assert rep["stage"] == "demo" and all(s["status"] == "done" for s in rep["stages"])
-    assert [s["stage"] for s in rep["stages"]][:6] == ["synth", "check", "split", "lod", "cull", "buffers"]
-    # a second run replaces its own outputs
+    assert [s["stage"] for s in rep["stages"]][:7] == ["synth", "check", "split", "lod", "cull", "buffers", "sky"]
+    # a second run replaces its own outputs; the stages come from the cache (same content)
     assert meshprep("demo", "-o", tmp_path / "demo").returncode == 0
+    rep = json.loads((tmp_path / "demo" / "demo_report.json").read_text())
+    assert all(s["status"] == "done (cached)" for s in rep["stages"][2:-1])
 
 
 def test_outputs_have_ordinary_permissions(tmp_path):

@@ -1,0 +1,53 @@
+"""meshprep run: every stage, cached by content; resumes; byte-identical for a seed."""
+
+import json
+
+from pipelines.run import RunOptions, run_pipeline
+
+CHEAP = RunOptions(cull_rays=200_000, validate=4, validate_stride=8, bake_rays=16, bounces=2,
+                   frames=("12:00",), frame_size="128x96", timelapse=False)
+
+
+def ran(report):
+    return [s["stage"] for s in report["stages"] if s["ran"]]
+
+
+def outputs(folder):
+    """Every output file's bytes (reports, with their timings, left out)."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.suffix != ".json" and p.name not in ("report.md", ".meshprep-hashes.json")
+            or p.name == "lapse.json"}
+
+
+def test_run_caches_resumes_and_reruns_only_what_changed(small_scene, tmp_path):
+    folder, _ = small_scene
+    scene = folder / "scene.toml"
+    out = tmp_path / "run"
+    first = run_pipeline(scene, out, CHEAP)
+    assert ran(first) == ["split", "lod", "cull", "buffers", "sky", "bake", "render"]
+    for name in ("lod/lod.ply", "cull/cull.ply", "buffers/buffers.glb", "sky/lapse.json", "bake/baked.glb",
+                 "render/frame_1200.png", "report.md", "run_report.json"):
+        assert (out / name).is_file(), name
+    md = (out / "report.md").read_text()
+    assert "| cull | ran |" in md and "missing pixels per view" in md and "![cull: cull.png](cull/cull.png)" in md
+    assert ran(run_pipeline(scene, out, CHEAP)) == []  # nothing changed: all from the cache
+    # a bake option: bake and what reads it rerun; the geometry and the sky do not
+    changed = RunOptions(**{**CHEAP.__dict__, "bake_rays": 8})
+    assert ran(run_pipeline(scene, out, changed)) == ["bake", "render"]
+    # a cull option: cull and everything downstream of it, not lod or sky
+    changed2 = RunOptions(**{**changed.__dict__, "ring": 0})
+    assert ran(run_pipeline(scene, out, changed2)) == ["cull", "buffers", "bake", "render"]
+    # an interrupted run: a stage left half-written (no key) is redone, the rest kept
+    (out / "bake" / ".key").unlink()
+    (out / "render" / ".key").unlink()
+    (out / ".render.partial").mkdir()
+    (out / ".render.partial" / "junk").write_text("x")
+    assert ran(run_pipeline(scene, out, changed2)) == ["bake", "render"]
+    assert not (out / ".render.partial").exists()
+    # the same inputs and seed give the same bytes in a fresh folder
+    again = tmp_path / "again"
+    run_pipeline(scene, again, changed2)
+    a, b = outputs(out), outputs(again)
+    assert a.keys() == b.keys() and all(a[k] == b[k] for k in a), [k for k in a if a[k] != b.get(k)]
+    rep = json.loads((out / "run_report.json").read_text())
+    assert rep["stage"] == "run" and rep["options"]["ring"] == 0
