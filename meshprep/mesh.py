@@ -143,6 +143,9 @@ def check_mesh(mesh, name=None):
         out = int(((mesh.faces < 0) | (mesh.faces >= mesh.n_verts)).any(axis=1).sum())
         raise MeshError(f"{name}: {out} faces index vertices outside 0..{mesh.n_verts - 1} "
                         f"(found {lo}..{hi}); the file is corrupt")
+    if mesh.degenerate_faces().all():
+        raise MeshError(f"{name}: every one of its {mesh.n_faces} faces is degenerate (zero area or a repeated "
+                        "corner); the file holds no surface")
     if mesh.albedo is not None and len(mesh.albedo) != mesh.n_verts:
         raise MeshError(f"{name}: {len(mesh.albedo)} colours for {mesh.n_verts} vertices")
     return mesh

@@ -3,7 +3,7 @@
 import time
 from pathlib import Path
 
-from meshprep.cull import RAYS_PER_PIXEL, cull
+from meshprep.cull import RAYS_PER_PIXEL, cull, room_inside_model
 from meshprep.errors import InputError
 from meshprep.manifest import load_scene
 from meshprep.mesh import check_mesh
@@ -27,7 +27,11 @@ def cull_stage(mesh_path, scene_path, out, occluder_paths=(), validate=0, stride
     scene = load_scene(scene_path)
     mesh = check_mesh(load_mesh(mesh_path))
     occluders = [check_mesh(load_mesh(p)) for p in occluder_paths]
-    scene.check_model_bounds(mesh.bounds())
+    scene.check_model_bounds(mesh.bounds(), name=str(mesh_path))
+    if not double_sided and room_inside_model(mesh, scene.room):
+        raise InputError(f"{mesh_path}: the room box's centre {scene.room.center.tolist()} lies inside the model "
+                         f"(rays from it meet faces from behind in nearly every direction); move [room] in "
+                         f"{scene_path} into open space")
     if rays is None:
         rays = RAYS_PER_PIXEL * sum(w.pixels[0] * w.pixels[1] for w in scene.windows)
     with progress.task("culling (passes, phases)", total=None) as advance:

@@ -24,6 +24,17 @@ def parse_eye(text):
     return xyz
 
 
+def parse_hhmm(text):
+    """"HH:MM" -> (hours, minutes), or a clear error."""
+    try:
+        h, m = (int(x) for x in str(text).split(":"))
+        if not (0 <= h < 24 and 0 <= m < 60):
+            raise ValueError
+    except ValueError:
+        raise InputError(f"--time {text!r}: give local time as HH:MM (00:00 to 23:59)") from None
+    return h, m
+
+
 def parse_size(text):
     try:
         w, h = (int(p) for p in str(text).lower().split("x"))
@@ -92,12 +103,15 @@ def render_stage(outdir, scene_path, hhmm, out, exposure=None, eye=None, stereo=
     t0 = time.perf_counter()
     if Path(out).suffix.lower() != ".png":
         raise InputError(f"{out}: the frame is written as PNG; give -o FRAME.png")
+    parse_hhmm(hhmm)
+    eye = None if eye is None else parse_eye(eye)
+    size = None if size is None else parse_size(size)
     scene = load_scene(scene_path)
-    package = BakedPackage.load(outdir)
     windows = _windows(scene, window)
-    eye = scene.room.center if eye is None else parse_eye(eye)
+    eye = scene.room.center if eye is None else eye
     _check_eye(scene, windows, eye)
-    size = tuple(windows[0].pixels) if size is None else parse_size(size)
+    size = tuple(windows[0].pixels) if size is None else size
+    package = BakedPackage.load(outdir)
     k = package.entry_at(hhmm)
     entry = package.lapse["entries"][k]
     c = step_constants(entry, stops=exposure, index=k)
@@ -158,10 +172,12 @@ def timelapse_stage(outdir, scene_path, out, fps=30, size="512x384", window=None
         raise InputError(f"{out}: give -o DAY.mp4 or DAY.gif")
     if fps <= 0 or every < 1:
         raise InputError(f"--fps must be > 0 and --every >= 1, got {fps} and {every}")
+    size = parse_size(size)
+    eye = None if eye is None else parse_eye(eye)
     scene = load_scene(scene_path)
-    package = BakedPackage.load(outdir)
     windows = _windows(scene, window)
-    eye = scene.room.center if eye is None else parse_eye(eye)
+    eye = scene.room.center if eye is None else eye
+    package = BakedPackage.load(outdir)
     head_track = None
     if heads is not None:
         from shading.runtime import read_head_positions
@@ -177,7 +193,6 @@ def timelapse_stage(outdir, scene_path, out, fps=30, size="512x384", window=None
                 head_track = list(read_head_positions(fh))
         if not head_track:
             raise InputError(f"--heads {heads}: no positions")
-    size = parse_size(size)
     indices = list(range(0, len(package.lapse["entries"]), every))
     renderer = Renderer(package, size)
     skies = SkyImages(scene)
