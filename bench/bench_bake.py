@@ -13,6 +13,7 @@
 
 import argparse
 import json
+import resource
 import sys
 import tempfile
 import time
@@ -28,6 +29,7 @@ def main(argv=None):
     ap.add_argument("--scene", default=None)
     ap.add_argument("--runtime", default=None)
     ap.add_argument("--rays", type=int, default=256)
+    ap.add_argument("--repeat", type=int, default=3, help="shadow timing runs (the best of each side is kept)")
     ap.add_argument("--out", default="bench_bake.json")
     args = ap.parse_args(argv)
 
@@ -74,6 +76,15 @@ def main(argv=None):
     with ThreadPoolExecutor(2) as pool:
         raw = list(pool.map(lambda sl: rays.scene.run(O[sl], D[sl], query="OCCLUDED"), batches))
     t_raw = time.perf_counter() - t
+    # best of --repeat for both sides, interleaved (this machine's timings drift)
+    for _ in range(args.repeat - 1):
+        t = time.perf_counter()
+        shadow_bits(scan.vertices, N, steps, rays)
+        t_ours = min(t_ours, time.perf_counter() - t)
+        t = time.perf_counter()
+        with ThreadPoolExecutor(2) as pool:
+            list(pool.map(lambda sl: rays.scene.run(O[sl], D[sl], query="OCCLUDED"), batches))
+        t_raw = min(t_raw, time.perf_counter() - t)
     t = time.perf_counter()
     for sl in batches:
         rays.scene.run(O[sl], D[sl], query="OCCLUDED")
@@ -101,7 +112,8 @@ def main(argv=None):
                 "bounces_share_of_first_pass": round((trep["transfer_seconds"] - first) / first, 4),
                 "bounce_change": trep["bounce_change"], "matrix_nonzeros": trep["bounce_matrix_nonzeros"]}
     print(json.dumps({"transfer": transfer}, indent=1), flush=True)
-    Path(args.out).write_text(json.dumps({"shadow": shadow, "transfer": transfer}, indent=2))
+    peak = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+    Path(args.out).write_text(json.dumps({"shadow": shadow, "transfer": transfer, "peak_memory_mb": peak}, indent=2))
     return 0
 
 

@@ -19,6 +19,7 @@ work (with attributes); against plain ``simplify`` it is printed too.
 
 import argparse
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -118,6 +119,7 @@ def main(argv=None):
               "ratio_lod_pass_to_raw_with_attributes": round(t_pass / t_raw_a, 3),
               "ratio_lod_pass_to_raw_plain": round(t_pass / t_raw, 3), "timings_s": times,
               "bands": rep["bands"]}
+    result["peak_memory_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
     Path(args.out).write_text(json.dumps(result, indent=2))
     print(f"{'method':<50} {'s':>8} {'triangles':>10} {'Hausdorff m':>12}")
     for r in rows:

@@ -16,6 +16,7 @@ renderer's frames per second.
 
 import argparse
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -115,6 +116,7 @@ def main(argv=None):
         print(f"renderer ({info}): {pkg.triangles:,} triangles at {w0.pixels[0]}x{w0.pixels[1]} with the sky dome: "
               f"{one:.1f} frames/s one window, {every:.1f} frames/s all {len(scene.windows)}; GLSL vs numpy at the "
               f"vertices max {max(diffs):.1e}")
+    result["peak_memory_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")
     return 0

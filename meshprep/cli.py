@@ -18,18 +18,9 @@ from .errors import InputError
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
 
 
-class NotBuilt(Exception):
-    """A documented command whose stage does not exist yet."""
-
-
 def _write_report(path, report):
     if path:
         write_text(path, json.dumps(report, indent=2, default=str) + "\n")
-
-
-def _not_built(name, what):
-    raise NotBuilt(f"meshprep {name}: not built yet — {what} is planned but not implemented in "
-                   f"meshprep {__version__}; see README.md, 'Status'")
 
 
 report_option = click.option("--report", "report", type=click.Path(dir_okay=False),
@@ -67,6 +58,7 @@ def cli():
 def synth(outdir, scale, seed, date, minutes, force, report):
     """Write a synthetic Parthenon-like scene with a day of HDR skies and its scene.toml."""
     from pipelines.synth import synth as run_synth
+
     from .progress import Bars
 
     with Bars() as bars:
@@ -125,6 +117,7 @@ def split(filler, out, max_edge, scan, tolerance, picture, report):
 def lod(scene, out, budget, pixel_error, first_band, picture, enforce, report):
     """Distance-banded static LOD: merge chunks, simplify per band, crack-free seams."""
     from pipelines.lod import lod_stage
+
     from .progress import Bars
 
     with Bars() as bars:
@@ -166,6 +159,7 @@ def cull(mesh, scene, out, occluders, validate, stride, seed, rays, ring, min_ne
     per pixel against the full model) and reports the missing pixels.
     """
     from pipelines.cull import cull_stage
+
     from .progress import Bars
 
     with Bars() as bars:
@@ -191,6 +185,7 @@ def cull(mesh, scene, out, occluders, validate, stride, seed, rays, ring, min_ne
 def buffers(mesh, outdir, max_triangles, report):
     """Cut into spatially compact, vertex-cache-optimised buffers (numbered OBJ + one glTF)."""
     from pipelines.buffers import buffers_stage
+
     from .progress import Bars
 
     with Bars() as bars:
@@ -200,7 +195,7 @@ def buffers(mesh, outdir, max_triangles, report):
                f"{rep['largest_buffer_vertices']:,} vertices; vertex duplication {100 * rep['vertex_duplication']:.2f} %)")
 
 
-@cli.command(short_help="(not built yet) Sun direction/colour and sky SH per time step (lapse.json), or one probe's SH.")
+@cli.command(short_help="Sun direction/colour and sky SH per time step (lapse.json), or one probe's SH.")
 @click.argument("scene", required=False, type=click.Path(dir_okay=False))
 @click.option("-o", "out", required=True, type=click.Path(dir_okay=False))
 @click.option("--probe", type=click.Path(dir_okay=False), help="One HDR probe instead of a scene's day.")
@@ -211,6 +206,7 @@ def buffers(mesh, outdir, max_triangles, report):
 def sky(scene, out, probe, mapping, order, keep_sun, report):
     """Sun direction/colour and sky SH per time step (lapse.json), or one probe's SH."""
     from pipelines.sky import probe_stage, sky_stage
+
     from .progress import Bars
 
     if probe and scene:
@@ -244,6 +240,7 @@ def sky(scene, out, probe, mapping, order, keep_sun, report):
 def bake(mesh, scene, outdir, n_rays, bounces, order, seed, report):
     """Per-vertex shadow bits per sun step and SH transfer with interreflections (baked.glb + lapse.json)."""
     from pipelines.bake import bake_stage
+
     from .progress import Bars
 
     with Bars() as bars:
@@ -298,6 +295,7 @@ def timelapse(outdir, scene, out, fps, size, every, window, eye, heads, exposure
     """The whole day through every window, one frame per lapse entry (two sky images per
     shadow step, as the seed system played it)."""
     from pipelines.render import timelapse_stage
+
     from .progress import Bars
 
     with Bars() as bars:
@@ -334,21 +332,23 @@ def view(outdir, scene):
 @click.option("--bounces", type=int, default=4, show_default=True)
 @click.option("--order", type=click.Choice(["1", "2"]), default="1", show_default=True)
 @click.option("--frames", default="07:30,13:15,19:00", show_default=True, help="render: local times, comma-separated.")
+@click.option("--frame-size", default="512x384", show_default=True, help="render: WIDTHxHEIGHT per view.")
 @click.option("--no-timelapse", is_flag=True, help="render: skip the day's video.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @report_option
 def run(scene, outdir, pixel_error, budget, cull_rays, validate, validate_stride, ring, bake_rays, bounces, order,
-        frames, no_timelapse, seed, report):
+        frames, frame_size, no_timelapse, seed, report):
     """Run every stage into OUTDIR/<stage>/, each cached under a content hash of its inputs
     and parameters: a rerun skips what did not change, a changed option reruns only the
     stages that depend on it, and an interrupted run resumes. Writes OUTDIR/report.md."""
     from pipelines.run import RunOptions, run_pipeline
+
     from .progress import Bars
 
     times = tuple(t.strip() for t in frames.split(",") if t.strip())
     opt = RunOptions(pixel_error=pixel_error, budget=budget, cull_rays=cull_rays, validate=validate,
                      validate_stride=validate_stride, ring=ring, seed=seed, bake_rays=bake_rays, bounces=bounces,
-                     order=int(order), frames=times, timelapse=not no_timelapse)
+                     order=int(order), frames=times, frame_size=frame_size, timelapse=not no_timelapse)
     with Bars() as bars:
         rep = run_pipeline(scene, outdir, opt, bars)
     _write_report(report, rep)
@@ -363,6 +363,7 @@ def run(scene, outdir, pixel_error, budget, cull_rays, validate, validate_stride
 def demo(outdir, report):
     """Synthesise the small scene and run every stage built so far; pictures and a summary."""
     from pipelines.demo import demo as run_demo
+
     from .progress import Bars
 
     with Bars() as bars:
@@ -415,8 +416,6 @@ def main(argv=None):
         return _fail(f"meshprep: error: {exc.format_message()}", EXIT_INPUT)
     except InputError as exc:
         return _fail(f"meshprep: error: {exc}", EXIT_INPUT)
-    except NotBuilt as exc:
-        return _fail(str(exc), EXIT_INTERNAL)
     except KeyboardInterrupt:
         return _fail("meshprep: interrupted", EXIT_INTERNAL)
     except Exception as exc:  # internal failure: one line, traceback on request

@@ -50,6 +50,13 @@ def _rand2(state):
 
 
 @jit
+def _box_point(state, box_min, box_size):
+    """A uniform random point in the box."""
+    return (box_min[0] + _rand(state) * box_size[0], box_min[1] + _rand(state) * box_size[1],
+            box_min[2] + _rand(state) * box_size[2])
+
+
+@jit
 def _crossing(ex, ey, ez, px, py, pz, W):
     """Where the segment eye→target first crosses a window rectangle (from the room side):
     returns (s, qx, qy, qz) with s in (0, 1], or s = 2.0 when it crosses none."""
@@ -185,9 +192,7 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
             if r < abs_finder:
                 qx, qy, qz = ex, ey, ez
             else:
-                qx = box_min[0] + _rand(state) * box_size[0]
-                qy = box_min[1] + _rand(state) * box_size[1]
-                qz = box_min[2] + _rand(state) * box_size[2]
+                qx, qy, qz = _box_point(state, box_min, box_size)
             s, wx, wy, wz = _crossing(qx, qy, qz, px, py, pz, W)
             if s <= 1.0:
                 m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
@@ -233,9 +238,7 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                     elif j < 9:
                         qx, qy, qz = corners[j - 1, 0], corners[j - 1, 1], corners[j - 1, 2]
                     else:
-                        qx = box_min[0] + _rand(state) * box_size[0]
-                        qy = box_min[1] + _rand(state) * box_size[1]
-                        qz = box_min[2] + _rand(state) * box_size[2]
+                        qx, qy, qz = _box_point(state, box_min, box_size)
                     s, wx, wy, wz = _crossing(qx, qy, qz, px, py, pz, W)
                     if s <= 1.0:
                         m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)

@@ -10,6 +10,7 @@ from meshprep.atomic import atomic_path
 from meshprep.errors import InputError
 from meshprep.manifest import load_scene
 from shading.evaluate import step_constants
+from shading.navigator import parse_hhmm
 from shading.runtime import BakedPackage, Renderer, stereo_eyes
 
 
@@ -22,17 +23,6 @@ def parse_eye(text):
     if xyz is None or xyz.shape != (3,) or not np.isfinite(xyz).all():
         raise InputError(f"--eye {text!r}: give the eye position as X,Y,Z in metres, e.g. --eye -55,52,1.6")
     return xyz
-
-
-def parse_hhmm(text):
-    """"HH:MM" -> (hours, minutes), or a clear error."""
-    try:
-        h, m = (int(x) for x in str(text).split(":"))
-        if not (0 <= h < 24 and 0 <= m < 60):
-            raise ValueError
-    except ValueError:
-        raise InputError(f"--time {text!r}: give local time as HH:MM (00:00 to 23:59)") from None
-    return h, m
 
 
 def parse_size(text):
@@ -103,7 +93,7 @@ def render_stage(outdir, scene_path, hhmm, out, exposure=None, eye=None, stereo=
     t0 = time.perf_counter()
     if Path(out).suffix.lower() != ".png":
         raise InputError(f"{out}: the frame is written as PNG; give -o FRAME.png")
-    parse_hhmm(hhmm)
+    parse_hhmm(hhmm, "--time")
     eye = None if eye is None else parse_eye(eye)
     size = None if size is None else parse_size(size)
     scene = load_scene(scene_path)

@@ -64,9 +64,21 @@ class NavigatorConfig:
             raise InputError(f"{where}: [navigator.loop] must be true or false, got {self.loop!r}")
 
 
-def _minutes_of(iso):
+def minutes_of(iso):
+    """Minutes after local midnight of an ISO time stamp ("2026-06-21T07:30:40+03:00")."""
     t = iso.split("T")[1]
     return int(t[0:2]) * 60 + int(t[3:5]) + int(t[6:8]) / 60
+
+
+def parse_hhmm(text, what="time"):
+    """Local time "HH:MM" -> minutes after midnight, or a clear error naming ``what``."""
+    try:
+        h, m = (int(x) for x in str(text).split(":"))
+        if not (0 <= h < 24 and 0 <= m < 60):
+            raise ValueError
+    except ValueError:
+        raise InputError(f"{what} {text!r}: give local time as HH:MM (00:00 to 23:59)") from None
+    return 60 * h + m
 
 
 class TimeLapseNavigator:
@@ -89,7 +101,7 @@ class TimeLapseNavigator:
         self.config.check()
         self.clock = clock or time.monotonic
         self.n = len(self.entries)
-        self._minutes = [_minutes_of(e["time_local"]) for e in self.entries]
+        self._minutes = [minutes_of(e["time_local"]) for e in self.entries]
         self._position = float(self.index_of(self.config.start)) if self.config.start else 0.0
         self._playing = False
         self._t0 = None
@@ -157,13 +169,7 @@ class TimeLapseNavigator:
 
     def index_of(self, hhmm):
         """The entry nearest to local time "HH:MM"."""
-        try:
-            h, m = (int(x) for x in str(hhmm).split(":"))
-            if not (0 <= h < 24 and 0 <= m < 60):
-                raise ValueError
-        except ValueError:
-            raise InputError(f"time {hhmm!r}: give local time as HH:MM (00:00 to 23:59)") from None
-        target = 60 * h + m
+        target = parse_hhmm(hhmm)
         return min(range(self.n), key=lambda i: abs(self._minutes[i] - target))
 
     def jump(self, hhmm):

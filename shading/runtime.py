@@ -161,19 +161,11 @@ class BakedPackage:
 
     def entry_at(self, hhmm):
         """Index of the lapse entry nearest to local time ``hhmm`` ("HH:MM")."""
-        try:
-            h, m = (int(x) for x in hhmm.split(":"))
-            if not (0 <= h < 24 and 0 <= m < 60):
-                raise ValueError
-        except ValueError:
-            raise InputError(f"--time {hhmm!r}: give local time as HH:MM (00:00 to 23:59)") from None
-        minutes = np.array([_minutes(e["time_local"]) for e in self.lapse["entries"]])
-        return int(np.argmin(np.abs(minutes - (60 * h + m))))
+        from .navigator import minutes_of, parse_hhmm
 
-
-def _minutes(iso):
-    t = iso.split("T")[1]
-    return int(t[0:2]) * 60 + int(t[3:5]) + int(t[6:8]) / 60
+        target = parse_hhmm(hhmm, "--time")
+        minutes = np.array([minutes_of(e["time_local"]) for e in self.lapse["entries"]])
+        return int(np.argmin(np.abs(minutes - target)))
 
 
 class Renderer:
@@ -224,7 +216,7 @@ class Renderer:
         sh = np.zeros((9, 3), np.float32)
         sh[:len(c.sky_sh)] = c.sky_sh
         prog["sky_sh"].write(sh.tobytes())
-        prog["n_sh"].value = int(len(c.sky_sh))
+        prog["n_sh"].value = len(c.sky_sh)
         prog["scale"].value = float(c.exposure / np.pi)
 
     def vertex_colours(self, c):

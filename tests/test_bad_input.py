@@ -141,7 +141,7 @@ def hdr_cases():
         return ["sky", "--probe", str(p), "-o", str(t / "o.json")], r"h\.hdr"
 
     def truncated(t, f):
-        good = sorted((f / "sky").glob("*.hdr"))[0].read_bytes()
+        good = min((f / "sky").glob("*.hdr")).read_bytes()
         p = t / "cut.hdr"
         p.write_bytes(good[: len(good) // 3])
         return ["sky", "--probe", str(p), "-o", str(t / "o.json")], r"cut\.hdr"

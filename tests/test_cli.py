@@ -5,7 +5,6 @@ import sys
 import pytest
 
 COMMANDS = ["synth", "split", "lod", "cull", "buffers", "sky", "bake", "render", "timelapse", "view", "run", "demo"]
-NOT_BUILT = {"run": ["s.toml", "-o", "out"]}
 
 
 def meshprep(*args, cwd=None):
@@ -21,14 +20,6 @@ def test_help_lists_every_command():
     assert set(COMMANDS) <= set(listed)
     for name in COMMANDS:
         assert meshprep(name, "--help").returncode == 0
-
-
-@pytest.mark.parametrize("name", sorted(NOT_BUILT))
-def test_unbuilt_commands_say_so_and_exit_1(name, tmp_path):
-    r = meshprep(name, *NOT_BUILT[name], cwd=tmp_path)
-    assert r.returncode == 1
-    assert "not built yet" in r.stderr and "Traceback" not in r.stderr
-    assert r.stderr.count("\n") == 1
 
 
 @pytest.mark.parametrize("args, words", [

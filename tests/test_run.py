@@ -44,10 +44,22 @@ def test_run_caches_resumes_and_reruns_only_what_changed(small_scene, tmp_path):
     (out / ".render.partial" / "junk").write_text("x")
     assert ran(run_pipeline(scene, out, changed2)) == ["bake", "render"]
     assert not (out / ".render.partial").exists()
-    # the same inputs and seed give the same bytes in a fresh folder
-    again = tmp_path / "again"
-    run_pipeline(scene, again, changed2)
-    a, b = outputs(out), outputs(again)
-    assert a.keys() == b.keys() and all(a[k] == b[k] for k in a), [k for k in a if a[k] != b.get(k)]
     rep = json.loads((out / "run_report.json").read_text())
     assert rep["stage"] == "run" and rep["options"]["ring"] == 0
+
+
+def test_two_runs_with_one_seed_write_the_same_bytes(small_scene, tmp_path):
+    import subprocess
+    import sys
+
+    folder, _ = small_scene
+    args = ["--cull-rays", "200000", "--validate", "4", "--pixel-stride", "8", "--bake-rays", "8", "--bounces", "2",
+            "--frames", "12:00", "--frame-size", "128x96", "--seed", "3"]
+    for name in ("a", "b"):  # two runs, as a user makes them: two processes
+        r = subprocess.run([sys.executable, "-m", "meshprep", "run", str(folder / "scene.toml"), "-o",
+                            str(tmp_path / name), *args], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+    a, b = outputs(tmp_path / "a"), outputs(tmp_path / "b")
+    differ = [k for k in a if a[k] != b.get(k)]
+    assert a.keys() == b.keys() and not differ, differ
+    assert "render/day.mp4" in a and "bake/shadow_uint32.npz" in a and "cull/cull.png" in a

@@ -3,14 +3,13 @@ degenerate triangles, very small and very large scenes."""
 
 import numpy as np
 import pytest
+from test_cull import BOX, cube_walls, grid, small_window
 
 from meshprep.cull import cull
 from meshprep.mesh import Mesh, concatenate
 from meshprep.rays import EmbreeRays
 from meshprep.room import RoomBox, Window
 from shading.shadows import shadow_bits
-
-from test_cull import BOX, cube_walls, grid, small_window
 
 UTM = np.array([4.2e6, 4.5e5, 0.0])  # a UTM-sized offset
 
@@ -45,7 +44,7 @@ def test_cull_faces_survive_a_utm_offset(small_scene):
 def test_shadow_masks_survive_a_utm_offset(small_scene):
     from meshprep.normals import vertex_normals
 
-    scene, chunks, ground = small_model(small_scene)
+    _, chunks, ground = small_model(small_scene)
     N = vertex_normals(chunks.vertices, chunks.faces)
     el = np.radians([5.0, 30.0, 70.0])
     az = np.radians([80.0, 160.0, 250.0])
@@ -88,7 +87,7 @@ def test_float32_evaluator_against_float64_reference(rng):
 
 
 def test_degenerate_triangles_change_nothing_else():
-    walls, side = cube_walls([5, -4, -3], [9, 4, 5], 16)
+    walls, _ = cube_walls([5, -4, -3], [9, 4, 5], 16)
     a = cull(walls, BOX, [small_window()], random_rays=200_000, ring_k=0, seed=2)
     # add slivers: a repeated corner, three collinear points, a zero-area face on the front wall
     V = np.vstack([walls.vertices, [[5.0, 0.0, 1.0], [5.0, 0.5, 1.0], [5.0, 1.0, 1.0]]])
@@ -101,7 +100,7 @@ def test_degenerate_triangles_change_nothing_else():
 
 @pytest.mark.parametrize("scale", [1e-3, 1e3])
 def test_very_small_and_very_large_scenes_cull_alike(scale):
-    walls, side = cube_walls([5, -4, -3], [9, 4, 5], 16)
+    walls, _ = cube_walls([5, -4, -3], [9, 4, 5], 16)
     w = small_window()
     a = cull(walls, BOX, [w], random_rays=200_000, ring_k=0, seed=1)
     box = RoomBox(BOX.min * scale, BOX.max * scale)
