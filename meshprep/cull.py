@@ -490,10 +490,11 @@ class VisibilitySampler:
     def adaptive_phase(self, faces, abs_rays=ABS_RAYS, abs_finder=2, edge_points=EDGE_POINTS, edge_random_eyes=4):
         """Rays around ``faces`` (found by the previous phase): ``abs_rays`` per face toward
         random points of the face enlarged up to twofold (``abs_finder`` from the eye that
-        found it, the rest from random box points), and, past each silhouette-candidate edge
-        (a boundary, a neighbour not yet found, or a neighbour that turns its back on a box
-        corner that sees the face), ``edge_points`` points just outside the edge seen from
-        the finder's eye, the eight box corners and ``edge_random_eyes`` random box points."""
+        found it, the rest from random eyes that see the point through a random window
+        point), and, past each silhouette-candidate edge (a boundary, a neighbour not found
+        yet, or a neighbour that turns its back on a box corner that sees the face),
+        ``edge_points`` points just outside the edge seen from the finder's eye, the eight
+        box corners and ``edge_random_eyes`` such random eyes."""
         t0 = time.perf_counter()
         faces = np.asarray(faces, np.int64)
         phase_id = len(self.state.history)

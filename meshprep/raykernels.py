@@ -50,10 +50,38 @@ def _rand2(state):
 
 
 @jit
-def _box_point(state, box_min, box_size):
-    """A uniform random point in the box."""
-    return (box_min[0] + _rand(state) * box_size[0], box_min[1] + _rand(state) * box_size[1],
-            box_min[2] + _rand(state) * box_size[2])
+def _eye_through(state, px, py, pz, W, box_min, box_size):
+    """A random eye in the box that sees the point p through a random point w of a random
+    window: the line from p through w, continued into the room, cut by the box, and a
+    uniform point of that cut. Returns (ok, ex, ey, ez, wx, wy, wz); ok is False when the
+    line misses the box or p is not beyond the window. Every ray it gives passes a window,
+    so no random eye is drawn in vain."""
+    k = min(int(_rand(state) * W.shape[0]), W.shape[0] - 1)
+    a, b = _rand2(state)
+    wx = W[k, 0] + a * W[k, 3] + b * W[k, 6]
+    wy = W[k, 1] + a * W[k, 4] + b * W[k, 7]
+    wz = W[k, 2] + a * W[k, 5] + b * W[k, 8]
+    rx, ry, rz = wx - px, wy - py, wz - pz  # from p toward the window, on into the room
+    if rx * W[k, 9] + ry * W[k, 10] + rz * W[k, 11] <= 0.0:
+        return False, 0.0, 0.0, 0.0, wx, wy, wz
+    s0, s1 = 0.0, 1e300
+    for axis in range(3):
+        w_i = wx if axis == 0 else (wy if axis == 1 else wz)
+        r_i = rx if axis == 0 else (ry if axis == 1 else rz)
+        lo, hi = box_min[axis], box_min[axis] + box_size[axis]
+        if abs(r_i) < 1e-300:
+            if w_i < lo or w_i > hi:
+                return False, 0.0, 0.0, 0.0, wx, wy, wz
+            continue
+        t1, t2 = (lo - w_i) / r_i, (hi - w_i) / r_i
+        if t1 > t2:
+            t1, t2 = t2, t1
+        s0 = max(s0, t1)
+        s1 = min(s1, t2)
+    if s0 >= s1:
+        return False, 0.0, 0.0, 0.0, wx, wy, wz
+    u = s0 + _rand(state) * (s1 - s0)
+    return True, wx + u * rx, wy + u * ry, wz + u * rz, wx, wy, wz
 
 
 @jit
@@ -168,10 +196,11 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                   abs_rays, abs_finder, edge_points, edge_random_eyes, eps, O, D, E):
     """Rays around each face in ``faces`` (see ``VisibilitySampler.adaptive_phase``):
     ``abs_rays`` toward random points of the face enlarged up to twofold about its centroid
-    (the first ``abs_finder`` from the eye that found it, the rest from random box points);
-    and past each silhouette-candidate edge, ``edge_points`` points just outside it seen
-    from the finder's eye, the 8 box corners and ``edge_random_eyes`` random box points.
-    Rays that pass through no window are dropped; returns the count kept."""
+    (the first ``abs_finder`` from the eye that found it, the rest from random eyes that see
+    the point through a random window point: :func:`_eye_through`); and past each
+    silhouette-candidate edge, ``edge_points`` points just outside it seen from the finder's
+    eye, the 8 box corners and ``edge_random_eyes`` such random eyes. Rays that pass through
+    no window are dropped; returns the count kept."""
     state = _state(seed)
     m = 0
     for idx in range(faces.shape[0]):
@@ -190,12 +219,13 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
             py = cy + sc * (V[a0, 1] + u * (V[a1, 1] - V[a0, 1]) + v * (V[a2, 1] - V[a0, 1]) - cy)
             pz = cz + sc * (V[a0, 2] + u * (V[a1, 2] - V[a0, 2]) + v * (V[a2, 2] - V[a0, 2]) - cz)
             if r < abs_finder:
-                qx, qy, qz = ex, ey, ez
+                s, wx, wy, wz = _crossing(ex, ey, ez, px, py, pz, W)
+                if s <= 1.0:
+                    m = _emit(ex, ey, ez, wx, wy, wz, eps, m, O, D, E)
             else:
-                qx, qy, qz = _box_point(state, box_min, box_size)
-            s, wx, wy, wz = _crossing(qx, qy, qz, px, py, pz, W)
-            if s <= 1.0:
-                m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
+                ok, qx, qy, qz, wx, wy, wz = _eye_through(state, px, py, pz, W, box_min, box_size)
+                if ok:
+                    m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
         nfx, nfy, nfz = normals[f, 0], normals[f, 1], normals[f, 2]
         for k in range(3):
             ia, ib, io = F[f, k], F[f, (k + 1) % 3], F[f, (k + 2) % 3]
@@ -233,15 +263,18 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                 py = V[ia, 1] + t * edy + delta * oy
                 pz = V[ia, 2] + t * edz + delta * oz
                 for j in range(9 + edge_random_eyes):
-                    if j == 0:
-                        qx, qy, qz = ex, ey, ez
-                    elif j < 9:
-                        qx, qy, qz = corners[j - 1, 0], corners[j - 1, 1], corners[j - 1, 2]
+                    if j < 9:
+                        if j == 0:
+                            qx, qy, qz = ex, ey, ez
+                        else:
+                            qx, qy, qz = corners[j - 1, 0], corners[j - 1, 1], corners[j - 1, 2]
+                        s, wx, wy, wz = _crossing(qx, qy, qz, px, py, pz, W)
+                        if s <= 1.0:
+                            m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
                     else:
-                        qx, qy, qz = _box_point(state, box_min, box_size)
-                    s, wx, wy, wz = _crossing(qx, qy, qz, px, py, pz, W)
-                    if s <= 1.0:
-                        m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
+                        ok, qx, qy, qz, wx, wy, wz = _eye_through(state, px, py, pz, W, box_min, box_size)
+                        if ok:
+                            m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
     return m
 
 
