@@ -35,7 +35,7 @@ from . import raykernels as rk
 from .mesh import weld_arrays
 
 #: rays per Embree call (one task on the thread pool)
-BATCH = 262_144
+BATCH = 262_144  # = 64 x raykernels.STRATA², one stratified random batch
 #: rays of the random phase per window pixel (the stage's default budget)
 RAYS_PER_PIXEL = 40
 #: rays of the random phase when called without a budget

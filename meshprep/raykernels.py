@@ -128,54 +128,71 @@ def _emit(ex, ey, ez, qx, qy, qz, eps, m, O, D, E):
 
 
 @jit
+def _emit_from(qx, qy, qz, px, py, pz, W, eps, m, O, D, E):
+    """Append the ray from eye q toward p where it crosses a window (nothing if none)."""
+    s, wx, wy, wz = _crossing(qx, qy, qz, px, py, pz, W)
+    if s <= 1.0:
+        m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
+    return m
+
+
+@jit
+def _emit_random_eye(state, px, py, pz, W, box_min, box_size, eps, m, O, D, E):
+    """Append a ray toward p from a random eye that sees it through a window
+    (:func:`_eye_through`)."""
+    ok, qx, qy, qz, wx, wy, wz = _eye_through(state, px, py, pz, W, box_min, box_size)
+    if ok:
+        m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
+    return m
+
+
+@jit
+def _emit_window_point(ex, ey, ez, s, t, W, wi, eps, tol, m, O, D, E):
+    """Append the ray from eye e through point (s, t) of window ``wi`` (none from an eye in
+    or behind the window's plane)."""
+    qx = W[wi, 0] + s * W[wi, 3] + t * W[wi, 6]
+    qy = W[wi, 1] + s * W[wi, 4] + t * W[wi, 7]
+    qz = W[wi, 2] + s * W[wi, 5] + t * W[wi, 8]
+    if (qx - ex) * W[wi, 9] + (qy - ey) * W[wi, 10] + (qz - ez) * W[wi, 11] >= -tol:
+        return m
+    return _emit(ex, ey, ez, qx, qy, qz, eps, m, O, D, E)
+
+
+#: window cells per side of the stratified random phase (64 box cells x 64 x 64 = one batch)
+STRATA = 64
+
+
+@jit
 def random_window_rays(seed, n, box_min, box_size, W, wi, eps, tol, O, D, E):
-    """``n`` rays from uniform eyes in the box through uniform points of window ``wi``,
-    stratified: 4 x 4 x 4 cells of the box times 64 x 64 cells of the window, one jittered
-    sample per pair, the window cells walked in a serpentine under each box cell (so that
-    consecutive rays are close: Embree and the hit counters see coherent rays). Fills O
-    (origins), D (unit directions), E (eyes), float32 (n, 3); returns the count kept (eyes
-    in or behind the window's plane are dropped)."""
+    """``n`` rays from uniform eyes in the box through uniform points of window ``wi``.
+    A full batch (n = 64 x STRATA²) is stratified: 4 x 4 x 4 cells of the box times
+    STRATA x STRATA cells of the window, one jittered sample per pair, the window cells
+    walked in a serpentine under each box cell (so that consecutive rays are close: Embree
+    and the hit counters see coherent rays); a smaller one is plain uniform. Fills O
+    (origins), D (unit directions), E (eyes), float32 (n, 3); returns the count kept."""
     state = _state(seed)
     m = 0
-    g = 64
-    j = 0
+    g = STRATA
+    if n < 64 * g * g:
+        for _ in range(n):
+            r0, r1 = _rand2(state)
+            r2, s = _rand2(state)
+            t, _unused = _rand2(state)
+            m = _emit_window_point(box_min[0] + r0 * box_size[0], box_min[1] + r1 * box_size[1],
+                                   box_min[2] + r2 * box_size[2], s, t, W, wi, eps, tol, m, O, D, E)
+        return m
     for cell in range(64):
         ix, iy, iz = cell & 3, (cell >> 2) & 3, cell >> 4
         for row in range(g):
             for c in range(g):
-                if j >= n:
-                    return m
-                j += 1
                 col = g - 1 - c if row & 1 else c
                 a0, a1 = _rand2(state)
                 a2, a3 = _rand2(state)
                 a4, _unused = _rand2(state)
-                ex = box_min[0] + (ix + a0) * 0.25 * box_size[0]
-                ey = box_min[1] + (iy + a1) * 0.25 * box_size[1]
-                ez = box_min[2] + (iz + a2) * 0.25 * box_size[2]
-                s = (col + a3) * (1.0 / g)
-                t = (row + a4) * (1.0 / g)
-                qx = W[wi, 0] + s * W[wi, 3] + t * W[wi, 6]
-                qy = W[wi, 1] + s * W[wi, 4] + t * W[wi, 7]
-                qz = W[wi, 2] + s * W[wi, 5] + t * W[wi, 8]
-                if (qx - ex) * W[wi, 9] + (qy - ey) * W[wi, 10] + (qz - ez) * W[wi, 11] >= -tol:
-                    continue
-                m = _emit(ex, ey, ez, qx, qy, qz, eps, m, O, D, E)
-    # beyond one full stratification: plain uniform
-    while j < n:
-        j += 1
-        r0, r1 = _rand2(state)
-        r2, s = _rand2(state)
-        t, _unused = _rand2(state)
-        ex = box_min[0] + r0 * box_size[0]
-        ey = box_min[1] + r1 * box_size[1]
-        ez = box_min[2] + r2 * box_size[2]
-        qx = W[wi, 0] + s * W[wi, 3] + t * W[wi, 6]
-        qy = W[wi, 1] + s * W[wi, 4] + t * W[wi, 7]
-        qz = W[wi, 2] + s * W[wi, 5] + t * W[wi, 8]
-        if (qx - ex) * W[wi, 9] + (qy - ey) * W[wi, 10] + (qz - ez) * W[wi, 11] >= -tol:
-            continue
-        m = _emit(ex, ey, ez, qx, qy, qz, eps, m, O, D, E)
+                m = _emit_window_point(box_min[0] + (ix + a0) * 0.25 * box_size[0],
+                                       box_min[1] + (iy + a1) * 0.25 * box_size[1],
+                                       box_min[2] + (iz + a2) * 0.25 * box_size[2],
+                                       (col + a3) * (1.0 / g), (row + a4) * (1.0 / g), W, wi, eps, tol, m, O, D, E)
     return m
 
 
@@ -219,13 +236,9 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
             py = cy + sc * (V[a0, 1] + u * (V[a1, 1] - V[a0, 1]) + v * (V[a2, 1] - V[a0, 1]) - cy)
             pz = cz + sc * (V[a0, 2] + u * (V[a1, 2] - V[a0, 2]) + v * (V[a2, 2] - V[a0, 2]) - cz)
             if r < abs_finder:
-                s, wx, wy, wz = _crossing(ex, ey, ez, px, py, pz, W)
-                if s <= 1.0:
-                    m = _emit(ex, ey, ez, wx, wy, wz, eps, m, O, D, E)
+                m = _emit_from(ex, ey, ez, px, py, pz, W, eps, m, O, D, E)
             else:
-                ok, qx, qy, qz, wx, wy, wz = _eye_through(state, px, py, pz, W, box_min, box_size)
-                if ok:
-                    m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
+                m = _emit_random_eye(state, px, py, pz, W, box_min, box_size, eps, m, O, D, E)
         nfx, nfy, nfz = normals[f, 0], normals[f, 1], normals[f, 2]
         for k in range(3):
             ia, ib, io = F[f, k], F[f, (k + 1) % 3], F[f, (k + 2) % 3]
@@ -262,19 +275,11 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                 px = V[ia, 0] + t * edx + delta * ox
                 py = V[ia, 1] + t * edy + delta * oy
                 pz = V[ia, 2] + t * edz + delta * oz
-                for j in range(9 + edge_random_eyes):
-                    if j < 9:
-                        if j == 0:
-                            qx, qy, qz = ex, ey, ez
-                        else:
-                            qx, qy, qz = corners[j - 1, 0], corners[j - 1, 1], corners[j - 1, 2]
-                        s, wx, wy, wz = _crossing(qx, qy, qz, px, py, pz, W)
-                        if s <= 1.0:
-                            m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
-                    else:
-                        ok, qx, qy, qz, wx, wy, wz = _eye_through(state, px, py, pz, W, box_min, box_size)
-                        if ok:
-                            m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
+                m = _emit_from(ex, ey, ez, px, py, pz, W, eps, m, O, D, E)
+                for c in range(8):
+                    m = _emit_from(corners[c, 0], corners[c, 1], corners[c, 2], px, py, pz, W, eps, m, O, D, E)
+                for _j in range(edge_random_eyes):
+                    m = _emit_random_eye(state, px, py, pz, W, box_min, box_size, eps, m, O, D, E)
     return m
 
 
