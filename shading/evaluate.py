@@ -11,12 +11,17 @@ its vertex shader as constants; then every vertex costs one pass over its attrib
     colour = srgb( clamp(2**stops · ρ/π · E, 0, 1) )
 """
 
+import os
 from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 
 from .shadows import BITS_PER_FLOAT
+
+if "NUMBA_THREADING_LAYER" not in os.environ and "NUMBA_THREADING_LAYER_PRIORITY" not in os.environ:
+    # OpenMP, then numba's own work queue; TBB last (an old TBB only warns and is skipped)
+    nb.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 
 @dataclass(frozen=True)
