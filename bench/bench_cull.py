@@ -49,11 +49,11 @@ def main(argv=None):
     from meshprep.cull import (
         RAYS_PER_PIXEL,
         VisibilityCaster,
-        WindowFrame,
         cull,
         summarise_validation,
         validate,
         validation_eyes,
+        window_in_frame,
     )
     from meshprep.manifest import load_scene
     from meshprep.meshio import load_mesh
@@ -142,7 +142,7 @@ def main(argv=None):
                      "cull_seconds": round(time.perf_counter() - t, 2)})
         masks.append(r.kept)
     box_l = RoomBox(np.asarray(scene.room.min) - shift, np.asarray(scene.room.max) - shift)
-    frames = [WindowFrame.of(w, shift) for w in scene.windows]
+    frames = [window_in_frame(w, shift) for w in scene.windows]
     V = mesh.vertices - shift
     caster = VisibilityCaster(V, mesh.faces, mesh.n_faces, float(np.ptp(np.vstack([V, box_l.corners()]), axis=0).max()))
     try:

@@ -129,8 +129,7 @@ def room_inside_model(mesh, box):
     try:
         hits = rays.first_hits(np.broadcast_to(np.asarray(box.center, np.float64), d.shape), d)
     finally:
-        if rays._pool is not None:
-            rays._pool.shutdown()
+        rays.close()
     if not hits["hit"].all():
         return False
     n, _ = face_planes(mesh.vertices, mesh.faces[hits["prim"]])
@@ -189,34 +188,18 @@ def ring(faces_welded, seed_mask, k, allowed=None):
 # ray casting through the windows
 
 
-@dataclass
-class WindowFrame:
-    """A window in the local frame: origin, unit axes, size, inward normal, pixels."""
+def window_in_frame(window, shift):
+    """The :class:`~meshprep.room.Window` moved into the local frame (origin - ``shift``)."""
+    from .room import Window
 
-    origin: np.ndarray
-    u: np.ndarray
-    v: np.ndarray
-    normal: np.ndarray
-    pixels: tuple
-    name: str
-
-    @classmethod
-    def of(cls, window, shift):
-        return cls(np.asarray(window.origin, np.float64) - shift, np.asarray(window.u, np.float64),
-                   np.asarray(window.v, np.float64), window.normal, tuple(window.pixels), window.name)
-
-    @property
-    def area(self):
-        return float(np.linalg.norm(np.cross(self.u, self.v)))
+    return Window(np.asarray(window.origin, np.float64) - shift, np.asarray(window.u, np.float64),
+                  np.asarray(window.v, np.float64), tuple(window.pixels), window.name)
 
 
-def pixel_grid(frame, stride=1):
+def pixel_grid(window, stride=1):
     """(n, 3) float64: the centres of every ``stride``-th pixel of a window (row 0 at the
-    top), in its frame — the points the validation and the corner views aim at."""
-    Wd, H = frame.pixels
-    s = (np.arange(0, Wd, stride) + 0.5) / Wd
-    t = 1.0 - (np.arange(0, H, stride) + 0.5) / H
-    return np.ascontiguousarray((frame.origin + s[None, :, None] * frame.u + t[:, None, None] * frame.v).reshape(-1, 3))
+    top) — the points the validation and the corner views aim at."""
+    return np.ascontiguousarray(window.pixel_centers(stride).reshape(-1, 3))
 
 
 class VisibilityCaster:
@@ -319,33 +302,6 @@ class VisibilityCaster:
         faces = np.concatenate(faces_out)
         return faces, np.ascontiguousarray(E[np.concatenate(rays_out)], np.float32), n
 
-    def first_front(self, O, D, rounds=8):
-        """(n,) int64: the first face each ray (float32, local frame) meets from its front
-        (either side when double sided), -1 where none; -1 too for a ray still meeting
-        back faces after ``rounds`` steps."""
-        prim = self.scene.run(O, D).astype(np.int64)
-        if self.double_sided:
-            return prim
-        idx = np.arange(len(O))
-        for r in range(rounds + 1):
-            hit = prim[idx] >= 0
-            sub = idx[hit]
-            if not len(sub):
-                break
-            dn = np.einsum("ij,ij->i", D[sub].astype(np.float64), self.normals[prim[sub]])
-            back = sub[dn > 0]
-            if not len(back):
-                break
-            if r == rounds:
-                prim[back] = -1
-                break
-            O2, D2 = self._continue(O, D, prim.astype(np.int32), back)
-            prim[back] = self.scene.run(O2, D2)
-            O = O.copy()
-            O[back] = O2
-            idx = back
-        return prim
-
     def map(self, job, tasks):
         """``job(task)`` over ``tasks`` on the pool: an iterator of the results in task
         order, each as soon as it (and those before it) are done."""
@@ -379,7 +335,7 @@ class VisibilitySampler:
     ----------
     caster : VisibilityCaster
     box_local : RoomBox in the local frame
-    windows : list of WindowFrame
+    windows : list of Window, in the local frame (:func:`window_in_frame`)
     vertices, faces : the model's (local frame, float64; int64)
     neighbours : (n_model, 3) int64 — from :func:`face_neighbours`
     seed : int — same seed, same result
@@ -678,7 +634,7 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=RANDO
     V = mesh.vertices - shift
     F = mesh.faces
     box_l = RoomBox(np.asarray(box.min, np.float64) - shift, np.asarray(box.max, np.float64) - shift)
-    frames = [WindowFrame.of(w, shift) for w in windows]
+    frames = [window_in_frame(w, shift) for w in windows]
     eps = scale_epsilon(box_l, V)
 
     removed_by = np.full(n, -1, np.int8)
@@ -688,9 +644,7 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=RANDO
         removed_by[back] = 0
     timings["backface"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    from .room import Window
-
-    shafts = [shaft(box_l, Window(f.origin, f.u, f.v, f.pixels, f.name)) for f in frames]
+    shafts = [shaft(box_l, f) for f in frames]
     out = outside_shafts(V, F, shafts, eps) & (removed_by < 0)
     removed_by[out] = 1
     timings["shaft"] = time.perf_counter() - t0

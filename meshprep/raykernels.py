@@ -14,7 +14,7 @@ jit = nb.njit(nogil=True, cache=True)
 
 
 def window_table(frames):
-    """(n, 12) float64 rows origin, u, v, normal for a list of :class:`WindowFrame`."""
+    """(n, 12) float64 rows origin, u, v, normal for a list of windows (:class:`meshprep.room.Window`)."""
     return np.array([np.concatenate([w.origin, w.u, w.v, w.normal]) for w in frames], np.float64).reshape(-1, 12)
 
 

@@ -35,6 +35,12 @@ class EmbreeRays:
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.rays_cast = 0
 
+    def close(self):
+        """Stop the worker threads (the scene stays usable from the calling thread)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
     def local(self, points):
         """(n, 3) float32: ``points`` [m] in Embree's frame (shifted to the scene's centre)."""
         return np.ascontiguousarray(np.asarray(points, np.float64) - self.origin, np.float32)

@@ -36,13 +36,12 @@ def vec4_attributes(name, values):
 
 
 def shade(albedo, normals, bits_t, transfer, entry):
-    """Linear radiance (n_verts, 3) of the DESIGN.md shading equation for one lapse entry:
-    albedo / pi * (b E max(0, n.l) + sum_i T_i S_i) — the numpy reference of the shader."""
-    l = np.asarray(entry["sun_direction_enu"], np.float64)
-    E = np.asarray(entry["sun_irradiance_rgb"], np.float64)
-    S = np.asarray(entry["sky_sh_rgb"], np.float64)
-    irradiance = bits_t[:, None] * E[None] * np.clip(normals @ l, 0, None)[:, None] + transfer.astype(np.float64) @ S
-    return albedo / np.pi * irradiance
+    """Linear radiance (n_verts, 3) of the DESIGN.md shading equation for one lapse entry
+    (:func:`shading.evaluate.radiance` with the entry's sun and sky)."""
+    from shading.evaluate import radiance
+
+    return radiance(albedo, normals, bits_t, transfer, entry["sun_direction_enu"], entry["sun_irradiance_rgb"],
+                    entry["sky_sh_rgb"])
 
 
 def _baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 384)):
@@ -107,7 +106,7 @@ def bake_stage(mesh_path, scene_path, outdir, n_rays=256, bounces=4, order=1, ma
     seconds = time.perf_counter() - t0
     rays = shadow_report["shadow_rays"] + transfer_report["transfer_rays"]
     return {"stage": "bake", "input_triangles": int(mesh.n_faces), "output_triangles": int(mesh.n_faces),
-            "vertices": int(mesh.n_verts), "shadow_steps": int(len(steps)), "sh_order": order,
+            "vertices": int(mesh.n_verts), "shadow_steps": len(steps), "sh_order": order,
             "sh_coefficients": list(sh.NAMES[: sh.n_coefficients(order)]), **shadow_report, **transfer_report,
             "rays_cast": int(rays), "rays_per_second": round(rays / seconds, 1), "buffers": buffer_report["buffers"],
             "lit_share": round(float(bits.mean()), 6), "sky": {k: sky_report[k] for k in ("probes_with_sun", "fitted_vs_spa_deg")},

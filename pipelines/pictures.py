@@ -18,10 +18,9 @@ def _pv_mesh(mesh):
     faces = np.hstack([np.full((mesh.n_faces, 1), 3), mesh.faces]).ravel()
     poly = pv.PolyData(mesh.vertices, faces)
     if mesh.albedo is not None:
-        # display: linear albedo to sRGB
-        srgb = np.where(mesh.albedo <= 0.0031308, 12.92 * mesh.albedo,
-                        1.055 * np.power(np.clip(mesh.albedo, 0, 1), 1 / 2.4) - 0.055)
-        poly.point_data["rgb"] = (np.clip(srgb, 0, 1) * 255).astype(np.uint8)
+        from shading.evaluate import display
+
+        poly.point_data["rgb"] = (display(mesh.albedo, 0.0) * 255).astype(np.uint8)  # linear albedo to sRGB
     return poly
 
 
@@ -112,15 +111,15 @@ def sky_contact_sheet(path, images, labels, columns=8, exposure_stops=-8.0):
     day's brightening and dimming shows; the sun disc clips)."""
     import imagecodecs
 
+    from shading.evaluate import display
+
     h, w = images[0].shape[:2]
     rows = (len(images) + columns - 1) // columns
     sheet = np.full((rows * (h + 4) + 4, columns * (w + 4) + 4, 3), 255, np.uint8)
     for k, image in enumerate(images):
         r, c = divmod(k, columns)
-        x = np.clip(image * 2.0**exposure_stops, 0, 1)
-        srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
         y0, x0 = 4 + r * (h + 4), 4 + c * (w + 4)
-        sheet[y0:y0 + h, x0:x0 + w] = (srgb * 255 + 0.5).astype(np.uint8)
+        sheet[y0:y0 + h, x0:x0 + w] = (display(image, exposure_stops) * 255 + 0.5).astype(np.uint8)
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(imagecodecs.png_encode(sheet))
     return path

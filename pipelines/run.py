@@ -180,23 +180,17 @@ def run_pipeline(scene_path, outdir, options=None, progress=None, only=None):
         return _relocate(rep, tmp, out / "cull")
 
     def buffers(tmp, progress):
-        rep = buffers_stage(out / "cull" / "cull.ply", tmp / "out", opt.max_triangles, progress=progress)
-        for p in (tmp / "out").iterdir():
-            p.rename(tmp / p.name)
-        (tmp / "out").rmdir()
-        return _relocate(_relocate(rep, tmp / "out", tmp), tmp, out / "buffers")
+        rep = buffers_stage(out / "cull" / "cull.ply", tmp, opt.max_triangles, progress=progress)
+        return _relocate(rep, tmp, out / "buffers")
 
     def sky(tmp, progress):
         rep = sky_stage(scene.path, tmp / "lapse.json", opt.order, progress)
         return _relocate(rep, tmp, out / "sky")
 
     def bake(tmp, progress):
-        rep = bake_stage(out / "cull" / "cull.ply", scene.path, tmp / "out", opt.bake_rays, opt.bounces, opt.order,
+        rep = bake_stage(out / "cull" / "cull.ply", scene.path, tmp, opt.bake_rays, opt.bounces, opt.order,
                          opt.max_triangles, seed=opt.seed, progress=progress)
-        for p in (tmp / "out").iterdir():
-            p.rename(tmp / p.name)
-        (tmp / "out").rmdir()
-        return _relocate(_relocate(rep, tmp / "out", tmp), tmp, out / "bake")
+        return _relocate(rep, tmp, out / "bake")
 
     def render(tmp, progress):
         frames = [render_stage(out / "bake", scene.path, t, tmp / f"frame_{t.replace(':', '')}.png",

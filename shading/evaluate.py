@@ -66,18 +66,27 @@ def srgb(x):
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.maximum(x, 0.0031308), 1 / 2.4) - 0.055)
 
 
+def radiance(albedo, normals, bit, transfer, sun_direction, sun_rgb, sky_sh):
+    """Linear radiance (n_verts, 3), float64: albedo/π · (bit · E_sun · max(0, n·l) + Σ T_i S_i)
+    — the shading equation before exposure and display encoding."""
+    sky_sh = np.asarray(sky_sh, np.float64)
+    lambert = np.clip(np.asarray(normals, np.float64) @ np.asarray(sun_direction, np.float64), 0, None)
+    E = (np.asarray(bit, np.float64) * lambert)[:, None] * np.asarray(sun_rgb, np.float64)[None] \
+        + np.asarray(transfer, np.float64)[:, :len(sky_sh)] @ sky_sh
+    return np.asarray(albedo, np.float64) / np.pi * E
+
+
+def display(linear, stops):
+    """Display colour in [0, 1]: sRGB of the linear values × 2**stops, clamped."""
+    return srgb(np.clip(np.asarray(linear, np.float64) * 2.0**stops, 0.0, 1.0))
+
+
 def evaluate_reference(albedo, normals, words, transfer, c):
     """float64 numpy reference: (n_verts, 3) display colour in [0, 1] (sRGB-encoded)."""
     w = np.asarray(words, np.float32)[:, c.word]
     q = np.floor(w / np.float32(c.divisor))
-    bit = (q - np.float32(2.0) * np.floor(q / np.float32(2.0))).astype(np.float64)
-    n = np.asarray(normals, np.float64)
-    lambert = np.clip(n @ c.sun_direction.astype(np.float64), 0, None)
-    k = c.sky_sh.shape[0]
-    E = (bit * lambert)[:, None] * c.sun_rgb[None].astype(np.float64) \
-        + np.asarray(transfer, np.float64)[:, :k] @ c.sky_sh.astype(np.float64)
-    linear = np.clip(c.exposure * np.asarray(albedo, np.float64) / np.pi * E, 0.0, 1.0)
-    return srgb(linear)
+    bit = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+    return display(radiance(albedo, normals, bit, transfer, c.sun_direction, c.sun_rgb, c.sky_sh), c.stops)
 
 
 #: sRGB curve sampled at LUT_SIZE + 1 points over [0, 1], read with linear interpolation by

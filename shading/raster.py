@@ -45,6 +45,6 @@ def render_vertex_values(vertices, faces, values, window, eye, size, near=0.05, 
 
 def tone_map(radiance, stops):
     """uint8 sRGB of linear ``radiance`` x 2**stops, clamped (the shader's last step)."""
-    x = np.clip(np.asarray(radiance, np.float64) * 2.0**stops, 0, 1)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return (srgb * 255 + 0.5).astype(np.uint8)
+    from .evaluate import display
+
+    return (display(radiance, stops) * 255 + 0.5).astype(np.uint8)

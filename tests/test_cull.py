@@ -9,13 +9,13 @@ from conftest import shared
 from meshprep.cull import (
     PASSES,
     VisibilityCaster,
-    WindowFrame,
     backfacing,
     cull,
     face_neighbours,
     ring,
     scale_epsilon,
     validate,
+    window_in_frame,
 )
 from meshprep.mesh import Mesh, concatenate
 from meshprep.room import RoomBox, Window
@@ -132,7 +132,7 @@ def test_slit_scene_target_is_seen_only_from_one_corner():
     try:
         eyes = {"+y corner": np.array([-1.0, 0.25, 0.75]), "centre": BOX.center,
                 "-y corner": np.array([-1.0, -0.25, 0.75])}
-        frame = WindowFrame.of(window, np.zeros(3))
+        frame = window_in_frame(window, np.zeros(3))
         res = validate(caster, [~is_target], [frame], np.array(list(eyes.values())), stride=1)
     finally:
         caster.close()
@@ -166,7 +166,7 @@ def test_eyes_exactly_at_box_corners_see_nothing_removed():
     res = cull(walls, BOX, [window], random_rays=100_000, ring_k=0, seed=5)
     caster = VisibilityCaster(walls.vertices, walls.faces, walls.n_faces, 20.0)
     try:
-        v = validate(caster, [res.kept], [WindowFrame.of(window, np.zeros(3))], BOX.corners(), stride=1)
+        v = validate(caster, [res.kept], [window_in_frame(window, np.zeros(3))], BOX.corners(), stride=1)
     finally:
         caster.close()
     assert len(v["missing"][0]) == 8 and v["covered"].min() > 0
@@ -251,7 +251,7 @@ def test_no_face_seen_by_a_validation_ray_was_removed_by_an_exact_pass(small_sce
     caster = VisibilityCaster(mesh.vertices - shift, mesh.faces, mesh.n_faces, 400.0)
     try:
         eyes = scene.room.sample(12, rng=99) - shift
-        frames = [WindowFrame.of(w, shift) for w in scene.windows]
+        frames = [window_in_frame(w, shift) for w in scene.windows]
         check = validate(caster, [~exact], frames, eyes, stride=4)
     finally:
         caster.close()
@@ -279,7 +279,7 @@ def test_zurich_buildings_from_a_room_in_a_street():
     caster = VisibilityCaster(city.vertices - box.center, city.faces, city.n_faces, 1e4, double_sided=True)
     try:
         eyes = box.sample(16, rng=3) - box.center
-        check = validate(caster, [res.removed_by != SHAFT], [WindowFrame.of(window, box.center)], eyes)
+        check = validate(caster, [res.removed_by != SHAFT], [window_in_frame(window, box.center)], eyes)
     finally:
         caster.close()
     assert check["missing"][0].max() == 0
