@@ -357,11 +357,11 @@ def run(scene, outdir, pixel_error, budget, cull_rays, validate, validate_stride
                f"{', '.join(ran) if ran else 'none'}; cached {len(rep['stages']) - len(ran)}")
 
 
-@cli.command(short_help='Synthesise the small scene and run every stage built so far; pictures and a summary.')
+@cli.command(short_help='Synthesise the small scene and run every stage on it (meshprep run); pictures and a summary.')
 @click.option("-o", "outdir", default="meshprep-demo", show_default=True, type=click.Path(file_okay=False))
 @report_option
 def demo(outdir, report):
-    """Synthesise the small scene and run every stage built so far; pictures and a summary."""
+    """Synthesise the small scene and run every stage on it (meshprep run); pictures and a summary."""
     from pipelines.demo import demo as run_demo
 
     from .progress import Bars
