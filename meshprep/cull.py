@@ -44,6 +44,8 @@ RANDOM_RAYS = 32_000_000
 ABS_RAYS = 24
 #: points sampled just past each silhouette-candidate edge in an adaptive phase
 EDGE_POINTS = 3
+#: an adaptive phase is cut into at least this many tasks (if it has as many faces)
+MIN_TASKS = 8
 #: passes that remove faces, in order; the report and the pictures use these names
 PASSES = ("backface", "shaft", "occluded")
 
@@ -196,10 +198,10 @@ def window_in_frame(window, shift):
                   np.asarray(window.v, np.float64), tuple(window.pixels), window.name)
 
 
-def pixel_grid(window, stride=1):
-    """(n, 3) float64: the centres of every ``stride``-th pixel of a window (row 0 at the
-    top) — the points the validation and the corner views aim at."""
-    return np.ascontiguousarray(window.pixel_centers(stride).reshape(-1, 3))
+def view_pixels(window, stride=1):
+    """Pixels of one view through ``window`` on a grid of ``stride``."""
+    w, h = window.pixels
+    return (-(-w // stride)) * (-(-h // stride))
 
 
 class VisibilityCaster:
@@ -259,6 +261,7 @@ class VisibilityCaster:
         if len(sc["back"]) < n:
             for key in ("new_face", "new_ray", "touched", "back"):
                 sc[key] = np.empty(max(n, BATCH), np.int64)
+            sc["ids"] = np.arange(max(n, BATCH), dtype=np.int64)  # ray indices 0 .. n-1
         return sc
 
     def hit_counts(self):
@@ -276,14 +279,14 @@ class VisibilityCaster:
         self.continued += len(back)
         return O2, D2
 
-    def cast_and_count(self, O, D, E, known, rounds=8):
-        """Cast rays (float32, local frame), count front hits per face, and return (the
-        faces hit that are not ``known`` yet, the eye of the first ray that hit each
-        (float32), rays cast)."""
+    def cast_and_count(self, O, D, known, rounds=8):
+        """Cast rays (float32 (n, 3), local frame; any strides), count front hits per face,
+        and return (the faces hit that are not ``known`` yet, the index of the first ray
+        that hit each, rays cast)."""
         n = len(O)
         sc = self._buffers(n)
         prim = self.scene.run(O, D)
-        ids = np.arange(n, dtype=np.int64)
+        ids = sc["ids"][:n]
         faces_out, rays_out, touched = [], [], []
         for r in range(rounds + 1):
             k, nt, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
@@ -299,8 +302,7 @@ class VisibilityCaster:
             prim = self.scene.run(O, D)
         for t in touched:
             rk.clear_seen(sc["word"], t, len(t))
-        faces = np.concatenate(faces_out)
-        return faces, np.ascontiguousarray(E[np.concatenate(rays_out)], np.float32), n
+        return np.concatenate(faces_out), np.concatenate(rays_out), n
 
     def map(self, job, tasks):
         """``job(task)`` over ``tasks`` on the pool: an iterator of the results in task
@@ -361,12 +363,16 @@ class VisibilitySampler:
         self.tol = 1e-9 * caster.extent
 
     def _cast(self, O, D, E, m):
-        O, D, E = O[:m], D[:m], E[:m]
+        """Cast the first ``m`` rays; ``E`` gives their eyes: an (m, 3) array, or a function
+        of ray indices for the random phase, which stores no eyes (it derives them)."""
+        O, D = O[:m], D[:m]
         if self.record is not None:
-            self.record.append((O.copy(), D.copy()))
+            self.record.append((np.array(O, np.float32, order="C"), np.array(D, np.float32, order="C")))
         if m == 0:
             return np.zeros(0, np.int64), np.zeros((0, 3), np.float32), 0
-        return self.caster.cast_and_count(O, D, E, self.state.visible)
+        faces, rays, n = self.caster.cast_and_count(O, D, self.state.visible)
+        eyes = E(rays) if callable(E) else E[rays]
+        return faces, np.ascontiguousarray(eyes, np.float32), n
 
     def _merge(self, results, kind, t0):
         """Take in a phase's batch results in task order (while later batches still run):
@@ -401,6 +407,16 @@ class VisibilitySampler:
             sc["O"], sc["D"], sc["E"] = (np.empty((max(n, BATCH), 3), np.float32) for _ in range(3))
         return sc["O"][:n], sc["D"][:n], (sc["E"][:n] if eyes else None)
 
+    def _random_out(self, n):
+        """This thread's reusable buffers for the random phase: origins, directions (float32
+        (n, 3)), eye distances (n,) and the generator's scratch columns."""
+        O, D, _ = self._out(n, eyes=False)
+        sc = self.caster._buffers(n)
+        if sc.get("L") is None or len(sc["L"]) < n:
+            sc["L"] = np.empty(max(n, BATCH), np.float32)
+            sc["S"] = np.empty((7, rk.BLOCK), np.float32)
+        return O, D, sc["L"][:n], sc["S"]
+
     # -- phases ------------------------------------------------------------------------------
     def corner_phase(self, stride=1):
         """The views from the eight box corners (the extremes of the room) through every
@@ -408,19 +424,21 @@ class VisibilitySampler:
         so nothing a corner sees at a pixel centre is ever removed."""
         t0 = time.perf_counter()
         corners = self.box.corners()
-        grids = [pixel_grid(w, stride) for w in self.windows]
+        tasks = []
+        for c in range(8):
+            for wi, w in enumerate(self.windows):
+                if float((w.origin - corners[c]) @ w.normal) >= -self.tol:
+                    continue  # a corner in (or behind) the window's plane sees nothing through it
+                n = view_pixels(w, stride)
+                tasks += [(c, wi, s, min(BATCH, n - s)) for s in range(0, n, BATCH)]
 
         def job(task):
-            c, wi = task
+            c, wi, start, n = task
             w = self.windows[wi]
-            pts = grids[wi]
-            if float((w.origin - corners[c]) @ w.normal) >= -self.tol:
-                return self._cast(*self._out(0), 0)  # a corner in the window's plane sees nothing through it
-            O, D, _ = self._out(len(pts), eyes=False)
-            rk.pixel_rays(pts, corners[c], self.eps, O, D)
-            return self._cast(O, D, np.broadcast_to(corners[c].astype(np.float32), O.shape), len(pts))
+            O, D, _ = self._out(n, eyes=False)
+            rk.pixel_rays(self.W, wi, w.pixels[0], w.pixels[1], stride, start, n, corners[c], self.eps, O, D)
+            return self._cast(O, D, np.broadcast_to(corners[c].astype(np.float32), O.shape), n)
 
-        tasks = [(c, w) for c in range(8) for w in range(len(self.windows))]
         return self._merge(self.caster.map(job, tasks), "corners", t0)
 
     def random_phase(self, n_rays):
@@ -434,12 +452,18 @@ class VisibilitySampler:
         lo = np.asarray(self.box.min, np.float64)
         size = np.asarray(self.box.size, np.float64)
 
+        eps = self.eps
+
         def job(task):
             wi, b, n = task
-            O, D, E = self._out(n)
-            m = rk.random_window_rays(_seed(self.seed, phase_id, wi, b), n, lo, size, self.W, wi, self.eps,
-                                      self.tol, O, D, E)
-            return self._cast(O, D, E, m)
+            O, D, L, S = self._random_out(n)
+            m = rk.random_window_rays(_seed(self.seed, phase_id, wi, b), n, lo, size, self.W, wi, eps, self.tol, S,
+                                      O, D, L)
+
+            def eyes(i):  # the eye lies L before the window point, eps before the origin
+                return O[i] + (eps - L[i].astype(np.float64))[:, None] * D[i]
+
+            return self._cast(O, D, eyes, m)
 
         return self._merge(self.caster.map(job, tasks), "random", t0)
 
@@ -456,7 +480,10 @@ class VisibilitySampler:
         phase_id = len(self.state.history)
         corners = self.box.corners()
         per_face = abs_rays + 3 * edge_points * (9 + edge_random_eyes)
-        step = max(1, BATCH // per_face)
+        # at most one batch per task, and at least MIN_TASKS tasks (when there are as many
+        # faces), so that a small phase still keeps every thread busy; the split depends on
+        # the faces only, never on the thread count, so neither does the result
+        step = max(1, min(BATCH // per_face, -(-len(faces) // MIN_TASKS)))
         tasks = [(b, faces[s:s + step]) for b, s in enumerate(range(0, len(faces), step))]
         st = self.state
         visible = st.visible.copy()  # as the phase began: the merge updates st.visible meanwhile
@@ -510,7 +537,7 @@ def validate(caster, masks, windows, eyes_local, stride=1, progress=None):
     Returns a dict of arrays: ``missing`` (n_masks, n_views) float64 [px], ``covered``
     (n_views,) [px of model], ``window`` (n_views,) int, ``eye`` (n_views,) int.
     """
-    grids = [pixel_grid(w, stride) for w in windows]
+    W = rk.window_table(windows)
     tasks = [(e, wi) for e in range(len(eyes_local)) for wi in range(len(windows))]
     stack = np.ascontiguousarray(np.stack(masks))  # (n_masks, n_model)
     eps = 1e-6 * caster.extent
@@ -518,16 +545,17 @@ def validate(caster, masks, windows, eyes_local, stride=1, progress=None):
     def job(task):
         e, wi = task
         eye = np.asarray(eyes_local[e], np.float64)
-        pts = grids[wi]
-        if float(((pts - eye) @ windows[wi].normal).max()) >= -1e-9 * caster.extent:
+        w = windows[wi]
+        if float((w.origin - eye) @ w.normal) >= -1e-9 * caster.extent:
             return None  # eye in (or behind) the window's plane: no view
-        O = np.empty((len(pts), 3), np.float32)
-        D = np.empty((len(pts), 3), np.float32)
-        rk.pixel_rays(pts, eye, eps, O, D)
+        n = view_pixels(w, stride)
+        O = np.empty((n, 3), np.float32)
+        D = np.empty((n, 3), np.float32)
+        rk.pixel_rays(W, wi, w.pixels[0], w.pixels[1], stride, 0, n, eye, eps, O, D)
         missing = np.zeros(len(stack), np.int64)
-        back = np.empty(len(pts), np.int64)
+        back = np.empty(n, np.int64)
         covered = 0
-        n_cast = len(pts)
+        n_cast = n
         prim = caster.scene.run(O, D)
         for r in range(9):
             c, nb_ = rk.view_counts(prim, D, caster.facing, caster.normals32, caster.n_model, stack, missing,

@@ -3,297 +3,412 @@ rays through the windows and reduce the hits, so that a thread spends its time i
 not in numpy temporaries. Every kernel is deterministic for its inputs (the random ones
 draw from a splitmix64 stream started at their ``seed`` argument).
 
-Windows are passed as a (n_windows, 12) float64 array: origin, u, v and the unit normal
-pointing into the room, in the local frame (see :mod:`meshprep.cull`).
+Windows are passed as a (n_windows, 14) float64 array: origin, u, v, the unit normal
+pointing into the room, 1/|u|² and 1/|v|², in the local frame (see :mod:`meshprep.cull`).
+
+Two rules keep the loops fast. The kernels use numpy's error model (a division by zero
+gives inf and raises nothing), so LLVM may vectorise them. And a helper takes and returns
+scalars only: numba counts references on every array passed to a function, inlined or not,
+with two atomic operations per array per call — with both threads on the same arrays that
+cost more than the ray generation itself.
 """
 
 import numba as nb
 import numpy as np
 
-jit = nb.njit(nogil=True, cache=True)
+jit = nb.njit(nogil=True, cache=True, error_model="numpy")
+helper = nb.njit(nogil=True, cache=True, error_model="numpy", inline="always")
 
-
-def window_table(frames):
-    """(n, 12) float64 rows origin, u, v, normal for a list of windows (:class:`meshprep.room.Window`)."""
-    return np.array([np.concatenate([w.origin, w.u, w.v, w.normal]) for w in frames], np.float64).reshape(-1, 12)
-
-
-@jit
-def _state(seed):
-    state = np.empty(1, np.uint64)
-    state[0] = np.uint64(seed)
-    return state
-
-
-@jit
-def _rand(state):
-    """A uniform float64 in [0, 1) from a splitmix64 stream (Steele, Lea & Flood 2014):
-    fast, and the same for a seed on every thread and platform."""
-    z = state[0] + np.uint64(0x9E3779B97F4A7C15)
-    state[0] = z
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    z = z ^ (z >> np.uint64(31))
-    return (z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-
-
-@jit
-def _rand2(state):
-    """Two uniform floats in [0, 1) from one splitmix64 draw (32 bits each: fine enough
-    for positions in a room, and half the work)."""
-    z = state[0] + np.uint64(0x9E3779B97F4A7C15)
-    state[0] = z
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    z = z ^ (z >> np.uint64(31))
-    return (z >> np.uint64(32)) * (1.0 / 4294967296.0), (z & np.uint64(0xFFFFFFFF)) * (1.0 / 4294967296.0)
-
-
-@jit
-def _eye_through(state, px, py, pz, W, box_min, box_size):
-    """A random eye in the box that sees the point p through a random point w of a random
-    window: the line from p through w, continued into the room, cut by the box, and a
-    uniform point of that cut. Returns (ok, ex, ey, ez, wx, wy, wz); ok is False when the
-    line misses the box or p is not beyond the window. Every ray it gives passes a window,
-    so no random eye is drawn in vain."""
-    k = min(int(_rand(state) * W.shape[0]), W.shape[0] - 1)
-    a, b = _rand2(state)
-    wx = W[k, 0] + a * W[k, 3] + b * W[k, 6]
-    wy = W[k, 1] + a * W[k, 4] + b * W[k, 7]
-    wz = W[k, 2] + a * W[k, 5] + b * W[k, 8]
-    rx, ry, rz = wx - px, wy - py, wz - pz  # from p toward the window, on into the room
-    if rx * W[k, 9] + ry * W[k, 10] + rz * W[k, 11] <= 0.0:
-        return False, 0.0, 0.0, 0.0, wx, wy, wz
-    s0, s1 = 0.0, 1e300
-    for axis in range(3):
-        w_i = wx if axis == 0 else (wy if axis == 1 else wz)
-        r_i = rx if axis == 0 else (ry if axis == 1 else rz)
-        lo, hi = box_min[axis], box_min[axis] + box_size[axis]
-        if abs(r_i) < 1e-300:
-            if w_i < lo or w_i > hi:
-                return False, 0.0, 0.0, 0.0, wx, wy, wz
-            continue
-        t1, t2 = (lo - w_i) / r_i, (hi - w_i) / r_i
-        if t1 > t2:
-            t1, t2 = t2, t1
-        s0 = max(s0, t1)
-        s1 = min(s1, t2)
-    if s0 >= s1:
-        return False, 0.0, 0.0, 0.0, wx, wy, wz
-    u = s0 + _rand(state) * (s1 - s0)
-    return True, wx + u * rx, wy + u * ry, wz + u * rz, wx, wy, wz
-
-
-@jit
-def _crossing(ex, ey, ez, px, py, pz, W):
-    """Where the segment eye→target first crosses a window rectangle (from the room side):
-    returns (s, qx, qy, qz) with s in (0, 1], or s = 2.0 when it crosses none."""
-    dx, dy, dz = px - ex, py - ey, pz - ez
-    best = 2.0
-    qx = qy = qz = 0.0
-    for k in range(W.shape[0]):
-        nx, ny, nz = W[k, 9], W[k, 10], W[k, 11]
-        denom = dx * nx + dy * ny + dz * nz
-        num = (W[k, 0] - ex) * nx + (W[k, 1] - ey) * ny + (W[k, 2] - ez) * nz
-        if denom >= 0.0 or num >= 0.0:
-            continue
-        s = num / denom
-        if s <= 0.0 or s > 1.0 or s >= best:
-            continue
-        x, y, z = ex + s * dx - W[k, 0], ey + s * dy - W[k, 1], ez + s * dz - W[k, 2]
-        uu = W[k, 3] * W[k, 3] + W[k, 4] * W[k, 4] + W[k, 5] * W[k, 5]
-        vv = W[k, 6] * W[k, 6] + W[k, 7] * W[k, 7] + W[k, 8] * W[k, 8]
-        a = (x * W[k, 3] + y * W[k, 4] + z * W[k, 5]) / uu
-        b = (x * W[k, 6] + y * W[k, 7] + z * W[k, 8]) / vv
-        if a < 0.0 or a > 1.0 or b < 0.0 or b > 1.0:
-            continue
-        best = s
-        qx, qy, qz = ex + s * dx, ey + s * dy, ez + s * dz
-    return best, qx, qy, qz
-
-
-@jit
-def _emit(ex, ey, ez, qx, qy, qz, eps, m, O, D, E):
-    """Append the ray from window point q away from eye e (origin backed off by eps)."""
-    dx, dy, dz = qx - ex, qy - ey, qz - ez
-    L = np.sqrt(dx * dx + dy * dy + dz * dz)
-    if L <= 0.0:
-        return m
-    inv = 1.0 / L
-    dx, dy, dz = dx * inv, dy * inv, dz * inv
-    O[m, 0], O[m, 1], O[m, 2] = qx - eps * dx, qy - eps * dy, qz - eps * dz
-    D[m, 0], D[m, 1], D[m, 2] = dx, dy, dz
-    E[m, 0], E[m, 1], E[m, 2] = ex, ey, ez
-    return m + 1
-
-
-@jit
-def _emit_from(qx, qy, qz, px, py, pz, W, eps, m, O, D, E):
-    """Append the ray from eye q toward p where it crosses a window (nothing if none)."""
-    s, wx, wy, wz = _crossing(qx, qy, qz, px, py, pz, W)
-    if s <= 1.0:
-        m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
-    return m
-
-
-@jit
-def _emit_random_eye(state, px, py, pz, W, box_min, box_size, eps, m, O, D, E):
-    """Append a ray toward p from a random eye that sees it through a window
-    (:func:`_eye_through`)."""
-    ok, qx, qy, qz, wx, wy, wz = _eye_through(state, px, py, pz, W, box_min, box_size)
-    if ok:
-        m = _emit(qx, qy, qz, wx, wy, wz, eps, m, O, D, E)
-    return m
-
-
-@jit
-def _emit_window_point(ex, ey, ez, s, t, W, wi, eps, tol, m, O, D, E):
-    """Append the ray from eye e through point (s, t) of window ``wi`` (none from an eye in
-    or behind the window's plane)."""
-    qx = W[wi, 0] + s * W[wi, 3] + t * W[wi, 6]
-    qy = W[wi, 1] + s * W[wi, 4] + t * W[wi, 7]
-    qz = W[wi, 2] + s * W[wi, 5] + t * W[wi, 8]
-    if (qx - ex) * W[wi, 9] + (qy - ey) * W[wi, 10] + (qz - ez) * W[wi, 11] >= -tol:
-        return m
-    return _emit(ex, ey, ez, qx, qy, qz, eps, m, O, D, E)
-
-
+GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+LN10 = float(np.log(10.0))
 #: window cells per side of the stratified random phase (64 box cells x 64 x 64 = one batch)
 STRATA = 64
 
 
+def window_table(frames):
+    """(n, 14) float64 rows origin, u, v, normal, 1/|u|², 1/|v|² for a list of windows
+    (:class:`meshprep.room.Window`)."""
+    rows = [np.concatenate([w.origin, w.u, w.v, w.normal, [1.0 / (w.u @ w.u), 1.0 / (w.v @ w.v)]]) for w in frames]
+    return np.array(rows, np.float64).reshape(-1, 14)
+
+
+# -- random numbers: splitmix64 (Steele, Lea & Flood 2014), the state a uint64 scalar ----------
+# fast, the same for a seed on every thread and platform, and counter-based: draw k of a
+# stream seeded s is _mix(s + k * GOLDEN), so a loop can compute its draws independently
+
+
+@helper
+def _mix(z):
+    """splitmix64's output function."""
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+@helper
+def _draw(z):
+    """Advance the state: (new state, 64 random bits)."""
+    z = z + GOLDEN
+    return z, _mix(z)
+
+
+@helper
+def _unit(x):
+    """A uniform float64 in [0, 1) from 53 of the bits."""
+    return (x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@helper
+def _halves(x):
+    """Two uniform floats in [0, 1) from 32 bits each."""
+    return (x >> np.uint64(32)) * (1.0 / 4294967296.0), (x & np.uint64(0xFFFFFFFF)) * (1.0 / 4294967296.0)
+
+
+@helper
+def _thirds(x):
+    """Three uniform floats in [0, 1) from 21 bits each (steps of 5e-7 of a face or a room,
+    far below anything a ray resolves)."""
+    k = 1.0 / 2097152.0
+    m = np.uint64(0x1FFFFF)
+    return (x >> np.uint64(43)) * k, ((x >> np.uint64(22)) & m) * k, ((x >> np.uint64(1)) & m) * k
+
+
+# -- ray generators ------------------------------------------------------------------------------
+
+
+#: rays per block of the random generator: its columns stay in the first-level cache
+BLOCK = 512
+
+
 @jit
-def random_window_rays(seed, n, box_min, box_size, W, wi, eps, tol, O, D, E):
+def random_window_rays(seed, n, box_min, box_size, W, wi, eps, tol, S, O, D, L):
     """``n`` rays from uniform eyes in the box through uniform points of window ``wi``.
+
     A full batch (n = 64 x STRATA²) is stratified: 4 x 4 x 4 cells of the box times
     STRATA x STRATA cells of the window, one jittered sample per pair, the window cells
-    walked in a serpentine under each box cell (so that consecutive rays are close: Embree
-    and the hit counters see coherent rays); a smaller one is plain uniform. Fills O
-    (origins), D (unit directions), E (eyes), float32 (n, 3); returns the count kept."""
-    state = _state(seed)
-    m = 0
+    walked in a serpentine under each box cell (consecutive rays are close: Embree and the
+    hit counters see coherent rays); a smaller one is plain uniform. Ray i takes draws
+    3i+1 .. 3i+3 of the stream, so the loop has no carried state: it runs vectorised over
+    a block of BLOCK rays into the scratch columns S (7, BLOCK) float32, which are then
+    interleaved into the outputs (Embree reads a ray's origin and direction faster from
+    rows than from columns).
+
+    Fills O, D (float32 (n, 3): origins — the window point backed off by eps toward the eye
+    — and unit directions) and L (float32 (n,): the distance from the eye to the window
+    point; the eye is origin + (eps - L) · direction). Rays from an eye on or behind the
+    window's plane are dropped; returns the count kept.
+    """
     g = STRATA
-    if n < 64 * g * g:
-        for _ in range(n):
-            r0, r1 = _rand2(state)
-            r2, s = _rand2(state)
-            t, _unused = _rand2(state)
-            m = _emit_window_point(box_min[0] + r0 * box_size[0], box_min[1] + r1 * box_size[1],
-                                   box_min[2] + r2 * box_size[2], s, t, W, wi, eps, tol, m, O, D, E)
-        return m
-    for cell in range(64):
-        ix, iy, iz = cell & 3, (cell >> 2) & 3, cell >> 4
-        for row in range(g):
-            for c in range(g):
-                col = g - 1 - c if row & 1 else c
-                a0, a1 = _rand2(state)
-                a2, a3 = _rand2(state)
-                a4, _unused = _rand2(state)
-                m = _emit_window_point(box_min[0] + (ix + a0) * 0.25 * box_size[0],
-                                       box_min[1] + (iy + a1) * 0.25 * box_size[1],
-                                       box_min[2] + (iz + a2) * 0.25 * box_size[2],
-                                       (col + a3) * (1.0 / g), (row + a4) * (1.0 / g), W, wi, eps, tol, m, O, D, E)
+    s0 = np.uint64(seed)
+    if n == 64 * g * g:
+        fb, fw, cmask, rmask = 0.25, 1.0 / g, 3, g - 1
+    else:
+        fb, fw, cmask, rmask = 1.0, 1.0, 0, 0
+    ox, oy, oz = W[wi, 0], W[wi, 1], W[wi, 2]
+    ux, uy, uz = W[wi, 3], W[wi, 4], W[wi, 5]
+    vx, vy, vz = W[wi, 6], W[wi, 7], W[wi, 8]
+    nx, ny, nz = W[wi, 9], W[wi, 10], W[wi, 11]
+    bx, by, bz = box_min[0], box_min[1], box_min[2]
+    sx, sy, sz = fb * box_size[0], fb * box_size[1], fb * box_size[2]
+    m = 0
+    for start in range(0, n, BLOCK):
+        cn = min(BLOCK, n - start)
+        bad = 0
+        for j in range(cn):
+            i = start + j
+            k = np.uint64(3) * np.uint64(i)
+            a0, a1 = _halves(_mix(s0 + (k + np.uint64(1)) * GOLDEN))
+            a2, a3 = _halves(_mix(s0 + (k + np.uint64(2)) * GOLDEN))
+            a4, _unused = _halves(_mix(s0 + (k + np.uint64(3)) * GOLDEN))
+            cell = i >> 12
+            row = (i >> 6) & rmask
+            col = (i & rmask) ^ (-(row & 1) & rmask)
+            ex = bx + ((cell & cmask) + a0) * sx
+            ey = by + (((cell >> 2) & cmask) + a1) * sy
+            ez = bz + (((cell >> 4) & cmask) + a2) * sz
+            s = (col + a3) * fw
+            t = (row + a4) * fw
+            qx = ox + s * ux + t * vx
+            qy = oy + s * uy + t * vy
+            qz = oz + s * uz + t * vz
+            dx, dy, dz = qx - ex, qy - ey, qz - ez
+            dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+            inv = 1.0 / dist
+            dx, dy, dz = dx * inv, dy * inv, dz * inv
+            S[0, j] = qx - eps * dx
+            S[1, j] = qy - eps * dy
+            S[2, j] = qz - eps * dz
+            S[3, j] = dx
+            S[4, j] = dy
+            S[5, j] = dz
+            S[6, j] = dist
+            # dropped: an eye on or behind the window's plane (also dist = 0: NaN)
+            bad += not (dist * (dx * nx + dy * ny + dz * nz) < -tol)
+        if bad == 0:  # the usual case: a plain copy into rows
+            for j in range(cn):
+                O[m + j, 0], O[m + j, 1], O[m + j, 2] = S[0, j], S[1, j], S[2, j]
+                D[m + j, 0], D[m + j, 1], D[m + j, 2] = S[3, j], S[4, j], S[5, j]
+                L[m + j] = S[6, j]
+            m += cn
+            continue
+        for j in range(cn):
+            if S[6, j] * (S[3, j] * nx + S[4, j] * ny + S[5, j] * nz) < -tol:
+                O[m, 0], O[m, 1], O[m, 2] = S[0, j], S[1, j], S[2, j]
+                D[m, 0], D[m, 1], D[m, 2] = S[3, j], S[4, j], S[5, j]
+                L[m] = S[6, j]
+                m += 1
     return m
 
 
 @jit
-def pixel_rays(grid, eye, eps, O, D):
-    """Rays from ``eye`` through every point of ``grid`` (n, 3) (pixel centres on a
-    window), origins backed off by eps; float32 outputs."""
-    for i in range(grid.shape[0]):
-        dx, dy, dz = grid[i, 0] - eye[0], grid[i, 1] - eye[1], grid[i, 2] - eye[2]
+def pixel_rays(W, wi, width, height, stride, start, count, eye, eps, O, D):
+    """Rays from ``eye`` through pixels ``start .. start+count-1`` of window ``wi``'s grid of
+    every ``stride``-th pixel centre (row-major, row 0 at the top, the same float64
+    arithmetic as :meth:`meshprep.room.Window.pixel_centers`), origins backed off by eps;
+    float32 outputs (count, 3)."""
+    ncols = (width + stride - 1) // stride
+    ex, ey, ez = eye[0], eye[1], eye[2]
+    for j in range(count):
+        i = start + j
+        row = i // ncols
+        col = i - row * ncols
+        s = (col * stride + 0.5) / width
+        t = 1.0 - (row * stride + 0.5) / height
+        qx = W[wi, 0] + s * W[wi, 3] + t * W[wi, 6]
+        qy = W[wi, 1] + s * W[wi, 4] + t * W[wi, 7]
+        qz = W[wi, 2] + s * W[wi, 5] + t * W[wi, 8]
+        dx, dy, dz = qx - ex, qy - ey, qz - ez
         inv = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
         dx, dy, dz = dx * inv, dy * inv, dz * inv
-        O[i, 0], O[i, 1], O[i, 2] = grid[i, 0] - eps * dx, grid[i, 1] - eps * dy, grid[i, 2] - eps * dz
-        D[i, 0], D[i, 1], D[i, 2] = dx, dy, dz
+        O[j, 0], O[j, 1], O[j, 2] = qx - eps * dx, qy - eps * dy, qz - eps * dz
+        D[j, 0], D[j, 1], D[j, 2] = dx, dy, dz
 
 
 @jit
 def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_min, box_size, corners, W,
                   abs_rays, abs_finder, edge_points, edge_random_eyes, eps, O, D, E):
-    """Rays around each face in ``faces`` (see ``VisibilitySampler.adaptive_phase``):
-    ``abs_rays`` toward random points of the face enlarged up to twofold about its centroid
-    (the first ``abs_finder`` from the eye that found it, the rest from random eyes that see
-    the point through a random window point: :func:`_eye_through`); and past each
-    silhouette-candidate edge, ``edge_points`` points just outside it seen from the finder's
-    eye, the 8 box corners and ``edge_random_eyes`` such random eyes. Rays that pass through
-    no window are dropped; returns the count kept."""
-    state = _state(seed)
+    """Rays around each face in ``faces`` (see ``VisibilitySampler.adaptive_phase``).
+
+    Per face, ``abs_rays`` target points: random points of the face enlarged up to twofold
+    about its centroid, the first ``abs_finder`` seen from the eye that found it, the rest
+    from random eyes. Past each silhouette-candidate edge (a boundary, a neighbour not found
+    yet, or a neighbour that turns its back on a box corner that sees this face's front),
+    ``edge_points`` points just outside it, each seen from the finder's eye, the 8 box
+    corners and ``edge_random_eyes`` random eyes.
+
+    A random eye for target p: a uniform point w of a window that p lies beyond (chosen
+    uniformly among those), then a uniform point of the line from p through w where it
+    runs inside the box — every such ray passes a window. A fixed eye (the finder, a
+    corner) gives the ray through the first window the segment eye→p crosses, or none.
+    Fills O, D, E (origins just before the window point, unit directions, eyes; float32
+    (n, 3)); returns the count of rays. With at most 16 windows, a face's random-eye
+    neighbourhood rays are shared out in equal runs among the windows its centroid lies
+    beyond (each ray keeps its window only if its own target point lies beyond it too), so
+    the window is fixed over a run and nothing is drawn in vain.
+    """
+    z = np.uint64(seed)
+    packed = W.shape[0] <= 16
+    nw = W.shape[0]
+    bx0, by0, bz0 = box_min[0], box_min[1], box_min[2]
+    bx1, by1, bz1 = bx0 + box_size[0], by0 + box_size[1], bz0 + box_size[2]
+    per_point = 9 + edge_random_eyes
     m = 0
+    px = py = pz = 0.0
     for idx in range(faces.shape[0]):
         f = faces[idx]
         a0, a1, a2 = F[f, 0], F[f, 1], F[f, 2]
-        ex, ey, ez = np.float64(eye_f[f, 0]), np.float64(eye_f[f, 1]), np.float64(eye_f[f, 2])
-        cx = (V[a0, 0] + V[a1, 0] + V[a2, 0]) / 3.0
-        cy = (V[a0, 1] + V[a1, 1] + V[a2, 1]) / 3.0
-        cz = (V[a0, 2] + V[a1, 2] + V[a2, 2]) / 3.0
-        for r in range(abs_rays):
-            u, v = _rand(state), _rand(state)
-            if u + v > 1.0:
-                u, v = 1.0 - u, 1.0 - v
-            sc = 2.0 * _rand(state)
-            px = cx + sc * (V[a0, 0] + u * (V[a1, 0] - V[a0, 0]) + v * (V[a2, 0] - V[a0, 0]) - cx)
-            py = cy + sc * (V[a0, 1] + u * (V[a1, 1] - V[a0, 1]) + v * (V[a2, 1] - V[a0, 1]) - cy)
-            pz = cz + sc * (V[a0, 2] + u * (V[a1, 2] - V[a0, 2]) + v * (V[a2, 2] - V[a0, 2]) - cz)
-            if r < abs_finder:
-                m = _emit_from(ex, ey, ez, px, py, pz, W, eps, m, O, D, E)
-            else:
-                m = _emit_random_eye(state, px, py, pz, W, box_min, box_size, eps, m, O, D, E)
+        fx, fy, fz = np.float64(eye_f[f, 0]), np.float64(eye_f[f, 1]), np.float64(eye_f[f, 2])
+        x0, y0, z0 = V[a0, 0], V[a0, 1], V[a0, 2]
+        e1x, e1y, e1z = V[a1, 0] - x0, V[a1, 1] - y0, V[a1, 2] - z0
+        e2x, e2y, e2z = V[a2, 0] - x0, V[a2, 1] - y0, V[a2, 2] - z0
+        cx, cy, cz = x0 + (e1x + e2x) / 3.0, y0 + (e1y + e2y) / 3.0, z0 + (e1z + e2z) / 3.0
         nfx, nfy, nfz = normals[f, 0], normals[f, 1], normals[f, 2]
-        for k in range(3):
-            ia, ib, io = F[f, k], F[f, (k + 1) % 3], F[f, (k + 2) % 3]
-            g = neighbours[f, k]
-            cand = g < 0
-            if not cand:
-                cand = not visible[g]
-            if not cand:
-                # the neighbour turns its back on a corner that sees this face's front
-                gx0, gy0, gz0 = V[F[g, 0], 0], V[F[g, 0], 1], V[F[g, 0], 2]
-                for c in range(8):
-                    sf = ((corners[c, 0] - V[a0, 0]) * nfx + (corners[c, 1] - V[a0, 1]) * nfy
-                          + (corners[c, 2] - V[a0, 2]) * nfz)
-                    sg = ((corners[c, 0] - gx0) * normals[g, 0] + (corners[c, 1] - gy0) * normals[g, 1]
-                          + (corners[c, 2] - gz0) * normals[g, 2])
-                    if sf > 0.0 and sg <= 0.0:
-                        cand = True
-                        break
-            if not cand:
-                continue
-            edx, edy, edz = V[ib, 0] - V[ia, 0], V[ib, 1] - V[ia, 1], V[ib, 2] - V[ia, 2]
-            L = np.sqrt(edx * edx + edy * edy + edz * edz)
-            # outward in the face's plane: edge × normal, turned away from the opposite corner
-            ox, oy, oz = edy * nfz - edz * nfy, edz * nfx - edx * nfz, edx * nfy - edy * nfx
-            if ox * (V[io, 0] - V[ia, 0]) + oy * (V[io, 1] - V[ia, 1]) + oz * (V[io, 2] - V[ia, 2]) > 0.0:
-                ox, oy, oz = -ox, -oy, -oz
-            ol = np.sqrt(ox * ox + oy * oy + oz * oz)
-            if ol <= 0.0 or L <= 0.0:
-                continue
-            ox, oy, oz = ox / ol, oy / ol, oz / ol
-            for _ in range(edge_points):
-                t = _rand(state)
-                delta = L * 10.0 ** (-3.0 + 2.5 * _rand(state))
-                px = V[ia, 0] + t * edx + delta * ox
-                py = V[ia, 1] + t * edy + delta * oy
-                pz = V[ia, 2] + t * edz + delta * oz
-                m = _emit_from(ex, ey, ez, px, py, pz, W, eps, m, O, D, E)
-                for c in range(8):
-                    m = _emit_from(corners[c, 0], corners[c, 1], corners[c, 2], px, py, pz, W, eps, m, O, D, E)
-                for _j in range(edge_random_eyes):
-                    m = _emit_random_eye(state, px, py, pz, W, box_min, box_size, eps, m, O, D, E)
+        edx = edy = edz = ox = oy = oz = L_edge = 0.0
+        ia = 0
+        n_fixed = abs_rays  # neighbourhood rays left to the loop below
+        if packed and abs_rays > abs_finder:
+            n_fixed = abs_finder
+            # random-eye rays toward random points of the face enlarged up to twofold, through
+            # random points of the windows the centroid lies beyond (packed 4 bits a window);
+            # ray r of the face draws at counter 3r+1 .. 3r+3 after the face's key
+            wtab = 0
+            nb = 0
+            for w in range(nw):
+                if (W[w, 0] - cx) * W[w, 9] + (W[w, 1] - cy) * W[w, 10] + (W[w, 2] - cz) * W[w, 11] > 0.0:
+                    wtab |= w << (4 * nb)
+                    nb += 1
+            if nb > 0:
+                z, key = _draw(z)
+                nr = abs_rays - abs_finder
+                for gi in range(nb):  # the rays shared out among those windows, in equal runs
+                    kw = (wtab >> (4 * gi)) & 15
+                    wox, woy, woz = W[kw, 0], W[kw, 1], W[kw, 2]
+                    wux, wuy, wuz = W[kw, 3], W[kw, 4], W[kw, 5]
+                    wvx, wvy, wvz = W[kw, 6], W[kw, 7], W[kw, 8]
+                    wnx, wny, wnz = W[kw, 9], W[kw, 10], W[kw, 11]
+                    for r in range(gi * nr // nb, (gi + 1) * nr // nb):
+                        k = key + np.uint64(3) * np.uint64(r) * GOLDEN
+                        u, v, sc = _thirds(_mix(k + GOLDEN))
+                        flip = u + v > 1.0  # fold the unit square onto the triangle
+                        u, v = (1.0 - u if flip else u), (1.0 - v if flip else v)
+                        sc *= 2.0
+                        px = cx + sc * (x0 + u * e1x + v * e2x - cx)
+                        py = cy + sc * (y0 + u * e1y + v * e2y - cy)
+                        pz = cz + sc * (z0 + u * e1z + v * e2z - cz)
+                        _r0, sa, sb = _thirds(_mix(k + np.uint64(2) * GOLDEN))
+                        qx = wox + sa * wux + sb * wvx
+                        qy = woy + sa * wuy + sb * wvy
+                        qz = woz + sa * wuz + sb * wvz
+                        beyond = (wox - px) * wnx + (woy - py) * wny + (woz - pz) * wnz > 0.0
+                        rx, ry, rz = qx - px, qy - py, qz - pz  # from p through q, on into the room
+                        ix, iy, iz = 1.0 / rx, 1.0 / ry, 1.0 / rz
+                        t1, t2 = (bx0 - qx) * ix, (bx1 - qx) * ix
+                        s0, s1 = max(min(t1, t2), 0.0), max(t1, t2)
+                        t1, t2 = (by0 - qy) * iy, (by1 - qy) * iy
+                        s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
+                        t1, t2 = (bz0 - qz) * iz, (bz1 - qz) * iz
+                        s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
+                        uu = s0 + _unit(_mix(k + np.uint64(3) * GOLDEN)) * (s1 - s0)
+                        ex, ey, ez = qx + uu * rx, qy + uu * ry, qz + uu * rz
+                        dx, dy, dz = qx - ex, qy - ey, qz - ez
+                        L = np.sqrt(dx * dx + dy * dy + dz * dz)
+                        inv = 1.0 / L
+                        if beyond and s0 < s1 and L > 0.0:
+                            dx, dy, dz = dx * inv, dy * inv, dz * inv
+                            O[m, 0], O[m, 1], O[m, 2] = qx - eps * dx, qy - eps * dy, qz - eps * dz
+                            D[m, 0], D[m, 1], D[m, 2] = dx, dy, dz
+                            E[m, 0], E[m, 1], E[m, 2] = ex, ey, ez
+                            m += 1
+        for part in range(4):  # 0: the face's neighbourhood; 1-3: its three edges
+            if part == 0:
+                count = n_fixed
+            else:
+                k = part - 1
+                ia, ib, io = F[f, k], F[f, (k + 1) % 3], F[f, (k + 2) % 3]
+                g = neighbours[f, k]
+                cand = g < 0
+                if not cand:
+                    cand = not visible[g]
+                if not cand:
+                    gx0, gy0, gz0 = V[F[g, 0], 0], V[F[g, 0], 1], V[F[g, 0], 2]
+                    for c in range(8):
+                        sf = (corners[c, 0] - x0) * nfx + (corners[c, 1] - y0) * nfy + (corners[c, 2] - z0) * nfz
+                        sg = ((corners[c, 0] - gx0) * normals[g, 0] + (corners[c, 1] - gy0) * normals[g, 1]
+                              + (corners[c, 2] - gz0) * normals[g, 2])
+                        if sf > 0.0 and sg <= 0.0:
+                            cand = True
+                            break
+                if not cand:
+                    continue
+                edx, edy, edz = V[ib, 0] - V[ia, 0], V[ib, 1] - V[ia, 1], V[ib, 2] - V[ia, 2]
+                L_edge = np.sqrt(edx * edx + edy * edy + edz * edz)
+                # outward in the face's plane: edge x normal, turned away from the opposite corner
+                ox, oy, oz = edy * nfz - edz * nfy, edz * nfx - edx * nfz, edx * nfy - edy * nfx
+                if ox * (V[io, 0] - V[ia, 0]) + oy * (V[io, 1] - V[ia, 1]) + oz * (V[io, 2] - V[ia, 2]) > 0.0:
+                    ox, oy, oz = -ox, -oy, -oz
+                ol = np.sqrt(ox * ox + oy * oy + oz * oz)
+                if not (ol > 0.0 and L_edge > 0.0):
+                    continue
+                ox, oy, oz = ox / ol, oy / ol, oz / ol
+                count = edge_points * per_point
+            for j in range(count):
+                # the target point p and who looks at it: 0 the finder, 1-8 a corner, 9 a random eye
+                if part == 0:
+                    z, x = _draw(z)
+                    u, v, sc = _thirds(x)
+                    flip = u + v > 1.0  # fold the unit square onto the triangle
+                    u, v = (1.0 - u if flip else u), (1.0 - v if flip else v)
+                    sc *= 2.0
+                    px = cx + sc * (x0 + u * e1x + v * e2x - cx)
+                    py = cy + sc * (y0 + u * e1y + v * e2y - cy)
+                    pz = cz + sc * (z0 + u * e1z + v * e2z - cz)
+                    who = 0 if j < abs_finder else 9
+                else:
+                    who = j % per_point
+                    if who == 0:
+                        z, x = _draw(z)
+                        t, r = _halves(x)
+                        delta = L_edge * np.exp(LN10 * (-3.0 + 2.5 * r))
+                        px = V[ia, 0] + t * edx + delta * ox
+                        py = V[ia, 1] + t * edy + delta * oy
+                        pz = V[ia, 2] + t * edz + delta * oz
+                    who = min(who, 9)
+                if who == 9:
+                    # the windows p lies beyond ((w - p)·n is the same for every point w of a
+                    # window), as bits; then the pick-th of them, without a branch to mispredict
+                    bits = 0
+                    beyond = 0
+                    for w in range(nw):
+                        out = (W[w, 0] - px) * W[w, 9] + (W[w, 1] - py) * W[w, 10] + (W[w, 2] - pz) * W[w, 11] > 0.0
+                        bits |= out << w
+                        beyond += out
+                    if beyond == 0:
+                        continue
+                    z, x = _draw(z)
+                    r0, sa, sb = _thirds(x)
+                    pick = min(int(r0 * beyond), beyond - 1)
+                    kw = 0
+                    seen = 0
+                    for w in range(nw):
+                        out = (bits >> w) & 1
+                        kw = w if (out == 1 and seen == pick) else kw
+                        seen += out
+                    qx = W[kw, 0] + sa * W[kw, 3] + sb * W[kw, 6]
+                    qy = W[kw, 1] + sa * W[kw, 4] + sb * W[kw, 7]
+                    qz = W[kw, 2] + sa * W[kw, 5] + sb * W[kw, 8]
+                    rx, ry, rz = qx - px, qy - py, qz - pz  # from p through q, on into the room
+                    ix, iy, iz = 1.0 / rx, 1.0 / ry, 1.0 / rz
+                    t1, t2 = (bx0 - qx) * ix, (bx1 - qx) * ix
+                    s0, s1 = max(min(t1, t2), 0.0), max(t1, t2)
+                    t1, t2 = (by0 - qy) * iy, (by1 - qy) * iy
+                    s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
+                    t1, t2 = (bz0 - qz) * iz, (bz1 - qz) * iz
+                    s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
+                    if not s0 < s1:
+                        continue
+                    z, x = _draw(z)
+                    uu = s0 + _unit(x) * (s1 - s0)
+                    ex, ey, ez = qx + uu * rx, qy + uu * ry, qz + uu * rz
+                else:
+                    if who == 0:
+                        ex, ey, ez = fx, fy, fz
+                    else:
+                        ex, ey, ez = corners[who - 1, 0], corners[who - 1, 1], corners[who - 1, 2]
+                    # the first window the segment e→p crosses from the room side
+                    dx, dy, dz = px - ex, py - ey, pz - ez
+                    best = 2.0
+                    qx = qy = qz = 0.0
+                    for w in range(nw):
+                        nx, ny, nz = W[w, 9], W[w, 10], W[w, 11]
+                        denom = dx * nx + dy * ny + dz * nz
+                        num = (W[w, 0] - ex) * nx + (W[w, 1] - ey) * ny + (W[w, 2] - ez) * nz
+                        if denom >= 0.0 or num >= 0.0:
+                            continue
+                        sw = num / denom
+                        if sw <= 0.0 or sw > 1.0 or sw >= best:
+                            continue
+                        hx, hy, hz = ex + sw * dx, ey + sw * dy, ez + sw * dz
+                        wx, wy, wz = hx - W[w, 0], hy - W[w, 1], hz - W[w, 2]
+                        a = (wx * W[w, 3] + wy * W[w, 4] + wz * W[w, 5]) * W[w, 12]
+                        b = (wx * W[w, 6] + wy * W[w, 7] + wz * W[w, 8]) * W[w, 13]
+                        if a < 0.0 or a > 1.0 or b < 0.0 or b > 1.0:
+                            continue
+                        best = sw
+                        qx, qy, qz = hx, hy, hz
+                    if best > 1.0:
+                        continue
+                # the ray from e through the window point q, its origin backed off by eps
+                dx, dy, dz = qx - ex, qy - ey, qz - ez
+                L = np.sqrt(dx * dx + dy * dy + dz * dz)
+                if not L > 0.0:
+                    continue
+                inv = 1.0 / L
+                dx, dy, dz = dx * inv, dy * inv, dz * inv
+                O[m, 0], O[m, 1], O[m, 2] = qx - eps * dx, qy - eps * dy, qz - eps * dz
+                D[m, 0], D[m, 1], D[m, 2] = dx, dy, dz
+                E[m, 0], E[m, 1], E[m, 2] = ex, ey, ez
+                m += 1
     return m
-
-
-@jit
-def _is_back(i, p, D, facing, normals):
-    """Whether ray i meets face p from behind: decided by the face's class (0 every box
-    point sees its front, 2 none does) or, for faces whose plane cuts the box, by the sign
-    of d·n."""
-    c = facing[p]
-    if c == 0:
-        return False
-    if c == 2:
-        return True
-    return D[i, 0] * normals[p, 0] + D[i, 1] * normals[p, 1] + D[i, 2] * normals[p, 2] > 0.0
 
 
 @jit
@@ -362,14 +477,16 @@ def advance(O, D, prim, idx, normals, corner, extent, O_out, D_out):
 @jit
 def view_counts(prim, D, facing, normals, n_model, masks, missing, back_out):
     """Validation: for each front hit on a model face, +1 covered and +1 ``missing[k]``
-    for each mask k that removed the face; back hits are listed. Returns (covered, back)."""
+    for each mask k that removed the face; hits from behind are listed (by the face's
+    facing class, or the sign of d·n where its plane cuts the box). Returns (covered, back)."""
     covered = 0
     nb_ = 0
     for i in range(prim.shape[0]):
         p = prim[i]
         if p < 0:
             continue
-        if _is_back(i, p, D, facing, normals):
+        c = facing[p]
+        if c == 2 or (c == 1 and D[i, 0] * normals[p, 0] + D[i, 1] * normals[p, 1] + D[i, 2] * normals[p, 2] > 0.0):
             back_out[nb_] = i
             nb_ += 1
             continue

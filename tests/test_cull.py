@@ -186,6 +186,50 @@ def test_backfacing_keeps_planes_through_a_corner():
     assert not backfacing(V + 0.01 * n, F[:, ::-1], box, eps)[0]  # facing the box
 
 
+def test_pixel_rays_aim_at_the_pixel_centres_in_their_order():
+    from meshprep import raykernels as rk
+
+    w = Window(np.array([0.0, 0.1, 0.9]), np.array([0.0, -0.2, 0.0]), np.array([0.0, 0.0, 0.2]), (37, 23), "odd")
+    eye = np.array([-1.3, 0.05, 1.1])
+    for stride in (1, 3):
+        centres = w.pixel_centers(stride).reshape(-1, 3)
+        n = len(centres)
+        O, D = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+        start = n // 3  # a task that starts inside the grid, as the corner phase's do
+        rk.pixel_rays(rk.window_table([w]), 0, 37, 23, stride, start, n - start, eye, 1e-6, O, D)
+        aim = centres[start:] - eye
+        aim /= np.linalg.norm(aim, axis=1, keepdims=True)
+        assert np.abs(D[:n - start] - aim).max() < 1e-6
+        assert np.abs(O[:n - start] + 1e-6 * D[:n - start] - centres[start:]).max() < 1e-6
+
+
+@pytest.mark.parametrize("n", [1000, 64 * 64 * 64])  # plain uniform, and a full stratified batch
+def test_random_window_rays_pass_the_window_from_eyes_in_the_box(n):
+    from meshprep import raykernels as rk
+
+    w = small_window()
+    W = rk.window_table([w])
+    O, D = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+    L = np.empty(n, np.float32)
+    S = np.empty((7, rk.BLOCK), np.float32)
+    eps = 1e-6
+    m = rk.random_window_rays(7, n, np.asarray(BOX.min), np.asarray(BOX.size), W, 0, eps, 1e-9, S, O, D, L)
+    assert m == n  # the box lies wholly on the room side of the window
+    assert np.allclose(np.linalg.norm(D, axis=1), 1.0, atol=1e-6)
+    eyes = O + (eps - L.astype(np.float64))[:, None] * D  # as the sampler derives them
+    assert (eyes >= BOX.min - 1e-5).all() and (eyes <= BOX.max + 1e-5).all()
+    q = O + eps * D.astype(np.float64) - w.origin  # the window point of each ray
+    a, b = q @ w.u / (w.u @ w.u), q @ w.v / (w.v @ w.v)
+    assert (a > -1e-5).all() and (a < 1 + 1e-5).all() and (b > -1e-5).all() and (b < 1 + 1e-5).all()
+    assert np.abs(q @ w.normal).max() < 1e-5
+    # uniform over the window: each quarter gets its share
+    counts = np.histogram2d(a, b, bins=2, range=[[0, 1], [0, 1]])[0].ravel()
+    assert np.abs(counts / n - 0.25).max() < 0.05
+    again = [np.empty_like(x) for x in (O, D, L)]
+    rk.random_window_rays(7, n, np.asarray(BOX.min), np.asarray(BOX.size), W, 0, eps, 1e-9, S, *again)
+    assert all(np.array_equal(x, y) for x, y in zip((O, D, L), again))
+
+
 def test_neighbours_and_ring_on_a_grid():
     m = grid([0, 0, 0], [1, 0, 0], [0, 1, 0], 3, 3)
     nb = face_neighbours(m.faces)
