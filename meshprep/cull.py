@@ -24,6 +24,7 @@ float32 coordinates in that frame, so that georeferenced scenes (10^6 m) cull th
 the origin.
 """
 
+import itertools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -287,10 +288,16 @@ class VisibilityCaster:
         sc = self._buffers(n)
         prim = self.scene.run(O, D)
         ids = sc["ids"][:n]
+        k, nt, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
+                                    sc["new_face"], sc["new_ray"], sc["touched"], sc["back"])
+        if nb_ == 0:  # the usual case: no ray met a back face
+            rk.clear_seen(sc["word"], sc["touched"], nt)
+            return sc["new_face"][:k].copy(), sc["new_ray"][:k].copy(), n
         faces_out, rays_out, touched = [], [], []
         for r in range(rounds + 1):
-            k, nt, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
-                                        sc["new_face"], sc["new_ray"], sc["touched"], sc["back"])
+            if r:
+                k, nt, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
+                                            sc["new_face"], sc["new_ray"], sc["touched"], sc["back"])
             faces_out.append(sc["new_face"][:k].copy())
             rays_out.append(sc["new_ray"][:k].copy())
             touched.append(sc["touched"][:nt].copy())
@@ -418,11 +425,28 @@ class VisibilitySampler:
         return O, D, sc["L"][:n], sc["S"]
 
     # -- phases ------------------------------------------------------------------------------
-    def corner_phase(self, stride=1):
-        """The views from the eight box corners (the extremes of the room) through every
-        window at its pixel resolution: the same rays as a validation view from a corner,
-        so nothing a corner sees at a pixel centre is ever removed."""
+    def first_phases(self, random_rays, stride=1, progress=None):
+        """The corner phase and the random phase as one stream of tasks on the pool: the
+        random phase needs nothing the corner phase finds, so no thread waits for the other
+        between them. Each is merged (in task order: deterministic) and recorded as its own
+        phase."""
         t0 = time.perf_counter()
+        corner_tasks, corner_job = self._corner_work(stride)
+        random_tasks, random_job = self._random_work(random_rays, len(self.state.history) + 1)
+        tasks = [(corner_job, t) for t in corner_tasks] + [(random_job, t) for t in random_tasks]
+        results = self.caster.map(lambda jt: jt[0](jt[1]), tasks)
+        self._merge(itertools.islice(results, len(corner_tasks)), "corners", t0)
+        if progress:
+            progress(1)
+        self._merge(results, "random", time.perf_counter())
+        if progress:
+            progress(1)
+
+    def _corner_work(self, stride=1):
+        """Tasks and job of the corner phase: the views from the eight box corners (the
+        extremes of the room) through every window at its pixel resolution — the same rays
+        as a validation view from a corner, so nothing a corner sees at a pixel centre is
+        ever removed."""
         corners = self.box.corners()
         tasks = []
         for c in range(8):
@@ -439,15 +463,14 @@ class VisibilitySampler:
             rk.pixel_rays(self.W, wi, w.pixels[0], w.pixels[1], stride, start, n, corners[c], self.eps, O, D)
             return self._cast(O, D, np.broadcast_to(corners[c].astype(np.float32), O.shape), n)
 
-        return self._merge(self.caster.map(job, tasks), "corners", t0)
+        return tasks, job
 
-    def random_phase(self, n_rays):
-        """``n_rays`` rays from uniform points in the box through uniform points on the
-        windows (shared out by window area)."""
-        t0 = time.perf_counter()
+    def _random_work(self, n_rays, phase_id):
+        """Tasks and job of the random phase (``phase_id`` seeds it): ``n_rays`` rays from
+        uniform points in the box through uniform points on the windows (shared out by
+        window area)."""
         areas = np.array([w.area for w in self.windows])
         per = np.floor(n_rays * areas / areas.sum()).astype(int)
-        phase_id = len(self.state.history)
         tasks = [(wi, b, min(BATCH, n - s)) for wi, n in enumerate(per) for b, s in enumerate(range(0, n, BATCH))]
         lo = np.asarray(self.box.min, np.float64)
         size = np.asarray(self.box.size, np.float64)
@@ -465,7 +488,7 @@ class VisibilitySampler:
 
             return self._cast(O, D, eyes, m)
 
-        return self._merge(self.caster.map(job, tasks), "random", t0)
+        return tasks, job
 
     def adaptive_phase(self, faces, abs_rays=ABS_RAYS, abs_finder=2, edge_points=EDGE_POINTS, edge_random_eyes=4):
         """Rays around ``faces`` (found by the previous phase): ``abs_rays`` per face toward
@@ -504,12 +527,7 @@ class VisibilitySampler:
         """Corner phase, random phase, then adaptive phases (the first around everything
         found so far, then around each phase's new faces) until one finds fewer than
         ``min_new`` new faces, or ``max_phases`` / ``max_rays`` is reached."""
-        self.corner_phase()
-        if progress:
-            progress(1)
-        self.random_phase(random_rays)
-        if progress:
-            progress(1)
+        self.first_phases(random_rays, progress=progress)
         around = np.flatnonzero(self.state.phase >= 0)
         while len(self.state.history) < max_phases and len(around):
             new = self.adaptive_phase(around)
