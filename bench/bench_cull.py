@@ -39,7 +39,7 @@ def main(argv=None):
     ap.add_argument("--views", type=int, default=1000, help="validation eye points")
     ap.add_argument("--stride", type=int, default=2, help="validation pixel stride (counts scaled by stride²)")
     ap.add_argument("--curve-views", type=int, default=200, help="eye points for the budget curve")
-    ap.add_argument("--repeat", type=int, default=3, help="throughput runs (the best of each side is kept)")
+    ap.add_argument("--repeat", type=int, default=5, help="throughput runs (the best of each side is kept)")
     ap.add_argument("--out", default="bench_cull.json")
     args = ap.parse_args(argv)
 
