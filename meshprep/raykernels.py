@@ -73,6 +73,32 @@ def _thirds(x):
     return (x >> np.uint64(43)) * k, ((x >> np.uint64(22)) & m) * k, ((x >> np.uint64(1)) & m) * k
 
 
+@helper
+def _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1):
+    """Where the line from p through q, continued past q, runs inside the box: (s0, s1) for
+    the points q + s (q - p); empty unless s0 < s1 (also when a NaN arises: a zero
+    component with q on a slab face)."""
+    rx, ry, rz = qx - px, qy - py, qz - pz
+    ix, iy, iz = 1.0 / rx, 1.0 / ry, 1.0 / rz
+    t1, t2 = (bx0 - qx) * ix, (bx1 - qx) * ix
+    s0, s1 = max(min(t1, t2), 0.0), max(t1, t2)
+    t1, t2 = (by0 - qy) * iy, (by1 - qy) * iy
+    s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
+    t1, t2 = (bz0 - qz) * iz, (bz1 - qz) * iz
+    return max(s0, min(t1, t2)), min(s1, max(t1, t2))
+
+
+@helper
+def _ray(ex, ey, ez, qx, qy, qz, eps):
+    """The ray from eye e through window point q: (ok, origin — q backed off by eps toward
+    e —, unit direction); ok is False when e and q coincide."""
+    dx, dy, dz = qx - ex, qy - ey, qz - ez
+    L = np.sqrt(dx * dx + dy * dy + dz * dz)
+    inv = 1.0 / L
+    dx, dy, dz = dx * inv, dy * inv, dz * inv
+    return L > 0.0, qx - eps * dx, qy - eps * dy, qz - eps * dz, dx, dy, dz
+
+
 # -- ray generators ------------------------------------------------------------------------------
 
 
@@ -260,22 +286,12 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                         qy = woy + sa * wuy + sb * wvy
                         qz = woz + sa * wuz + sb * wvz
                         beyond = (wox - px) * wnx + (woy - py) * wny + (woz - pz) * wnz > 0.0
-                        rx, ry, rz = qx - px, qy - py, qz - pz  # from p through q, on into the room
-                        ix, iy, iz = 1.0 / rx, 1.0 / ry, 1.0 / rz
-                        t1, t2 = (bx0 - qx) * ix, (bx1 - qx) * ix
-                        s0, s1 = max(min(t1, t2), 0.0), max(t1, t2)
-                        t1, t2 = (by0 - qy) * iy, (by1 - qy) * iy
-                        s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
-                        t1, t2 = (bz0 - qz) * iz, (bz1 - qz) * iz
-                        s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
+                        s0, s1 = _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1)
                         uu = s0 + _unit(_mix(k + np.uint64(3) * GOLDEN)) * (s1 - s0)
-                        ex, ey, ez = qx + uu * rx, qy + uu * ry, qz + uu * rz
-                        dx, dy, dz = qx - ex, qy - ey, qz - ez
-                        L = np.sqrt(dx * dx + dy * dy + dz * dz)
-                        inv = 1.0 / L
-                        if beyond and s0 < s1 and L > 0.0:
-                            dx, dy, dz = dx * inv, dy * inv, dz * inv
-                            O[m, 0], O[m, 1], O[m, 2] = qx - eps * dx, qy - eps * dy, qz - eps * dz
+                        ex, ey, ez = qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
+                        ok, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
+                        if beyond and s0 < s1 and ok:
+                            O[m, 0], O[m, 1], O[m, 2] = ox_, oy_, oz_
                             D[m, 0], D[m, 1], D[m, 2] = dx, dy, dz
                             E[m, 0], E[m, 1], E[m, 2] = ex, ey, ez
                             m += 1
@@ -356,19 +372,12 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                     qx = W[kw, 0] + sa * W[kw, 3] + sb * W[kw, 6]
                     qy = W[kw, 1] + sa * W[kw, 4] + sb * W[kw, 7]
                     qz = W[kw, 2] + sa * W[kw, 5] + sb * W[kw, 8]
-                    rx, ry, rz = qx - px, qy - py, qz - pz  # from p through q, on into the room
-                    ix, iy, iz = 1.0 / rx, 1.0 / ry, 1.0 / rz
-                    t1, t2 = (bx0 - qx) * ix, (bx1 - qx) * ix
-                    s0, s1 = max(min(t1, t2), 0.0), max(t1, t2)
-                    t1, t2 = (by0 - qy) * iy, (by1 - qy) * iy
-                    s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
-                    t1, t2 = (bz0 - qz) * iz, (bz1 - qz) * iz
-                    s0, s1 = max(s0, min(t1, t2)), min(s1, max(t1, t2))
+                    s0, s1 = _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1)
                     if not s0 < s1:
                         continue
                     z, x = _draw(z)
                     uu = s0 + _unit(x) * (s1 - s0)
-                    ex, ey, ez = qx + uu * rx, qy + uu * ry, qz + uu * rz
+                    ex, ey, ez = qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
                 else:
                     if who == 0:
                         ex, ey, ez = fx, fy, fz
@@ -397,17 +406,12 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                         qx, qy, qz = hx, hy, hz
                     if best > 1.0:
                         continue
-                # the ray from e through the window point q, its origin backed off by eps
-                dx, dy, dz = qx - ex, qy - ey, qz - ez
-                L = np.sqrt(dx * dx + dy * dy + dz * dz)
-                if not L > 0.0:
-                    continue
-                inv = 1.0 / L
-                dx, dy, dz = dx * inv, dy * inv, dz * inv
-                O[m, 0], O[m, 1], O[m, 2] = qx - eps * dx, qy - eps * dy, qz - eps * dz
-                D[m, 0], D[m, 1], D[m, 2] = dx, dy, dz
-                E[m, 0], E[m, 1], E[m, 2] = ex, ey, ez
-                m += 1
+                ok, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
+                if ok:
+                    O[m, 0], O[m, 1], O[m, 2] = ox_, oy_, oz_
+                    D[m, 0], D[m, 1], D[m, 2] = dx, dy, dz
+                    E[m, 0], E[m, 1], E[m, 2] = ex, ey, ez
+                    m += 1
     return m
 
 
