@@ -415,6 +415,14 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
     return m
 
 
+@helper
+def _from_behind(c, dx, dy, dz, nx, ny, nz):
+    """Whether a ray of direction d meets a face of facing class c and normal n from behind:
+    class 0 (every box point sees its front) never, class 2 (none does) always, class 1 (its
+    plane cuts the box) when d·n > 0."""
+    return c == 2 or (c == 1 and dx * nx + dy * ny + dz * nz > 0.0)
+
+
 @jit
 def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_ray, touched, back_out):
     """Sort each ray's hit (rays from eyes in the box) into: a front hit on a model face,
@@ -434,8 +442,7 @@ def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_r
         if p < 0:
             continue
         v = word[p]
-        c = v & 3
-        if c == 2 or (c == 1 and D[i, 0] * normals[p, 0] + D[i, 1] * normals[p, 1] + D[i, 2] * normals[p, 2] > 0.0):
+        if _from_behind(v & 3, D[i, 0], D[i, 1], D[i, 2], normals[p, 0], normals[p, 1], normals[p, 2]):
             back_out[nb_] = i
             nb_ += 1
             continue
@@ -489,8 +496,7 @@ def view_counts(prim, D, facing, normals, n_model, masks, missing, back_out):
         p = prim[i]
         if p < 0:
             continue
-        c = facing[p]
-        if c == 2 or (c == 1 and D[i, 0] * normals[p, 0] + D[i, 1] * normals[p, 1] + D[i, 2] * normals[p, 2] > 0.0):
+        if _from_behind(facing[p], D[i, 0], D[i, 1], D[i, 2], normals[p, 0], normals[p, 1], normals[p, 2]):
             back_out[nb_] = i
             nb_ += 1
             continue
