@@ -124,13 +124,19 @@ def main(argv=None):
         "sampling_seconds_all": t_sampler, "raw_seconds_all": [round(x, 3) for x in t_raw],
         "sampling_rays_per_second": n_rays / sampling_s, "raw_rays_per_second": n_rays / raw_s,
         "ratio": raw_s / sampling_s, "threads": threads,
-        "note": "best of the runs for each; the sampler's wall time covers ray generation, the casts (with "
-                "continuation through back faces), hit reduction and phase bookkeeping; raw is scene.run alone on "
-                "the recorded primary rays in the same batches",
+        # each sampler run against the raw run just before it (the same state of a shared machine)
+        "pair_ratios": [round(r / s, 3) for r, s in zip(t_raw, t_sampler)],
+        "pair_ratio_median": float(np.median([r / s for r, s in zip(t_raw, t_sampler)])),
+        "note": "ratio: best of the runs for each; pair ratios: each sampler run against the raw run just before "
+                "it. The sampler's wall time covers ray generation, the casts (with continuation through back "
+                "faces), hit reduction and phase bookkeeping; raw is scene.run alone on the recorded primary rays "
+                "in the same batches",
     }
     del recorded, batches
     print(f"throughput: sampler {n_rays / sampling_s / 1e6:.2f} M rays/s, raw embreex {n_rays / raw_s / 1e6:.2f} M rays/s "
-          f"({threads} threads): ratio {result['throughput']['ratio']:.3f}", flush=True)
+          f"({threads} threads): ratio {result['throughput']['ratio']:.3f} (best of {args.repeat} each); "
+          f"run by run {result['throughput']['pair_ratios']}, median {result['throughput']['pair_ratio_median']:.3f}",
+          flush=True)
 
     # 3. error against sampling budget, validated from the same eyes
     budgets = [b for b in (1_000_000, 2_000_000, 4_000_000, 8_000_000, 16_000_000, 32_000_000) if b < rays] + [rays]

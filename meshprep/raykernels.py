@@ -230,7 +230,8 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
     (n, 3)); returns the count of rays. With at most 16 windows, a face's random-eye
     neighbourhood rays are shared out in equal runs among the windows its centroid lies
     beyond (each ray keeps its window only if its own target point lies beyond it too), so
-    the window is fixed over a run and nothing is drawn in vain.
+    the window is fixed over a run and nothing is drawn in vain; a run is computed without
+    carried state into scratch columns (LLVM vectorises it) and then compacted.
     """
     z = np.uint64(seed)
     packed = W.shape[0] <= 16
@@ -238,6 +239,7 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
     bx0, by0, bz0 = box_min[0], box_min[1], box_min[2]
     bx1, by1, bz1 = bx0 + box_size[0], by0 + box_size[1], bz0 + box_size[2]
     per_point = 9 + edge_random_eyes
+    T = np.empty((10, max(abs_rays, 1)))
     m = 0
     px = py = pz = 0.0
     for idx in range(faces.shape[0]):
@@ -272,7 +274,10 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                     wux, wuy, wuz = W[kw, 3], W[kw, 4], W[kw, 5]
                     wvx, wvy, wvz = W[kw, 6], W[kw, 7], W[kw, 8]
                     wnx, wny, wnz = W[kw, 9], W[kw, 10], W[kw, 11]
-                    for r in range(gi * nr // nb, (gi + 1) * nr // nb):
+                    first = gi * nr // nb
+                    cnt = (gi + 1) * nr // nb - first
+                    for j in range(cnt):  # no carried state: vectorised into the columns T
+                        r = first + j
                         k = key + np.uint64(3) * np.uint64(r) * GOLDEN
                         u, v, sc = _thirds(_mix(k + GOLDEN))
                         flip = u + v > 1.0  # fold the unit square onto the triangle
@@ -290,10 +295,15 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                         uu = s0 + _unit(_mix(k + np.uint64(3) * GOLDEN)) * (s1 - s0)
                         ex, ey, ez = qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
                         ok, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
-                        if beyond and s0 < s1 and ok:
-                            O[m, 0], O[m, 1], O[m, 2] = ox_, oy_, oz_
-                            D[m, 0], D[m, 1], D[m, 2] = dx, dy, dz
-                            E[m, 0], E[m, 1], E[m, 2] = ex, ey, ez
+                        T[0, j], T[1, j], T[2, j] = ox_, oy_, oz_
+                        T[3, j], T[4, j], T[5, j] = dx, dy, dz
+                        T[6, j], T[7, j], T[8, j] = ex, ey, ez
+                        T[9, j] = 1.0 if (beyond and s0 < s1 and ok) else 0.0
+                    for j in range(cnt):
+                        if T[9, j] != 0.0:
+                            O[m, 0], O[m, 1], O[m, 2] = T[0, j], T[1, j], T[2, j]
+                            D[m, 0], D[m, 1], D[m, 2] = T[3, j], T[4, j], T[5, j]
+                            E[m, 0], E[m, 1], E[m, 2] = T[6, j], T[7, j], T[8, j]
                             m += 1
         for part in range(4):  # 0: the face's neighbourhood; 1-3: its three edges
             if part == 0:
