@@ -119,14 +119,13 @@ def main(argv=None):
             t_raw.append(time.perf_counter() - t)
             t_sampler.append(cull(mesh, scene.room, scene.windows, random_rays=rays).report["sampling"]["seconds"])
     sampling_s, raw_s = min(t_sampler), min(t_raw)
+    pairs = [r / s for r, s in zip(t_raw, t_sampler)]  # each sampler run against the raw run just before it
     result["throughput"] = {
         "rays": n_rays, "sampling_seconds": sampling_s, "raw_embreex_seconds": round(raw_s, 3),
         "sampling_seconds_all": t_sampler, "raw_seconds_all": [round(x, 3) for x in t_raw],
         "sampling_rays_per_second": n_rays / sampling_s, "raw_rays_per_second": n_rays / raw_s,
         "ratio": raw_s / sampling_s, "threads": threads,
-        # each sampler run against the raw run just before it (the same state of a shared machine)
-        "pair_ratios": [round(r / s, 3) for r, s in zip(t_raw, t_sampler)],
-        "pair_ratio_median": float(np.median([r / s for r, s in zip(t_raw, t_sampler)])),
+        "pair_ratios": [round(x, 3) for x in pairs], "pair_ratio_median": float(np.median(pairs)),
         "note": "ratio: best of the runs for each; pair ratios: each sampler run against the raw run just before "
                 "it. The sampler's wall time covers ray generation, the casts (with continuation through back "
                 "faces), hit reduction and phase bookkeeping; raw is scene.run alone on the recorded primary rays "
