@@ -47,6 +47,8 @@ ABS_RAYS = 24
 EDGE_POINTS = 3
 #: an adaptive phase is cut into at least this many tasks (if it has as many faces)
 MIN_TASKS = 8
+#: the random phase's last batches, cast in quarters so that no thread waits long for the other
+TAIL_BATCHES = 4
 #: passes that remove faces, in order; the report and the pictures use these names
 PASSES = ("backface", "shaft", "occluded")
 
@@ -407,22 +409,21 @@ class VisibilitySampler:
         self.last_found = found
         return len(found)
 
-    def _out(self, n, eyes=True):
+    def _out(self, n):
         """This thread's reusable float32 (n, 3) buffers for origins, directions, eyes."""
         sc = self.caster._buffers(n)
         if len(sc["O"]) < n:
             sc["O"], sc["D"], sc["E"] = (np.empty((max(n, BATCH), 3), np.float32) for _ in range(3))
-        return sc["O"][:n], sc["D"][:n], (sc["E"][:n] if eyes else None)
+        return sc["O"][:n], sc["D"][:n], sc["E"][:n]
 
-    def _random_out(self, n):
-        """This thread's reusable buffers for the random phase: origins, directions (float32
-        (n, 3)), eye distances (n,) and the generator's scratch columns."""
-        O, D, _ = self._out(n, eyes=False)
+    def _rows(self, n):
+        """This thread's reusable ray rows (:func:`raykernels.random_window_rays`): the flat
+        buffer and its views origins, directions (float32 (n, 3)) and eye distances (n,)."""
         sc = self.caster._buffers(n)
-        if sc.get("L") is None or len(sc["L"]) < n:
-            sc["L"] = np.empty(max(n, BATCH), np.float32)
-            sc["S"] = np.empty((7, rk.BLOCK), np.float32)
-        return O, D, sc["L"][:n], sc["S"]
+        if sc.get("R") is None or len(sc["R"]) < n:
+            sc["R"] = np.empty((max(n, BATCH), rk.ROW), np.float32)
+        R = sc["R"][:n]
+        return R.reshape(-1), R[:, 0:3], R[:, 4:7], R[:, 3]
 
     # -- phases ------------------------------------------------------------------------------
     def first_phases(self, random_rays, stride=1, progress=None):
@@ -459,8 +460,8 @@ class VisibilitySampler:
         def job(task):
             c, wi, start, n = task
             w = self.windows[wi]
-            O, D, _ = self._out(n, eyes=False)
-            rk.pixel_rays(self.W, wi, w.pixels[0], w.pixels[1], stride, start, n, corners[c], self.eps, O, D)
+            flat, O, D, _ = self._rows(n)
+            rk.pixel_rays(self.W, wi, w.pixels[0], w.pixels[1], stride, start, n, corners[c], self.eps, flat)
             return self._cast(O, D, np.broadcast_to(corners[c].astype(np.float32), O.shape), n)
 
         return tasks, job
@@ -471,17 +472,24 @@ class VisibilitySampler:
         window area)."""
         areas = np.array([w.area for w in self.windows])
         per = np.floor(n_rays * areas / areas.sum()).astype(int)
-        tasks = [(wi, b, min(BATCH, n - s)) for wi, n in enumerate(per) for b, s in enumerate(range(0, n, BATCH))]
+        batches = [(wi, b, min(BATCH, n - s)) for wi, n in enumerate(per) for b, s in enumerate(range(0, n, BATCH))]
+        # the last TAIL_BATCHES batches built and cast in quarters (the same rays), so that the
+        # threads run out of work together at the end of the phase
+        tasks = []
+        for t, (wi, b, n) in enumerate(batches):
+            pieces = 4 if t >= len(batches) - TAIL_BATCHES else 1
+            step = -(-n // pieces)
+            seed = _seed(self.seed, phase_id, wi, b)
+            tasks += [(wi, seed, s, min(step, n - s), n) for s in range(0, n, step)]
         lo = np.asarray(self.box.min, np.float64)
         size = np.asarray(self.box.size, np.float64)
 
         eps = self.eps
 
         def job(task):
-            wi, b, n = task
-            O, D, L, S = self._random_out(n)
-            m = rk.random_window_rays(_seed(self.seed, phase_id, wi, b), n, lo, size, self.W, wi, eps, self.tol, S,
-                                      O, D, L)
+            wi, seed, first, n, batch = task
+            flat, O, D, L = self._rows(n)
+            m = rk.random_window_rays(seed, first, n, batch, lo, size, self.W, wi, eps, self.tol, flat)
 
             def eyes(i):  # the eye lies L before the window point, eps before the origin
                 return O[i] + (eps - L[i].astype(np.float64))[:, None] * D[i]
@@ -567,9 +575,9 @@ def validate(caster, masks, windows, eyes_local, stride=1, progress=None):
         if float((w.origin - eye) @ w.normal) >= -1e-9 * caster.extent:
             return None  # eye in (or behind) the window's plane: no view
         n = view_pixels(w, stride)
-        O = np.empty((n, 3), np.float32)
-        D = np.empty((n, 3), np.float32)
-        rk.pixel_rays(W, wi, w.pixels[0], w.pixels[1], stride, 0, n, eye, eps, O, D)
+        R = np.empty((n, rk.ROW), np.float32)
+        rk.pixel_rays(W, wi, w.pixels[0], w.pixels[1], stride, 0, n, eye, eps, R.reshape(-1))
+        O, D = R[:, 0:3], R[:, 4:7]
         missing = np.zeros(len(stack), np.int64)
         back = np.empty(n, np.int64)
         covered = 0

@@ -106,31 +106,34 @@ def _ray(ex, ey, ez, qx, qy, qz, eps):
 # -- ray generators ------------------------------------------------------------------------------
 
 
-#: rays per block of the random generator: its columns stay in the first-level cache
-BLOCK = 512
+#: floats per ray row of the random generator's output: origin, eye distance, direction, unused
+ROW = 8
 
 
 @jit
-def random_window_rays(seed, n, box_min, box_size, W, wi, eps, tol, S, O, D, L):
-    """``n`` rays from uniform eyes in the box through uniform points of window ``wi``.
+def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol, R):
+    """Rays ``first .. first+n-1`` of a batch of ``size`` rays from uniform eyes in the box
+    through uniform points of window ``wi`` (a batch can be built and cast in pieces: ray i
+    is the same whichever piece it is built in).
 
-    A full batch (n = 64 x STRATA²) is stratified: 4 x 4 x 4 cells of the box times
+    A full batch (size = 64 x STRATA²) is stratified: 4 x 4 x 4 cells of the box times
     STRATA x STRATA cells of the window, one jittered sample per pair, the window cells
     walked in a serpentine under each box cell (consecutive rays are close: Embree and the
     hit counters see coherent rays); a smaller one is plain uniform. Ray i takes draws
-    3i+1 .. 3i+3 of the stream, so the loop has no carried state: it runs vectorised over
-    a block of BLOCK rays into the scratch columns S (7, BLOCK) float32, which are then
-    interleaved into the outputs (Embree reads a ray's origin and direction faster from
-    rows than from columns).
+    3i+1 .. 3i+3 of the stream, so the loop has no carried state and runs vectorised.
 
-    Fills O, D (float32 (n, 3): origins — the window point backed off by eps toward the eye
-    — and unit directions) and L (float32 (n,): the distance from the eye to the window
-    point; the eye is origin + (eps - L) · direction). Rays from an eye on or behind the
-    window's plane are dropped; returns the count kept.
+    Fills ``R`` (float32, flat, ROW floats a ray: rows of a C-contiguous (n, ROW) array)
+    with each ray's origin (0-2: the window point backed off by eps toward the eye), the
+    distance L from the eye to the window point (3: the eye is origin + (eps - L) ·
+    direction), its unit direction (4-6) and 1 (7: kept; 0 while building). Embree reads the origin and direction rows
+    as views (a 32-byte row costs it no more than a packed one), and rows of a power of two
+    let LLVM store whole vectors; the indices are unsigned so that numba adds no negative-
+    index wraparound, which would keep LLVM from vectorising. Rays from an eye on or behind
+    the window's plane are dropped; returns the count kept.
     """
     g = STRATA
     s0 = np.uint64(seed)
-    if n == 64 * g * g:
+    if size == 64 * g * g:
         fb, fw, cmask, rmask = 0.25, 1.0 / g, 3, g - 1
     else:
         fb, fw, cmask, rmask = 1.0, 1.0, 0, 0
@@ -140,78 +143,94 @@ def random_window_rays(seed, n, box_min, box_size, W, wi, eps, tol, S, O, D, L):
     nx, ny, nz = W[wi, 9], W[wi, 10], W[wi, 11]
     bx, by, bz = box_min[0], box_min[1], box_min[2]
     sx, sy, sz = fb * box_size[0], fb * box_size[1], fb * box_size[2]
+    u8 = np.uint64(ROW)
+    bad = 0
+    for j in range(n):
+        i = first + j
+        k = np.uint64(3) * np.uint64(i)
+        a0, a1 = _halves(_mix(s0 + (k + np.uint64(1)) * GOLDEN))
+        a2, a3 = _halves(_mix(s0 + (k + np.uint64(2)) * GOLDEN))
+        a4, _unused = _halves(_mix(s0 + (k + np.uint64(3)) * GOLDEN))
+        cell = i >> 12
+        row = (i >> 6) & rmask
+        col = (i & rmask) ^ (-(row & 1) & rmask)
+        ex = bx + ((cell & cmask) + a0) * sx
+        ey = by + (((cell >> 2) & cmask) + a1) * sy
+        ez = bz + (((cell >> 4) & cmask) + a2) * sz
+        s = (col + a3) * fw
+        t = (row + a4) * fw
+        qx = ox + s * ux + t * vx
+        qy = oy + s * uy + t * vy
+        qz = oz + s * uz + t * vz
+        dx, dy, dz = qx - ex, qy - ey, qz - ez
+        dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+        inv = 1.0 / dist
+        dx, dy, dz = dx * inv, dy * inv, dz * inv
+        r = u8 * np.uint64(j)
+        R[r] = qx - eps * dx
+        R[r + np.uint64(1)] = qy - eps * dy
+        R[r + np.uint64(2)] = qz - eps * dz
+        R[r + np.uint64(3)] = dist
+        R[r + np.uint64(4)] = dx
+        R[r + np.uint64(5)] = dy
+        R[r + np.uint64(6)] = dz
+        # dropped: an eye on or behind the window's plane (also dist = 0: NaN)
+        keep = dist * (dx * nx + dy * ny + dz * nz) < -tol
+        R[r + np.uint64(7)] = 1.0 if keep else 0.0
+        bad += not keep
+    if bad == 0:  # the usual case
+        return n
     m = 0
-    for start in range(0, n, BLOCK):
-        cn = min(BLOCK, n - start)
-        bad = 0
-        for j in range(cn):
-            i = start + j
-            k = np.uint64(3) * np.uint64(i)
-            a0, a1 = _halves(_mix(s0 + (k + np.uint64(1)) * GOLDEN))
-            a2, a3 = _halves(_mix(s0 + (k + np.uint64(2)) * GOLDEN))
-            a4, _unused = _halves(_mix(s0 + (k + np.uint64(3)) * GOLDEN))
-            cell = i >> 12
-            row = (i >> 6) & rmask
-            col = (i & rmask) ^ (-(row & 1) & rmask)
-            ex = bx + ((cell & cmask) + a0) * sx
-            ey = by + (((cell >> 2) & cmask) + a1) * sy
-            ez = bz + (((cell >> 4) & cmask) + a2) * sz
-            s = (col + a3) * fw
-            t = (row + a4) * fw
-            qx = ox + s * ux + t * vx
-            qy = oy + s * uy + t * vy
-            qz = oz + s * uz + t * vz
-            dx, dy, dz = qx - ex, qy - ey, qz - ez
-            dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-            inv = 1.0 / dist
-            dx, dy, dz = dx * inv, dy * inv, dz * inv
-            S[0, j] = qx - eps * dx
-            S[1, j] = qy - eps * dy
-            S[2, j] = qz - eps * dz
-            S[3, j] = dx
-            S[4, j] = dy
-            S[5, j] = dz
-            S[6, j] = dist
-            # dropped: an eye on or behind the window's plane (also dist = 0: NaN)
-            bad += not (dist * (dx * nx + dy * ny + dz * nz) < -tol)
-        if bad == 0:  # the usual case: a plain copy into rows
-            for j in range(cn):
-                O[m + j, 0], O[m + j, 1], O[m + j, 2] = S[0, j], S[1, j], S[2, j]
-                D[m + j, 0], D[m + j, 1], D[m + j, 2] = S[3, j], S[4, j], S[5, j]
-                L[m + j] = S[6, j]
-            m += cn
-            continue
-        for j in range(cn):
-            if S[6, j] * (S[3, j] * nx + S[4, j] * ny + S[5, j] * nz) < -tol:
-                O[m, 0], O[m, 1], O[m, 2] = S[0, j], S[1, j], S[2, j]
-                D[m, 0], D[m, 1], D[m, 2] = S[3, j], S[4, j], S[5, j]
-                L[m] = S[6, j]
-                m += 1
+    for j in range(n):  # keep the rest, in order
+        r = u8 * np.uint64(j)
+        if R[r + np.uint64(7)] != 0.0:
+            w = u8 * np.uint64(m)
+            for c in range(ROW):
+                R[w + np.uint64(c)] = R[r + np.uint64(c)]
+            m += 1
     return m
 
 
 @jit
-def pixel_rays(W, wi, width, height, stride, start, count, eye, eps, O, D):
+def pixel_rays(W, wi, width, height, stride, start, count, eye, eps, R):
     """Rays from ``eye`` through pixels ``start .. start+count-1`` of window ``wi``'s grid of
     every ``stride``-th pixel centre (row-major, row 0 at the top, the same float64
-    arithmetic as :meth:`meshprep.room.Window.pixel_centers`), origins backed off by eps;
-    float32 outputs (count, 3)."""
+    arithmetic as :meth:`meshprep.room.Window.pixel_centers`), origins backed off by eps.
+    Fills ``R`` as :func:`random_window_rays` does (origin 0-2, direction 4-6; 3 and 7 are
+    0), a pixel row at a time: the inner loop has no division and runs vectorised."""
     ncols = (width + stride - 1) // stride
     ex, ey, ez = eye[0], eye[1], eye[2]
-    for j in range(count):
-        i = start + j
-        row = i // ncols
-        col = i - row * ncols
-        s = (col * stride + 0.5) / width
+    wox, woy, woz = W[wi, 0], W[wi, 1], W[wi, 2]
+    wux, wuy, wuz = W[wi, 3], W[wi, 4], W[wi, 5]
+    wvx, wvy, wvz = W[wi, 6], W[wi, 7], W[wi, 8]
+    u8 = np.uint64(ROW)
+    row = start // ncols
+    c0 = start - row * ncols
+    j = 0
+    while j < count:
         t = 1.0 - (row * stride + 0.5) / height
-        qx = W[wi, 0] + s * W[wi, 3] + t * W[wi, 6]
-        qy = W[wi, 1] + s * W[wi, 4] + t * W[wi, 7]
-        qz = W[wi, 2] + s * W[wi, 5] + t * W[wi, 8]
-        dx, dy, dz = qx - ex, qy - ey, qz - ez
-        inv = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
-        dx, dy, dz = dx * inv, dy * inv, dz * inv
-        O[j, 0], O[j, 1], O[j, 2] = qx - eps * dx, qy - eps * dy, qz - eps * dz
-        D[j, 0], D[j, 1], D[j, 2] = dx, dy, dz
+        c1 = min(ncols, c0 + count - j)
+        base = j - c0  # ray index of column 0 of this row
+        for col in range(c0, c1):
+            s = (col * stride + 0.5) / width
+            qx = wox + s * wux + t * wvx
+            qy = woy + s * wuy + t * wvy
+            qz = woz + s * wuz + t * wvz
+            dx, dy, dz = qx - ex, qy - ey, qz - ez
+            inv = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+            dx, dy, dz = dx * inv, dy * inv, dz * inv
+            r = u8 * np.uint64(base + col)
+            R[r] = qx - eps * dx
+            R[r + np.uint64(1)] = qy - eps * dy
+            R[r + np.uint64(2)] = qz - eps * dz
+            R[r + np.uint64(3)] = 0.0
+            R[r + np.uint64(4)] = dx
+            R[r + np.uint64(5)] = dy
+            R[r + np.uint64(6)] = dz
+            R[r + np.uint64(7)] = 0.0
+        j += c1 - c0
+        c0 = 0
+        row += 1
 
 
 @jit
@@ -243,7 +262,7 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
     bx0, by0, bz0 = box_min[0], box_min[1], box_min[2]
     bx1, by1, bz1 = bx0 + box_size[0], by0 + box_size[1], bz0 + box_size[2]
     per_point = 9 + edge_random_eyes
-    T = np.empty((10, max(abs_rays, 1)))
+    T = np.empty((10, max(abs_rays, 1) + 4))
     m = 0
     px = py = pz = 0.0
     for idx in range(faces.shape[0]):
@@ -280,7 +299,9 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                     wnx, wny, wnz = W[kw, 9], W[kw, 10], W[kw, 11]
                     first = gi * nr // nb
                     cnt = (gi + 1) * nr // nb - first
-                    for j in range(cnt):  # no carried state: vectorised into the columns T
+                    # no carried state: vectorised into the columns T, in whole vectors (the lanes
+                    # past the run are computed and never used: cheaper than a scalar remainder)
+                    for j in range((cnt + 3) & ~3):
                         r = first + j
                         k = key + np.uint64(3) * np.uint64(r) * GOLDEN
                         u, v, sc = _thirds(_mix(k + GOLDEN))
@@ -341,6 +362,7 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                     continue
                 ox, oy, oz = ox / ol, oy / ol, oz / ol
                 count = edge_points * per_point
+            wj = -1
             for j in range(count):
                 # the target point p and who looks at it: 0 the finder, 1-8 a corner, 9 a random eye
                 if part == 0:
@@ -354,7 +376,8 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                     pz = cz + sc * (z0 + u * e1z + v * e2z - cz)
                     who = 0 if j < abs_finder else 9
                 else:
-                    who = j % per_point
+                    wj = wj + 1 if wj + 1 < per_point else 0  # j % per_point, without a division
+                    who = wj
                     if who == 0:
                         z, x = _draw(z)
                         t, r = _halves(x)
@@ -455,23 +478,24 @@ def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_r
         p = prim[i]
         if p < 0:
             continue
-        v = word[p]
-        if _from_behind(v & 3, D[i, 0], D[i, 1], D[i, 2], normals[p, 0], normals[p, 1], normals[p, 2]):
-            back_out[nb_] = i
+        q = np.uint64(p)  # unsigned indices: no negative-index wraparound code (11 % off the loop)
+        v = word[q]
+        if _from_behind(v & 3, D[i, 0], D[i, 1], D[i, 2], normals[q, 0], normals[q, 1], normals[q, 2]):
+            back_out[np.uint64(nb_)] = i
             nb_ += 1
             continue
         if p >= n_model:
             continue
         if (v & 4) == 0:
-            word[p] = v + 12
-            touched[nt] = p
+            word[q] = v + 12
+            touched[np.uint64(nt)] = p
             nt += 1
-            if not known[p]:
-                new_face[k] = p
-                new_ray[k] = ray_ids[i]
+            if not known[q]:
+                new_face[np.uint64(k)] = p
+                new_ray[np.uint64(k)] = ray_ids[i]
                 k += 1
         else:
-            word[p] = v + 8
+            word[q] = v + 8
     return k, nt, nb_
 
 

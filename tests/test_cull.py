@@ -194,9 +194,11 @@ def test_pixel_rays_aim_at_the_pixel_centres_in_their_order():
     for stride in (1, 3):
         centres = w.pixel_centers(stride).reshape(-1, 3)
         n = len(centres)
-        O, D = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+        R = np.full((n, rk.ROW), np.nan, np.float32)
         start = n // 3  # a task that starts inside the grid, as the corner phase's do
-        rk.pixel_rays(rk.window_table([w]), 0, 37, 23, stride, start, n - start, eye, 1e-6, O, D)
+        rk.pixel_rays(rk.window_table([w]), 0, 37, 23, stride, start, n - start, eye, 1e-6, R.reshape(-1))
+        O, D = R[:, 0:3], R[:, 4:7]
+        assert not np.isnan(R[:n - start]).any() and np.isnan(R[n - start:]).all()  # just the rays asked for
         aim = centres[start:] - eye
         aim /= np.linalg.norm(aim, axis=1, keepdims=True)
         assert np.abs(D[:n - start] - aim).max() < 1e-6
@@ -209,12 +211,17 @@ def test_random_window_rays_pass_the_window_from_eyes_in_the_box(n):
 
     w = small_window()
     W = rk.window_table([w])
-    O, D = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
-    L = np.empty(n, np.float32)
-    S = np.empty((7, rk.BLOCK), np.float32)
+    lo, size = np.asarray(BOX.min), np.asarray(BOX.size)
+
+    def build(first, count, out):
+        return rk.random_window_rays(7, first, count, n, lo, size, W, 0, eps, 1e-9, out.reshape(-1))
+
+    R = np.empty((n, rk.ROW), np.float32)
     eps = 1e-6
-    m = rk.random_window_rays(7, n, np.asarray(BOX.min), np.asarray(BOX.size), W, 0, eps, 1e-9, S, O, D, L)
+    m = build(0, n, R)
     assert m == n  # the box lies wholly on the room side of the window
+    O, L, D = R[:, 0:3], R[:, 3], R[:, 4:7]
+    assert (R[:, 7] == 1).all()
     assert np.allclose(np.linalg.norm(D, axis=1), 1.0, atol=1e-6)
     eyes = O + (eps - L.astype(np.float64))[:, None] * D  # as the sampler derives them
     assert (eyes >= BOX.min - 1e-5).all() and (eyes <= BOX.max + 1e-5).all()
@@ -225,9 +232,41 @@ def test_random_window_rays_pass_the_window_from_eyes_in_the_box(n):
     # uniform over the window: each quarter gets its share
     counts = np.histogram2d(a, b, bins=2, range=[[0, 1], [0, 1]])[0].ravel()
     assert np.abs(counts / n - 0.25).max() < 0.05
-    again = [np.empty_like(x) for x in (O, D, L)]
-    rk.random_window_rays(7, n, np.asarray(BOX.min), np.asarray(BOX.size), W, 0, eps, 1e-9, S, *again)
-    assert all(np.array_equal(x, y) for x, y in zip((O, D, L), again))
+    again = np.empty_like(R)
+    build(0, n, again)
+    assert np.array_equal(R, again)
+    # built in pieces (as the sampler casts the phase's last batches), the batch is the same
+    pieces = np.empty_like(R)
+    k, step = 0, n // 3 + 1
+    for s in range(0, n, step):
+        k += build(s, min(step, n - s), pieces[k:])
+    assert k == m and np.array_equal(R, pieces)
+
+
+def test_random_window_rays_drop_eyes_behind_the_window_plane():
+    from meshprep import raykernels as rk
+
+    w = small_window()
+    W = rk.window_table([w])
+    n = 4000
+    # a box that straddles the window's plane: the eyes beyond it see nothing through it
+    lo = np.asarray(BOX.min, np.float64).copy()
+    hi = np.asarray(BOX.max, np.float64).copy()
+    axis = int(np.argmax(np.abs(w.normal)))
+    lo[axis], hi[axis] = w.origin[axis] - 1.0, w.origin[axis] + 1.0
+    R = np.empty((n, rk.ROW), np.float32)
+    m = rk.random_window_rays(3, 0, n, n, lo, hi - lo, W, 0, 1e-6, 1e-9, R.reshape(-1))
+    assert 0.4 * n < m < 0.6 * n  # about half the box lies behind the plane
+    O, L, D = R[:m, 0:3], R[:m, 3], R[:m, 4:7]
+    eyes = O + (1e-6 - L.astype(np.float64))[:, None] * D
+    assert ((eyes - w.origin) @ w.normal > 0).all()  # every eye kept lies on the room side
+    assert (R[:m, 7] == 1).all()
+    # each ray is kept or dropped on its own: built in pieces, the kept rays are the same, in order
+    pieces = np.empty_like(R)
+    k = 0
+    for s in range(0, n, 999):
+        k += rk.random_window_rays(3, s, min(999, n - s), n, lo, hi - lo, W, 0, 1e-6, 1e-9, pieces[k:].reshape(-1))
+    assert k == m and np.array_equal(pieces[:m], R[:m])
 
 
 def test_neighbours_and_ring_on_a_grid():
