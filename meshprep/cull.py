@@ -45,8 +45,10 @@ RANDOM_RAYS = 32_000_000
 ABS_RAYS = 24
 #: points sampled just past each silhouette-candidate edge in an adaptive phase
 EDGE_POINTS = 3
-#: an adaptive phase is cut into at least this many tasks (if it has as many faces)
+#: an adaptive phase is cut into at least this many tasks (if it has as many faces) ...
 MIN_TASKS = 8
+#: ... of at least this many faces each (a task's fixed cost is worth ~1000 rays)
+MIN_TASK_FACES = 64
 #: the random phase's last batches, cast in quarters so that no thread waits long for the other
 TAIL_BATCHES = 4
 #: passes that remove faces, in order; the report and the pictures use these names
@@ -512,9 +514,10 @@ class VisibilitySampler:
         corners = self.box.corners()
         per_face = abs_rays + 3 * edge_points * (9 + edge_random_eyes)
         # at most one batch per task, and at least MIN_TASKS tasks (when there are as many
-        # faces), so that a small phase still keeps every thread busy; the split depends on
-        # the faces only, never on the thread count, so neither does the result
-        step = max(1, min(BATCH // per_face, -(-len(faces) // MIN_TASKS)))
+        # faces), so that a small phase still keeps every thread busy, but none of fewer than
+        # MIN_TASK_FACES faces; the split depends on the faces only, never on the thread
+        # count, so neither does the result
+        step = max(1, min(BATCH // per_face, max(MIN_TASK_FACES, -(-len(faces) // MIN_TASKS))))
         tasks = [(b, faces[s:s + step]) for b, s in enumerate(range(0, len(faces), step))]
         st = self.state
         visible = st.visible.copy()  # as the phase began: the merge updates st.visible meanwhile

@@ -120,7 +120,8 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
     STRATA x STRATA cells of the window, one jittered sample per pair, the window cells
     walked in a serpentine under each box cell (consecutive rays are close: Embree and the
     hit counters see coherent rays); a smaller one is plain uniform. Ray i takes draws
-    3i+1 .. 3i+3 of the stream, so the loop has no carried state and runs vectorised.
+    2i+1 and 2i+2 of the stream (three 21-bit uniforms each: steps of 5e-7 of a box cell or
+    of a window cell), so the loop has no carried state and runs vectorised.
 
     Fills ``R`` (float32, flat, ROW floats a ray: rows of a C-contiguous (n, ROW) array)
     with each ray's origin (0-2: the window point backed off by eps toward the eye), the
@@ -144,13 +145,13 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
     bx, by, bz = box_min[0], box_min[1], box_min[2]
     sx, sy, sz = fb * box_size[0], fb * box_size[1], fb * box_size[2]
     u8 = np.uint64(ROW)
+    eps32 = np.float32(eps)
     bad = 0
     for j in range(n):
         i = first + j
-        k = np.uint64(3) * np.uint64(i)
-        a0, a1 = _halves(_mix(s0 + (k + np.uint64(1)) * GOLDEN))
-        a2, a3 = _halves(_mix(s0 + (k + np.uint64(2)) * GOLDEN))
-        a4, _unused = _halves(_mix(s0 + (k + np.uint64(3)) * GOLDEN))
+        k = np.uint64(2) * np.uint64(i)
+        a0, a1, a2 = _thirds(_mix(s0 + (k + np.uint64(1)) * GOLDEN))
+        a3, a4, _unused = _thirds(_mix(s0 + (k + np.uint64(2)) * GOLDEN))
         cell = i >> 12
         row = (i >> 6) & rmask
         col = (i & rmask) ^ (-(row & 1) & rmask)
@@ -163,19 +164,20 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
         qy = oy + s * uy + t * vy
         qz = oz + s * uz + t * vz
         dx, dy, dz = qx - ex, qy - ey, qz - ez
-        dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-        inv = 1.0 / dist
-        dx, dy, dz = dx * inv, dy * inv, dz * inv
+        # dropped: an eye on or behind the window's plane (also a NaN)
+        keep = dx * nx + dy * ny + dz * nz < -tol
+        # normalised in float32, eight lanes a vector (what Embree receives is float32)
+        dist = np.sqrt(np.float32(dx * dx + dy * dy + dz * dz))
+        inv = np.float32(1.0) / dist
+        fx, fy, fz = np.float32(dx) * inv, np.float32(dy) * inv, np.float32(dz) * inv
         r = u8 * np.uint64(j)
-        R[r] = qx - eps * dx
-        R[r + np.uint64(1)] = qy - eps * dy
-        R[r + np.uint64(2)] = qz - eps * dz
+        R[r] = np.float32(qx) - eps32 * fx
+        R[r + np.uint64(1)] = np.float32(qy) - eps32 * fy
+        R[r + np.uint64(2)] = np.float32(qz) - eps32 * fz
         R[r + np.uint64(3)] = dist
-        R[r + np.uint64(4)] = dx
-        R[r + np.uint64(5)] = dy
-        R[r + np.uint64(6)] = dz
-        # dropped: an eye on or behind the window's plane (also dist = 0: NaN)
-        keep = dist * (dx * nx + dy * ny + dz * nz) < -tol
+        R[r + np.uint64(4)] = fx
+        R[r + np.uint64(5)] = fy
+        R[r + np.uint64(6)] = fz
         R[r + np.uint64(7)] = 1.0 if keep else 0.0
         bad += not keep
     if bad == 0:  # the usual case
