@@ -482,7 +482,9 @@ def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_r
             continue
         q = np.uint64(p)  # unsigned indices: no negative-index wraparound code (11 % off the loop)
         v = word[q]
-        if _from_behind(v & 3, D[i, 0], D[i, 1], D[i, 2], normals[q, 0], normals[q, 1], normals[q, 2]):
+        c = v & 3
+        # _from_behind, with the direction and normal read only where the class needs them
+        if c != 0 and (c == 2 or D[i, 0] * normals[q, 0] + D[i, 1] * normals[q, 1] + D[i, 2] * normals[q, 2] > 0.0):
             back_out[np.uint64(nb_)] = i
             nb_ += 1
             continue
