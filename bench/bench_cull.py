@@ -32,6 +32,33 @@ def peak_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def phase_groups(recorded, phases, named=3):
+    """The recorded ray batches cut by phase (the corner and random phases together: their
+    tasks share one stream): [(name, batches)], the first ``named`` adaptive phases each on
+    its own and the rest as one group. Batches are recorded in the order they are cast,
+    and no phase starts before the one before it ends."""
+    sizes = [phases[0]["rays"] + phases[1]["rays"]] + [p["rays"] for p in phases[2:]]
+    names = ["corners+random"] + [f"adaptive {p['phase']}" for p in phases[2:]]
+    cut, it = [], iter(recorded)
+    for size in sizes:
+        grp, acc = [], 0
+        while acc < size:
+            b = next(it)
+            grp.append(b)
+            acc += len(b[0])
+        cut.append([b for b in grp if len(b[0])])
+    out = [(names[g], cut[g]) for g in range(min(len(cut), 1 + named))]
+    if len(cut) > 1 + named:
+        out.append((f"{len(cut) - 1 - named} more adaptive", [b for grp in cut[1 + named:] for b in grp]))
+    return out
+
+
+def phase_seconds(phases, named=3):
+    """The sampler's seconds per group of :func:`phase_groups`."""
+    s = [phases[0]["seconds"] + phases[1]["seconds"]] + [p["seconds"] for p in phases[2:]]
+    return s[:1 + named] + ([sum(s[1 + named:])] if len(s) > 1 + named else [])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default=None, help="a synthetic scene folder (default: synthesise medium)")
@@ -111,13 +138,25 @@ def main(argv=None):
     batches = [b for b in recorded if len(b[0])]
     threads = rep["sampling"]["threads"]
     n_rays = sum(len(b[0]) for b in batches)
+    groups = phase_groups(recorded, again.report["sampling"]["phases"])
     t_raw, t_sampler = [], []
+    g_raw, g_sampler = [[] for _ in groups], [[] for _ in groups]
     with ThreadPoolExecutor(threads) as pool:
         for _ in range(args.repeat):
             t = time.perf_counter()
             list(pool.map(lambda b: raw.run(b[0], b[1]), batches))
             t_raw.append(time.perf_counter() - t)
-            t_sampler.append(cull(mesh, scene.room, scene.windows, random_rays=rays).report["sampling"]["seconds"])
+            phases = cull(mesh, scene.room, scene.windows, random_rays=rays).report["sampling"]
+            t_sampler.append(phases["seconds"])
+            # phase by phase: raw on each phase's batches alone (a barrier between phases, as the
+            # sampler has), against the sampler's own time for that phase
+            for g, (_, grp) in enumerate(groups):
+                t = time.perf_counter()
+                list(pool.map(lambda b: raw.run(b[0], b[1]), grp))
+                g_raw[g].append(time.perf_counter() - t)
+            own = phase_seconds(phases["phases"])
+            for g in range(len(groups)):
+                g_sampler[g].append(own[g] if g < len(own) else float("nan"))
     sampling_s, raw_s = min(t_sampler), min(t_raw)
     pairs = [r / s for r, s in zip(t_raw, t_sampler)]  # each sampler run against the raw run just before it
     result["throughput"] = {
@@ -131,11 +170,23 @@ def main(argv=None):
                 "faces), hit reduction and phase bookkeeping; raw is scene.run alone on the recorded primary rays "
                 "in the same batches",
     }
-    del recorded, batches
+    per_phase = []
+    for g, (name, grp) in enumerate(groups):
+        r_best, s_best = min(g_raw[g]), float(np.nanmin(g_sampler[g]))
+        per_phase.append({"phase": name, "rays": sum(len(b[0]) for b in grp), "raw_seconds": round(r_best, 3),
+                          "sampling_seconds": s_best, "ratio": round(r_best / s_best, 3) if s_best > 0 else None})
+    result["throughput"]["per_phase"] = per_phase
+    del recorded, batches, groups
     print(f"throughput: sampler {n_rays / sampling_s / 1e6:.2f} M rays/s, raw embreex {n_rays / raw_s / 1e6:.2f} M rays/s "
           f"({threads} threads): ratio {result['throughput']['ratio']:.3f} (best of {args.repeat} each); "
           f"run by run {result['throughput']['pair_ratios']}, median {result['throughput']['pair_ratio_median']:.3f}",
           flush=True)
+    print("  phase by phase (best of each; the sampler's time for a phase covers building, casting, reducing "
+          "and merging it):")
+    for row in per_phase:
+        ratio = f"{row['ratio']:.3f}" if row["ratio"] is not None else "-"
+        print(f"  {row['phase']:>14} {row['rays']:>12,} rays  raw {row['raw_seconds']:7.3f} s  "
+              f"sampler {row['sampling_seconds']:7.3f} s  ratio {ratio}")
 
     # 3. error against sampling budget, validated from the same eyes
     budgets = [b for b in (1_000_000, 2_000_000, 4_000_000, 8_000_000, 16_000_000, 32_000_000) if b < rays] + [rays]
