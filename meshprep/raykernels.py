@@ -106,7 +106,7 @@ def _ray(ex, ey, ez, qx, qy, qz, eps):
 # -- ray generators ------------------------------------------------------------------------------
 
 
-#: floats per ray row of the random generator's output: origin, eye distance, direction, unused
+#: floats per ray row of the generators' output: origin, eye distance, direction, a flag
 ROW = 8
 
 
@@ -126,11 +126,12 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
     Fills ``R`` (float32, flat, ROW floats a ray: rows of a C-contiguous (n, ROW) array)
     with each ray's origin (0-2: the window point backed off by eps toward the eye), the
     distance L from the eye to the window point (3: the eye is origin + (eps - L) ·
-    direction), its unit direction (4-6) and 1 (7: kept; 0 while building). Embree reads the origin and direction rows
-    as views (a 32-byte row costs it no more than a packed one), and rows of a power of two
-    let LLVM store whole vectors; the indices are unsigned so that numba adds no negative-
-    index wraparound, which would keep LLVM from vectorising. Rays from an eye on or behind
-    the window's plane are dropped; returns the count kept.
+    direction), its unit direction (4-6) and 1 (7). Embree reads the origin and direction
+    rows as views (a 32-byte row costs it no more than a packed one), and rows of a power
+    of two let LLVM store whole vectors; the indices are unsigned so that numba adds no
+    negative-index wraparound, which would keep LLVM from vectorising. Rays from an eye on
+    or behind the window's plane (flag 0 while building) are then compacted away, the
+    others kept in order; returns the count kept.
     """
     g = STRATA
     s0 = np.uint64(seed)

@@ -212,12 +212,12 @@ def test_random_window_rays_pass_the_window_from_eyes_in_the_box(n):
     w = small_window()
     W = rk.window_table([w])
     lo, size = np.asarray(BOX.min), np.asarray(BOX.size)
+    eps = 1e-6
 
     def build(first, count, out):
         return rk.random_window_rays(7, first, count, n, lo, size, W, 0, eps, 1e-9, out.reshape(-1))
 
     R = np.empty((n, rk.ROW), np.float32)
-    eps = 1e-6
     m = build(0, n, R)
     assert m == n  # the box lies wholly on the room side of the window
     O, L, D = R[:, 0:3], R[:, 3], R[:, 4:7]
