@@ -32,31 +32,30 @@ def peak_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def phase_groups(recorded, phases, named=3):
-    """The recorded ray batches cut by phase (the corner and random phases together: their
-    tasks share one stream): [(name, batches)], the first ``named`` adaptive phases each on
-    its own and the rest as one group. Batches are recorded in the order they are cast,
-    and no phase starts before the one before it ends."""
-    sizes = [phases[0]["rays"] + phases[1]["rays"]] + [p["rays"] for p in phases[2:]]
-    names = ["corners+random"] + [f"adaptive {p['phase']}" for p in phases[2:]]
+def by_group(first, adaptive, join, named=3):
+    """Per-phase values regrouped as the benchmark reports them: ``first`` for the corner and
+    random phases together (their tasks share one stream, so their batches interleave), the
+    first ``named`` of ``adaptive`` (one value per adaptive phase) each on its own, the
+    rest joined."""
+    rest = adaptive[named:]
+    return [first] + list(adaptive[:named]) + ([join(rest)] if rest else [])
+
+
+def phase_groups(recorded, phases):
+    """The recorded ray batches cut by phase and grouped by :func:`by_group`: [(name,
+    batches)]. Batches are recorded in the order they are cast, and no phase starts before
+    the one before it ends."""
     cut, it = [], iter(recorded)
-    for size in sizes:
+    for size in [phases[0]["rays"] + phases[1]["rays"]] + [p["rays"] for p in phases[2:]]:
         grp, acc = [], 0
         while acc < size:
             b = next(it)
             grp.append(b)
             acc += len(b[0])
         cut.append([b for b in grp if len(b[0])])
-    out = [(names[g], cut[g]) for g in range(min(len(cut), 1 + named))]
-    if len(cut) > 1 + named:
-        out.append((f"{len(cut) - 1 - named} more adaptive", [b for grp in cut[1 + named:] for b in grp]))
-    return out
-
-
-def phase_seconds(phases, named=3):
-    """The sampler's seconds per group of :func:`phase_groups`."""
-    s = [phases[0]["seconds"] + phases[1]["seconds"]] + [p["seconds"] for p in phases[2:]]
-    return s[:1 + named] + ([sum(s[1 + named:])] if len(s) > 1 + named else [])
+    names = by_group("corners+random", [f"adaptive {p['phase']}" for p in phases[2:]],
+                     lambda ls: f"{len(ls)} more adaptive")
+    return list(zip(names, by_group(cut[0], cut[1:], lambda lists: [b for lst in lists for b in lst]), strict=True))
 
 
 def main(argv=None):
@@ -154,9 +153,10 @@ def main(argv=None):
                 t = time.perf_counter()
                 list(pool.map(lambda b: raw.run(b[0], b[1]), grp))
                 g_raw[g].append(time.perf_counter() - t)
-            own = phase_seconds(phases["phases"])
-            for g in range(len(groups)):
-                g_sampler[g].append(own[g] if g < len(own) else float("nan"))
+            s = [p["seconds"] for p in phases["phases"]]
+            own = by_group(s[0] + s[1], s[2:], sum)  # the same phases as recorded: the same seed
+            for g, s in enumerate(own):
+                g_sampler[g].append(s)
     sampling_s, raw_s = min(t_sampler), min(t_raw)
     pairs = [r / s for r, s in zip(t_raw, t_sampler)]  # each sampler run against the raw run just before it
     result["throughput"] = {
@@ -172,7 +172,7 @@ def main(argv=None):
     }
     per_phase = []
     for g, (name, grp) in enumerate(groups):
-        r_best, s_best = min(g_raw[g]), float(np.nanmin(g_sampler[g]))
+        r_best, s_best = min(g_raw[g]), min(g_sampler[g])
         per_phase.append({"phase": name, "rays": sum(len(b[0]) for b in grp), "raw_seconds": round(r_best, 3),
                           "sampling_seconds": s_best, "ratio": round(r_best / s_best, 3) if s_best > 0 else None})
     result["throughput"]["per_phase"] = per_phase
