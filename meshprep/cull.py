@@ -257,9 +257,7 @@ class VisibilityCaster:
         if sc is None:
             # this thread's word per face: facing class, a seen-in-batch bit, front-hit count
             sc = {"word": self.facing.astype(np.int32), "new_face": np.empty(0, np.int64),
-                  "new_ray": np.empty(0, np.int64), "touched": np.empty(0, np.int64), "back": np.empty(0, np.int64),
-                  "O": np.empty((0, 3), np.float32), "D": np.empty((0, 3), np.float32),
-                  "E": np.empty((0, 3), np.float32)}
+                  "new_ray": np.empty(0, np.int64), "touched": np.empty(0, np.int64), "back": np.empty(0, np.int64)}
             self._local.scratch = sc
             with self._lock:
                 self._scratch.append(sc)
@@ -375,7 +373,7 @@ class VisibilitySampler:
 
     def _cast(self, O, D, E, m):
         """Cast the first ``m`` rays; ``E`` gives their eyes: an (m, 3) array, or a function
-        of ray indices for the random phase, which stores no eyes (it derives them)."""
+        of ray indices (:meth:`_eyes`, for ray rows, which store no eyes)."""
         O, D = O[:m], D[:m]
         if self.record is not None:
             self.record.append((np.array(O, np.float32, order="C"), np.array(D, np.float32, order="C")))
@@ -411,13 +409,6 @@ class VisibilitySampler:
         self.last_found = found
         return len(found)
 
-    def _out(self, n):
-        """This thread's reusable float32 (n, 3) buffers for origins, directions, eyes."""
-        sc = self.caster._buffers(n)
-        if len(sc["O"]) < n:
-            sc["O"], sc["D"], sc["E"] = (np.empty((max(n, BATCH), 3), np.float32) for _ in range(3))
-        return sc["O"][:n], sc["D"][:n], sc["E"][:n]
-
     def _rows(self, n):
         """This thread's reusable ray rows (:func:`raykernels.random_window_rays`): the flat
         buffer and its views origins, directions (float32 (n, 3)) and eye distances (n,)."""
@@ -426,6 +417,16 @@ class VisibilitySampler:
             sc["R"] = np.empty((max(n, BATCH), rk.ROW), np.float32)
         R = sc["R"][:n]
         return R.reshape(-1), R[:, 0:3], R[:, 4:7], R[:, 3]
+
+    def _eyes(self, O, D, L):
+        """The eyes of rays ``i`` of rows that store no eyes: each lies L before its window
+        point, eps before the origin (float32 rows: within 1e-7 of L of the exact eye)."""
+        eps = self.eps
+
+        def eyes(i):
+            return O[i] + (eps - L[i].astype(np.float64))[:, None] * D[i]
+
+        return eyes
 
     # -- phases ------------------------------------------------------------------------------
     def first_phases(self, random_rays, stride=1, progress=None):
@@ -486,17 +487,11 @@ class VisibilitySampler:
         lo = np.asarray(self.box.min, np.float64)
         size = np.asarray(self.box.size, np.float64)
 
-        eps = self.eps
-
         def job(task):
             wi, seed, first, n, batch = task
             flat, O, D, L = self._rows(n)
-            m = rk.random_window_rays(seed, first, n, batch, lo, size, self.W, wi, eps, self.tol, flat)
-
-            def eyes(i):  # the eye lies L before the window point, eps before the origin
-                return O[i] + (eps - L[i].astype(np.float64))[:, None] * D[i]
-
-            return self._cast(O, D, eyes, m)
+            m = rk.random_window_rays(seed, first, n, batch, lo, size, self.W, wi, self.eps, self.tol, flat)
+            return self._cast(O, D, self._eyes(O, D, L), m)
 
         return tasks, job
 
@@ -526,11 +521,11 @@ class VisibilitySampler:
 
         def job(task):
             b, f = task
-            O, D, E = self._out(len(f) * per_face)
+            flat, O, D, L = self._rows(len(f) * per_face + 8)  # + 8: the kernel's whole vectors
             m = rk.adaptive_rays(_seed(self.seed, phase_id, b), f, self.V, self.F, st.eye, self.neighbours,
                                  self.caster.normals, visible, lo, size, corners, self.W, abs_rays, abs_finder,
-                                 edge_points, edge_random_eyes, self.eps, O, D, E)
-            return self._cast(O, D, E, m)
+                                 edge_points, edge_random_eyes, self.eps, flat)
+            return self._cast(O, D, self._eyes(O, D, L), m)
 
         return self._merge(self.caster.map(job, tasks), "adaptive", t0)
 

@@ -94,13 +94,13 @@ def _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1):
 
 @helper
 def _ray(ex, ey, ez, qx, qy, qz, eps):
-    """The ray from eye e through window point q: (ok, origin — q backed off by eps toward
-    e —, unit direction); ok is False when e and q coincide."""
+    """The ray from eye e through window point q: (ok, the distance L from e to q, origin —
+    q backed off by eps toward e —, unit direction); ok is False when e and q coincide."""
     dx, dy, dz = qx - ex, qy - ey, qz - ez
     L = np.sqrt(dx * dx + dy * dy + dz * dz)
     inv = 1.0 / L
     dx, dy, dz = dx * inv, dy * inv, dz * inv
-    return L > 0.0, qx - eps * dx, qy - eps * dy, qz - eps * dz, dx, dy, dz
+    return L > 0.0, L, qx - eps * dx, qy - eps * dy, qz - eps * dz, dx, dy, dz
 
 
 # -- ray generators ------------------------------------------------------------------------------
@@ -238,7 +238,7 @@ def pixel_rays(W, wi, width, height, stride, start, count, eye, eps, R):
 
 @jit
 def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_min, box_size, corners, W,
-                  abs_rays, abs_finder, edge_points, edge_random_eyes, eps, O, D, E):
+                  abs_rays, abs_finder, edge_points, edge_random_eyes, eps, R):
     """Rays around each face in ``faces`` (see ``VisibilitySampler.adaptive_phase``).
 
     Per face, ``abs_rays`` target points: random points of the face enlarged up to twofold
@@ -252,20 +252,22 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
     uniformly among those), then a uniform point of the line from p through w where it
     runs inside the box — every such ray passes a window. A fixed eye (the finder, a
     corner) gives the ray through the first window the segment eye→p crosses, or none.
-    Fills O, D, E (origins just before the window point, unit directions, eyes; float32
-    (n, 3)); returns the count of rays. With at most 16 windows, a face's random-eye
-    neighbourhood rays are shared out in equal runs among the windows its centroid lies
-    beyond (each ray keeps its window only if its own target point lies beyond it too), so
-    the window is fixed over a run and nothing is drawn in vain; a run is computed without
-    carried state into scratch columns (LLVM vectorises it) and then compacted.
+    Fills ``R`` with rows as :func:`random_window_rays` does (origin just before the window
+    point, eye distance, unit direction, 1); it must have room for ``rays_per_face x
+    len(faces) + 8`` rows. Returns the count of rays. A face's random-eye neighbourhood
+    rays are shared out in equal runs among the windows its centroid lies beyond (each ray
+    keeps its window only if its own target point lies beyond it too), so nothing is drawn
+    in vain; two runs at a time are computed without carried state straight into the next
+    rows (LLVM vectorises the loop, the window picked per lane without a branch; up to 7
+    rows past the runs are written and then overwritten) and then compacted in place.
     """
     z = np.uint64(seed)
-    packed = W.shape[0] <= 16
     nw = W.shape[0]
     bx0, by0, bz0 = box_min[0], box_min[1], box_min[2]
     bx1, by1, bz1 = bx0 + box_size[0], by0 + box_size[1], bz0 + box_size[2]
     per_point = 9 + edge_random_eyes
-    T = np.empty((10, max(abs_rays, 1) + 4))
+    u8 = np.uint64(ROW)
+    wl = np.empty(nw, np.int64)  # the windows a face's centroid lies beyond
     m = 0
     px = py = pz = 0.0
     for idx in range(faces.shape[0]):
@@ -280,32 +282,35 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
         edx = edy = edz = ox = oy = oz = L_edge = 0.0
         ia = 0
         n_fixed = abs_rays  # neighbourhood rays left to the loop below
-        if packed and abs_rays > abs_finder:
+        if abs_rays > abs_finder:
             n_fixed = abs_finder
             # random-eye rays toward random points of the face enlarged up to twofold, through
-            # random points of the windows the centroid lies beyond (packed 4 bits a window);
-            # ray r of the face draws at counter 3r+1 .. 3r+3 after the face's key
-            wtab = 0
+            # random points of the windows the centroid lies beyond; ray r of the face draws at
+            # counter 3r+1 .. 3r+3 after the face's key
             nb = 0
             for w in range(nw):
                 if (W[w, 0] - cx) * W[w, 9] + (W[w, 1] - cy) * W[w, 10] + (W[w, 2] - cz) * W[w, 11] > 0.0:
-                    wtab |= w << (4 * nb)
+                    wl[nb] = w
                     nb += 1
             if nb > 0:
                 z, key = _draw(z)
                 nr = abs_rays - abs_finder
-                for gi in range(nb):  # the rays shared out among those windows, in equal runs
-                    kw = (wtab >> (4 * gi)) & 15
-                    wox, woy, woz = W[kw, 0], W[kw, 1], W[kw, 2]
-                    wux, wuy, wuz = W[kw, 3], W[kw, 4], W[kw, 5]
-                    wvx, wvy, wvz = W[kw, 6], W[kw, 7], W[kw, 8]
-                    wnx, wny, wnz = W[kw, 9], W[kw, 10], W[kw, 11]
-                    first = gi * nr // nb
-                    cnt = (gi + 1) * nr // nb - first
-                    # no carried state: vectorised into the columns T, in whole vectors (the lanes
-                    # past the run are computed and never used: cheaper than a scalar remainder)
-                    for j in range((cnt + 3) & ~3):
+                # the rays shared out among those windows in equal runs, two runs at a time
+                for gp in range(0, nb, 2):
+                    ka, kb = wl[gp], wl[min(gp + 1, nb - 1)]
+                    first = gp * nr // nb
+                    split = (gp + 1) * nr // nb
+                    cnt = min(gp + 2, nb) * nr // nb - first
+                    aox, aoy, aoz, aux, auy, auz = W[ka, 0], W[ka, 1], W[ka, 2], W[ka, 3], W[ka, 4], W[ka, 5]
+                    avx, avy, avz, anx, any_, anz = W[ka, 6], W[ka, 7], W[ka, 8], W[ka, 9], W[ka, 10], W[ka, 11]
+                    box_, boy, boz, bux, buy, buz = W[kb, 0], W[kb, 1], W[kb, 2], W[kb, 3], W[kb, 4], W[kb, 5]
+                    bvx, bvy, bvz, bnx, bny, bnz = W[kb, 6], W[kb, 7], W[kb, 8], W[kb, 9], W[kb, 10], W[kb, 11]
+                    # no carried state: vectorised straight into rows m.., in whole vectors (the
+                    # lanes past the runs are computed and overwritten: cheaper than a remainder)
+                    for j in range((cnt + 7) & ~7):
                         r = first + j
+                        b = r >= split  # the second window's run
+                        wox, woy, woz = (box_ if b else aox), (boy if b else aoy), (boz if b else aoz)
                         k = key + np.uint64(3) * np.uint64(r) * GOLDEN
                         u, v, sc = _thirds(_mix(k + GOLDEN))
                         flip = u + v > 1.0  # fold the unit square onto the triangle
@@ -315,23 +320,29 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                         py = cy + sc * (y0 + u * e1y + v * e2y - cy)
                         pz = cz + sc * (z0 + u * e1z + v * e2z - cz)
                         _r0, sa, sb = _thirds(_mix(k + np.uint64(2) * GOLDEN))
-                        qx = wox + sa * wux + sb * wvx
-                        qy = woy + sa * wuy + sb * wvy
-                        qz = woz + sa * wuz + sb * wvz
-                        beyond = (wox - px) * wnx + (woy - py) * wny + (woz - pz) * wnz > 0.0
+                        qx = wox + sa * (bux if b else aux) + sb * (bvx if b else avx)
+                        qy = woy + sa * (buy if b else auy) + sb * (bvy if b else avy)
+                        qz = woz + sa * (buz if b else auz) + sb * (bvz if b else avz)
+                        beyond = ((wox - px) * (bnx if b else anx) + (woy - py) * (bny if b else any_)
+                                  + (woz - pz) * (bnz if b else anz)) > 0.0
                         s0, s1 = _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1)
                         uu = s0 + _unit(_mix(k + np.uint64(3) * GOLDEN)) * (s1 - s0)
                         ex, ey, ez = qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
-                        ok, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
-                        T[0, j], T[1, j], T[2, j] = ox_, oy_, oz_
-                        T[3, j], T[4, j], T[5, j] = dx, dy, dz
-                        T[6, j], T[7, j], T[8, j] = ex, ey, ez
-                        T[9, j] = 1.0 if (beyond and s0 < s1 and ok) else 0.0
+                        ok, L, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
+                        w = u8 * (np.uint64(m) + np.uint64(j))
+                        R[w], R[w + np.uint64(1)], R[w + np.uint64(2)] = ox_, oy_, oz_
+                        R[w + np.uint64(3)] = L
+                        R[w + np.uint64(4)], R[w + np.uint64(5)], R[w + np.uint64(6)] = dx, dy, dz
+                        R[w + np.uint64(7)] = 1.0 if (beyond and s0 < s1 and ok) else 0.0
+                    # in place: the kept rows, in order (the usual case moves none)
+                    m0 = m
                     for j in range(cnt):
-                        if T[9, j] != 0.0:
-                            O[m, 0], O[m, 1], O[m, 2] = T[0, j], T[1, j], T[2, j]
-                            D[m, 0], D[m, 1], D[m, 2] = T[3, j], T[4, j], T[5, j]
-                            E[m, 0], E[m, 1], E[m, 2] = T[6, j], T[7, j], T[8, j]
+                        r = u8 * (np.uint64(m0) + np.uint64(j))
+                        if R[r + np.uint64(7)] != 0.0:
+                            w = u8 * np.uint64(m)
+                            if w != r:
+                                for c in range(ROW):
+                                    R[w + np.uint64(c)] = R[r + np.uint64(c)]
                             m += 1
         for part in range(4):  # 0: the face's neighbourhood; 1-3: its three edges
             if part == 0:
@@ -446,11 +457,13 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                         qx, qy, qz = hx, hy, hz
                     if best > 1.0:
                         continue
-                ok, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
+                ok, L, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
                 if ok:
-                    O[m, 0], O[m, 1], O[m, 2] = ox_, oy_, oz_
-                    D[m, 0], D[m, 1], D[m, 2] = dx, dy, dz
-                    E[m, 0], E[m, 1], E[m, 2] = ex, ey, ez
+                    w = u8 * np.uint64(m)
+                    R[w], R[w + np.uint64(1)], R[w + np.uint64(2)] = ox_, oy_, oz_
+                    R[w + np.uint64(3)] = L
+                    R[w + np.uint64(4)], R[w + np.uint64(5)], R[w + np.uint64(6)] = dx, dy, dz
+                    R[w + np.uint64(7)] = 1.0
                     m += 1
     return m
 
