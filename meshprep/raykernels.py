@@ -237,6 +237,112 @@ def pixel_rays(W, wi, width, height, stride, start, count, eye, eps, R):
 
 
 @jit
+def _compact(R, m, n):
+    """Keep the rows m .. m+n-1 of ``R`` whose flag (7) is set, in order, from row m on;
+    returns the row count after them (the usual case, all kept, moves none)."""
+    u8 = np.uint64(ROW)
+    m0 = m
+    for j in range(n):
+        r = u8 * (np.uint64(m0) + np.uint64(j))
+        if R[r + np.uint64(7)] != 0.0:
+            w = u8 * np.uint64(m)
+            if w != r:
+                for c in range(ROW):
+                    R[w + np.uint64(c)] = R[r + np.uint64(c)]
+            m += 1
+    return m
+
+
+@jit
+def _fixed_eye_rays(A, n, W, eps, S, R, m):
+    """Rays for the attempts 0 .. n-1 of ``A`` (rows 0-2 an eye, 3-5 a target point p):
+    the ray from the eye through the first window the segment eye→p crosses from the room
+    side, or none. Written as rows from row m of ``R`` (up to 7 rows past the last are
+    overwritten); returns the row count after them. ``S`` is scratch (8, n + 8). The loops
+    run a window at a time over every attempt, without a branch: LLVM vectorises them."""
+    u8 = np.uint64(ROW)
+    for j in range(n):
+        S[3, j] = 2.0  # the crossing's fraction of eye→p so far (2: none)
+    for w in range(W.shape[0]):
+        wox, woy, woz = W[w, 0], W[w, 1], W[w, 2]
+        wux, wuy, wuz = W[w, 3], W[w, 4], W[w, 5]
+        wvx, wvy, wvz = W[w, 6], W[w, 7], W[w, 8]
+        nx, ny, nz = W[w, 9], W[w, 10], W[w, 11]
+        iu, iv = W[w, 12], W[w, 13]
+        for j in range(n):
+            ex, ey, ez = A[0, j], A[1, j], A[2, j]
+            dx, dy, dz = A[3, j] - ex, A[4, j] - ey, A[5, j] - ez
+            denom = dx * nx + dy * ny + dz * nz
+            num = (wox - ex) * nx + (woy - ey) * ny + (woz - ez) * nz
+            sw = num / denom
+            hx, hy, hz = ex + sw * dx, ey + sw * dy, ez + sw * dz
+            a = ((hx - wox) * wux + (hy - woy) * wuy + (hz - woz) * wuz) * iu
+            b = ((hx - wox) * wvx + (hy - woy) * wvy + (hz - woz) * wvz) * iv
+            hit = ((denom < 0.0) & (num < 0.0) & (sw > 0.0) & (sw <= 1.0) & (sw < S[3, j])
+                   & (a >= 0.0) & (a <= 1.0) & (b >= 0.0) & (b <= 1.0))
+            S[0, j] = hx if hit else S[0, j]
+            S[1, j] = hy if hit else S[1, j]
+            S[2, j] = hz if hit else S[2, j]
+            S[3, j] = sw if hit else S[3, j]
+    for j in range((n + 7) & ~7):
+        ok, L, ox_, oy_, oz_, dx, dy, dz = _ray(A[0, j], A[1, j], A[2, j], S[0, j], S[1, j], S[2, j], eps)
+        w = u8 * (np.uint64(m) + np.uint64(j))
+        R[w], R[w + np.uint64(1)], R[w + np.uint64(2)] = ox_, oy_, oz_
+        R[w + np.uint64(3)] = L
+        R[w + np.uint64(4)], R[w + np.uint64(5)], R[w + np.uint64(6)] = dx, dy, dz
+        R[w + np.uint64(7)] = 1.0 if (ok and S[3, j] <= 1.0) else 0.0
+    return _compact(R, m, n)
+
+
+@jit
+def _random_eye_rays(B, K, n, W, box_min, box_size, eps, S, R, m):
+    """Rays for the attempts 0 .. n-1 of ``B`` (rows 0-2 a target point p, ``K`` its draw
+    key): a uniform point q of a window that p lies beyond (chosen uniformly among those),
+    then an eye uniform on the line from p through q where it runs inside the box — every
+    such ray passes a window; none where p lies beyond no window or the line misses the
+    box. Written as :func:`_fixed_eye_rays` writes its rays; a window at a time over every
+    attempt, vectorised."""
+    u8 = np.uint64(ROW)
+    bx0, by0, bz0 = box_min[0], box_min[1], box_min[2]
+    bx1, by1, bz1 = bx0 + box_size[0], by0 + box_size[1], bz0 + box_size[2]
+    nw = W.shape[0]
+    for j in range(n):
+        S[3, j] = 0.0  # windows p lies beyond ((w - p)·n is the same for every point w of a window)
+    for w in range(nw):
+        wox, woy, woz, nx, ny, nz = W[w, 0], W[w, 1], W[w, 2], W[w, 9], W[w, 10], W[w, 11]
+        for j in range(n):
+            S[3, j] += 1.0 if (wox - B[0, j]) * nx + (woy - B[1, j]) * ny + (woz - B[2, j]) * nz > 0.0 else 0.0
+    for j in range(n):
+        r0, sa, sb = _thirds(_mix(K[j] + GOLDEN))
+        S[4, j] = min(np.floor(r0 * S[3, j]), S[3, j] - 1.0)  # the pick-th of them
+        S[5, j] = 0.0
+        S[6, j], S[7, j] = sa, sb
+    for w in range(nw):
+        wox, woy, woz, nx, ny, nz = W[w, 0], W[w, 1], W[w, 2], W[w, 9], W[w, 10], W[w, 11]
+        wux, wuy, wuz, wvx, wvy, wvz = W[w, 3], W[w, 4], W[w, 5], W[w, 6], W[w, 7], W[w, 8]
+        for j in range(n):
+            out = (wox - B[0, j]) * nx + (woy - B[1, j]) * ny + (woz - B[2, j]) * nz > 0.0
+            pick = out & (S[5, j] == S[4, j])
+            S[0, j] = wox + S[6, j] * wux + S[7, j] * wvx if pick else S[0, j]
+            S[1, j] = woy + S[6, j] * wuy + S[7, j] * wvy if pick else S[1, j]
+            S[2, j] = woz + S[6, j] * wuz + S[7, j] * wvz if pick else S[2, j]
+            S[5, j] += 1.0 if out else 0.0
+    for j in range((n + 7) & ~7):
+        px, py, pz = B[0, j], B[1, j], B[2, j]
+        qx, qy, qz = S[0, j], S[1, j], S[2, j]
+        s0, s1 = _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1)
+        uu = s0 + _unit(_mix(K[j] + np.uint64(2) * GOLDEN)) * (s1 - s0)
+        ex, ey, ez = qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
+        ok, L, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
+        w = u8 * (np.uint64(m) + np.uint64(j))
+        R[w], R[w + np.uint64(1)], R[w + np.uint64(2)] = ox_, oy_, oz_
+        R[w + np.uint64(3)] = L
+        R[w + np.uint64(4)], R[w + np.uint64(5)], R[w + np.uint64(6)] = dx, dy, dz
+        R[w + np.uint64(7)] = 1.0 if (ok and S[3, j] > 0.0 and s0 < s1) else 0.0
+    return _compact(R, m, n)
+
+
+@jit
 def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_min, box_size, corners, W,
                   abs_rays, abs_finder, edge_points, edge_random_eyes, eps, R):
     """Rays around each face in ``faces`` (see ``VisibilitySampler.adaptive_phase``).
@@ -259,18 +365,44 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
     keeps its window only if its own target point lies beyond it too), so nothing is drawn
     in vain; two runs at a time are computed without carried state straight into the next
     rows (LLVM vectorises the loop, the window picked per lane without a branch; up to 7
-    rows past the runs are written and then overwritten) and then compacted in place.
+    rows past the runs are written and then overwritten) and then compacted in place. The
+    finder's rays and the edge points' rays are first gathered as attempts (eye and target,
+    or target and draw key) over several faces, then made into rays a window at a time over
+    every attempt (:func:`_fixed_eye_rays`, :func:`_random_eye_rays`): vectorised, with no
+    branch to mispredict on whether a segment crosses a window. Every draw is counter-based
+    (a key per face and per edge from the kernel's stream, then counters), so no loop
+    carries random state.
     """
     z = np.uint64(seed)
     nw = W.shape[0]
     bx0, by0, bz0 = box_min[0], box_min[1], box_min[2]
     bx1, by1, bz1 = bx0 + box_size[0], by0 + box_size[1], bz0 + box_size[2]
-    per_point = 9 + edge_random_eyes
     u8 = np.uint64(ROW)
     wl = np.empty(nw, np.int64)  # the windows a face's centroid lies beyond
+    n_finder = min(abs_finder, abs_rays)
+    fixed_per_face = n_finder + 3 * edge_points * 9
+    random_per_face = 3 * edge_points * edge_random_eyes
+    # the attempts (eye and target, or target and draw key) gathered over faces, then made
+    # into rays a few hundred at a time by the vectorised loops of _fixed_eye_rays and
+    # _random_eye_rays
+    cap = max(512, fixed_per_face, random_per_face)
+    A = np.empty((6, cap + 8))
+    B = np.empty((3, cap + 8))
+    K = np.zeros(cap + 8, np.uint64)
+    S = np.empty((8, cap + 8))
+    na = nr_ = 0
+    kf = np.uint64(0)
     m = 0
-    px = py = pz = 0.0
-    for idx in range(faces.shape[0]):
+    n = faces.shape[0]
+    for idx in range(n + 1):
+        if idx == n or na + fixed_per_face > cap:
+            m = _fixed_eye_rays(A, na, W, eps, S, R, m)
+            na = 0
+        if idx == n or nr_ + random_per_face > cap:
+            m = _random_eye_rays(B, K, nr_, W, box_min, box_size, eps, S, R, m)
+            nr_ = 0
+        if idx == n:
+            break
         f = faces[idx]
         a0, a1, a2 = F[f, 0], F[f, 1], F[f, 2]
         fx, fy, fz = np.float64(eye_f[f, 0]), np.float64(eye_f[f, 1]), np.float64(eye_f[f, 2])
@@ -279,11 +411,7 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
         e2x, e2y, e2z = V[a2, 0] - x0, V[a2, 1] - y0, V[a2, 2] - z0
         cx, cy, cz = x0 + (e1x + e2x) / 3.0, y0 + (e1y + e2y) / 3.0, z0 + (e1z + e2z) / 3.0
         nfx, nfy, nfz = normals[f, 0], normals[f, 1], normals[f, 2]
-        edx = edy = edz = ox = oy = oz = L_edge = 0.0
-        ia = 0
-        n_fixed = abs_rays  # neighbourhood rays left to the loop below
-        if abs_rays > abs_finder:
-            n_fixed = abs_finder
+        if abs_rays > n_finder:
             # random-eye rays toward random points of the face enlarged up to twofold, through
             # random points of the windows the centroid lies beyond; ray r of the face draws at
             # counter 3r+1 .. 3r+3 after the face's key
@@ -294,7 +422,7 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                     nb += 1
             if nb > 0:
                 z, key = _draw(z)
-                nr = abs_rays - abs_finder
+                nr = abs_rays - n_finder
                 # the rays shared out among those windows in equal runs, two runs at a time
                 for gp in range(0, nb, 2):
                     ka, kb = wl[gp], wl[min(gp + 1, nb - 1)]
@@ -334,137 +462,67 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                         R[w + np.uint64(3)] = L
                         R[w + np.uint64(4)], R[w + np.uint64(5)], R[w + np.uint64(6)] = dx, dy, dz
                         R[w + np.uint64(7)] = 1.0 if (beyond and s0 < s1 and ok) else 0.0
-                    # in place: the kept rows, in order (the usual case moves none)
-                    m0 = m
-                    for j in range(cnt):
-                        r = u8 * (np.uint64(m0) + np.uint64(j))
-                        if R[r + np.uint64(7)] != 0.0:
-                            w = u8 * np.uint64(m)
-                            if w != r:
-                                for c in range(ROW):
-                                    R[w + np.uint64(c)] = R[r + np.uint64(c)]
-                            m += 1
-        for part in range(4):  # 0: the face's neighbourhood; 1-3: its three edges
-            if part == 0:
-                count = n_fixed
-            else:
-                k = part - 1
-                ia, ib, io = F[f, k], F[f, (k + 1) % 3], F[f, (k + 2) % 3]
-                g = neighbours[f, k]
-                cand = g < 0
-                if not cand:
-                    cand = not visible[g]
-                if not cand:
-                    gx0, gy0, gz0 = V[F[g, 0], 0], V[F[g, 0], 1], V[F[g, 0], 2]
-                    for c in range(8):
-                        sf = (corners[c, 0] - x0) * nfx + (corners[c, 1] - y0) * nfy + (corners[c, 2] - z0) * nfz
-                        sg = ((corners[c, 0] - gx0) * normals[g, 0] + (corners[c, 1] - gy0) * normals[g, 1]
-                              + (corners[c, 2] - gz0) * normals[g, 2])
-                        if sf > 0.0 and sg <= 0.0:
-                            cand = True
-                            break
-                if not cand:
-                    continue
-                edx, edy, edz = V[ib, 0] - V[ia, 0], V[ib, 1] - V[ia, 1], V[ib, 2] - V[ia, 2]
-                L_edge = np.sqrt(edx * edx + edy * edy + edz * edz)
-                # outward in the face's plane: edge x normal, turned away from the opposite corner
-                ox, oy, oz = edy * nfz - edz * nfy, edz * nfx - edx * nfz, edx * nfy - edy * nfx
-                if ox * (V[io, 0] - V[ia, 0]) + oy * (V[io, 1] - V[ia, 1]) + oz * (V[io, 2] - V[ia, 2]) > 0.0:
-                    ox, oy, oz = -ox, -oy, -oz
-                ol = np.sqrt(ox * ox + oy * oy + oz * oz)
-                if not (ol > 0.0 and L_edge > 0.0):
-                    continue
-                ox, oy, oz = ox / ol, oy / ol, oz / ol
-                count = edge_points * per_point
-            wj = -1
-            for j in range(count):
-                # the target point p and who looks at it: 0 the finder, 1-8 a corner, 9 a random eye
-                if part == 0:
-                    z, x = _draw(z)
-                    u, v, sc = _thirds(x)
-                    flip = u + v > 1.0  # fold the unit square onto the triangle
-                    u, v = (1.0 - u if flip else u), (1.0 - v if flip else v)
-                    sc *= 2.0
-                    px = cx + sc * (x0 + u * e1x + v * e2x - cx)
-                    py = cy + sc * (y0 + u * e1y + v * e2y - cy)
-                    pz = cz + sc * (z0 + u * e1z + v * e2z - cz)
-                    who = 0 if j < abs_finder else 9
-                else:
-                    wj = wj + 1 if wj + 1 < per_point else 0  # j % per_point, without a division
-                    who = wj
-                    if who == 0:
-                        z, x = _draw(z)
-                        t, r = _halves(x)
-                        delta = L_edge * np.exp(LN10 * (-3.0 + 2.5 * r))
-                        px = V[ia, 0] + t * edx + delta * ox
-                        py = V[ia, 1] + t * edy + delta * oy
-                        pz = V[ia, 2] + t * edz + delta * oz
-                    who = min(who, 9)
-                if who == 9:
-                    # the windows p lies beyond ((w - p)·n is the same for every point w of a
-                    # window), as bits; then the pick-th of them, without a branch to mispredict
-                    bits = 0
-                    beyond = 0
-                    for w in range(nw):
-                        out = (W[w, 0] - px) * W[w, 9] + (W[w, 1] - py) * W[w, 10] + (W[w, 2] - pz) * W[w, 11] > 0.0
-                        bits |= out << w
-                        beyond += out
-                    if beyond == 0:
-                        continue
-                    z, x = _draw(z)
-                    r0, sa, sb = _thirds(x)
-                    pick = min(int(r0 * beyond), beyond - 1)
-                    kw = 0
-                    seen = 0
-                    for w in range(nw):
-                        out = (bits >> w) & 1
-                        kw = w if (out == 1 and seen == pick) else kw
-                        seen += out
-                    qx = W[kw, 0] + sa * W[kw, 3] + sb * W[kw, 6]
-                    qy = W[kw, 1] + sa * W[kw, 4] + sb * W[kw, 7]
-                    qz = W[kw, 2] + sa * W[kw, 5] + sb * W[kw, 8]
-                    s0, s1 = _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1)
-                    if not s0 < s1:
-                        continue
-                    z, x = _draw(z)
-                    uu = s0 + _unit(x) * (s1 - s0)
-                    ex, ey, ez = qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
-                else:
-                    if who == 0:
-                        ex, ey, ez = fx, fy, fz
+                    m = _compact(R, m, cnt)
+        if n_finder > 0:
+            z, kf = _draw(z)  # the key of the face's finder rays: ray j draws at counter j + 1
+        for j in range(n_finder):  # the finder's rays toward random points of the enlarged face
+            u, v, sc = _thirds(_mix(kf + np.uint64(j + 1) * GOLDEN))
+            flip = u + v > 1.0
+            u, v = (1.0 - u if flip else u), (1.0 - v if flip else v)
+            sc *= 2.0
+            A[0, na], A[1, na], A[2, na] = fx, fy, fz
+            A[3, na] = cx + sc * (x0 + u * e1x + v * e2x - cx)
+            A[4, na] = cy + sc * (y0 + u * e1y + v * e2y - cy)
+            A[5, na] = cz + sc * (z0 + u * e1z + v * e2z - cz)
+            na += 1
+        if edge_points == 0:
+            continue
+        for k in range(3):  # the face's silhouette-candidate edges
+            ia, ib, io = F[f, k], F[f, (k + 1) % 3], F[f, (k + 2) % 3]
+            g = neighbours[f, k]
+            cand = g < 0
+            if not cand:
+                cand = not visible[g]
+            if not cand:
+                gx0, gy0, gz0 = V[F[g, 0], 0], V[F[g, 0], 1], V[F[g, 0], 2]
+                for c in range(8):
+                    sf = (corners[c, 0] - x0) * nfx + (corners[c, 1] - y0) * nfy + (corners[c, 2] - z0) * nfz
+                    sg = ((corners[c, 0] - gx0) * normals[g, 0] + (corners[c, 1] - gy0) * normals[g, 1]
+                          + (corners[c, 2] - gz0) * normals[g, 2])
+                    if sf > 0.0 and sg <= 0.0:
+                        cand = True
+                        break
+            if not cand:
+                continue
+            edx, edy, edz = V[ib, 0] - V[ia, 0], V[ib, 1] - V[ia, 1], V[ib, 2] - V[ia, 2]
+            L_edge = np.sqrt(edx * edx + edy * edy + edz * edz)
+            # outward in the face's plane: edge x normal, turned away from the opposite corner
+            ox, oy, oz = edy * nfz - edz * nfy, edz * nfx - edx * nfz, edx * nfy - edy * nfx
+            if ox * (V[io, 0] - V[ia, 0]) + oy * (V[io, 1] - V[ia, 1]) + oz * (V[io, 2] - V[ia, 2]) > 0.0:
+                ox, oy, oz = -ox, -oy, -oz
+            ol = np.sqrt(ox * ox + oy * oy + oz * oz)
+            if not (ol > 0.0 and L_edge > 0.0):
+                continue
+            ox, oy, oz = ox / ol, oy / ol, oz / ol
+            # the edge's key: point i draws at counter i + 1, the keys of its random eyes follow
+            z, ke = _draw(z)
+            for i in range(edge_points):
+                t, r = _halves(_mix(ke + np.uint64(i + 1) * GOLDEN))
+                delta = L_edge * np.exp(LN10 * (-3.0 + 2.5 * r))
+                px = V[ia, 0] + t * edx + delta * ox
+                py = V[ia, 1] + t * edy + delta * oy
+                pz = V[ia, 2] + t * edz + delta * oz
+                for c in range(9):  # seen from the finder's eye and the 8 box corners
+                    if c == 0:
+                        A[0, na], A[1, na], A[2, na] = fx, fy, fz
                     else:
-                        ex, ey, ez = corners[who - 1, 0], corners[who - 1, 1], corners[who - 1, 2]
-                    # the first window the segment e→p crosses from the room side
-                    dx, dy, dz = px - ex, py - ey, pz - ez
-                    best = 2.0
-                    qx = qy = qz = 0.0
-                    for w in range(nw):
-                        nx, ny, nz = W[w, 9], W[w, 10], W[w, 11]
-                        denom = dx * nx + dy * ny + dz * nz
-                        num = (W[w, 0] - ex) * nx + (W[w, 1] - ey) * ny + (W[w, 2] - ez) * nz
-                        if denom >= 0.0 or num >= 0.0:
-                            continue
-                        sw = num / denom
-                        if sw <= 0.0 or sw > 1.0 or sw >= best:
-                            continue
-                        hx, hy, hz = ex + sw * dx, ey + sw * dy, ez + sw * dz
-                        wx, wy, wz = hx - W[w, 0], hy - W[w, 1], hz - W[w, 2]
-                        a = (wx * W[w, 3] + wy * W[w, 4] + wz * W[w, 5]) * W[w, 12]
-                        b = (wx * W[w, 6] + wy * W[w, 7] + wz * W[w, 8]) * W[w, 13]
-                        if a < 0.0 or a > 1.0 or b < 0.0 or b > 1.0:
-                            continue
-                        best = sw
-                        qx, qy, qz = hx, hy, hz
-                    if best > 1.0:
-                        continue
-                ok, L, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
-                if ok:
-                    w = u8 * np.uint64(m)
-                    R[w], R[w + np.uint64(1)], R[w + np.uint64(2)] = ox_, oy_, oz_
-                    R[w + np.uint64(3)] = L
-                    R[w + np.uint64(4)], R[w + np.uint64(5)], R[w + np.uint64(6)] = dx, dy, dz
-                    R[w + np.uint64(7)] = 1.0
-                    m += 1
+                        A[0, na], A[1, na], A[2, na] = corners[c - 1, 0], corners[c - 1, 1], corners[c - 1, 2]
+                    A[3, na], A[4, na], A[5, na] = px, py, pz
+                    na += 1
+                for e in range(edge_random_eyes):
+                    B[0, nr_], B[1, nr_], B[2, nr_] = px, py, pz
+                    K[nr_] = _mix(ke + np.uint64(edge_points + 1 + i * edge_random_eyes + e) * GOLDEN)
+                    nr_ += 1
     return m
 
 
