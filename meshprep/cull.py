@@ -215,7 +215,8 @@ class VisibilityCaster:
 
     Faces ``0 .. n_model-1`` are the model's; the rest are occluders (they block rays and
     are never counted). Each worker thread keeps its own hit counters (summed by
-    :meth:`hit_counts`), so no two threads write to one array.
+    :meth:`hit_counts`), so no two threads write to one array. A caster serves one sampling
+    run: a thread lists a face at its first hit on it only (:func:`raykernels.reduce_hits`).
     """
 
     def __init__(self, vertices_local, faces, n_model, extent, double_sided=False, threads=None, box=None):
@@ -255,14 +256,14 @@ class VisibilityCaster:
     def _buffers(self, n):
         sc = getattr(self._local, "scratch", None)
         if sc is None:
-            # this thread's word per face: facing class, a seen-in-batch bit, front-hit count
+            # this thread's word per face: facing class, a met-before bit, front-hit count
             sc = {"word": self.facing.astype(np.int32), "new_face": np.empty(0, np.int64),
-                  "new_ray": np.empty(0, np.int64), "touched": np.empty(0, np.int64), "back": np.empty(0, np.int64)}
+                  "new_ray": np.empty(0, np.int64), "back": np.empty(0, np.int64)}
             self._local.scratch = sc
             with self._lock:
                 self._scratch.append(sc)
         if len(sc["back"]) < n:
-            for key in ("new_face", "new_ray", "touched", "back"):
+            for key in ("new_face", "new_ray", "back"):
                 sc[key] = np.empty(max(n, BATCH), np.int64)
             sc["ids"] = np.arange(max(n, BATCH), dtype=np.int64)  # ray indices 0 .. n-1
         return sc
@@ -290,27 +291,23 @@ class VisibilityCaster:
         sc = self._buffers(n)
         prim = self.scene.run(O, D)
         ids = sc["ids"][:n]
-        k, nt, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
-                                    sc["new_face"], sc["new_ray"], sc["touched"], sc["back"])
+        k, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
+                                sc["new_face"], sc["new_ray"], sc["back"])
         if nb_ == 0:  # the usual case: no ray met a back face
-            rk.clear_seen(sc["word"], sc["touched"], nt)
             return sc["new_face"][:k].copy(), sc["new_ray"][:k].copy(), n
-        faces_out, rays_out, touched = [], [], []
+        faces_out, rays_out = [], []
         for r in range(rounds + 1):
             if r:
-                k, nt, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
-                                            sc["new_face"], sc["new_ray"], sc["touched"], sc["back"])
+                k, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
+                                        sc["new_face"], sc["new_ray"], sc["back"])
             faces_out.append(sc["new_face"][:k].copy())
             rays_out.append(sc["new_ray"][:k].copy())
-            touched.append(sc["touched"][:nt].copy())
             if nb_ == 0 or r == rounds:
                 break
             back = sc["back"][:nb_].copy()
             O, D = self._continue(O, D, prim, back)
             ids = ids[back]
             prim = self.scene.run(O, D)
-        for t in touched:
-            rk.clear_seen(sc["word"], t, len(t))
         return np.concatenate(faces_out), np.concatenate(rays_out), n
 
     def map(self, job, tasks):

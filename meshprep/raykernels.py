@@ -535,18 +535,19 @@ def _from_behind(c, dx, dy, dz, nx, ny, nz):
 
 
 @jit
-def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_ray, touched, back_out):
+def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_ray, back_out):
     """Sort each ray's hit (rays from eyes in the box) into: a front hit on a model face,
     a hit from behind (listed in ``back_out``, to be sent on), or nothing.
 
     ``word`` is this thread's int32 per face: bits 0-1 the facing class
-    (:func:`meshprep.cull.facing_classes`), bit 2 "seen in this batch", bits 3-31 the
-    count of front hits — one memory access per hit. The first hit in the batch on a face
-    not ``known`` is listed in (``new_face``, ``new_ray``); every face first seen in the
-    batch goes to ``touched`` (the caller clears bit 2 there). Returns (listed, touched,
-    back hits)."""
+    (:func:`meshprep.cull.facing_classes`), bit 2 "met by this thread", bits 3-31 the count
+    of front hits — one read and one write per hit. The thread's first front hit on a face
+    sets bit 2 and, when the face is not ``known``, lists it in (``new_face``,
+    ``new_ray``): a face it has listed once is known once its batch is merged, and since a
+    thread takes its batches in task order, the first batch in task order to hit a face
+    still lists it (what the sampler's merge needs to stay deterministic). One sampling
+    run per set of words. Returns (listed, back hits)."""
     k = 0
-    nt = 0
     nb_ = 0
     for i in range(prim.shape[0]):
         p = prim[i]
@@ -562,23 +563,15 @@ def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_r
             continue
         if p >= n_model:
             continue
-        if (v & 4) == 0:
+        if (v & 4) != 0:  # the usual case: a face this thread has met before
+            word[q] = v + 8
+        else:
             word[q] = v + 12
-            touched[np.uint64(nt)] = p
-            nt += 1
             if not known[q]:
                 new_face[np.uint64(k)] = p
                 new_ray[np.uint64(k)] = ray_ids[i]
                 k += 1
-        else:
-            word[q] = v + 8
-    return k, nt, nb_
-
-
-@jit
-def clear_seen(word, touched, n):
-    for j in range(n):
-        word[touched[j]] &= ~np.int32(4)
+    return k, nb_
 
 
 @jit
