@@ -49,7 +49,8 @@ EDGE_POINTS = 3
 MIN_TASKS = 8
 #: ... of at least this many faces each (a task's fixed cost is worth ~1000 rays)
 MIN_TASK_FACES = 64
-#: the random phase's last batches, cast in quarters so that no thread waits long for the other
+#: the last batches of the random phase and of an adaptive phase, cast in quarters so that no
+#: thread waits long for the other
 TAIL_BATCHES = 4
 #: passes that remove faces, in order; the report and the pictures use these names
 PASSES = ("backface", "shaft", "occluded")
@@ -272,7 +273,7 @@ class VisibilityCaster:
         """(n_model,) int64: rays whose first front hit is each face, over every thread."""
         total = np.zeros(self.n_model, np.int64)
         for sc in self._scratch:
-            total += sc["word"][:self.n_model] >> 3
+            rk.add_counts(sc["word"], total)
         return total
 
     def _continue(self, O, D, prim, back):
@@ -312,8 +313,9 @@ class VisibilityCaster:
 
     def map(self, job, tasks):
         """``job(task)`` over ``tasks`` on the pool: an iterator of the results in task
-        order, each as soon as it (and those before it) are done."""
-        if self.pool is None or len(tasks) < 2:
+        order, each as soon as it (and those before it) are done. A single task goes to the
+        pool too: only the workers keep per-face words."""
+        if self.pool is None:
             return (job(t) for t in tasks)
         return self.pool.map(job, tasks)
 
@@ -510,7 +512,15 @@ class VisibilitySampler:
         # MIN_TASK_FACES faces; the split depends on the faces only, never on the thread
         # count, so neither does the result
         step = max(1, min(BATCH // per_face, max(MIN_TASK_FACES, -(-len(faces) // MIN_TASKS))))
-        tasks = [(b, faces[s:s + step]) for b, s in enumerate(range(0, len(faces), step))]
+        spans = [(s, min(s + step, len(faces))) for s in range(0, len(faces), step)]
+        # the last TAIL_BATCHES tasks in quarters (of MIN_TASK_FACES faces at least), so that
+        # the threads run out of work together at the end of the phase
+        cut = []
+        for t, (a, e) in enumerate(spans):
+            pieces = 4 if t >= len(spans) - TAIL_BATCHES and e - a >= 4 * MIN_TASK_FACES else 1
+            q = -(-(e - a) // pieces)
+            cut += [(s, min(s + q, e)) for s in range(a, e, q)]
+        tasks = [(b, faces[a:e]) for b, (a, e) in enumerate(cut)]
         st = self.state
         visible = st.visible.copy()  # as the phase began: the merge updates st.visible meanwhile
         lo = np.asarray(self.box.min, np.float64)

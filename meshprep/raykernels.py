@@ -575,6 +575,13 @@ def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_r
 
 
 @jit
+def add_counts(word, total):
+    """``total`` += the front-hit counts (bits 3-31) of a thread's words (:func:`reduce_hits`)."""
+    for i in range(total.shape[0]):
+        total[i] += word[i] >> 3
+
+
+@jit
 def advance(O, D, prim, idx, normals, corner, extent, O_out, D_out):
     """For rays ``idx`` that met face ``prim`` from behind: new origins just past that
     face's plane along the same direction."""
