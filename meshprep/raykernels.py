@@ -93,6 +93,15 @@ def _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1):
 
 
 @helper
+def _eye_on_line(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1, r):
+    """The eye at fraction r (uniform in [0, 1)) of the part of the line from p through q,
+    continued past q, that runs inside the box: (whether there is one, the eye)."""
+    s0, s1 = _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1)
+    uu = s0 + r * (s1 - s0)
+    return s0 < s1, qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
+
+
+@helper
 def _ray(ex, ey, ez, qx, qy, qz, eps):
     """The ray from eye e through window point q: (ok, the distance L from e to q, origin —
     q backed off by eps toward e —, unit direction); ok is False when e and q coincide."""
@@ -330,15 +339,14 @@ def _random_eye_rays(B, K, n, W, box_min, box_size, eps, S, R, m):
     for j in range((n + 7) & ~7):
         px, py, pz = B[0, j], B[1, j], B[2, j]
         qx, qy, qz = S[0, j], S[1, j], S[2, j]
-        s0, s1 = _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1)
-        uu = s0 + _unit(_mix(K[j] + np.uint64(2) * GOLDEN)) * (s1 - s0)
-        ex, ey, ez = qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
+        inside, ex, ey, ez = _eye_on_line(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1,
+                                          _unit(_mix(K[j] + np.uint64(2) * GOLDEN)))
         ok, L, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
         w = u8 * (np.uint64(m) + np.uint64(j))
         R[w], R[w + np.uint64(1)], R[w + np.uint64(2)] = ox_, oy_, oz_
         R[w + np.uint64(3)] = L
         R[w + np.uint64(4)], R[w + np.uint64(5)], R[w + np.uint64(6)] = dx, dy, dz
-        R[w + np.uint64(7)] = 1.0 if (ok and S[3, j] > 0.0 and s0 < s1) else 0.0
+        R[w + np.uint64(7)] = 1.0 if (ok and S[3, j] > 0.0 and inside) else 0.0
     return _compact(R, m, n)
 
 
@@ -453,15 +461,14 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                         qz = woz + sa * (buz if b else auz) + sb * (bvz if b else avz)
                         beyond = ((wox - px) * (bnx if b else anx) + (woy - py) * (bny if b else any_)
                                   + (woz - pz) * (bnz if b else anz)) > 0.0
-                        s0, s1 = _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1)
-                        uu = s0 + _unit(_mix(k + np.uint64(3) * GOLDEN)) * (s1 - s0)
-                        ex, ey, ez = qx + uu * (qx - px), qy + uu * (qy - py), qz + uu * (qz - pz)
+                        inside, ex, ey, ez = _eye_on_line(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1,
+                                                          _unit(_mix(k + np.uint64(3) * GOLDEN)))
                         ok, L, ox_, oy_, oz_, dx, dy, dz = _ray(ex, ey, ez, qx, qy, qz, eps)
                         w = u8 * (np.uint64(m) + np.uint64(j))
                         R[w], R[w + np.uint64(1)], R[w + np.uint64(2)] = ox_, oy_, oz_
                         R[w + np.uint64(3)] = L
                         R[w + np.uint64(4)], R[w + np.uint64(5)], R[w + np.uint64(6)] = dx, dy, dz
-                        R[w + np.uint64(7)] = 1.0 if (beyond and s0 < s1 and ok) else 0.0
+                        R[w + np.uint64(7)] = 1.0 if (beyond and inside and ok) else 0.0
                     m = _compact(R, m, cnt)
         if n_finder > 0:
             z, kf = _draw(z)  # the key of the face's finder rays: ray j draws at counter j + 1
