@@ -93,6 +93,18 @@ def _box_cut(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1):
 
 
 @helper
+def _face_point(x, cx, cy, cz, x0, y0, z0, e1x, e1y, e1z, e2x, e2y, e2z):
+    """A uniform point (from the 64 random bits x) of the triangle x0 + u e1 + v e2 scaled
+    about its centroid c by a uniform factor in [0, 2)."""
+    u, v, sc = _thirds(x)
+    flip = u + v > 1.0  # fold the unit square onto the triangle
+    u, v = (1.0 - u if flip else u), (1.0 - v if flip else v)
+    sc *= 2.0
+    return (cx + sc * (x0 + u * e1x + v * e2x - cx), cy + sc * (y0 + u * e1y + v * e2y - cy),
+            cz + sc * (z0 + u * e1z + v * e2z - cz))
+
+
+@helper
 def _eye_on_line(px, py, pz, qx, qy, qz, bx0, by0, bz0, bx1, by1, bz1, r):
     """The eye at fraction r (uniform in [0, 1)) of the part of the line from p through q,
     continued past q, that runs inside the box: (whether there is one, the eye)."""
@@ -448,13 +460,8 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
                         b = r >= split  # the second window's run
                         wox, woy, woz = (box_ if b else aox), (boy if b else aoy), (boz if b else aoz)
                         k = key + np.uint64(3) * np.uint64(r) * GOLDEN
-                        u, v, sc = _thirds(_mix(k + GOLDEN))
-                        flip = u + v > 1.0  # fold the unit square onto the triangle
-                        u, v = (1.0 - u if flip else u), (1.0 - v if flip else v)
-                        sc *= 2.0
-                        px = cx + sc * (x0 + u * e1x + v * e2x - cx)
-                        py = cy + sc * (y0 + u * e1y + v * e2y - cy)
-                        pz = cz + sc * (z0 + u * e1z + v * e2z - cz)
+                        px, py, pz = _face_point(_mix(k + GOLDEN), cx, cy, cz, x0, y0, z0, e1x, e1y, e1z,
+                                                 e2x, e2y, e2z)
                         _r0, sa, sb = _thirds(_mix(k + np.uint64(2) * GOLDEN))
                         qx = wox + sa * (bux if b else aux) + sb * (bvx if b else avx)
                         qy = woy + sa * (buy if b else auy) + sb * (bvy if b else avy)
@@ -473,14 +480,9 @@ def adaptive_rays(seed, faces, V, F, eye_f, neighbours, normals, visible, box_mi
         if n_finder > 0:
             z, kf = _draw(z)  # the key of the face's finder rays: ray j draws at counter j + 1
         for j in range(n_finder):  # the finder's rays toward random points of the enlarged face
-            u, v, sc = _thirds(_mix(kf + np.uint64(j + 1) * GOLDEN))
-            flip = u + v > 1.0
-            u, v = (1.0 - u if flip else u), (1.0 - v if flip else v)
-            sc *= 2.0
             A[0, na], A[1, na], A[2, na] = fx, fy, fz
-            A[3, na] = cx + sc * (x0 + u * e1x + v * e2x - cx)
-            A[4, na] = cy + sc * (y0 + u * e1y + v * e2y - cy)
-            A[5, na] = cz + sc * (z0 + u * e1z + v * e2z - cz)
+            A[3, na], A[4, na], A[5, na] = _face_point(_mix(kf + np.uint64(j + 1) * GOLDEN), cx, cy, cz,
+                                                       x0, y0, z0, e1x, e1y, e1z, e2x, e2y, e2z)
             na += 1
         if edge_points == 0:
             continue
