@@ -333,6 +333,15 @@ class SamplingState:
     hits: np.ndarray | None = None  # (n_model,) int64 after the run: rays whose first front hit it
 
 
+def _tail_cuts(t, count, n, min_piece=0):
+    """How task ``t`` of ``count`` (of size ``n``) is split: [(start, stop)] in 0..n, in
+    quarters for the last TAIL_BATCHES tasks (when a quarter holds ``min_piece`` at least),
+    so that the threads run out of work together at the end of a phase; else whole."""
+    pieces = 4 if t >= count - TAIL_BATCHES and n >= 4 * min_piece else 1
+    q = -(-n // pieces)
+    return [(s, min(s + q, n)) for s in range(0, n, q)]
+
+
 def _seed(*keys):
     """A uint32 seed for numba's generator from a tuple of ints (deterministic)."""
     return int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1)[0])
@@ -475,14 +484,11 @@ class VisibilitySampler:
         areas = np.array([w.area for w in self.windows])
         per = np.floor(n_rays * areas / areas.sum()).astype(int)
         batches = [(wi, b, min(BATCH, n - s)) for wi, n in enumerate(per) for b, s in enumerate(range(0, n, BATCH))]
-        # the last TAIL_BATCHES batches built and cast in quarters (the same rays), so that the
-        # threads run out of work together at the end of the phase
+        # the last batches built and cast in quarters (the same rays): _tail_cuts
         tasks = []
         for t, (wi, b, n) in enumerate(batches):
-            pieces = 4 if t >= len(batches) - TAIL_BATCHES else 1
-            step = -(-n // pieces)
             seed = _seed(self.seed, phase_id, wi, b)
-            tasks += [(wi, seed, s, min(step, n - s), n) for s in range(0, n, step)]
+            tasks += [(wi, seed, s, e - s, n) for s, e in _tail_cuts(t, len(batches), n)]
         lo = np.asarray(self.box.min, np.float64)
         size = np.asarray(self.box.size, np.float64)
 
@@ -513,13 +519,9 @@ class VisibilitySampler:
         # count, so neither does the result
         step = max(1, min(BATCH // per_face, max(MIN_TASK_FACES, -(-len(faces) // MIN_TASKS))))
         spans = [(s, min(s + step, len(faces))) for s in range(0, len(faces), step)]
-        # the last TAIL_BATCHES tasks in quarters (of MIN_TASK_FACES faces at least), so that
-        # the threads run out of work together at the end of the phase
-        cut = []
-        for t, (a, e) in enumerate(spans):
-            pieces = 4 if t >= len(spans) - TAIL_BATCHES and e - a >= 4 * MIN_TASK_FACES else 1
-            q = -(-(e - a) // pieces)
-            cut += [(s, min(s + q, e)) for s in range(a, e, q)]
+        # the last tasks in quarters of MIN_TASK_FACES faces at least: _tail_cuts
+        cut = [(a + s, a + e2) for t, (a, e) in enumerate(spans)
+               for s, e2 in _tail_cuts(t, len(spans), e - a, MIN_TASK_FACES)]
         tasks = [(b, faces[a:e]) for b, (a, e) in enumerate(cut)]
         st = self.state
         visible = st.visible.copy()  # as the phase began: the merge updates st.visible meanwhile
