@@ -10,7 +10,9 @@ defaults, which takes a few minutes on medium). In one run:
    whole (the target: cull plus the 1000-view validation within 5 minutes);
 2. the same sampling again (same seed, so the same rays) with every ray batch recorded,
    then those rays cast by raw embreex (``scene.run`` in the same batches on the same
-   number of threads): the sampler's throughput as a share of the raw kernel's;
+   number of threads): the sampler's throughput as a share of the raw kernel's, and its two
+   factors: Embree's share of the sampler's worker time (the rest is the sampler's own work)
+   and Embree's speed inside the sampler against raw's on the same rays;
 3. the error against the sampling budget: cull with random phases of 1M .. the default
    rays, each result validated from the same eye points as step 1 — the run time vs
    missing pixels trade-off a user tunes with ``--rays``.
@@ -139,14 +141,23 @@ def main(argv=None):
     n_rays = sum(len(b[0]) for b in batches)
     groups = phase_groups(recorded, again.report["sampling"]["phases"])
     t_raw, t_sampler = [], []
+    e_raw, e_sampler, shares = [], [], []  # thread-seconds inside Embree; the sampler's Embree share
+
+    def raw_timed(b):
+        t = time.perf_counter()
+        raw.run(b[0], b[1])
+        return time.perf_counter() - t
+
     g_raw, g_sampler = [[] for _ in groups], [[] for _ in groups]
     with ThreadPoolExecutor(threads) as pool:
         for _ in range(args.repeat):
             t = time.perf_counter()
-            list(pool.map(lambda b: raw.run(b[0], b[1]), batches))
+            e_raw.append(sum(pool.map(raw_timed, batches)))
             t_raw.append(time.perf_counter() - t)
             phases = cull(mesh, scene.room, scene.windows, random_rays=rays).report["sampling"]
             t_sampler.append(phases["seconds"])
+            e_sampler.append(phases["embree_thread_seconds"])
+            shares.append(phases["embree_share"])
             # phase by phase: raw on each phase's batches alone (a barrier between phases, as the
             # sampler has), against the sampler's own time for that phase
             for g, (_, grp) in enumerate(groups):
@@ -165,6 +176,11 @@ def main(argv=None):
         "sampling_rays_per_second": n_rays / sampling_s, "raw_rays_per_second": n_rays / raw_s,
         "ratio": raw_s / sampling_s, "threads": threads,
         "pair_ratios": [round(x, 3) for x in pairs], "pair_ratio_median": float(np.median(pairs)),
+        # the ratio's two factors, run by run: Embree's share of the sampler's worker time, and
+        # Embree's speed inside the sampler against raw's on the same rays (thread-seconds)
+        "embree_share": [round(x, 4) for x in shares], "embree_share_median": float(np.median(shares)),
+        "embree_speed_in_sampler": [round(r / e, 4) for r, e in zip(e_raw, e_sampler)],
+        "embree_speed_in_sampler_median": float(np.median([r / e for r, e in zip(e_raw, e_sampler)])),
         "note": "ratio: best of the runs for each; pair ratios: each sampler run against the raw run just before "
                 "it. The sampler's wall time covers ray generation, the casts (with continuation through back "
                 "faces), hit reduction and phase bookkeeping; raw is scene.run alone on the recorded primary rays "
@@ -181,6 +197,11 @@ def main(argv=None):
           f"({threads} threads): ratio {result['throughput']['ratio']:.3f} (best of {args.repeat} each); "
           f"run by run {result['throughput']['pair_ratios']}, median {result['throughput']['pair_ratio_median']:.3f}",
           flush=True)
+    tp = result["throughput"]
+    print(f"  Embree's share of the sampler's worker time {tp['embree_share_median']:.3f} (median; run by run "
+          f"{tp['embree_share']}), Embree inside the sampler at {tp['embree_speed_in_sampler_median']:.3f} of raw's "
+          f"speed on the same rays (thread-seconds; {tp['embree_speed_in_sampler']}): the ratio is about their "
+          f"product, {tp['embree_share_median'] * tp['embree_speed_in_sampler_median']:.3f}", flush=True)
     print("  phase by phase (best of each; the sampler's time for a phase covers building, casting, reducing "
           "and merging it):")
     for row in per_phase:

@@ -259,7 +259,7 @@ class VisibilityCaster:
         if sc is None:
             # this thread's word per face: facing class, a met-before bit, front-hit count
             sc = {"word": self.facing.astype(np.int32), "new_face": np.empty(0, np.int64),
-                  "new_ray": np.empty(0, np.int64), "back": np.empty(0, np.int64)}
+                  "new_ray": np.empty(0, np.int64), "back": np.empty(0, np.int64), "embree_s": 0.0}
             self._local.scratch = sc
             with self._lock:
                 self._scratch.append(sc)
@@ -276,6 +276,17 @@ class VisibilityCaster:
             rk.add_counts(sc["word"], total)
         return total
 
+    def embree_seconds(self):
+        """Thread-seconds spent inside Embree's ``run`` by :meth:`cast_and_count`, over every
+        thread (the rest of a worker's time is the sampler's own work)."""
+        return sum(sc["embree_s"] for sc in self._scratch)
+
+    def _run(self, sc, O, D):
+        t = time.perf_counter()
+        prim = self.scene.run(O, D)
+        sc["embree_s"] += time.perf_counter() - t
+        return prim
+
     def _continue(self, O, D, prim, back):
         """Origins and directions just past the back faces ``prim[back]`` were met on."""
         O2 = np.empty((len(back), 3), np.float32)
@@ -290,7 +301,7 @@ class VisibilityCaster:
         that hit each, rays cast)."""
         n = len(O)
         sc = self._buffers(n)
-        prim = self.scene.run(O, D)
+        prim = self._run(sc, O, D)
         ids = sc["ids"][:n]
         k, nb_ = rk.reduce_hits(prim, ids, D, sc["word"], self.normals32, self.n_model, known,
                                 sc["new_face"], sc["new_ray"], sc["back"])
@@ -308,7 +319,7 @@ class VisibilityCaster:
             back = sc["back"][:nb_].copy()
             O, D = self._continue(O, D, prim, back)
             ids = ids[back]
-            prim = self.scene.run(O, D)
+            prim = self._run(sc, O, D)
         return np.concatenate(faces_out), np.concatenate(rays_out), n
 
     def map(self, job, tasks):
@@ -734,6 +745,7 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=RANDO
         state = sampler.run(random_rays, min_new, max_phases, progress=progress)
         timings["sampling"] = time.perf_counter() - t0
         sampling_rays = caster.rays_cast
+        embree_s = caster.embree_seconds()
         found = state.visible & candidates
         if (state.visible & ~candidates).any():  # cannot happen for an exact pass: say so
             raise AssertionError(f"{int((state.visible & ~candidates).sum())} faces hit by rays were removed by "
@@ -756,7 +768,12 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=RANDO
                 "rays": int(sampling_rays), "rays_through_back_faces": int(caster.continued),
                 "seconds": round(timings["sampling"], 3),
                 "rays_per_second": float(sampling_rays / max(timings["sampling"], 1e-9)),
-                "threads": caster.threads, "phases": state.history,
+                "threads": caster.threads,
+                # Embree's share of the workers' time; the rest is building rays, counting hits
+                # and phase bookkeeping (and a thread waiting for the other at a phase's end)
+                "embree_thread_seconds": round(embree_s, 3),
+                "embree_share": float(embree_s / max(caster.threads * timings["sampling"], 1e-9)),
+                "phases": state.history,
                 "faces_found": int(found.sum()),
             },
         }

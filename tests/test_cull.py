@@ -299,6 +299,10 @@ def test_same_seed_same_result_and_offset_by_a_million_metres(small_scene):
     a = cull(mesh, scene.room, scene.windows, **kw)
     b = cull(mesh, scene.room, scene.windows, **kw)
     assert np.array_equal(a.kept, b.kept) and np.array_equal(a.hits, b.hits)
+    # the time inside Embree is part of the workers' time, and most of it
+    s = a.report["sampling"]
+    assert 0 < s["embree_thread_seconds"] <= s["threads"] * s["seconds"] + 1e-3
+    assert 0.2 < s["embree_share"] <= 1.0, s["embree_share"]
     assert a.report["sampling"]["phases"] == [dict(p, seconds=q["seconds"]) for p, q in
                                                zip(b.report["sampling"]["phases"], a.report["sampling"]["phases"])]
     # a georeferenced copy: the same faces survive (the caster works in the room's frame)
