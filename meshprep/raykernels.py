@@ -124,6 +124,17 @@ def _ray(ex, ey, ez, qx, qy, qz, eps):
     return L > 0.0, L, qx - eps * dx, qy - eps * dy, qz - eps * dz, dx, dy, dz
 
 
+@helper
+def _ray32(qx, qy, qz, dx, dy, dz, eps32):
+    """The ray toward window point q along d = q - eye, normalised in float32 (eight lanes a
+    vector; what Embree receives is float32): (origin — q backed off by eps —, the eye
+    distance, the unit direction)."""
+    dist = np.sqrt(np.float32(dx * dx + dy * dy + dz * dz))
+    inv = np.float32(1.0) / dist
+    fx, fy, fz = np.float32(dx) * inv, np.float32(dy) * inv, np.float32(dz) * inv
+    return np.float32(qx) - eps32 * fx, np.float32(qy) - eps32 * fy, np.float32(qz) - eps32 * fz, dist, fx, fy, fz
+
+
 # -- ray generators ------------------------------------------------------------------------------
 
 
@@ -138,11 +149,17 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
     is the same whichever piece it is built in).
 
     A full batch (size = 64 x STRATA²) is stratified: 4 x 4 x 4 cells of the box times
-    STRATA x STRATA cells of the window, one jittered sample per pair, the window cells
-    walked in a serpentine under each box cell (consecutive rays are close: Embree and the
-    hit counters see coherent rays); a smaller one is plain uniform. Ray i takes draws
-    2i+1 and 2i+2 of the stream (three 21-bit uniforms each: steps of 5e-7 of a box cell or
-    of a window cell), so the loop has no carried state and runs vectorised.
+    STRATA x STRATA cells of the window, one sample per pair, and built a window row at a
+    time: the STRATA rays of row r under box cell c share one eye, jittered in the cell, and
+    one draw of the row's strip height and column phase, so the row's window points are
+    spaced a cell apart along a random line of its strip. Each ray's eye and window point
+    are uniform in their cells as with independent draws; the rays of a row are coherent
+    (Embree and the hit counters run faster on them), and the row's loop has no draw and
+    runs vectorised in float32, eight lanes a vector — a third of the cost of two draws
+    and float64 arithmetic per ray. Row k (= i // STRATA) takes
+    draws 2k+1 (three 21-bit uniforms: the eye, steps of 5e-7 of a box cell) and 2k+2 (two
+    32-bit: the strip height and the phase). A smaller batch is plain uniform: ray i takes
+    draws 2i+1 and 2i+2 for its own eye and window point.
 
     Fills ``R`` (float32, flat, ROW floats a ray: rows of a C-contiguous (n, ROW) array)
     with each ray's origin (0-2: the window point backed off by eps toward the eye), the
@@ -151,57 +168,79 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
     rows as views (a 32-byte row costs it no more than a packed one), and rows of a power
     of two let LLVM store whole vectors; the indices are unsigned so that numba adds no
     negative-index wraparound, which would keep LLVM from vectorising. Rays from an eye on
-    or behind the window's plane (flag 0 while building) are then compacted away, the
-    others kept in order; returns the count kept.
+    or behind the window's plane (flag 0 while building; a full batch's row as a whole)
+    are then compacted away, the others kept in order; returns the count kept.
     """
     g = STRATA
     s0 = np.uint64(seed)
-    if size == 64 * g * g:
-        fb, fw, cmask, rmask = 0.25, 1.0 / g, 3, g - 1
-    else:
-        fb, fw, cmask, rmask = 1.0, 1.0, 0, 0
     ox, oy, oz = W[wi, 0], W[wi, 1], W[wi, 2]
     ux, uy, uz = W[wi, 3], W[wi, 4], W[wi, 5]
     vx, vy, vz = W[wi, 6], W[wi, 7], W[wi, 8]
     nx, ny, nz = W[wi, 9], W[wi, 10], W[wi, 11]
     bx, by, bz = box_min[0], box_min[1], box_min[2]
-    sx, sy, sz = fb * box_size[0], fb * box_size[1], fb * box_size[2]
     u8 = np.uint64(ROW)
     eps32 = np.float32(eps)
     bad = 0
-    for j in range(n):
-        i = first + j
-        k = np.uint64(2) * np.uint64(i)
-        a0, a1, a2 = _thirds(_mix(s0 + (k + np.uint64(1)) * GOLDEN))
-        a3, a4, _unused = _thirds(_mix(s0 + (k + np.uint64(2)) * GOLDEN))
-        cell = i >> 12
-        row = (i >> 6) & rmask
-        col = (i & rmask) ^ (-(row & 1) & rmask)
-        ex = bx + ((cell & cmask) + a0) * sx
-        ey = by + (((cell >> 2) & cmask) + a1) * sy
-        ez = bz + (((cell >> 4) & cmask) + a2) * sz
-        s = (col + a3) * fw
-        t = (row + a4) * fw
-        qx = ox + s * ux + t * vx
-        qy = oy + s * uy + t * vy
-        qz = oz + s * uz + t * vz
-        dx, dy, dz = qx - ex, qy - ey, qz - ez
-        # dropped: an eye on or behind the window's plane (also a NaN)
-        keep = dx * nx + dy * ny + dz * nz < -tol
-        # normalised in float32, eight lanes a vector (what Embree receives is float32)
-        dist = np.sqrt(np.float32(dx * dx + dy * dy + dz * dz))
-        inv = np.float32(1.0) / dist
-        fx, fy, fz = np.float32(dx) * inv, np.float32(dy) * inv, np.float32(dz) * inv
-        r = u8 * np.uint64(j)
-        R[r] = np.float32(qx) - eps32 * fx
-        R[r + np.uint64(1)] = np.float32(qy) - eps32 * fy
-        R[r + np.uint64(2)] = np.float32(qz) - eps32 * fz
-        R[r + np.uint64(3)] = dist
-        R[r + np.uint64(4)] = fx
-        R[r + np.uint64(5)] = fy
-        R[r + np.uint64(6)] = fz
-        R[r + np.uint64(7)] = 1.0 if keep else 0.0
-        bad += not keep
+    if size == 64 * g * g:
+        sx, sy, sz = 0.25 * box_size[0], 0.25 * box_size[1], 0.25 * box_size[2]
+        fw = 1.0 / g
+        fw32 = np.float32(fw)
+        ux32, uy32, uz32 = np.float32(ux), np.float32(uy), np.float32(uz)
+        i = first
+        stop = first + n
+        while i < stop:  # a row (or the part of one in this piece) at a time
+            k = np.uint64(2) * np.uint64(i // g)
+            cell = i >> 12
+            row = (i // g) & (g - 1)
+            a0, a1, a2 = _thirds(_mix(s0 + (k + np.uint64(1)) * GOLDEN))
+            h, ph = _halves(_mix(s0 + (k + np.uint64(2)) * GOLDEN))
+            ex = bx + ((cell & 3) + a0) * sx
+            ey = by + (((cell >> 2) & 3) + a1) * sy
+            ez = bz + (((cell >> 4) & 3) + a2) * sz
+            t = (row + h) * fw
+            # the row is kept or dropped as a whole: whether its eye lies on the room side of
+            # the window's plane (every window point is as far from it along n)
+            keep = (ex - ox) * nx + (ey - oy) * ny + (ez - oz) * nz > tol
+            flag = np.float32(1.0) if keep else np.float32(0.0)
+            # the row in float32 (what Embree receives), eight lanes a vector: window points
+            # within a float32 rounding of the float64 ones
+            px, py, pz = np.float32(ox + t * vx), np.float32(oy + t * vy), np.float32(oz + t * vz)
+            ex32, ey32, ez32, ph32 = np.float32(ex), np.float32(ey), np.float32(ez), np.float32(ph)
+            c0 = i & (g - 1)
+            c1 = min(g, c0 + stop - i)
+            base = i - first - c0  # the row's column 0 in this piece's rows
+            for col in range(c0, c1):
+                s = (np.float32(col) + ph32) * fw32
+                qx, qy, qz = px + s * ux32, py + s * uy32, pz + s * uz32
+                dx, dy, dz = qx - ex32, qy - ey32, qz - ez32
+                dist = np.sqrt(dx * dx + dy * dy + dz * dz)
+                inv = np.float32(1.0) / dist
+                fx, fy, fz = dx * inv, dy * inv, dz * inv
+                r = u8 * np.uint64(base + col)
+                R[r], R[r + np.uint64(1)], R[r + np.uint64(2)] = qx - eps32 * fx, qy - eps32 * fy, qz - eps32 * fz
+                R[r + np.uint64(3)] = dist
+                R[r + np.uint64(4)], R[r + np.uint64(5)], R[r + np.uint64(6)] = fx, fy, fz
+                R[r + np.uint64(7)] = flag
+            bad += 0 if keep else c1 - c0
+            i += c1 - c0
+    else:
+        sx, sy, sz = box_size[0], box_size[1], box_size[2]
+        for j in range(n):
+            k = np.uint64(2) * np.uint64(first + j)
+            a0, a1, a2 = _thirds(_mix(s0 + (k + np.uint64(1)) * GOLDEN))
+            a3, a4, _unused = _thirds(_mix(s0 + (k + np.uint64(2)) * GOLDEN))
+            ex, ey, ez = bx + a0 * sx, by + a1 * sy, bz + a2 * sz
+            qx = ox + a3 * ux + a4 * vx
+            qy = oy + a3 * uy + a4 * vy
+            qz = oz + a3 * uz + a4 * vz
+            dx, dy, dz = qx - ex, qy - ey, qz - ez
+            keep = dx * nx + dy * ny + dz * nz < -tol
+            o0, o1, o2, dist, fx, fy, fz = _ray32(qx, qy, qz, dx, dy, dz, eps32)
+            r = u8 * np.uint64(j)
+            R[r], R[r + np.uint64(1)], R[r + np.uint64(2)], R[r + np.uint64(3)] = o0, o1, o2, dist
+            R[r + np.uint64(4)], R[r + np.uint64(5)], R[r + np.uint64(6)] = fx, fy, fz
+            R[r + np.uint64(7)] = 1.0 if keep else 0.0
+            bad += not keep
     if bad == 0:  # the usual case
         return n
     m = 0

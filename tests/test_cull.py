@@ -232,6 +232,20 @@ def test_random_window_rays_pass_the_window_from_eyes_in_the_box(n):
     # uniform over the window: each quarter gets its share
     counts = np.histogram2d(a, b, bins=2, range=[[0, 1], [0, 1]])[0].ravel()
     assert np.abs(counts / n - 0.25).max() < 0.05
+    if n == 64 ** 3:
+        # a full batch goes a window row at a time: the 64 rays of a row share one eye, in
+        # the row's box cell, and cross the window one column cell apart on one line
+        rows = eyes.reshape(-1, 64, 3)
+        assert np.abs(rows - rows[:, :1]).max() < 1e-4
+        cell = np.arange(len(rows)) // 64
+        sub = np.stack([cell & 3, (cell >> 2) & 3, (cell >> 4) & 3], axis=1)
+        lo_c = BOX.min + sub * (np.asarray(BOX.size) / 4)
+        assert (rows[:, 0] >= lo_c - 1e-5).all() and (rows[:, 0] <= lo_c + np.asarray(BOX.size) / 4 + 1e-5).all()
+        a_r, b_r = a.reshape(-1, 64), b.reshape(-1, 64)
+        assert np.abs(np.diff(a_r, axis=1) - 1 / 64).max() < 1e-5 and np.ptp(b_r, axis=1).max() < 1e-5
+        phase = a_r * 64 - np.arange(64)  # column c's point lies in column cell c
+        strip = b_r[:, 0] * 64 - np.arange(len(rows)) % 64  # row r's line in row strip r
+        assert (phase > -1e-3).all() and (phase < 1 + 1e-3).all() and (strip > -1e-3).all() and (strip < 1 + 1e-3).all()
     again = np.empty_like(R)
     build(0, n, again)
     assert np.array_equal(R, again)
