@@ -126,9 +126,9 @@ def _ray(ex, ey, ez, qx, qy, qz, eps):
 
 @helper
 def _ray32(qx, qy, qz, dx, dy, dz, eps32):
-    """The ray toward window point q along d = q - eye, normalised in float32 (eight lanes a
-    vector; what Embree receives is float32): (origin — q backed off by eps —, the eye
-    distance, the unit direction)."""
+    """The ray toward window point q along d = q - eye (float64 or float32), normalised in
+    float32 (what Embree receives; eight lanes a vector): (origin — q backed off by eps —,
+    the eye distance, the unit direction)."""
     dist = np.sqrt(np.float32(dx * dx + dy * dy + dz * dz))
     inv = np.float32(1.0) / dist
     fx, fy, fz = np.float32(dx) * inv, np.float32(dy) * inv, np.float32(dz) * inv
@@ -156,10 +156,10 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
     are uniform in their cells as with independent draws; the rays of a row are coherent
     (Embree and the hit counters run faster on them), and the row's loop has no draw and
     runs vectorised in float32, eight lanes a vector — a third of the cost of two draws
-    and float64 arithmetic per ray. Row k (= i // STRATA) takes
-    draws 2k+1 (three 21-bit uniforms: the eye, steps of 5e-7 of a box cell) and 2k+2 (two
-    32-bit: the strip height and the phase). A smaller batch is plain uniform: ray i takes
-    draws 2i+1 and 2i+2 for its own eye and window point.
+    and float64 arithmetic per ray. Row k (= i // STRATA) takes draws 2k+1 (three 21-bit
+    uniforms: the eye, steps of 5e-7 of a box cell) and 2k+2 (two 32-bit: the strip height
+    and the phase). A smaller batch is plain uniform: ray i takes draws 2i+1 and 2i+2 for
+    its own eye and window point.
 
     Fills ``R`` (float32, flat, ROW floats a ray: rows of a C-contiguous (n, ROW) array)
     with each ray's origin (0-2: the window point backed off by eps toward the eye), the
@@ -213,12 +213,9 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
                 s = (np.float32(col) + ph32) * fw32
                 qx, qy, qz = px + s * ux32, py + s * uy32, pz + s * uz32
                 dx, dy, dz = qx - ex32, qy - ey32, qz - ez32
-                dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-                inv = np.float32(1.0) / dist
-                fx, fy, fz = dx * inv, dy * inv, dz * inv
+                o0, o1, o2, dist, fx, fy, fz = _ray32(qx, qy, qz, dx, dy, dz, eps32)
                 r = u8 * np.uint64(base + col)
-                R[r], R[r + np.uint64(1)], R[r + np.uint64(2)] = qx - eps32 * fx, qy - eps32 * fy, qz - eps32 * fz
-                R[r + np.uint64(3)] = dist
+                R[r], R[r + np.uint64(1)], R[r + np.uint64(2)], R[r + np.uint64(3)] = o0, o1, o2, dist
                 R[r + np.uint64(4)], R[r + np.uint64(5)], R[r + np.uint64(6)] = fx, fy, fz
                 R[r + np.uint64(7)] = flag
             bad += 0 if keep else c1 - c0
