@@ -170,7 +170,7 @@ def cull(mesh, scene, out, occluders, validate, stride, seed, rays, ring, min_ne
     line = (f"wrote {out}: {rep['input_triangles']:,} -> {rep['output_triangles']:,} triangles "
             f"({100 * rep['removed_fraction']:.1f} % removed: {passes}; ring +{rep['ring']['added']:,}); "
             f"{rep['sampling']['rays']:,} rays at {rep['sampling']['rays_per_second'] / 1e6:.2f} M/s "
-            f"({100 * rep['sampling']['embree_share']:.0f} % of it in Embree)")
+            f"(Embree {100 * rep['sampling']['embree_share']:.0f} % of the workers' time)")
     v = rep.get("validation")
     if v and v.get("views"):
         line += (f"; missing pixels per view mean {v['mean_missing_px']:.2f}, max {v['max_missing_px']:.0f} "
