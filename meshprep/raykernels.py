@@ -238,17 +238,7 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
             R[r + np.uint64(4)], R[r + np.uint64(5)], R[r + np.uint64(6)] = fx, fy, fz
             R[r + np.uint64(7)] = 1.0 if keep else 0.0
             bad += not keep
-    if bad == 0:  # the usual case
-        return n
-    m = 0
-    for j in range(n):  # keep the rest, in order
-        r = u8 * np.uint64(j)
-        if R[r + np.uint64(7)] != 0.0:
-            w = u8 * np.uint64(m)
-            for c in range(ROW):
-                R[w + np.uint64(c)] = R[r + np.uint64(c)]
-            m += 1
-    return m
+    return n if bad == 0 else _compact(R, 0, n)  # the usual case: every ray kept
 
 
 @jit
