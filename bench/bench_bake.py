@@ -39,10 +39,10 @@ def main(argv=None):
     from meshprep.meshio import load_mesh
     from meshprep.normals import vertex_normals
     from meshprep.rays import CHUNK, EmbreeRays
-    from pipelines.check import load_scene_meshes
-    from pipelines.sky import sky_stage
-    from shading.shadows import shadow_bits
-    from shading.transfer import sh_transfer
+    from meshprep.pipelines.check import load_scene_meshes
+    from meshprep.pipelines.sky import sky_stage
+    from meshprep.shading.shadows import shadow_bits
+    from meshprep.shading.transfer import sh_transfer
 
     folder = scene_folder(args.scene, "medium")
     scene = load_scene(folder / "scene.toml")

@@ -91,7 +91,7 @@ def main(argv=None):
     scene = load_scene(folder / "scene.toml")
     mesh_path = args.mesh
     if mesh_path is None:
-        from pipelines.lod import lod_stage
+        from meshprep.pipelines.lod import lod_stage
 
         mesh_path = str(Path(folder) / "lod.ply")
         t = time.perf_counter()

@@ -14,8 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from data_synthetic.scales import SCALES
-from pipelines.synth import synth
+from meshprep.synthetic.scales import SCALES
+from meshprep.pipelines.synth import synth
 
 LIMITS_S = {"small": 20.0, "medium": 180.0, "large": None}
 

@@ -31,7 +31,7 @@ from _common import scene_folder
 
 
 def render_vertex_radiance(mesh, radiance, window, eye, size):
-    from shading.raster import render_vertex_values
+    from meshprep.shading.raster import render_vertex_values
 
     return render_vertex_values(mesh.vertices, mesh.faces, radiance, window, eye, size)
 
@@ -84,12 +84,12 @@ def main(argv=None):
     from meshprep.meshio import load_mesh
     from meshprep.normals import vertex_normals
     from meshprep.rays import EmbreeRays
-    from pipelines.sky import sky_stage
-    from shading.probes import read_probe
-    from shading.shadows import shadow_bits
-    from shading.sky import encode_probe, mask_sun
-    from shading.probes import probe_geometry
-    from shading.transfer import sh_transfer
+    from meshprep.pipelines.sky import sky_stage
+    from meshprep.shading.probes import read_probe
+    from meshprep.shading.shadows import shadow_bits
+    from meshprep.shading.sky import encode_probe, mask_sun
+    from meshprep.shading.probes import probe_geometry
+    from meshprep.shading.transfer import sh_transfer
 
     folder = scene_folder(args.scene, "small")
     out = Path(args.out)

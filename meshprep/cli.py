@@ -57,7 +57,7 @@ def cli():
 @report_option
 def synth(outdir, scale, seed, date, minutes, force, report):
     """Write a synthetic Parthenon-like scene with a day of HDR skies and its scene.toml."""
-    from pipelines.synth import synth as run_synth
+    from meshprep.pipelines.synth import synth as run_synth
 
     from .progress import Bars
 
@@ -74,7 +74,7 @@ def synth(outdir, scale, seed, date, minutes, force, report):
 @report_option
 def check(scene, report):
     """Validate SCENE.toml and load every mesh it names; print what it holds."""
-    from pipelines.check import check_scene
+    from meshprep.pipelines.check import check_scene
 
     rep = check_scene(scene)
     _write_report(report, rep)
@@ -92,7 +92,7 @@ def check(scene, report):
 @report_option
 def split(filler, out, max_edge, scan, tolerance, picture, report):
     """Repair CAD filler: conforming split to a max edge, remove self-intersecting and redundant parts."""
-    from pipelines.split import split_stage
+    from meshprep.pipelines.split import split_stage
 
     rep = split_stage(filler, out, max_edge, scan, tolerance, picture)
     _write_report(report, rep)
@@ -116,7 +116,7 @@ def split(filler, out, max_edge, scan, tolerance, picture, report):
 @report_option
 def lod(scene, out, budget, pixel_error, first_band, picture, enforce, report):
     """Distance-banded static LOD: merge chunks, simplify per band, crack-free seams."""
-    from pipelines.lod import lod_stage
+    from meshprep.pipelines.lod import lod_stage
 
     from .progress import Bars
 
@@ -158,7 +158,7 @@ def cull(mesh, scene, out, occluders, validate, stride, seed, rays, ring, min_ne
     safety ring. --validate N renders N random eye points through every window (first hit
     per pixel against the full model) and reports the missing pixels.
     """
-    from pipelines.cull import cull_stage
+    from meshprep.pipelines.cull import cull_stage
 
     from .progress import Bars
 
@@ -185,7 +185,7 @@ def cull(mesh, scene, out, occluders, validate, stride, seed, rays, ring, min_ne
 @report_option
 def buffers(mesh, outdir, max_triangles, report):
     """Cut into spatially compact, vertex-cache-optimised buffers (numbered OBJ + one glTF)."""
-    from pipelines.buffers import buffers_stage
+    from meshprep.pipelines.buffers import buffers_stage
 
     from .progress import Bars
 
@@ -206,7 +206,7 @@ def buffers(mesh, outdir, max_triangles, report):
 @report_option
 def sky(scene, out, probe, mapping, order, keep_sun, report):
     """Sun direction/colour and sky SH per time step (lapse.json), or one probe's SH."""
-    from pipelines.sky import probe_stage, sky_stage
+    from meshprep.pipelines.sky import probe_stage, sky_stage
 
     from .progress import Bars
 
@@ -240,7 +240,7 @@ def sky(scene, out, probe, mapping, order, keep_sun, report):
 @report_option
 def bake(mesh, scene, outdir, n_rays, bounces, order, seed, report):
     """Per-vertex shadow bits per sun step and SH transfer with interreflections (baked.glb + lapse.json)."""
-    from pipelines.bake import bake_stage
+    from meshprep.pipelines.bake import bake_stage
 
     from .progress import Bars
 
@@ -269,7 +269,7 @@ def render(outdir, scene, time_, out, exposure, eye, stereo, eye_separation, win
     """Render a baked package (the folder `meshprep bake` wrote) through the scene's windows:
     the seed system's vertex shader (shadow bit x Lambert + SH dot product, x albedo,
     exposure, sRGB) in OpenGL, headless, with the sky probe on a dome."""
-    from pipelines.render import render_stage
+    from meshprep.pipelines.render import render_stage
 
     rep = render_stage(outdir, scene, time_, out, exposure, eye, stereo, eye_separation, window, size)
     _write_report(report, rep)
@@ -295,7 +295,7 @@ def render(outdir, scene, time_, out, exposure, eye, stereo, eye_separation, win
 def timelapse(outdir, scene, out, fps, size, every, window, eye, heads, exposure, stereo, eye_separation, report):
     """The whole day through every window, one frame per lapse entry (two sky images per
     shadow step, as the seed system played it)."""
-    from pipelines.render import timelapse_stage
+    from meshprep.pipelines.render import timelapse_stage
 
     from .progress import Bars
 
@@ -315,7 +315,7 @@ def timelapse(outdir, scene, out, fps, size, every, window, eye, heads, exposure
 def view(outdir, scene):
     """Interactive pyvista window on a baked package: a time slider, space to play or pause,
     + and - for exposure. Needs a display; headless, use render or timelapse."""
-    from pipelines.render import view_stage
+    from meshprep.pipelines.render import view_stage
 
     view_stage(outdir, scene)
 
@@ -342,7 +342,7 @@ def run(scene, outdir, pixel_error, budget, cull_rays, validate, validate_stride
     """Run every stage into OUTDIR/<stage>/, each cached under a content hash of its inputs
     and parameters: a rerun skips what did not change, a changed option reruns only the
     stages that depend on it, and an interrupted run resumes. Writes OUTDIR/report.md."""
-    from pipelines.run import RunOptions, run_pipeline
+    from meshprep.pipelines.run import RunOptions, run_pipeline
 
     from .progress import Bars
 
@@ -363,7 +363,7 @@ def run(scene, outdir, pixel_error, budget, cull_rays, validate, validate_stride
 @report_option
 def demo(outdir, report):
     """Synthesise the small scene and run every stage on it (meshprep run); pictures and a summary."""
-    from pipelines.demo import demo as run_demo
+    from meshprep.pipelines.demo import demo as run_demo
 
     from .progress import Bars
 

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 
 from meshprep.meshio import load_mesh
-from shading.shadows import decode_float23
+from meshprep.shading.shadows import decode_float23
 
 
 def read_glb(path):

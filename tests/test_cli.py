@@ -60,7 +60,7 @@ def test_synth_cli_report_and_check(tmp_path):
 
 
 def test_failed_synth_leaves_nothing(tmp_path, monkeypatch):
-    import pipelines.synth as synth_mod
+    import meshprep.pipelines.synth as synth_mod
 
     def boom(*a, **k):
         raise RuntimeError("sky failed")

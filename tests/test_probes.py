@@ -3,7 +3,7 @@ import pytest
 
 from conftest import shared
 from meshprep.errors import InputError
-from shading.probes import (direction_to_equirect, equirect_directions, equirect_solid_angles, read_hdr,
+from meshprep.shading.probes import (direction_to_equirect, equirect_directions, equirect_solid_angles, read_hdr,
                             write_hdr)
 
 

@@ -2,7 +2,7 @@
 
 import json
 
-from pipelines.run import RunOptions, run_pipeline
+from meshprep.pipelines.run import RunOptions, run_pipeline
 
 CHEAP = RunOptions(cull_rays=200_000, validate=4, validate_stride=8, bake_rays=16, bounces=2,
                    frames=("12:00",), frame_size="128x96", timelapse=False)

@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 from meshprep.errors import InputError
 from meshprep.gltf import write_glb
 from meshprep.room import Window
-from shading.evaluate import evaluate, evaluate_reference, srgb, step_constants
-from shading.navigator import NavigatorConfig, TimeLapseNavigator
-from shading.runtime import BakedPackage, Renderer, read_head_positions, stereo_eyes
-from shading.shadows import BITS_PER_FLOAT, decode_float23, pack_float23
+from meshprep.shading.evaluate import evaluate, evaluate_reference, srgb, step_constants
+from meshprep.shading.navigator import NavigatorConfig, TimeLapseNavigator
+from meshprep.shading.runtime import BakedPackage, Renderer, read_head_positions, stereo_eyes
+from meshprep.shading.shadows import BITS_PER_FLOAT, decode_float23, pack_float23
 
 
 def entry(index, hhmm, step, elevation_deg=40.0, azimuth_deg=120.0, stops=-4.0, sky_index=0):

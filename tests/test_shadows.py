@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 
 from meshprep.mesh import Mesh
 from meshprep.rays import EmbreeRays, NumpyRays
-from shading.shadows import BITS_PER_FLOAT, decode_float23, pack_float23, pack_uint32, shadow_bits
+from meshprep.shading.shadows import BITS_PER_FLOAT, decode_float23, pack_float23, pack_uint32, shadow_bits
 
 
 @settings(max_examples=300, deadline=None)

@@ -9,14 +9,14 @@ from meshprep.cull import cull
 from meshprep.mesh import Mesh, concatenate
 from meshprep.rays import EmbreeRays
 from meshprep.room import RoomBox, Window
-from shading.shadows import shadow_bits
+from meshprep.shading.shadows import shadow_bits
 
 UTM = np.array([4.2e6, 4.5e5, 0.0])  # a UTM-sized offset
 
 
 def small_model(small_scene):
     from meshprep.manifest import load_scene
-    from pipelines.check import load_scene_meshes
+    from meshprep.pipelines.check import load_scene_meshes
 
     folder, _ = small_scene
     scene = load_scene(folder / "scene.toml")
@@ -75,7 +75,7 @@ def test_grazing_sun_shadow_length_is_analytic():
 def test_float32_evaluator_against_float64_reference(rng):
     from test_runtime import lapse, random_vertices
 
-    from shading.evaluate import evaluate, evaluate_reference, step_constants
+    from meshprep.shading.evaluate import evaluate, evaluate_reference, step_constants
 
     v = random_vertices(rng, 20000)
     worst = 0.0

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from data_synthetic.scales import SCALES
+from meshprep.synthetic.scales import SCALES
 from meshprep.manifest import load_scene
 from meshprep.mesh import concatenate
 from meshprep.meshio import load_mesh
@@ -32,7 +32,7 @@ def test_small_scene_triangle_counts_and_time(small_scene):
 
 
 def test_determinism_same_seed_same_bytes(small_scene, tmp_path):
-    from pipelines.synth import synth
+    from meshprep.pipelines.synth import synth
 
     out, _ = small_scene
     synth(tmp_path / "again", "small", 0)
@@ -40,7 +40,7 @@ def test_determinism_same_seed_same_bytes(small_scene, tmp_path):
 
 
 def test_other_seed_other_scene(small_scene, tmp_path):
-    from pipelines.synth import synth
+    from meshprep.pipelines.synth import synth
 
     out, _ = small_scene
     synth(tmp_path / "seed1", "small", 1)
@@ -49,7 +49,7 @@ def test_other_seed_other_scene(small_scene, tmp_path):
 
 
 def test_chunks_partition_the_temple(small_scene):
-    from data_synthetic.scene import make_geometry
+    from meshprep.synthetic.scene import make_geometry
 
     out, _ = small_scene
     temple, *_ = make_geometry("small", 0)
@@ -140,7 +140,7 @@ def test_sun_agrees_with_pvlib_and_astronomy(small_scene):
 
 
 def test_sun_in_images_where_the_table_says(small_scene):
-    from shading.probes import equirect_directions, equirect_solid_angles, read_hdr
+    from meshprep.shading.probes import equirect_directions, equirect_solid_angles, read_hdr
 
     out, _ = small_scene
     rows = _sun_table(out)

@@ -7,7 +7,7 @@ import trimesh
 from meshprep.mesh import Mesh
 from meshprep.normals import vertex_normals
 from meshprep.rays import EmbreeRays
-from shading.transfer import sh_transfer, stratified_cosine
+from meshprep.shading.transfer import sh_transfer, stratified_cosine
 
 C0, C1 = 0.5 / math.sqrt(math.pi), math.sqrt(3 / (4 * math.pi))
 

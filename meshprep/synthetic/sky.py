@@ -22,8 +22,8 @@ import math
 
 import numpy as np
 
-from shading.ephemeris import sun_positions
-from shading.probes import equirect_directions, equirect_solid_angles
+from meshprep.shading.ephemeris import sun_positions
+from meshprep.shading.probes import equirect_directions, equirect_solid_angles
 
 from .noise import fbm
 

@@ -14,11 +14,11 @@ from meshprep.atomic import write_text
 from meshprep.errors import InputError
 from meshprep.manifest import load_scene
 from meshprep.progress import Silent
-from shading import sh
-from shading.ephemeris import sun_positions
-from shading.probes import read_probe
-from shading.sky import encode_probe
-from shading.sun import REC709_Y, angle_deg, fit_sun_path
+from meshprep.shading import sh
+from meshprep.shading.ephemeris import sun_positions
+from meshprep.shading.probes import read_probe
+from meshprep.shading.sky import encode_probe
+from meshprep.shading.sun import REC709_Y, angle_deg, fit_sun_path
 
 TEMPERATURE_C = 12.0  # for refraction (pvlib's default as well)
 

@@ -7,17 +7,17 @@ import time
 
 import numpy as np
 
-from data_synthetic import scene as synthetic
-from data_synthetic.filler import LABELS as FILLER_LABELS
-from data_synthetic.scales import SCALES
-from data_synthetic.sky import sky_day
-from data_synthetic.temple import PARTS
+from meshprep.synthetic import scene as synthetic
+from meshprep.synthetic.filler import LABELS as FILLER_LABELS
+from meshprep.synthetic.scales import SCALES
+from meshprep.synthetic.sky import sky_day
+from meshprep.synthetic.temple import PARTS
 from meshprep.atomic import output_dir
 from meshprep.chunks import voxel_chunks
 from meshprep.errors import InputError
 from meshprep.meshio import write_ply
 from meshprep.progress import Silent
-from shading.probes import write_hdr
+from meshprep.shading.probes import write_hdr
 
 
 def _toml_value(v):

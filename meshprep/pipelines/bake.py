@@ -15,9 +15,9 @@ from meshprep.meshio import load_mesh
 from meshprep.normals import vertex_normals
 from meshprep.progress import Silent
 from meshprep.rays import EmbreeRays
-from shading import sh
-from shading.shadows import pack_float23, pack_uint32, shadow_bits
-from shading.transfer import sh_transfer
+from meshprep.shading import sh
+from meshprep.shading.shadows import pack_float23, pack_uint32, shadow_bits
+from meshprep.shading.transfer import sh_transfer
 
 from .check import load_scene_meshes
 from .sky import sky_stage
@@ -37,8 +37,8 @@ def vec4_attributes(name, values):
 
 def shade(albedo, normals, bits_t, transfer, entry):
     """Linear radiance (n_verts, 3) of the DESIGN.md shading equation for one lapse entry
-    (:func:`shading.evaluate.radiance` with the entry's sun and sky)."""
-    from shading.evaluate import radiance
+    (:func:`meshprep.shading.evaluate.radiance` with the entry's sun and sky)."""
+    from meshprep.shading.evaluate import radiance
 
     return radiance(albedo, normals, bits_t, transfer, entry["sun_direction_enu"], entry["sun_irradiance_rgb"],
                     entry["sky_sh_rgb"])
@@ -49,7 +49,7 @@ def _baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512,
     room's centre (off-axis), side by side, at the entry's auto exposure."""
     import imagecodecs
 
-    from shading.raster import render_vertex_values, tone_map
+    from meshprep.shading.raster import render_vertex_values, tone_map
 
     entries = lapse["entries"]
     k = int(np.argmax([e["sun_elevation_deg"] for e in entries]))

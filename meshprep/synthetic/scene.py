@@ -5,7 +5,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 
-from shading.ephemeris import sunrise_sunset
+from meshprep.shading.ephemeris import sunrise_sunset
 
 from . import filler as filler_mod
 from . import temple as temple_mod

@@ -7,7 +7,7 @@ from pathlib import Path
 from meshprep.errors import InputError
 from meshprep.manifest import load_scene
 from meshprep.progress import Silent
-from shading.probes import read_probe
+from meshprep.shading.probes import read_probe
 
 from . import pictures
 from .check import load_scene_meshes

@@ -9,9 +9,9 @@ import numpy as np
 from meshprep.atomic import atomic_path
 from meshprep.errors import InputError
 from meshprep.manifest import load_scene
-from shading.evaluate import step_constants
-from shading.navigator import parse_hhmm
-from shading.runtime import BakedPackage, Renderer, stereo_eyes
+from meshprep.shading.evaluate import step_constants
+from meshprep.shading.navigator import parse_hhmm
+from meshprep.shading.runtime import BakedPackage, Renderer, stereo_eyes
 
 
 def parse_eye(text):
@@ -50,7 +50,7 @@ class SkyImages:
         if not 0 <= k < len(sky.probes):
             return None
         if k not in self.cache:
-            from shading.probes import read_probe
+            from meshprep.shading.probes import read_probe
 
             self.cache = {k: read_probe(sky.probes[k])}  # one at a time: a day of probes is large
         return self.cache[k]
@@ -170,7 +170,7 @@ def timelapse_stage(outdir, scene_path, out, fps=30, size="512x384", window=None
     package = BakedPackage.load(outdir)
     head_track = None
     if heads is not None:
-        from shading.runtime import read_head_positions
+        from meshprep.shading.runtime import read_head_positions
 
         if str(heads) == "-":
             import sys
@@ -233,8 +233,8 @@ def view_stage(outdir, scene_path):
                          "`meshprep render` or `meshprep timelapse`")
     import pyvista as pv
 
-    from shading.evaluate import evaluate
-    from shading.navigator import TimeLapseNavigator
+    from meshprep.shading.evaluate import evaluate
+    from meshprep.shading.navigator import TimeLapseNavigator
 
     scene = load_scene(scene_path)
     package = BakedPackage.load(outdir)

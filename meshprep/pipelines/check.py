@@ -7,7 +7,7 @@ import numpy as np
 from meshprep.manifest import load_scene
 from meshprep.mesh import concatenate
 from meshprep.meshio import load_mesh
-from shading.probes import read_probe
+from meshprep.shading.probes import read_probe
 
 
 def load_scene_meshes(scene, progress=None):

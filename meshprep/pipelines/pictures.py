@@ -18,7 +18,7 @@ def _pv_mesh(mesh):
     faces = np.hstack([np.full((mesh.n_faces, 1), 3), mesh.faces]).ravel()
     poly = pv.PolyData(mesh.vertices, faces)
     if mesh.albedo is not None:
-        from shading.evaluate import display
+        from meshprep.shading.evaluate import display
 
         poly.point_data["rgb"] = (display(mesh.albedo, 0.0) * 255).astype(np.uint8)  # linear albedo to sRGB
     return poly
@@ -111,7 +111,7 @@ def sky_contact_sheet(path, images, labels, columns=8, exposure_stops=-8.0):
     day's brightening and dimming shows; the sun disc clips)."""
     import imagecodecs
 
-    from shading.evaluate import display
+    from meshprep.shading.evaluate import display
 
     h, w = images[0].shape[:2]
     rows = (len(images) + columns - 1) // columns
