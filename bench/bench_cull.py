@@ -74,15 +74,10 @@ def main(argv=None):
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
-    from meshprep.cull import (
-        RAYS_PER_PIXEL,
-        VisibilityCaster,
-        cull,
-        summarise_validation,
-        validate,
-        validation_eyes,
-        window_in_frame,
-    )
+    from meshprep.cull import cull
+    from meshprep.cull.caster import VisibilityCaster, window_in_frame
+    from meshprep.cull.sampler import RAYS_PER_PIXEL
+    from meshprep.cull.validation import summarise_validation, validate, validation_eyes
     from meshprep.manifest import load_scene
     from meshprep.meshio import load_mesh
     from meshprep.room import RoomBox

@@ -3,6 +3,8 @@ intersection. Shapes are named in each docstring; all float64."""
 
 import numpy as np
 
+from . import tolerance
+
 
 def unique_edges(faces):
     """Edges of ``faces`` (n_faces, 3).
@@ -92,7 +94,7 @@ def _segments_cross_triangles(p, q, a, b, c, eps):
     h = np.cross(d, e2)
     det = np.einsum("ij,ij->i", e1, h)
     scale = np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1) * np.linalg.norm(d, axis=1)
-    ok = np.abs(det) > 1e-12 * scale
+    ok = np.abs(det) > tolerance.AREA * scale
     with np.errstate(invalid="ignore", divide="ignore"):
         inv = 1.0 / det
         s = p - a
@@ -138,7 +140,7 @@ def _coplanar_overlap(A, B, eps):
     return hit
 
 
-def triangles_intersect(A, B, eps=1e-9):
+def triangles_intersect(A, B, eps=tolerance.TRIANGLE):
     """(n,) bool: triangles A[i] and B[i] (n, 3, 3) intersect other than at shared boundary.
 
     Non-coplanar pairs: an edge of one crosses the other's interior (Möller-Trumbore with
@@ -157,7 +159,7 @@ def triangles_intersect(A, B, eps=1e-9):
     with np.errstate(invalid="ignore", divide="ignore"):
         dist = np.abs(np.einsum("ikj,ij->ik", B - A[:, :1], na)) / size[:, None]
     extent = np.linalg.norm(A.max(1) - A.min(1), axis=1)
-    coplanar = (size > 0) & np.all(dist <= 1e-7 * extent[:, None], axis=1)
+    coplanar = (size > 0) & np.all(dist <= tolerance.COPLANAR * extent[:, None], axis=1)
     if coplanar.any():
         hit[coplanar] |= _coplanar_overlap(A[coplanar], B[coplanar], eps)
     return hit

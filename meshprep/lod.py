@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from .colour import DEFAULT_ALBEDO
 from .mesh import Mesh
 from .normals import vertex_normals
 
@@ -94,7 +95,7 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band_m=10.0, norma
         normals = vertex_normals(mesh.vertices, mesh.faces)
     centre = 0.5 * (V.min(axis=0) + V.max(axis=0)) if len(V) else np.zeros(3)
     V32 = np.ascontiguousarray(V - centre, dtype=np.float32)  # float32 near the origin: 10^6 m safe
-    albedo = mesh.albedo if mesh.albedo is not None else np.full((mesh.n_verts, 3), 0.5, np.float32)
+    albedo = mesh.albedo if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)
     attrs = np.ascontiguousarray(np.hstack([albedo, normals]).astype(np.float32))
     out, out_band, bands = [], [], []
     for b in range(len(limits) - 1):

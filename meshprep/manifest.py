@@ -22,6 +22,7 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import numpy as np
 
+from . import tolerance
 from .errors import ManifestError
 from .meshio import UNITS, mesh_format
 from .room import RoomBox, Window, shaft
@@ -258,9 +259,9 @@ def _window(path, i, raw, box):
         raise ManifestError(path, f"{key}.name", f"must be a string, got {name!r}")
     lu, lv = np.linalg.norm(u), np.linalg.norm(v)
     area = float(np.linalg.norm(np.cross(u, v)))
-    if lu == 0 or lv == 0 or area <= 1e-9 * max(lu, lv, 1e-30) ** 2:
+    if lu == 0 or lv == 0 or area <= tolerance.AREA_WINDOW * max(lu, lv, 1e-30) ** 2:
         raise ManifestError(path, key, f"window {name!r} has zero area: u and v must be non-zero and not parallel")
-    if abs(float(u @ v)) > 1e-6 * lu * lv:
+    if abs(float(u @ v)) > tolerance.PERPENDICULAR * lu * lv:
         raise ManifestError(path, key, f"window {name!r} is not a rectangle: u and v must be perpendicular "
                                        f"(angle {math.degrees(math.acos(np.clip(u @ v / (lu * lv), -1, 1))):.2f}°)")
     w = Window(origin, u, v, pixels, name)

@@ -4,6 +4,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import tolerance
+from .colour import DEFAULT_ALBEDO
 from .errors import MeshError
 
 
@@ -57,8 +59,8 @@ class Mesh:
         """(n_faces,) bool: faces with a repeated index or (numerically) zero area."""
         f = self.faces
         repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-        scale = max(float(np.ptp(self.vertices, axis=0).max()) if len(self.vertices) else 1.0, 1e-12)
-        return repeated | (self.face_areas() <= (1e-12 * scale) ** 2)
+        scale = max(float(np.ptp(self.vertices, axis=0).max()) if len(self.vertices) else 1.0, tolerance.AREA)
+        return repeated | (self.face_areas() <= (tolerance.AREA * scale) ** 2)
 
     def submesh(self, face_mask, name=None):
         """A new mesh holding the selected faces and only the vertices they use.
@@ -107,7 +109,8 @@ def weld(mesh, tol=0.0):
 def concatenate(meshes, name="mesh", default_albedo=None):
     """Join meshes into one (no welding). Albedo is kept if any part has it.
 
-    Parts without albedo get ``default_albedo`` (3,) [0, 1], or mid grey if None.
+    Parts without albedo get ``default_albedo`` (3,) [0, 1], or :data:`~meshprep.colour.DEFAULT_ALBEDO`
+    if None.
     """
     meshes = list(meshes)
     if not meshes:
@@ -117,7 +120,7 @@ def concatenate(meshes, name="mesh", default_albedo=None):
     faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
     albedo = None
     if any(m.albedo is not None for m in meshes):
-        fill = np.asarray(default_albedo if default_albedo is not None else (0.5, 0.5, 0.5), np.float32)
+        fill = np.asarray(default_albedo if default_albedo is not None else DEFAULT_ALBEDO, np.float32)
         albedo = np.concatenate(
             [m.albedo if m.albedo is not None else np.broadcast_to(fill, (m.n_verts, 3)) for m in meshes]
         )

@@ -1,5 +1,8 @@
-"""One ray-casting facade: an Embree backend (embreex's scene API, built once, queried in
-large batches on both cores) and a slow, obviously-correct numpy reference for tests.
+"""One ray-casting facade: the only place an Embree scene is built (:func:`embree_scene`,
+its flags set explicitly), an Embree backend queried in large batches on a thread pool
+(:class:`EmbreeRays`), and a slow, obviously-correct numpy reference for tests
+(:class:`NumpyRays`). cull's caster, split's scan surface, bake's shadow and transfer rays
+all cast through it.
 
 Coordinates are shifted to the scene's centre before the float32 conversion, so that
 georeferenced scenes (10^6 m) keep millimetre precision inside Embree.
@@ -10,16 +13,59 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from . import tolerance
+
 CHUNK = 262_144  # rays per Embree call: large batches, bounded memory
 
 
+def available_cores():
+    """int: the cores this process may run on (its CPU affinity where the OS tells it)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def resolve_threads(threads=None):
+    """int: ``threads`` (>= 1), or every available core when None."""
+    if threads is None:
+        return available_cores()
+    threads = int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    return threads
+
+
+def embree_scene(parts, robust=True):
+    """An Embree scene of ``parts``: a list of ``(vertices, faces)`` — (n_verts, 3) float
+    [m] already in the caller's local frame, (n_faces, 3) int — one geometry each, geometry
+    ids in list order.
+
+    ``robust`` sets ``RTC_SCENE_FLAG_ROBUST`` (watertight traversal: a ray through an edge
+    two faces share hits one of them instead of slipping between). Every stage casts robust
+    rays: a ray that slipped through an edge would see past the surface. The scene is
+    built (its BVH) at the first query.
+    """
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    scene = rtcore_scene.EmbreeScene(robust=bool(robust))
+    for vertices, faces in parts:
+        TriangleMesh(scene, np.ascontiguousarray(vertices, np.float32), np.ascontiguousarray(faces, np.int32))
+    return scene
+
+
 class EmbreeRays:
-    """Ray queries against a list of meshes (each a Mesh); geometry ids follow the list."""
+    """Ray queries against a list of meshes (each a Mesh); geometry ids follow the list.
+
+    Parameters
+    ----------
+    meshes : list of Mesh or None (None and empty meshes are left out)
+    threads : int or None — worker threads for large queries (default: every core);
+        results do not depend on it
+    """
 
     def __init__(self, meshes, threads=None):
-        from embreex import rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
-
         meshes = [m for m in meshes if m is not None and m.n_faces]
         if not meshes:
             raise ValueError("no triangles to cast rays against")
@@ -27,11 +73,8 @@ class EmbreeRays:
         hi = np.max([m.vertices.max(axis=0) for m in meshes], axis=0)
         self.origin = 0.5 * (lo + hi)
         self.extent = float(np.max(hi - lo))
-        self.scene = rtcore_scene.EmbreeScene()
-        for m in meshes:
-            TriangleMesh(self.scene, np.ascontiguousarray(m.vertices - self.origin, np.float32),
-                         np.ascontiguousarray(m.faces, np.int32))
-        self.threads = threads or min(2, os.cpu_count() or 1)
+        self.scene = embree_scene([(m.vertices - self.origin, m.faces) for m in meshes])
+        self.threads = resolve_threads(threads)
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.rays_cast = 0
 
@@ -45,58 +88,34 @@ class EmbreeRays:
         """(n, 3) float32: ``points`` [m] in Embree's frame (shifted to the scene's centre)."""
         return np.ascontiguousarray(np.asarray(points, np.float64) - self.origin, np.float32)
 
-    def occluded_local_async(self, origins32, directions32):
-        """Start :meth:`occluded_local` on the thread pool; returns a function that waits
-        and gives the (n,) bool result, so the caller can prepare the next batch meanwhile.
-        The arrays must stay untouched until then."""
-        n = len(origins32)
-        self.rays_cast += n
-        batches = self._batches(n)
+    def map(self, job, tasks):
+        """``job(task)`` for every task, on the worker threads when there are several:
+        a list of the results in task order. ``job`` may call :meth:`occluded_raw` (Embree
+        releases the GIL), and must write only what its task owns."""
+        if self._pool is not None and len(tasks) > 1:
+            return list(self._pool.map(job, tasks))
+        return [job(t) for t in tasks]
 
-        def job(sl):
-            return self.scene.run(origins32[sl], directions32[sl], query="OCCLUDED") != -1
-
-        if self._pool is None or not batches:
-            result = np.concatenate([job(sl) for sl in batches]) if batches else np.zeros(0, bool)
-            return lambda: result
-        futures = [self._pool.submit(job, sl) for sl in batches]
-        return lambda: np.concatenate([f.result() for f in futures])
-
-    def occluded_local(self, origins32, directions32):
-        """:meth:`occluded` for rays already in Embree's frame (float32, contiguous), in
-        CHUNK-sized batches shared out to the threads as they come free (load balance)."""
-        n = len(origins32)
-        self.rays_cast += n
-        if n == 0:
-            return np.zeros(0, bool)
-        batches = self._batches(n)
-
-        def job(sl):
-            return self.scene.run(origins32[sl], directions32[sl], query="OCCLUDED") != -1
-
-        if self._pool is not None and len(batches) > 1:
-            return np.concatenate(list(self._pool.map(job, batches)))
-        return np.concatenate([job(sl) for sl in batches])
+    def occluded_raw(self, origins32, directions32):
+        """Embree's occlusion query as it answers it: (n,) int32, -1 where a ray is free.
+        Rays are float32 (n, 3) in Embree's frame (:meth:`local`); one call, this thread.
+        The caller counts the rays (:attr:`rays_cast`)."""
+        return self.scene.run(origins32, directions32, query="OCCLUDED")
 
     def _batches(self, n):
         return [slice(s, min(s + CHUNK, n)) for s in range(0, n, CHUNK)]
 
     def _run(self, origins, directions, query):
-        o = np.ascontiguousarray(np.asarray(origins, np.float64) - self.origin, np.float32)
+        o = self.local(origins)
         d = np.ascontiguousarray(directions, np.float32)
         self.rays_cast += len(o)
-        batches = self._batches(len(o))
         if query == "OCCLUDED":
             def job(sl):
                 return self.scene.run(o[sl], d[sl], query="OCCLUDED")
         else:
             def job(sl):
                 return self.scene.run(o[sl], d[sl], query="INTERSECT", output=1)
-        if self._pool is not None and len(batches) > 1:
-            parts = list(self._pool.map(job, batches))
-        else:
-            parts = [job(sl) for sl in batches]
-        return parts
+        return self.map(job, self._batches(len(o)))
 
     def occluded(self, origins, directions):
         """(n,) bool: whether each ray (origins (n, 3) [m], unit directions (n, 3)) hits anything."""
@@ -120,11 +139,13 @@ class EmbreeRays:
 class NumpyRays:
     """Brute-force Möller–Trumbore over every triangle: the reference for small tests."""
 
+    threads = 1
+
     def __init__(self, meshes):
         self.meshes = [m for m in meshes if m is not None and m.n_faces]
         self.rays_cast = 0
 
-    def first_hits(self, origins, directions, eps=1e-9):
+    def first_hits(self, origins, directions, eps=tolerance.REFERENCE_MIN_T):
         o = np.asarray(origins, np.float64)
         d = np.asarray(directions, np.float64)
         n = len(o)

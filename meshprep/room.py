@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import tolerance
+
 
 @dataclass(frozen=True)
 class RoomBox:
@@ -203,14 +205,14 @@ def shaft(box, window):
         a, b = w[k], w[(k + 1) % 4]
         normals = np.cross(b - a, corners - a)  # (8, 3): plane through edge and each corner
         lengths = np.linalg.norm(normals, axis=1)
-        usable = lengths > 1e-12 * scale * scale
+        usable = lengths > tolerance.AREA * scale * scale
         normals = normals[usable] / lengths[usable, None]
         # planes through the window's own plane (a box corner in it) bound nothing
         toward = normals @ (c - a)
-        keep = np.abs(toward) > 1e-9 * scale
+        keep = np.abs(toward) > tolerance.PLANE * scale
         normals = normals[keep] * np.sign(toward[keep])[:, None]  # window centre on + side
         side = (corners - a) @ normals.T  # (8, n_candidates)
-        ok = np.all(side <= 1e-9 * scale, axis=0)
+        ok = np.all(side <= tolerance.PLANE * scale, axis=0)
         if not ok.any():  # the box straddles the edge's line: nothing to bound here
             continue
         # a supporting plane through the edge; ties are the same plane

@@ -15,8 +15,10 @@ import time
 
 import numpy as np
 
+from . import tolerance
 from .geometry import closest_point_on_triangles, min_angles_deg, triangles_intersect, unique_edges
 from .mesh import Mesh, weld  # noqa: F401  (weld is part of this module's API)
+from .rays import EmbreeRays, resolve_threads
 
 MAX_ITERATIONS = 64
 
@@ -97,11 +99,11 @@ def intersecting_pairs(V, F, chunk=200_000):
     c = tri.mean(axis=1)
     radius = np.linalg.norm(tri - c[:, None], axis=2).max(axis=1)
     tree = cKDTree(c)
-    pairs = tree.query_pairs(2 * float(radius.max()) * (1 + 1e-9), output_type="ndarray")
+    pairs = tree.query_pairs(2 * float(radius.max()) * (1 + tolerance.BROAD_PHASE), output_type="ndarray")
     if len(pairs) == 0:
         return np.zeros((0, 2), np.int64)
     d = np.linalg.norm(c[pairs[:, 0]] - c[pairs[:, 1]], axis=1)
-    pairs = pairs[d <= (radius[pairs[:, 0]] + radius[pairs[:, 1]]) * (1 + 1e-9)]
+    pairs = pairs[d <= (radius[pairs[:, 0]] + radius[pairs[:, 1]]) * (1 + tolerance.BROAD_PHASE)]
     lo, hi = tri.min(axis=1), tri.max(axis=1)
     pairs = pairs[np.all((lo[pairs[:, 0]] <= hi[pairs[:, 1]]) & (lo[pairs[:, 1]] <= hi[pairs[:, 0]]), axis=1)]
     # adjacent faces (sharing two vertices) are not tested
@@ -151,17 +153,18 @@ def cover_pairs(pairs, area):
 
 class ScanSurface:
     """The scanned surface for redundancy tests: nearest triangles (k-d tree on centroids)
-    and ray parity (Embree), built once."""
+    and ray parity (Embree, through :class:`~meshprep.rays.EmbreeRays` on ``threads``
+    threads), built once."""
 
-    def __init__(self, mesh, k=24):
+    def __init__(self, mesh, k=24, threads=None):
         from scipy.spatial import cKDTree
 
         self.mesh = mesh
         self.k = min(k, mesh.n_faces)
         self.tri = mesh.triangles()
         self.tree = cKDTree(self.tri.mean(axis=1))
-        self.origin = mesh.bounds().mean(axis=0)
-        self._rt = None
+        self.threads = resolve_threads(threads)
+        self._rays = None
 
     def distance(self, points):
         """(n,) float64 [m]: distance to the scan (an upper bound: the exact distance to the
@@ -180,22 +183,21 @@ class ScanSurface:
         """For rays from ``origins`` (n, 3) along unit ``direction`` (3,): (hit (n,) bool,
         back (n,) bool) — whether the first surface hit is seen from behind (its outward
         normal points along the ray), i.e. the ray starts inside the scanned solid."""
-        from embreex import rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
-
-        if self._rt is None:
-            self._rt = rtcore_scene.EmbreeScene()
-            TriangleMesh(self._rt, (self.mesh.vertices - self.origin).astype(np.float32),
-                         self.mesh.faces.astype(np.int32))
+        if self._rays is None:
+            self._rays = EmbreeRays([self.mesh], self.threads)
             t = self.tri
             self._normals = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-        o = (np.asarray(origins, float) - self.origin).astype(np.float32)
-        d = np.broadcast_to(np.asarray(direction, np.float32), o.shape).copy()
-        res = self._rt.run(o, d, query="INTERSECT", output=1)
-        hit = res["geomID"] >= 0
-        back = np.zeros(len(o), bool)
-        back[hit] = self._normals[res["primID"][hit]] @ np.asarray(direction, float) > 0
+        origins = np.asarray(origins, float)
+        res = self._rays.first_hits(origins, np.broadcast_to(np.asarray(direction, np.float32), origins.shape))
+        hit = res["hit"]
+        back = np.zeros(len(origins), bool)
+        back[hit] = self._normals[res["prim"][hit]] @ np.asarray(direction, float) > 0
         return hit, back
+
+    def close(self):
+        """Stop the ray caster's worker threads."""
+        if self._rays is not None:
+            self._rays.close()
 
 
 #: directions of the inside test: the upper hemisphere and the horizon (scans are open
@@ -245,11 +247,12 @@ def scan_resolution(meshes):
     return float(np.median(np.concatenate(lengths)))
 
 
-def split_filler(filler, max_edge, scan=None, tol=None):
+def split_filler(filler, max_edge, scan=None, tol=None, threads=None):
     """Repair ``filler`` (Mesh); returns ``(mesh, face_src, vert_map, labels, report)``.
 
     ``scan`` : Mesh or None — the scanned surface; ``tol`` [m] defaults to half the scan
-    resolution. ``labels`` (n_subdivided_faces,) says what became of each face after
+    resolution; ``threads`` casts the buried test's rays (default: every core; the result does
+    not depend on it). ``labels`` (n_subdivided_faces,) says what became of each face after
     subdivision: 0 kept, 1 on the scan, 2 inside the scan, 3 removed for an intersection.
     """
     t0 = time.perf_counter()
@@ -276,7 +279,12 @@ def split_filler(filler, max_edge, scan=None, tol=None):
               "subdivision_iterations": int(iterations), "subdivided_triangles": int(fine.n_faces)}
     if scan is not None:
         tol = 0.5 * scan_resolution([scan]) if tol is None else float(tol)
-        on, inside = redundant_faces(fine, ScanSurface(scan), tol)
+        surface = ScanSurface(scan, threads=threads)
+        try:
+            on, inside = redundant_faces(fine, surface, tol)
+        finally:
+            surface.close()
+        report["threads"] = surface.threads
         labels[on], labels[inside] = 1, 2
         report.update({"scan_tolerance_m": tol, "on_scan_removed": int(on.sum()),
                        "on_scan_area_m2": float(areas[on].sum()), "inside_scan_removed": int(inside.sum()),

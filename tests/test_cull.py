@@ -6,17 +6,12 @@ import numpy as np
 import pytest
 from conftest import shared
 
-from meshprep.cull import (
-    PASSES,
-    VisibilityCaster,
-    backfacing,
-    cull,
-    face_neighbours,
-    ring,
-    scale_epsilon,
-    validate,
-    window_in_frame,
-)
+from meshprep.cull import PASSES, cull
+from meshprep.cull import kernels as rk
+from meshprep.cull.adjacency import face_neighbours, ring
+from meshprep.cull.caster import VisibilityCaster, window_in_frame
+from meshprep.cull.exact import backfacing, scale_epsilon
+from meshprep.cull.validation import validate
 from meshprep.mesh import Mesh, concatenate
 from meshprep.room import RoomBox, Window
 
@@ -187,8 +182,6 @@ def test_backfacing_keeps_planes_through_a_corner():
 
 
 def test_pixel_rays_aim_at_the_pixel_centres_in_their_order():
-    from meshprep import raykernels as rk
-
     w = Window(np.array([0.0, 0.1, 0.9]), np.array([0.0, -0.2, 0.0]), np.array([0.0, 0.0, 0.2]), (37, 23), "odd")
     eye = np.array([-1.3, 0.05, 1.1])
     for stride in (1, 3):
@@ -207,8 +200,6 @@ def test_pixel_rays_aim_at_the_pixel_centres_in_their_order():
 
 @pytest.mark.parametrize("n", [1000, 64 * 64 * 64])  # plain uniform, and a full stratified batch
 def test_random_window_rays_pass_the_window_from_eyes_in_the_box(n):
-    from meshprep import raykernels as rk
-
     w = small_window()
     W = rk.window_table([w])
     lo, size = np.asarray(BOX.min), np.asarray(BOX.size)
@@ -258,8 +249,6 @@ def test_random_window_rays_pass_the_window_from_eyes_in_the_box(n):
 
 
 def test_random_window_rays_drop_eyes_behind_the_window_plane():
-    from meshprep import raykernels as rk
-
     w = small_window()
     W = rk.window_table([w])
     n = 4000

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from meshprep.colour import DEFAULT_ALBEDO
 from meshprep.atomic import output_dir, write_npz
 from meshprep.buffers import make_buffers
 from meshprep.errors import InputError
@@ -54,7 +55,7 @@ def _baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512,
     entries = lapse["entries"]
     k = int(np.argmax([e["sun_elevation_deg"] for e in entries]))
     entry = entries[k]
-    albedo = mesh.albedo.astype(np.float64) if mesh.albedo is not None else np.full((mesh.n_verts, 3), 0.5)
+    albedo = mesh.albedo.astype(np.float64) if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO)
     radiance = shade(albedo, normals, bits[:, entry["shadow_step"]], transfer, entry)
     views = [tone_map(render_vertex_values(mesh.vertices, mesh.faces, radiance, w, scene.room.center, size)[0],
                       entry["exposure_stops"]) for w in scene.windows]
@@ -95,7 +96,7 @@ def bake_stage(mesh_path, scene_path, outdir, n_rays=256, bounces=4, order=1, ma
         for k, b in enumerate(buffers):
             attrs = {"POSITION": b.mesh.vertices.astype(np.float32), "NORMAL": b.normals,
                      "COLOR_0": (b.mesh.albedo if b.mesh.albedo is not None
-                                 else np.full((b.mesh.n_verts, 3), 0.5, np.float32)).astype(np.float32)}
+                                 else np.full((b.mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)).astype(np.float32)}
             attrs.update(vec4_attributes("_SHADOWMASK", masks[b.vert_src]))
             attrs.update(vec4_attributes("_SHTRANSFER", transfer[b.vert_src]))
             gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs})

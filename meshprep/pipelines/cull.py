@@ -3,7 +3,9 @@
 import time
 from pathlib import Path
 
-from meshprep.cull import RAYS_PER_PIXEL, cull, room_inside_model
+from meshprep.cull import cull
+from meshprep.cull.exact import room_inside_model
+from meshprep.cull.sampler import RAYS_PER_PIXEL
 from meshprep.errors import InputError
 from meshprep.manifest import load_scene
 from meshprep.mesh import check_mesh

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from meshprep.colour import FILLER_ALBEDO
 from meshprep.errors import InputError
 from meshprep.lod import lod, new_boundary_edges
 from meshprep.manifest import load_scene
@@ -15,8 +16,6 @@ from meshprep.progress import Silent
 from .check import load_scene_meshes
 from .split import write_mesh
 
-#: default albedo of parts without one (the filler)
-FILLER_ALBEDO = (0.62, 0.58, 0.52)
 
 
 def scene_model(scene, progress=None):

@@ -18,7 +18,8 @@ from meshprep.shading import sh
 from meshprep.shading.ephemeris import sun_positions
 from meshprep.shading.probes import read_probe
 from meshprep.shading.sky import encode_probe
-from meshprep.shading.sun import REC709_Y, angle_deg, fit_sun_path
+from meshprep.colour import REC709_Y
+from meshprep.shading.sun import angle_deg, fit_sun_path
 
 TEMPERATURE_C = 12.0  # for refraction (pvlib's default as well)
 

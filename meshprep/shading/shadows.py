@@ -11,6 +11,9 @@ import time
 
 import numpy as np
 
+from .. import tolerance
+from ..rays import EmbreeRays
+
 BITS_PER_FLOAT = 23
 
 
@@ -47,12 +50,11 @@ def pack_uint32(bits):
 
 def _shadow_tasks(rays, V, N, L, up, offset, lit, chunk=262_144):
     """Embree path: each task (one step, one run of vertices) builds its rays, casts them
-    and writes its bits on a worker thread, in compiled GIL-free loops — the two cores
-    spend their time in Embree. Returns the rays cast."""
+    and writes its bits on one of the facade's worker threads, in compiled GIL-free loops —
+    the cores spend their time in Embree. Returns the rays cast."""
     import threading
-    from concurrent.futures import ThreadPoolExecutor
 
-    from meshprep import raykernels as rk
+    from . import shadowkernels as sk
 
     base = rays.local(V + offset * N)  # float32, Embree's frame: the same origins every step
     normals = np.ascontiguousarray(N, np.float64)
@@ -68,20 +70,13 @@ def _shadow_tasks(rays, V, N, L, up, offset, lit, chunk=262_144):
             buf = local.buf = (np.empty((chunk, 3), np.float32), np.empty((chunk, 3), np.float32),
                                np.empty(chunk, np.int64))
         O, D, idx = buf
-        m = rk.sun_rays(base, normals, dirs[j], a, b, O, D, idx)
+        m = sk.sun_rays(base, normals, dirs[j], a, b, O, D, idx)
         if m:
-            result = rays.scene.run(O[:m], D[:m], query="OCCLUDED")
-            rk.scatter_lit(lit[j], idx, result, m)
+            sk.scatter_lit(lit[j], idx, rays.occluded_raw(O[:m], D[:m]), m)
         return m
 
     tasks = [(int(j), a) for j in up for a in range(0, n, chunk)]
-    threads = getattr(rays, "threads", 2)
-    if threads > 1 and len(tasks) > 1:
-        with ThreadPoolExecutor(threads) as pool:
-            counts = list(pool.map(job, tasks))
-    else:
-        counts = [job(t) for t in tasks]
-    cast = int(sum(counts))
+    cast = int(sum(rays.map(job, tasks)))
     rays.rays_cast += cast
     return cast
 
@@ -93,7 +88,8 @@ def shadow_bits(vertices, normals, sun_dirs, rays, offset=None):
     ----------
     vertices : (n_verts, 3) float64 [m]; normals : (n_verts, 3) float64 [unit]
     sun_dirs : (n_steps, 3) float64 [unit, towards the sun]
-    rays : a ray facade (``occluded``) built on the full-resolution occluders
+    rays : the ray facade (:class:`~meshprep.rays.EmbreeRays`, or the numpy reference) built
+        on the full-resolution occluders
     offset : float [m] — ray origin offset along the normal, against self-hits; default
         scale-aware: 64 float32 ulps at the scene's half extent (Embree's precision there),
         at least 1 mm
@@ -107,11 +103,11 @@ def shadow_bits(vertices, normals, sun_dirs, rays, offset=None):
     N = np.asarray(normals, np.float64)
     L = np.asarray(sun_dirs, np.float64)
     if offset is None:
-        offset = max(1e-3, 64 * 2.0**-23 * 0.5 * getattr(rays, "extent", float(np.ptp(V, axis=0).max())))
+        offset = tolerance.shadow_offset(rays.extent if hasattr(rays, "extent") else float(np.ptp(V, axis=0).max()))
     lit = np.zeros((len(L), len(V)), bool)  # one row a step: contiguous writes
     up = np.flatnonzero(L[:, 2] > 0)
     skipped_down = int((len(L) - len(up)) * len(V))
-    if hasattr(rays, "scene") and hasattr(rays, "local"):
+    if isinstance(rays, EmbreeRays):
         cast = _shadow_tasks(rays, V, N, L, up, offset, lit)
     else:  # the numpy reference caster (tests)
         cast = 0

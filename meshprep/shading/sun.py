@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-REC709_Y = np.array([0.2126, 0.7152, 0.0722])
+from ..colour import REC709_Y  # noqa: F401  (part of this module's API)
+
 HOUR_ANGLE_RATE = 2 * math.pi / 24.0  # rad / hour
 
 

@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
+from .. import tolerance
+from ..colour import DEFAULT_ALBEDO, REC709_Y
 from . import sh
-
-REC709_Y = np.array([0.2126, 0.7152, 0.0722])
 
 
 def stratified_cosine(n_rays, rng):
@@ -47,19 +47,19 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, n_rays=256, bou
     """Transfer coefficients (n_verts, n_coef) float32 and a report.
 
     ``rays`` is a facade over the mesh itself (geometry 0 = ``faces``): its hits are where
-    interreflected light comes from. ``albedo`` (n_verts, 3) [0, 1] or None (0.5 grey).
+    interreflected light comes from. ``albedo`` (n_verts, 3) [0, 1] or None (:data:`~meshprep.colour.DEFAULT_ALBEDO`).
     """
     t0 = time.perf_counter()
     V = np.asarray(vertices, np.float64)
     N = np.asarray(normals, np.float64)
     F = np.asarray(faces, np.int64)
-    rho = (np.full(len(V), 0.5) if albedo is None else np.asarray(albedo, np.float64) @ REC709_Y)
+    rho = (np.full(len(V), float(REC709_Y @ DEFAULT_ALBEDO)) if albedo is None else np.asarray(albedo, np.float64) @ REC709_Y)
     n_coef = sh.n_coefficients(order)
     rng = np.random.default_rng(seed)
     local = stratified_cosine(n_rays, rng)  # (R, 3)
     R = len(local)
     if offset is None:
-        offset = max(1e-4, 1e-5 * getattr(rays, "extent", float(np.ptp(V, axis=0).max())))
+        offset = tolerance.transfer_offset(rays.extent if hasattr(rays, "extent") else float(np.ptp(V, axis=0).max()))
     from scipy import sparse
 
     tri = V[F]

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from meshprep.colour import REC709_Y  # noqa: F401  (part of this module's API)
 from meshprep.shading.ephemeris import sun_positions
 from meshprep.shading.probes import equirect_directions, equirect_solid_angles
 
@@ -31,7 +32,6 @@ SUN_RADIUS_DEG = 0.2666
 EFFICACY = 179.0  # lm/W, Radiance's convention
 SOLAR_ILLUMINANCE = 133_800.0  # lx, outside the atmosphere
 WAVELENGTH_UM = np.array([0.65, 0.55, 0.45])
-REC709_Y = np.array([0.2126, 0.7152, 0.0722])
 GROUND_ALBEDO = 0.25
 CLOUD_HEIGHT = 1500.0  # m
 

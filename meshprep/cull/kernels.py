@@ -1,27 +1,16 @@
-"""Compiled (numba, GIL-free) loops around Embree calls for visibility sampling: they build
-rays through the windows and reduce the hits, so that a thread spends its time in Embree and
-not in numpy temporaries. Every kernel is deterministic for its inputs (the random ones
-draw from a splitmix64 stream started at their ``seed`` argument).
+"""Compiled loops around Embree calls for visibility sampling (:mod:`meshprep.compiled`
+says how they are compiled): they build rays through the windows and reduce the hits.
+Every kernel is deterministic for its inputs (the random ones draw from a splitmix64
+stream started at their ``seed`` argument).
 
 Windows are passed as a (n_windows, 14) float64 array: origin, u, v, the unit normal
 pointing into the room, 1/|u|² and 1/|v|², in the local frame (see :mod:`meshprep.cull`).
-
-Two rules keep the loops fast. The kernels use numpy's error model (a division by zero
-gives inf and raises nothing), so LLVM may vectorise them. And a helper takes and returns
-scalars only: numba counts references on every array passed to a function, inlined or not,
-with two atomic operations per array per call — with both threads on the same arrays that
-cost more than the ray generation itself. LLVM may also fuse a multiply and an add
-(``contract``: about 10 % off the ray generators); nothing else of IEEE arithmetic is
-relaxed (NaN and inf keep their meaning). Results are the same from run to run on one
-machine; on another CPU, where LLVM fuses differently, a coordinate can differ in the last
-bit of a float64 before it is rounded to the float32 that Embree receives.
 """
 
-import numba as nb
 import numpy as np
 
-jit = nb.njit(nogil=True, cache=True, error_model="numpy", fastmath={"contract"})
-helper = nb.njit(nogil=True, cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+from ..compiled import helper, jit
+from ..tolerance import ADVANCE, EXACT
 
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 LN10 = float(np.log(10.0))
@@ -575,7 +564,7 @@ def reduce_hits(prim, ray_ids, D, word, normals, n_model, known, new_face, new_r
     a hit from behind (listed in ``back_out``, to be sent on), or nothing.
 
     ``word`` is this thread's int32 per face: bits 0-1 the facing class
-    (:func:`meshprep.cull.facing_classes`), bit 2 "met by this thread", bits 3-31 the count
+    (:func:`meshprep.cull.exact.facing_classes`), bit 2 "met by this thread", bits 3-31 the count
     of front hits — one read and one write per hit. The thread's first front hit on a face
     sets bit 2 and, when the face is not ``known``, lists it in (``new_face``,
     ``new_ray``): a face it has listed once is known once its batch is merged, and since a
@@ -629,7 +618,7 @@ def advance(O, D, prim, idx, normals, corner, extent, O_out, D_out):
         t = ((corner[p, 0] - ox) * normals[p, 0] + (corner[p, 1] - oy) * normals[p, 1]
              + (corner[p, 2] - oz) * normals[p, 2]) / dn
         t = max(t, 0.0)
-        step = t + 1e-6 * extent + 1e-5 * t
+        step = t + EXACT * extent + ADVANCE * t
         O_out[j, 0], O_out[j, 1], O_out[j, 2] = ox + step * dx, oy + step * dy, oz + step * dz
         D_out[j, 0], D_out[j, 1], D_out[j, 2] = D[i, 0], D[i, 1], D[i, 2]
 
@@ -656,26 +645,3 @@ def view_counts(prim, D, facing, normals, n_model, masks, missing, back_out):
             if not masks[k, p]:
                 missing[k] += 1
     return covered, nb_
-
-
-@jit
-def sun_rays(base, normals, l, start, stop, O, D, idx):
-    """Shadow rays of vertices start..stop-1 toward the sun direction ``l``: origins
-    ``base`` (offset vertices, float32, Embree's frame), skipping vertices whose normal
-    faces away (n·l <= 0). Fills O, D, idx (the vertex of each ray); returns the count."""
-    m = 0
-    lx, ly, lz = l[0], l[1], l[2]
-    for v in range(start, stop):
-        if normals[v, 0] * lx + normals[v, 1] * ly + normals[v, 2] * lz > 0.0:
-            O[m, 0], O[m, 1], O[m, 2] = base[v, 0], base[v, 1], base[v, 2]
-            D[m, 0], D[m, 1], D[m, 2] = lx, ly, lz
-            idx[m] = v
-            m += 1
-    return m
-
-
-@jit
-def scatter_lit(row, idx, result, m):
-    """row[idx[k]] = the ray was free (Embree's OCCLUDED query gives -1 for a free ray)."""
-    for k in range(m):
-        row[idx[k]] = result[k] == -1
