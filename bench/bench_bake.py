@@ -39,8 +39,8 @@ def main(argv=None):
     from meshprep.meshio import load_mesh
     from meshprep.normals import vertex_normals
     from meshprep.rays import CHUNK, EmbreeRays
-    from meshprep.pipelines.check import load_scene_meshes
-    from meshprep.pipelines.sky import sky_stage
+    from meshprep.pipelines.artefacts import load_scene_meshes
+    from meshprep.pipelines.command import run_files
     from meshprep.shading.shadows import shadow_bits
     from meshprep.shading.transfer import sh_transfer
 
@@ -49,7 +49,7 @@ def main(argv=None):
     chunks, ground, filler = load_scene_meshes(scene)
     scan, _ = weld(chunks)
     lapse_path = Path(tempfile.mkdtemp()) / "lapse.json"
-    sky_stage(folder / "scene.toml", lapse_path)
+    run_files("sky", {"scene": folder / "scene.toml"}, {"lapse": lapse_path})
     lapse = json.loads(lapse_path.read_text())
     steps = np.array([e["sun_direction_enu"] for e in lapse["entries"][::lapse["sky_per_step"]]])
     rays = EmbreeRays([chunks, ground, filler])

@@ -86,11 +86,11 @@ def main(argv=None):
     scene = load_scene(folder / "scene.toml")
     mesh_path = args.mesh
     if mesh_path is None:
-        from meshprep.pipelines.lod import lod_stage
+        from meshprep.pipelines.command import run_files
 
         mesh_path = str(Path(folder) / "lod.ply")
         t = time.perf_counter()
-        lod_stage(folder / "scene.toml", mesh_path)
+        run_files("lod", {"scene": folder / "scene.toml"}, {"mesh": mesh_path})
         print(f"lod: {time.perf_counter() - t:.1f} s", flush=True)
     mesh = load_mesh(mesh_path)
     pixels = sum(w.pixels[0] * w.pixels[1] for w in scene.windows)

@@ -84,7 +84,7 @@ def main(argv=None):
     from meshprep.meshio import load_mesh
     from meshprep.normals import vertex_normals
     from meshprep.rays import EmbreeRays
-    from meshprep.pipelines.sky import sky_stage
+    from meshprep.pipelines.command import run_files
     from meshprep.shading.probes import read_probe
     from meshprep.shading.shadows import shadow_bits
     from meshprep.shading.sky import encode_probe, mask_sun
@@ -100,7 +100,7 @@ def main(argv=None):
     albedo = mesh.albedo.astype(np.float64)
     N = vertex_normals(mesh.vertices, mesh.faces)
     lapse_path = out / "lapse.json"
-    sky_stage(folder / "scene.toml", lapse_path, args.order)
+    run_files("sky", {"scene": folder / "scene.toml"}, {"lapse": lapse_path}, order=args.order)
     entry = json.loads(lapse_path.read_text())["entries"][args.entry]
     l = np.array(entry["sun_direction_enu"])
     E = np.array(entry["sun_irradiance_rgb"])

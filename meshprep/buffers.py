@@ -32,6 +32,33 @@ class Buffer:
     normals: np.ndarray
 
 
+@dataclass
+class BufferLayout:
+    """Where a mesh's elements went in its buffers: what a later stage needs to lay its own
+    per-vertex data out the same way (bake's shadow bits and transfer), with no mesh data.
+
+    name : str — ``buffer_NNNN``
+    faces : (n_faces, 3) int64 — the buffer's triangles, indices into its own vertices
+    face_src : (n_faces,) int64 — index of each face in the source mesh
+    vert_src : (n_verts,) int64 — index of each vertex in the source mesh
+    """
+
+    name: str
+    faces: np.ndarray
+    face_src: np.ndarray
+    vert_src: np.ndarray
+
+    def matches(self, mesh):
+        """Whether this layout was cut from ``mesh``: its faces are the source faces
+        ``face_src`` through ``vert_src``, exactly."""
+        f, v = self.face_src, self.vert_src
+        if len(f) and (f.min() < 0 or f.max() >= mesh.n_faces) or len(v) and (v.min() < 0 or v.max() >= mesh.n_verts):
+            return False
+        if len(self.faces) and (self.faces.min() < 0 or self.faces.max() >= len(v)):
+            return False
+        return bool(np.array_equal(v[self.faces], mesh.faces[f]))
+
+
 def _bisect(mesh, faces, centroids, max_triangles, max_vertices):
     """Split ``faces`` by recursive median bisection until every piece fits."""
     out = []

@@ -96,6 +96,41 @@ def _load_trimesh(path, fmt):
     return Mesh(vertices, faces, albedo, str(path))
 
 
+#: the suffixes meshprep writes meshes as
+WRITE_SUFFIXES = (".ply", ".obj")
+
+
+def _ply_double(V, double):
+    if double is None:
+        double = bool(len(V)) and float(np.abs(V).max()) > 1e4
+    return bool(double)
+
+
+def ply_stored(mesh, double=None):
+    """The mesh :func:`write_ply` stores, as :func:`load_mesh` reads it back: coordinates
+    rounded to float32 unless stored as float64, albedo to 8 bits. What a stage hands on is
+    then the same whether the next stage reads the file or takes it from memory."""
+    V = mesh.vertices
+    if not _ply_double(V, double):
+        V = V.astype(np.float32).astype(np.float64)
+    albedo = None
+    if mesh.albedo is not None:
+        albedo = np.clip(np.rint(np.asarray(mesh.albedo) * 255.0), 0, 255).astype(np.uint8).astype(np.float32) / 255.0
+    return Mesh(V, mesh.faces, albedo, mesh.name, dict(mesh.meta))
+
+
+def write_mesh(path, mesh, double=None):
+    """Write ``mesh`` as PLY or OBJ by the suffix of ``path``, atomically (``double``: as
+    :func:`write_ply`)."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".ply":
+        write_ply(path, mesh, double)
+    elif suffix == ".obj":
+        write_obj(path, mesh)
+    else:
+        raise MeshError(f"{path}: output must be .ply or .obj")
+
+
 def write_ply(path, mesh, double=None):
     """Write ``mesh`` as binary little-endian PLY, atomically, byte-for-byte deterministic.
 
@@ -106,8 +141,7 @@ def write_ply(path, mesh, double=None):
         10^4 m (georeferenced data), where float32 would lose millimetres.
     """
     V = mesh.vertices
-    if double is None:
-        double = bool(len(V)) and float(np.abs(V).max()) > 1e4
+    double = _ply_double(V, double)
     vtype = "<f8" if double else "<f4"
     fields = [("x", vtype), ("y", vtype), ("z", vtype)]
     if mesh.albedo is not None:

@@ -12,6 +12,7 @@
 """
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -247,8 +248,35 @@ def scan_resolution(meshes):
     return float(np.median(np.concatenate(lengths)))
 
 
+@dataclass
+class FillerRepair:
+    """What :func:`repair_filler` made of a filler.
+
+    mesh : Mesh — the repaired filler
+    face_src : (n_out,) int64 — each output face's input face
+    vert_map : (n_in_verts,) int64 — input vertex -> output vertex, -1 if dropped
+    subdivided : Mesh — the filler after step 2 (welded, deduplicated, subdivided)
+    labels : (subdivided.n_faces,) int8 — what became of each subdivided face: 0 kept, 1 on the
+        scan, 2 inside the scan, 3 removed for an intersection
+    report : dict
+    """
+
+    mesh: Mesh
+    face_src: np.ndarray
+    vert_map: np.ndarray
+    subdivided: Mesh
+    labels: np.ndarray
+    report: dict
+
+
 def split_filler(filler, max_edge, scan=None, tol=None, threads=None):
-    """Repair ``filler`` (Mesh); returns ``(mesh, face_src, vert_map, labels, report)``.
+    """:func:`repair_filler` as a tuple ``(mesh, face_src, vert_map, labels, report)``."""
+    r = repair_filler(filler, max_edge, scan, tol, threads)
+    return r.mesh, r.face_src, r.vert_map, r.labels, r.report
+
+
+def repair_filler(filler, max_edge, scan=None, tol=None, threads=None):
+    """Repair ``filler`` (Mesh); returns a :class:`FillerRepair`.
 
     ``scan`` : Mesh or None — the scanned surface; ``tol`` [m] defaults to half the scan
     resolution; ``threads`` casts the buried test's rays (default: every core; the result does
@@ -312,4 +340,4 @@ def split_filler(filler, max_edge, scan=None, tol=None, threads=None):
         "min_angle_deg": float(angles.min()) if len(angles) else 0.0,
         "area_in_m2": float(area_in[~dup].sum()), "area_out_m2": float(out.face_areas().sum()),
         "seconds": round(time.perf_counter() - t0, 3)})
-    return out, face_src[fsrc], final_map, labels, report
+    return FillerRepair(out, face_src[fsrc], final_map, fine, labels, report)

@@ -292,7 +292,7 @@ def test_neighbours_and_ring_on_a_grid():
 
 def test_same_seed_same_result_and_offset_by_a_million_metres(small_scene):
     from meshprep.manifest import load_scene
-    from meshprep.pipelines.check import load_scene_meshes
+    from meshprep.pipelines.artefacts import load_scene_meshes
 
     folder, _ = small_scene
     scene = load_scene(folder / "scene.toml")
@@ -322,7 +322,7 @@ def test_same_seed_same_result_and_offset_by_a_million_metres(small_scene):
 
 def test_no_face_seen_by_a_validation_ray_was_removed_by_an_exact_pass(small_scene):
     from meshprep.manifest import load_scene
-    from meshprep.pipelines.check import load_scene_meshes
+    from meshprep.pipelines.artefacts import load_scene_meshes
 
     folder, _ = small_scene
     scene = load_scene(folder / "scene.toml")

@@ -88,7 +88,7 @@ def test_lod_on_the_synthetic_scene(small_scene, tmp_path):
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["new_boundary_edges"] == 0
     assert rep["output_triangles"] < rep["input_triangles"]
-    assert set(rep["parts"]) == {"scan", "filler", "ground"} and rep["split"]["intersecting_pairs_after"] == 0
+    assert set(rep["parts"]) == {"scan", "filler", "ground"} and rep["upstream"]["split"]["intersecting_pairs_after"] == 0
     for b in rep["bands"]:
         assert b["hausdorff_m"] <= b["target_error_m"] * (1 + 1e-9)
         if b["distance_m"][0] > 0:

@@ -2,10 +2,10 @@
 
 import json
 
-from meshprep.pipelines.run import RunOptions, run_pipeline
+from meshprep.pipelines.run import run_pipeline
 
-CHEAP = RunOptions(cull_rays=200_000, validate=4, validate_stride=8, bake_rays=16, bounces=2,
-                   frames=("12:00",), frame_size="128x96", timelapse=False)
+CHEAP = dict(random_rays=200_000, validate=4, pixel_stride=8, transfer_rays=16, bounces=2, times=("12:00",),
+             size="128x96", timelapse=False)
 
 
 def ran(report):
@@ -23,29 +23,29 @@ def test_run_caches_resumes_and_reruns_only_what_changed(small_scene, tmp_path):
     folder, _ = small_scene
     scene = folder / "scene.toml"
     out = tmp_path / "run"
-    first = run_pipeline(scene, out, CHEAP)
+    first = run_pipeline(scene, out, **CHEAP)
     assert ran(first) == ["split", "lod", "cull", "buffers", "sky", "bake", "render"]
     for name in ("lod/lod.ply", "cull/cull.ply", "buffers/buffers.glb", "sky/lapse.json", "bake/baked.glb",
                  "render/frame_1200.png", "report.md", "run_report.json"):
         assert (out / name).is_file(), name
     md = (out / "report.md").read_text()
     assert "| cull | ran |" in md and "missing pixels per view" in md and "![cull: cull.png](cull/cull.png)" in md
-    assert ran(run_pipeline(scene, out, CHEAP)) == []  # nothing changed: all from the cache
+    assert ran(run_pipeline(scene, out, **CHEAP)) == []  # nothing changed: all from the cache
     # a bake option: bake and what reads it rerun; the geometry and the sky do not
-    changed = RunOptions(**{**CHEAP.__dict__, "bake_rays": 8})
-    assert ran(run_pipeline(scene, out, changed)) == ["bake", "render"]
+    changed = {**CHEAP, "transfer_rays": 8}
+    assert ran(run_pipeline(scene, out, **changed)) == ["bake", "render"]
     # a cull option: cull and everything downstream of it, not lod or sky
-    changed2 = RunOptions(**{**changed.__dict__, "ring": 0})
-    assert ran(run_pipeline(scene, out, changed2)) == ["cull", "buffers", "bake", "render"]
+    changed2 = {**changed, "ring": 0}
+    assert ran(run_pipeline(scene, out, **changed2)) == ["cull", "buffers", "bake", "render"]
     # an interrupted run: a stage left half-written (no key) is redone, the rest kept
     (out / "bake" / ".key").unlink()
     (out / "render" / ".key").unlink()
     (out / ".render.partial").mkdir()
     (out / ".render.partial" / "junk").write_text("x")
-    assert ran(run_pipeline(scene, out, changed2)) == ["bake", "render"]
+    assert ran(run_pipeline(scene, out, **changed2)) == ["bake", "render"]
     assert not (out / ".render.partial").exists()
     rep = json.loads((out / "run_report.json").read_text())
-    assert rep["stage"] == "run" and rep["options"]["ring"] == 0
+    assert rep["stage"] == "run" and rep["options"]["cull"]["ring"] == 0
 
 
 def test_two_runs_with_one_seed_write_the_same_bytes(small_scene, tmp_path):

@@ -16,7 +16,7 @@ UTM = np.array([4.2e6, 4.5e5, 0.0])  # a UTM-sized offset
 
 def small_model(small_scene):
     from meshprep.manifest import load_scene
-    from meshprep.pipelines.check import load_scene_meshes
+    from meshprep.pipelines.artefacts import load_scene_meshes
 
     folder, _ = small_scene
     scene = load_scene(folder / "scene.toml")

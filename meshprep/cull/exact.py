@@ -81,7 +81,7 @@ def outside_shafts(vertices, faces, shafts, eps, chunk=1 << 20):
     return out
 
 
-def room_inside_model(mesh, box):
+def room_inside_model(mesh, box, threads=None):
     """Whether the room box's centre lies inside the model: rays from it in 26 directions
     all meet a face, and nearly all (24 or more) from behind. A room inside a closed
     building or rock sees nothing through its windows: bad input, not a cull."""
@@ -90,7 +90,7 @@ def room_inside_model(mesh, box):
     d = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)],
                  np.float64)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    rays = EmbreeRays([mesh])
+    rays = EmbreeRays([mesh], threads)
     try:
         hits = rays.first_hits(np.broadcast_to(np.asarray(box.center, np.float64), d.shape), d)
     finally:

@@ -1,27 +1,19 @@
-"""``meshprep bake``: per-vertex shadow masks and SH transfer, written as baked.glb (one mesh
-per ≤20k-triangle buffer) beside the scene's lapse.json."""
+"""The bake stage: per-vertex shadow masks and SH transfer, laid out in the buffers stage's
+buffers and written as baked.glb beside the sky stage's lapse.json."""
 
-import json
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from meshprep.colour import DEFAULT_ALBEDO
-from meshprep.atomic import output_dir, write_npz
-from meshprep.buffers import make_buffers
 from meshprep.errors import InputError
-from meshprep.gltf import write_glb
-from meshprep.manifest import load_scene
-from meshprep.meshio import load_mesh
+from meshprep.mesh import concatenate
 from meshprep.normals import vertex_normals
-from meshprep.progress import Silent
 from meshprep.rays import EmbreeRays
 from meshprep.shading import sh
 from meshprep.shading.shadows import pack_float23, pack_uint32, shadow_bits
 from meshprep.shading.transfer import sh_transfer
-
-from .check import load_scene_meshes
-from .sky import sky_stage
 
 
 def vec4_attributes(name, values):
@@ -45,7 +37,7 @@ def shade(albedo, normals, bits_t, transfer, entry):
                     entry["sky_sh_rgb"])
 
 
-def _baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 384)):
+def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 384)):
     """The baked scene at the sunlit entry nearest to noon, through each window from the
     room's centre (off-axis), side by side, at the entry's auto exposure."""
     import imagecodecs
@@ -53,63 +45,108 @@ def _baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512,
     from meshprep.shading.raster import render_vertex_values, tone_map
 
     entries = lapse["entries"]
-    k = int(np.argmax([e["sun_elevation_deg"] for e in entries]))
-    entry = entries[k]
+    entry = entries[int(np.argmax([e["sun_elevation_deg"] for e in entries]))]
     albedo = mesh.albedo.astype(np.float64) if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO)
     radiance = shade(albedo, normals, bits[:, entry["shadow_step"]], transfer, entry)
     views = [tone_map(render_vertex_values(mesh.vertices, mesh.faces, radiance, w, scene.room.center, size)[0],
                       entry["exposure_stops"]) for w in scene.windows]
-    (path).write_bytes(imagecodecs.png_encode(np.concatenate(views, axis=1)))
+    path.write_bytes(imagecodecs.png_encode(np.concatenate(views, axis=1)))
     return entry["time_local"]
 
 
-def bake_stage(mesh_path, scene_path, outdir, n_rays=256, bounces=4, order=1, max_triangles=20000, seed=0,
-               force=True, progress=None, picture=True):
+@dataclass
+class BakeResult:
+    """What bake computed, ready to be written as a package (:meth:`write`)."""
+
+    meshes: list  # glTF meshes for :func:`meshprep.gltf.write_glb`
+    lapse: dict
+    words: dict  # buffer name -> (n_verts, n_words) uint32 shadow words
+    picture: object  # Picture of the baked view
+
+    def write(self, folder):
+        """baked.glb, lapse.json, shadow_uint32.npz and baked_view.png into ``folder``;
+        returns the package as :class:`~meshprep.shading.runtime.BakedPackage` reads it."""
+        from meshprep.atomic import write_npz, write_text
+        from meshprep.gltf import write_glb
+        from meshprep.shading.runtime import BakedPackage
+
+        from .artefacts import lapse_text
+
+        write_glb(folder / "baked.glb", self.meshes)
+        write_text(folder / "lapse.json", lapse_text(self.lapse))
+        write_npz(folder / "shadow_uint32.npz", self.words)
+        if self.picture is not None:
+            self.picture(folder / "baked_view.png")
+        return BakedPackage.from_gltf_meshes(self.meshes, self.lapse, folder)
+
+
+def bake_stage(inputs, params, progress):
+    """inputs: ``mesh`` (the runtime mesh), ``scene``, ``lapse`` (the sky stage's table),
+    ``buffers`` (the buffers stage's layout of ``mesh``), and the full-resolution occluders
+    ``chunks``, ``ground``, ``filler`` (the repaired one); outputs: ``package``
+    (:class:`BakeResult`)."""
     t0 = time.perf_counter()
-    if n_rays < 1:
-        raise InputError(f"--rays must be >= 1, got {n_rays}")
-    if bounces < 0:
-        raise InputError(f"--bounces must be >= 0, got {bounces}")
-    progress = progress or Silent()
-    scene = load_scene(scene_path)
-    mesh = load_mesh(mesh_path, scene.model.units)
-    scene.check_model_bounds(mesh.bounds(), name=str(mesh_path))
-    with output_dir(outdir, force) as tmp:
-        sky_report = sky_stage(scene_path, tmp / "lapse.json", order, progress)
-        lapse = json.loads((tmp / "lapse.json").read_text())
-        per = lapse["sky_per_step"]
-        steps = np.array([e["sun_direction_enu"] for e in lapse["entries"][::per]], np.float64)
-        chunks, ground, filler = load_scene_meshes(scene)
-        occluders = EmbreeRays([chunks, ground, filler])
-        normals = vertex_normals(mesh.vertices, mesh.faces)
+    scene, mesh, lapse, layout = inputs["scene"], inputs["mesh"], inputs["lapse"], inputs["buffers"]
+    scene.check_model_bounds(mesh.bounds(), name=mesh.name)
+    for b in layout:
+        if not b.matches(mesh):
+            raise InputError(f"{mesh.name}: the buffers given ({b.name} and maybe others) were not cut from this "
+                             "mesh; give the folder `meshprep buffers` wrote for it")
+    if sum(len(b.face_src) for b in layout) != mesh.n_faces:
+        raise InputError(f"{mesh.name}: the buffers given hold {sum(len(b.face_src) for b in layout):,} faces, the "
+                         f"mesh {mesh.n_faces:,}; give the folder `meshprep buffers` wrote for it")
+    order = lapse["sh_order"]
+    per = lapse["sky_per_step"]
+    steps = np.array([e["sun_direction_enu"] for e in lapse["entries"][::per]], np.float64)
+    threads = params["threads"]
+    chunks = concatenate(inputs["chunks"], name="chunks")
+    occluders = EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
+    normals = vertex_normals(mesh.vertices, mesh.faces)
+    try:
         with progress.task("shadow rays", total=1) as advance:
             bits, shadow_report = shadow_bits(mesh.vertices, normals, steps, occluders)
             advance()
+    finally:
+        occluders.close()
+    receivers = EmbreeRays([mesh], threads)
+    try:
         with progress.task("SH transfer", total=1) as advance:
-            transfer, transfer_report = sh_transfer(mesh.vertices, normals, mesh.faces, mesh.albedo,
-                                                    EmbreeRays([mesh]), order, n_rays, bounces, seed)
+            transfer, transfer_report = sh_transfer(mesh.vertices, normals, mesh.faces, mesh.albedo, receivers, order,
+                                                    params["transfer_rays"], params["bounces"], params["seed"])
             advance()
-        masks = pack_float23(bits)
-        words = pack_uint32(bits)
-        buffers, buffer_report = make_buffers(mesh, max_triangles, normals=normals)
-        gl = []
-        for k, b in enumerate(buffers):
-            attrs = {"POSITION": b.mesh.vertices.astype(np.float32), "NORMAL": b.normals,
-                     "COLOR_0": (b.mesh.albedo if b.mesh.albedo is not None
-                                 else np.full((b.mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)).astype(np.float32)}
-            attrs.update(vec4_attributes("_SHADOWMASK", masks[b.vert_src]))
-            attrs.update(vec4_attributes("_SHTRANSFER", transfer[b.vert_src]))
-            gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs})
-        write_glb(tmp / "baked.glb", gl)
-        write_npz(tmp / "shadow_uint32.npz", {f"buffer_{k:04d}": words[b.vert_src] for k, b in enumerate(buffers)})
-        if picture:
-            picture_entry = _baked_picture(tmp / "baked_view.png", scene, mesh, normals, bits, transfer, lapse)
+    finally:
+        receivers.close()
+    masks = pack_float23(bits)
+    words = pack_uint32(bits)
+    albedo = mesh.albedo if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)
+    gl, shadow_words = [], {}
+    for b in layout:
+        v = b.vert_src
+        attrs = {"POSITION": mesh.vertices[v].astype(np.float32), "NORMAL": normals[v].astype(np.float32),
+                 "COLOR_0": albedo[v].astype(np.float32)}
+        attrs.update(vec4_attributes("_SHADOWMASK", masks[v]))
+        attrs.update(vec4_attributes("_SHTRANSFER", transfer[v]))
+        gl.append({"name": b.name, "indices": b.faces, "attributes": attrs})
+        shadow_words[b.name] = words[v]
+    from .artefacts import Picture
+
+    picture = Picture(baked_picture, (scene, mesh, normals, bits, transfer, lapse))
     seconds = time.perf_counter() - t0
     rays = shadow_report["shadow_rays"] + transfer_report["transfer_rays"]
-    return {"stage": "bake", "input_triangles": int(mesh.n_faces), "output_triangles": int(mesh.n_faces),
-            "vertices": int(mesh.n_verts), "shadow_steps": len(steps), "sh_order": order,
-            "sh_coefficients": list(sh.NAMES[: sh.n_coefficients(order)]), **shadow_report, **transfer_report,
-            "rays_cast": int(rays), "rays_per_second": round(rays / seconds, 1), "buffers": buffer_report["buffers"],
-            "lit_share": round(float(bits.mean()), 6), "sky": {k: sky_report[k] for k in ("probes_with_sun", "fitted_vs_spa_deg")},
-            "picture_time": picture_entry if picture else None,
-            "seconds": round(seconds, 3), "outdir": str(outdir)}
+    probes = lapse.get("probes", [])
+    entry = lapse["entries"][int(np.argmax([e["sun_elevation_deg"] for e in lapse["entries"]]))]
+    report = {"stage": "bake", "input_triangles": int(mesh.n_faces), "output_triangles": int(mesh.n_faces),
+              "vertices": int(mesh.n_verts), "shadow_steps": len(steps), "sh_order": order,
+              "sh_coefficients": list(sh.NAMES[: sh.n_coefficients(order)]), **shadow_report, **transfer_report,
+              "rays_cast": int(rays), "rays_per_second": round(rays / seconds, 1), "threads": occluders.threads,
+              "buffers": len(layout), "lit_share": round(float(bits.mean()), 6),
+              "sky": {"probes": len(probes), "probes_with_sun": sum(1 for p in probes if p.get("sun_found")),
+                      "entries": len(lapse["entries"])},
+              "picture_time": entry["time_local"], "seconds": round(seconds, 3)}
+    return {"package": BakeResult(gl, lapse, shadow_words, picture)}, report
+
+
+def bake_summary(r):
+    return (f"{r['vertices']:,} vertices x {r['shadow_steps']} shadow steps ({r['shadow_rays']:,} shadow rays, "
+            f"{r['skipped_sun_down'] + r['skipped_facing_away']:,} skipped), {r['transfer_rays']:,} transfer rays, "
+            f"{r['bounces']} bounces; {r['rays_per_second'] / 1e6:.2f} M rays/s on {r['threads']} threads")

@@ -1,40 +1,27 @@
-"""``meshprep check``: validate a manifest and every mesh and probe it names."""
+"""The check stage: a manifest and every mesh and probe it names, validated."""
 
 import time
 
 import numpy as np
 
-from meshprep.manifest import load_scene
 from meshprep.mesh import concatenate
-from meshprep.meshio import load_mesh
 from meshprep.shading.probes import read_probe
 
 
-def load_scene_meshes(scene, progress=None):
-    """The scene's chunks (one Mesh), ground and filler (Mesh or None), checked."""
-    units = scene.model.units
-    parts = []
-    for path in scene.model.chunks:
-        parts.append(load_mesh(path, units))
-        if progress:
-            progress(1)
-    chunks = concatenate(parts, name="chunks")
-    ground = load_mesh(scene.model.ground, units) if scene.model.ground else None
-    filler = load_mesh(scene.model.filler, units) if scene.model.filler else None
-    return chunks, ground, filler
-
-
-def check_scene(path):
-    """Validate ``path`` (scene.toml) and its files; returns a report with a text summary."""
+def check_stage(inputs, params, progress):
+    """inputs: ``scene`` and its ``chunks``, ``ground``, ``filler`` and ``probes`` (each read
+    here, so a bad file is reported); no outputs. The report's ``summary`` lists what the
+    scene holds."""
     t0 = time.perf_counter()
-    scene = load_scene(path)
-    chunks, ground, filler = load_scene_meshes(scene)
+    scene = inputs["scene"]
+    chunks = concatenate(inputs["chunks"], name="chunks")
+    ground, filler = inputs["ground"], inputs["filler"]
     scene.check_model_bounds(chunks.bounds())
-    probes = 0
-    if scene.sky:
-        for p in scene.sky.probes:
+    probes = inputs["probes"] or []
+    with progress.task("reading probes", total=len(probes)) as advance:
+        for p in probes:
             read_probe(p)
-            probes += 1
+            advance()
     degenerate = int(chunks.degenerate_faces().sum())
     lo, hi = chunks.bounds()
     summary = [
@@ -47,10 +34,14 @@ def check_scene(path):
         f"  filler    {filler.n_faces:,} triangles" if filler else "  filler    none",
         f"  room      {np.round(scene.room.size, 2).tolist()} m, {len(scene.windows)} window(s): "
         + ", ".join(f"{w.name} {w.width:.2f}x{w.height:.2f} m @ {w.pixels[0]}x{w.pixels[1]}" for w in scene.windows),
-        f"  sky       {probes} {scene.sky.mapping} probes {scene.sky.times[0]:%H:%M}-{scene.sky.times[-1]:%H:%M}"
+        f"  sky       {len(probes)} {scene.sky.mapping} probes {scene.sky.times[0]:%H:%M}-{scene.sky.times[-1]:%H:%M}"
         if scene.sky else "  sky       none (ephemeris only)",
     ]
     n_in = chunks.n_faces + (ground.n_faces if ground else 0) + (filler.n_faces if filler else 0)
-    return {"stage": "check", "input_triangles": n_in, "output_triangles": n_in,
-            "chunk_triangles": chunks.n_faces, "degenerate_faces": degenerate,
-            "sky_probes": probes, "seconds": round(time.perf_counter() - t0, 3), "summary": summary}
+    return {}, {"stage": "check", "input_triangles": n_in, "output_triangles": n_in,
+                "chunk_triangles": chunks.n_faces, "degenerate_faces": degenerate,
+                "sky_probes": len(probes), "seconds": round(time.perf_counter() - t0, 3), "summary": summary}
+
+
+def check_summary(r):
+    return "\n".join(r["summary"])

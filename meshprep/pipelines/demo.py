@@ -10,10 +10,13 @@ from meshprep.progress import Silent
 from meshprep.shading.probes import read_probe
 
 from . import pictures
-from .check import load_scene_meshes
+from .artefacts import load_scene_meshes
 from .synth import synth
 
 MARKER = ".meshprep-demo"
+
+#: the demo's options of ``meshprep run``: fewer transfer rays and validation views than its defaults
+DEMO_OPTIONS = {"transfer_rays": 64, "validate": 20}
 
 
 def demo(outdir, progress=None):
@@ -33,22 +36,22 @@ def demo(outdir, progress=None):
 
     t = time.perf_counter()
     scene = load_scene(out / "scene" / "scene.toml")
-    with progress.task("loading meshes", total=len(scene.model.chunks)) as advance:
-        chunks, ground, filler = load_scene_meshes(scene, advance)
+    chunks, ground, filler = load_scene_meshes(scene, progress)
     scene.check_model_bounds(chunks.bounds())
     rows.append(("check", "done", f"manifest valid; {chunks.n_faces:,} chunk triangles loaded",
                  time.perf_counter() - t))
 
-    from .run import RunOptions, _figures, run_pipeline
+    from .run import run_pipeline
+    from .stages import REGISTRY
 
-    run_report = run_pipeline(scene.path, out, RunOptions(bake_rays=64, validate=20), progress)
+    run_report = run_pipeline(scene.path, out, progress, **DEMO_OPTIONS)
     for st in run_report["stages"]:
-        rows.append((st["stage"], "done" if st["ran"] else "done (cached)", _figures(st["stage"], st["report"]),
+        rows.append((st["stage"], "done" if st["ran"] else "done (cached)", REGISTRY[st["stage"]].summary(st["report"]),
                      st["seconds"]))
     t = time.perf_counter()
     pics = [str(out / "split" / "split.png"), str(out / "lod" / "lod.png"), str(out / "cull" / "cull.png"),
             str(out / "buffers" / "buffers.png"), str(out / "bake" / "baked_view.png")]
-    pics += [str(out / "render" / f"frame_{t_.replace(':', '')}.png") for t_ in RunOptions().frames]
+    pics += [str(out / "render" / f"frame_{t_.replace(':', '')}.png") for t_ in run_report["options"]["render"]["times"]]
     pics += [str(out / "render" / "day.mp4"), str(out / "report.md")]
     with progress.task("pictures", total=4) as advance:
         pics.append(str(pictures.scene_overview(out / "overview.png", scene, [chunks, ground],

@@ -145,15 +145,11 @@ def buffers_picture(path, buffers, size=(1400, 900)):
     return _save(plotter, path)
 
 
-def split_picture(path, filler, max_edge, labels, report, size=(1400, 900)):
-    """The subdivided filler coloured by what became of each face."""
+def split_picture(path, fine, labels, report, size=(1400, 900)):
+    """The subdivided filler ``fine`` coloured by what became of each face (``labels``)."""
     import pyvista as pv
 
-    from meshprep.split import duplicate_faces, subdivide, weld
-
-    welded, _ = weld(filler)
-    base, _, _ = welded.submesh(~duplicate_faces(welded.faces) & ~welded.degenerate_faces())
-    fine, _, _ = subdivide(base, max_edge)
+    max_edge = report["max_edge_m"]
     pv.OFF_SCREEN = True
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     plotter.set_background("white")

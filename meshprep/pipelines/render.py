@@ -8,10 +8,11 @@ import numpy as np
 
 from meshprep.atomic import atomic_path
 from meshprep.errors import InputError
-from meshprep.manifest import load_scene
 from meshprep.shading.evaluate import step_constants
 from meshprep.shading.navigator import parse_hhmm
-from meshprep.shading.runtime import BakedPackage, Renderer, stereo_eyes
+from meshprep.shading.runtime import Renderer, stereo_eyes
+
+from .artefacts import Frames, Video
 
 
 def parse_eye(text):
@@ -88,41 +89,108 @@ def compose(renderer, windows, eye, c, sky, stereo=False, separation=0.064):
     return np.concatenate(parts, axis=1)
 
 
-def render_stage(outdir, scene_path, hhmm, out, exposure=None, eye=None, stereo=False, separation=0.064,
-                 window=None, size=None):
-    t0 = time.perf_counter()
-    if Path(out).suffix.lower() != ".png":
-        raise InputError(f"{out}: the frame is written as PNG; give -o FRAME.png")
-    parse_hhmm(hhmm, "--time")
-    eye = None if eye is None else parse_eye(eye)
-    size = None if size is None else parse_size(size)
-    scene = load_scene(scene_path)
-    windows = _windows(scene, window)
-    eye = scene.room.center if eye is None else eye
+def parse_times(text):
+    """"HH:MM[,HH:MM...]" -> tuple of "HH:MM" (each checked)."""
+    times = tuple(s.strip() for s in str(text).split(",") if s.strip())
+    if not times:
+        raise InputError(f"{text!r}: give local times as HH:MM, comma-separated")
+    for s in times:
+        parse_hhmm(s, "time")
+    return times
+
+
+def check_times(times):
+    """A sequence of "HH:MM" -> tuple (each checked)."""
+    if isinstance(times, str) or not all(isinstance(s, str) for s in times):
+        raise InputError(f"times {times!r}: give a list of local times as 'HH:MM'")
+    return parse_times(",".join(times))
+
+
+def check_eye(eye):
+    """A sequence of 3 numbers -> (3,) float64 (checked as --eye is)."""
+    return parse_eye(",".join(str(float(x)) for x in np.asarray(eye, np.float64).reshape(-1)))
+
+
+def check_size(size):
+    """(width, height) -> a checked pair (as --size is)."""
+    return parse_size("x".join(str(int(x)) for x in size))
+
+
+def _view_setup(scene, params):
+    """The windows, the eye (checked against them) and the view size of a render."""
+    windows = _windows(scene, params["window"])
+    eye = scene.room.center if params["eye"] is None else np.asarray(params["eye"], np.float64)
     _check_eye(scene, windows, eye)
-    size = tuple(windows[0].pixels) if size is None else size
-    package = BakedPackage.load(outdir)
-    k = package.entry_at(hhmm)
-    entry = package.lapse["entries"][k]
-    c = step_constants(entry, stops=exposure, index=k)
+    return windows, eye
+
+
+def render_frames(package, scene, times, size, windows, eye, exposure=None, stereo=False, separation=0.064):
+    """One frame per local time in ``times`` (the nearest lapse entry each), every window side
+    by side; returns (:class:`~meshprep.pipelines.artefacts.Frames` labelled HHMM, a dict
+    per frame)."""
     renderer = Renderer(package, size)
+    skies = SkyImages(scene)
+    images, rows = {}, []
     try:
-        sky = SkyImages(scene)(entry)
-        t = time.perf_counter()
-        image = compose(renderer, windows, eye, c, sky, stereo, separation)
-        seconds_frame = time.perf_counter() - t
+        for hhmm in times:
+            k = package.entry_at(hhmm)
+            entry = package.lapse["entries"][k]
+            c = step_constants(entry, stops=exposure, index=k)
+            sky = skies(entry)
+            t = time.perf_counter()
+            image = compose(renderer, windows, eye, c, sky, stereo, separation)
+            label = hhmm.replace(":", "")
+            images[label] = image
+            rows.append({"time": hhmm, "file": f"frame_{label}.png", "entry": k, "time_local": entry["time_local"],
+                         "shadow_step": entry["shadow_step"], "exposure_stops": c.stops,
+                         "image": list(image.shape[:2][::-1]), "sky_dome": sky is not None,
+                         "frame_seconds": round(time.perf_counter() - t, 4)})
     finally:
         renderer.release()
-    import imagecodecs
+    return Frames(images), rows
 
-    with atomic_path(out) as tmp:
-        Path(tmp).write_bytes(imagecodecs.png_encode(image))
-    return {"stage": "render", "input_triangles": package.triangles, "output_triangles": package.triangles,
-            "entry": k, "time_local": entry["time_local"], "shadow_step": entry["shadow_step"],
-            "exposure_stops": c.stops, "eye_m": eye.tolist(), "stereo": bool(stereo),
-            "windows": [w.name for w in windows], "size": list(size), "image": list(image.shape[:2][::-1]),
-            "sky_dome": sky is not None, "frame_seconds": round(seconds_frame, 4),
-            "seconds": round(time.perf_counter() - t0, 3), "output": str(out)}
+
+#: the day's video that ``meshprep run`` writes beside its frames: size per view, every
+#: n-th lapse entry, frames per second
+RUN_VIDEO = {"size": (256, 192), "every": 2, "fps": 30.0}
+
+
+def render_stage(inputs, params, progress):
+    """inputs: ``package`` (a baked package), ``scene``; outputs: ``frames`` (one per time
+    in ``times``) and, with ``timelapse``, ``video`` (the day, :data:`RUN_VIDEO`)."""
+    t0 = time.perf_counter()
+    package, scene = inputs["package"], inputs["scene"]
+    windows, eye = _view_setup(scene, params)
+    size = tuple(windows[0].pixels) if params["size"] is None else tuple(params["size"])
+    frames, rows = render_frames(package, scene, params["times"], size, windows, eye, params["exposure"],
+                                 params["stereo"], params["eye_separation"])
+    report = {"stage": "render", "input_triangles": package.triangles, "output_triangles": package.triangles,
+              "frames": rows, "eye_m": eye.tolist(), "stereo": bool(params["stereo"]),
+              "windows": [w.name for w in windows], "size": list(size),
+              "sky_dome": all(r["sky_dome"] for r in rows)}
+    video = None
+    if params["timelapse"]:
+        clip, stats = day_frames(package, scene, RUN_VIDEO["size"], windows, eye, every=RUN_VIDEO["every"],
+                                 progress=progress)
+        video = Video(clip, RUN_VIDEO["fps"])
+        report["timelapse"] = {"file": "day.mp4", **stats}
+    report["seconds"] = round(time.perf_counter() - t0, 3)
+    return {"frames": frames, "video": video}, report
+
+
+def render_summary(r):
+    frames = r["frames"]
+    views = f"{len(r['windows'])} window(s){' in stereo' if r['stereo'] else ''}"
+    if len(frames) == 1:
+        f = frames[0]
+        line = (f"{f['time_local']} (entry {f['entry']}, shadow step {f['shadow_step']}), {views}, exposure "
+                f"{f['exposure_stops']:+.2f} stops, {f['frame_seconds'] * 1000:.0f} ms to draw")
+    else:
+        line = f"{len(frames)} frames ({', '.join(f['time'] for f in frames)}), {views}"
+    t = r.get("timelapse")
+    if t:
+        line += f"; time-lapse {t['frames']} frames at {t['frames_per_second']:.1f} frames/s"
+    return line
 
 
 def write_video(path, frames, fps):
@@ -150,39 +218,14 @@ def write_video(path, frames, fps):
             writer.close()
 
 
-def timelapse_stage(outdir, scene_path, out, fps=30, size="512x384", window=None, eye=None, exposure=None,
-                    every=1, heads=None, stereo=False, separation=0.064, progress=None):
-    """The whole day through every window (or one), one frame per lapse entry (every
-    ``every``-th); the eye from ``eye``, or per frame from ``heads`` (an x y z per line)."""
+def day_frames(package, scene, size, windows, eye, exposure=None, every=1, heads=None, stereo=False,
+               separation=0.064, progress=None):
+    """The whole day through ``windows``, one frame per ``every``-th lapse entry; the eye
+    fixed, or per frame from ``heads`` (a list of (3,) positions, cycled). Returns (frames,
+    figures)."""
     from meshprep.progress import Silent
 
     progress = progress or Silent()
-    t0 = time.perf_counter()
-    if Path(out).suffix.lower() not in (".mp4", ".gif"):
-        raise InputError(f"{out}: give -o DAY.mp4 or DAY.gif")
-    if fps <= 0 or every < 1:
-        raise InputError(f"--fps must be > 0 and --every >= 1, got {fps} and {every}")
-    size = parse_size(size)
-    eye = None if eye is None else parse_eye(eye)
-    scene = load_scene(scene_path)
-    windows = _windows(scene, window)
-    eye = scene.room.center if eye is None else eye
-    package = BakedPackage.load(outdir)
-    head_track = None
-    if heads is not None:
-        from meshprep.shading.runtime import read_head_positions
-
-        if str(heads) == "-":
-            import sys
-
-            head_track = list(read_head_positions(sys.stdin))
-        else:
-            if not Path(heads).is_file():
-                raise InputError(f"--heads {heads}: no such file")
-            with open(heads) as fh:
-                head_track = list(read_head_positions(fh))
-        if not head_track:
-            raise InputError(f"--heads {heads}: no positions")
     indices = list(range(0, len(package.lapse["entries"]), every))
     renderer = Renderer(package, size)
     skies = SkyImages(scene)
@@ -192,7 +235,7 @@ def timelapse_stage(outdir, scene_path, out, fps=30, size="512x384", window=None
             for n, k in enumerate(indices):
                 entry = package.lapse["entries"][k]
                 c = step_constants(entry, stops=exposure, index=k)
-                e = head_track[n % len(head_track)] if head_track else eye
+                e = heads[n % len(heads)] if heads else eye
                 _check_eye(scene, windows, e)
                 sky = skies(entry)
                 t = time.perf_counter()
@@ -201,16 +244,50 @@ def timelapse_stage(outdir, scene_path, out, fps=30, size="512x384", window=None
                 advance()
     finally:
         renderer.release()
-    t = time.perf_counter()
-    write_video(out, frames, fps)
-    encode_s = time.perf_counter() - t
     views = len(windows) * (2 if stereo else 1)
-    return {"stage": "timelapse", "input_triangles": package.triangles, "output_triangles": package.triangles,
-            "frames": len(frames), "views_per_frame": views, "size": list(size),
-            "frames_per_second": round(len(frames) / max(render_s, 1e-9), 2),
-            "views_per_second": round(len(frames) * views / max(render_s, 1e-9), 2),
-            "render_seconds": round(render_s, 3), "encode_seconds": round(encode_s, 3),
-            "gl_renderer": _gl_renderer(), "seconds": round(time.perf_counter() - t0, 3), "output": str(out)}
+    return frames, {"frames": len(frames), "views_per_frame": views, "size": list(size),
+                    "frames_per_second": round(len(frames) / max(render_s, 1e-9), 2),
+                    "views_per_second": round(len(frames) * views / max(render_s, 1e-9), 2),
+                    "render_seconds": round(render_s, 3)}
+
+
+def read_heads(heads):
+    """Head positions from ``heads``: a file of ``x y z`` lines, or ``-`` for standard input."""
+    from meshprep.shading.runtime import read_head_positions
+
+    if str(heads) == "-":
+        import sys
+
+        track = list(read_head_positions(sys.stdin))
+    else:
+        if not Path(heads).is_file():
+            raise InputError(f"--heads {heads}: no such file")
+        with open(heads) as fh:
+            track = list(read_head_positions(fh))
+    if not track:
+        raise InputError(f"--heads {heads}: no positions")
+    return track
+
+
+def timelapse_stage(inputs, params, progress):
+    """inputs: ``package``, ``scene``; outputs: ``video`` (the whole day, one frame per
+    ``every``-th lapse entry)."""
+    t0 = time.perf_counter()
+    package, scene = inputs["package"], inputs["scene"]
+    windows = _windows(scene, params["window"])
+    eye = scene.room.center if params["eye"] is None else np.asarray(params["eye"], np.float64)
+    heads = read_heads(params["heads"]) if params["heads"] is not None else None
+    frames, stats = day_frames(package, scene, tuple(params["size"]), windows, eye, params["exposure"],
+                               params["every"], heads, params["stereo"], params["eye_separation"], progress)
+    report = {"stage": "timelapse", "input_triangles": package.triangles, "output_triangles": package.triangles,
+              **stats, "gl_renderer": _gl_renderer(), "seconds": round(time.perf_counter() - t0, 3)}
+    return {"video": Video(frames, params["fps"])}, report
+
+
+def timelapse_summary(r):
+    return (f"{r['frames']} frames of {r['views_per_frame']} view(s) at {r['size'][0]}x{r['size'][1]}; rendered at "
+            f"{r['frames_per_second']:.1f} frames/s ({r['views_per_second']:.1f} views/s, "
+            f"{r['gl_renderer'] or 'OpenGL'})")
 
 
 def _gl_renderer():
@@ -225,23 +302,27 @@ def _gl_renderer():
         return ""
 
 
-def view_stage(outdir, scene_path):
-    """An interactive pyvista window: the baked model, shaded on the CPU per vertex for the
-    current entry, with a time slider, play/pause (space) and exposure (+/-)."""
+def need_display():
+    """Refuse to start where there is no display to open a window on."""
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise InputError("meshprep view needs a display (no DISPLAY or WAYLAND_DISPLAY is set); headless, use "
                          "`meshprep render` or `meshprep timelapse`")
+
+
+def view_stage(inputs, params, progress):
+    """An interactive pyvista window on ``package`` (inputs: ``package``, ``scene``): the
+    baked model, shaded on the CPU per vertex for the current entry, with a time slider,
+    play/pause (space) and exposure (+/-). No outputs."""
+    need_display()
     import pyvista as pv
 
     from meshprep.shading.evaluate import evaluate
     from meshprep.shading.navigator import TimeLapseNavigator
 
-    scene = load_scene(scene_path)
-    package = BakedPackage.load(outdir)
+    scene, package = inputs["scene"], inputs["package"]
     nav = TimeLapseNavigator(package.lapse)
     A = package.concatenated()
-    k_sh = len(package.lapse["entries"][0]["sky_sh_rgb"])
-    T = np.ascontiguousarray(A["transfer"][:, :k_sh])
+    T = A["transfer"]
     offsets = np.cumsum([0] + [len(b["position"]) for b in package.buffers[:-1]])
     faces = np.concatenate([b["indices"] + o for b, o in zip(package.buffers, offsets)])
     poly = pv.PolyData(A["position"].astype(np.float64), np.hstack([np.full((len(faces), 1), 3), faces]).ravel())
@@ -275,5 +356,5 @@ def view_stage(outdir, scene_path):
 
     plotter.add_timer_event(max_steps=10**9, duration=100, callback=tick)
     plotter.show()
-    return {"stage": "view", "input_triangles": package.triangles, "output_triangles": package.triangles,
-            "seconds": 0.0}
+    return {}, {"stage": "view", "input_triangles": package.triangles, "output_triangles": package.triangles,
+                "seconds": 0.0}

@@ -3,22 +3,19 @@ lapse table (seed system: 92 shadow steps over the sunlit day, two sky images pe
 
 import csv
 import datetime as dt
-import json
 import math
 import time
 from pathlib import Path
 
 import numpy as np
 
-from meshprep.atomic import write_text
+from meshprep.colour import REC709_Y
 from meshprep.errors import InputError
-from meshprep.manifest import load_scene
 from meshprep.progress import Silent
 from meshprep.shading import sh
 from meshprep.shading.ephemeris import sun_positions
 from meshprep.shading.probes import read_probe
 from meshprep.shading.sky import encode_probe
-from meshprep.colour import REC709_Y
 from meshprep.shading.sun import angle_deg, fit_sun_path
 
 TEMPERATURE_C = 12.0  # for refraction (pvlib's default as well)
@@ -68,10 +65,12 @@ def _truth_table(scene):
         return {r["file"]: np.array([float(r[k]) for k in ("dir_x", "dir_y", "dir_z")]) for r in csv.DictReader(fh)}
 
 
-def sky_stage(scene_path, out, order=1, progress=None):
-    """Analyse a scene's probes and write the lapse table to ``out`` (JSON)."""
+def sky_stage(inputs, params, progress):
+    """inputs: ``scene`` (with its probes); outputs: ``lapse`` (the lapse table, the
+    document lapse.json holds)."""
     t0 = time.perf_counter()
-    scene = load_scene(scene_path)
+    scene = inputs["scene"]
+    order = params["order"]
     probes = analyse_probes(scene, order, progress)
     site = scene.site
     seen = [p for p in probes if p["sun_found"]]
@@ -150,7 +149,6 @@ def sky_stage(scene_path, out, order=1, progress=None):
         "sun_path": {"pole_elevation_deg": path.pole_elevation_deg, "declination_deg": path.declination_deg,
                      "solar_noon_local_hours": path.solar_noon_hours, "refraction_pressure_hpa": pressure},
     }
-    write_text(out, json.dumps(doc, indent=1) + "\n")
     report = {"stage": "sky", "input_triangles": 0, "output_triangles": 0, "probes": len(probes),
               "probes_with_sun": len(seen), "fit_outliers": int((~path.inlier).sum()),
               "fit_residual_deg": {"max": float(path.residual_deg[path.inlier].max()),
@@ -158,15 +156,26 @@ def sky_stage(scene_path, out, order=1, progress=None):
               "fitted_vs_spa_deg": {"max": float(vs_spa[up].max()), "mean": float(vs_spa[up].mean())} if up.any() else None,
               "fitted_vs_truth_deg": ({"max": float(vs_truth.max()), "mean": float(vs_truth.mean())}
                                       if vs_truth is not None and len(vs_truth) else None),
-              "entries": len(entries), "sh_order": order, "seconds": round(time.perf_counter() - t0, 3),
-              "output": str(out)}
-    return report
+              "entries": len(entries), "sh_order": order, "seconds": round(time.perf_counter() - t0, 3)}
+    return {"lapse": doc}, report
 
 
-def probe_stage(probe, out, mapping="equirect", order=1, keep_sun=False):
-    """One probe's SH (and sun) to ``out`` (JSON)."""
+def sky_summary(r):
+    truth = r.get("fitted_vs_truth_deg")
+    spa = r.get("fitted_vs_spa_deg")
+    return (f"{r['entries']} lapse entries from {r['probes']} probes ({r['probes_with_sun']} with a visible sun, "
+            f"{r['fit_outliers']} rejected by the path fit)"
+            + (f"; fitted sun vs SPA max {spa['max']:.3f} deg" if spa else "")
+            + (f", vs truth max {truth['max']:.3f} deg" if truth else ""))
+
+
+def probe_stage(inputs, params, progress):
+    """inputs: ``probe`` (the path of an HDR image); outputs: ``sh`` (its SH and sun, the
+    document sh.json holds)."""
     t0 = time.perf_counter()
+    probe = inputs["probe"]
     image = read_probe(probe)
+    mapping, order, keep_sun = params["mapping"], params["order"], params["keep_sun"]
     enc = encode_probe(image, mapping, order, keep_sun)
     sun = enc["sun"]
     doc = {"probe": str(probe), "mapping": mapping, "order": order, "sun_masked": bool(sun["found"] and not keep_sun),
@@ -175,7 +184,11 @@ def probe_stage(probe, out, mapping="equirect", order=1, keep_sun=False):
            "sun": ({"found": True, "direction": np.round(sun["direction"], 8).tolist(),
                     "irradiance_rgb": np.round(sun["irradiance"], 6).tolist(), "solid_angle_sr": sun["solid_angle_sr"],
                     "peak_ratio": sun["peak_ratio"]} if sun["found"] else {"found": False, "reason": sun["reason"]})}
-    write_text(out, json.dumps(doc, indent=1) + "\n")
-    return {"stage": "sky", "input_triangles": 0, "output_triangles": 0, "probe": str(probe),
-            "sun_found": sun["found"], "masked_sr": enc["masked_sr"], "seconds": round(time.perf_counter() - t0, 3),
-            "output": str(out)}
+    return {"sh": doc}, {"stage": "sky", "input_triangles": 0, "output_triangles": 0, "probe": str(probe),
+                         "sh_order": order, "sun_found": sun["found"], "masked_sr": enc["masked_sr"],
+                         "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def probe_summary(r):
+    return (f"order-{r['sh_order']} SH of {r['probe']}; sun " + ("found" if r["sun_found"] else "not found")
+            + (" and masked" if r["masked_sr"] else ""))

@@ -1,49 +1,47 @@
-"""``meshprep split``: repair a CAD filler mesh against the scan."""
+"""The split stage: a CAD filler mesh repaired against the scan (:mod:`meshprep.split`)."""
 
 import time
-from pathlib import Path
 
 from meshprep.errors import InputError
 from meshprep.mesh import concatenate
-from meshprep.meshio import load_mesh, write_obj, write_ply
-from meshprep.split import scan_resolution, split_filler
+from meshprep.split import repair_filler, scan_resolution
+
+from .artefacts import Picture
 
 
-def write_mesh(path, mesh):
-    """PLY or OBJ by suffix, atomically."""
-    suffix = Path(path).suffix.lower()
-    if suffix == ".ply":
-        write_ply(path, mesh)
-    elif suffix == ".obj":
-        write_obj(path, mesh)
-    else:
-        raise InputError(f"{path}: output must be .ply or .obj")
-
-
-def split_stage(filler_path, out, max_edge=None, scan_paths=(), tol=None, picture=None):
-    """Load, repair, write ``out``; returns the report."""
+def split_stage(inputs, params, progress):
+    """inputs: ``filler`` (Mesh or None: the scene has none), ``scan`` (list of Mesh or None);
+    outputs: ``filler`` (the repaired Mesh), ``picture``."""
     t0 = time.perf_counter()
-    if Path(out).suffix.lower() not in (".ply", ".obj"):
-        raise InputError(f"{out}: output must be .ply or .obj")
-    filler = load_mesh(filler_path)
-    scan = concatenate([load_mesh(p) for p in scan_paths], name="scan") if scan_paths else None
+    filler = inputs["filler"]
+    if filler is None:
+        return {"filler": None, "picture": None}, {"stage": "split", "input_triangles": 0, "output_triangles": 0,
+                                                   "seconds": 0.0, "note": "the scene has no filler"}
+    scan = concatenate(inputs["scan"], name="scan") if inputs.get("scan") else None
+    max_edge = params["max_edge"]
     if max_edge is None:
         if scan is None:
             raise InputError("give --max-edge M or --scan MESH (the default max edge is the scan's resolution)")
         max_edge = scan_resolution([scan])
-    if not max_edge > 0:
-        raise InputError(f"--max-edge must be > 0 [m], got {max_edge}")
     extent = float(max(filler.bounds()[1] - filler.bounds()[0]))
     if extent / max_edge > 2e4:
         raise InputError(f"--max-edge {max_edge} m is too small for a filler {extent:.1f} m across "
                          f"(over 10^8 triangles); check the units")
-    mesh, face_src, vert_map, labels, report = split_filler(filler, max_edge, scan, tol)
-    write_mesh(out, mesh)
-    if picture:
-        from .pictures import split_picture
-
-        split_picture(picture, filler, max_edge, labels, report)
-        report["picture"] = str(picture)
+    with progress.task("repairing the filler", total=1) as advance:
+        r = repair_filler(filler, max_edge, scan, params["tolerance"], params["threads"])
+        advance()
+    report = r.report
+    report["input"] = filler.name
     report["seconds"] = round(time.perf_counter() - t0, 3)
-    report["output"] = str(out)
-    return report
+    from .pictures import split_picture
+
+    return {"filler": r.mesh, "picture": Picture(split_picture, (r.subdivided, r.labels, report))}, report
+
+
+def split_summary(r):
+    if "note" in r:
+        return r["note"]
+    return (f"{r['input_triangles']:,} -> {r['output_triangles']:,} triangles (max edge {r['max_edge_m']:.3g} m); "
+            f"removed {r['duplicate_faces_removed']} duplicate, {r.get('on_scan_removed', 0)} on-scan, "
+            f"{r.get('inside_scan_removed', 0)} buried, {r['intersection_faces_removed']} intersecting faces "
+            f"({r['intersection_area_m2']:.3g} m²); {r['intersecting_pairs_after']} intersecting pairs left")

@@ -4,6 +4,8 @@ import csv
 import io
 import json
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -12,12 +14,13 @@ from meshprep.synthetic.filler import LABELS as FILLER_LABELS
 from meshprep.synthetic.scales import SCALES
 from meshprep.synthetic.sky import sky_day
 from meshprep.synthetic.temple import PARTS
-from meshprep.atomic import output_dir
 from meshprep.chunks import voxel_chunks
 from meshprep.errors import InputError
 from meshprep.meshio import write_ply
 from meshprep.progress import Silent
 from meshprep.shading.probes import write_hdr
+
+from .artefacts import FolderContent
 
 
 def _toml_value(v):
@@ -52,58 +55,92 @@ def manifest_text(date, times, n_chunk_files, scale, seed):
     return "\n".join(lines)
 
 
-def synth(outdir, scale="small", seed=0, date=None, minutes=None, force=False, progress=None):
-    """Write the synthetic scene to ``outdir``; returns the stage report (dict)."""
-    if scale not in SCALES:
-        raise InputError(f"--scale must be one of {', '.join(SCALES)}, got {scale!r}")
-    if minutes is not None and not 1 <= minutes <= 180:
-        raise InputError(f"--minutes must be within 1..180, got {minutes}")
-    progress = progress or Silent()
-    s = SCALES[scale]
-    date = date or synthetic.DEFAULT_DATE
-    minutes = minutes or s.sky_minutes
+def synth_stage(inputs, params, progress):
+    """The synthetic scene (no inputs): outputs ``scene``, the folder's content
+    (:class:`~meshprep.pipelines.artefacts.FolderContent`: the chunks, ground, filler, the
+    day of probes, their truth table and scene.toml), computed here and written by its
+    writer."""
+    s = SCALES[params["scale"]]
+    seed = params["seed"]
+    date = params["date"] or synthetic.DEFAULT_DATE
+    minutes = params["minutes"] or s.sky_minutes
     t0 = time.perf_counter()
     times = synthetic.probe_times(date, minutes, synthetic.SITE["timezone"])
-    with output_dir(outdir, force) as tmp:
-        report = _write(tmp, s, seed, date, times, progress)
+    files, report = _compute(s, seed, date, times, progress)
     report["seconds"] = round(time.perf_counter() - t0, 3)
-    report["outdir"] = str(outdir)
+    return {"scene": FolderContent(files.write)}, report
+
+
+def synth(outdir, scale="small", seed=0, date=None, minutes=None, force=False, progress=None):
+    """Write the synthetic scene to ``outdir`` (the ``synth`` stage and its writer); returns
+    the stage's report."""
+    from .artefacts import save
+    from .stages import REGISTRY
+
+    stage = REGISTRY["synth"]
+    params = stage.resolve({"scale": scale, "seed": seed, "date": date, "minutes": minutes, "force": force})
+    out = Path(outdir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
+        raise InputError(f"{out} exists and is not empty (pass --force to replace it)")
+    outputs, report = stage.function({}, params, progress or Silent())
+    save("folder", outputs["scene"], out, force=True)
+    report["output"] = str(outdir)
     return report
 
 
-def _write(out, s, seed, date, times, progress):
+def synth_summary(r):
+    return (f"{r['temple_triangles']:,} scan triangles in {r['chunks']} chunks, {r['ground_triangles']:,} ground, "
+            f"{r['filler_triangles']} filler, {r['sky_images']} sky probes")
+
+
+@dataclass
+class _SceneFiles:
+    """The synthetic scene in memory, and how its folder is written."""
+
+    s: object
+    seed: int
+    date: object
+    times: list
+    chunks: list
+    ground: object
+    filler: object
+    images: list
+    truth: dict
+    facts: dict
+
+    def write(self, out):
+        for key, chunk, _ in self.chunks:
+            write_ply(out / "temple" / "chunk_{:02d}_{:02d}_{:02d}.ply".format(*key), chunk)
+        write_ply(out / "ground.ply", self.ground)
+        write_ply(out / "filler.ply", self.filler)
+        names = [f"sky_{t.strftime('%H%M')}.hdr" for t in self.times]
+        for name, image in zip(names, self.images):
+            write_hdr(out / "sky" / name, image)
+        truth = self.truth
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(["file", "time", "azimuth_deg", "elevation_deg", "true_elevation_deg", "dir_x", "dir_y",
+                         "dir_z", "irradiance_r", "irradiance_g", "irradiance_b", "clear_irradiance_r",
+                         "clear_irradiance_g", "clear_irradiance_b", "cloud_transmittance", "airmass"])
+        for k, (name, t) in enumerate(zip(names, self.times)):
+            d = truth["direction"][k]
+            row = [name, t.isoformat(), truth["azimuth_deg"][k], truth["elevation_deg"][k],
+                   truth["true_elevation_deg"][k], *d, *truth["irradiance"][k], *truth["clear_irradiance"][k],
+                   truth["cloud_transmittance"][k], truth["airmass"][k]]
+            writer.writerow([row[0], row[1]] + [f"{x:.9g}" for x in row[2:]])
+        (out / "sky" / "sun_truth.csv").write_text(buf.getvalue())
+        (out / "truth").mkdir(exist_ok=True)
+        (out / "truth" / "scene.json").write_text(json.dumps(self.facts, indent=2) + "\n")
+        (out / "scene.toml").write_text(manifest_text(self.date, self.times, len(self.chunks), self.s.name, self.seed))
+
+
+def _compute(s, seed, date, times, progress):
     with progress.task("geometry", total=2) as advance:
         temple, ground, filler, info = synthetic.make_geometry(s.name, seed, advance)
     chunks = voxel_chunks(temple, s.chunk_m, origin=temple.bounds()[0] - 1e-3)
-    with progress.task("writing chunks", total=len(chunks) + 2) as advance:
-        for key, chunk, _ in chunks:
-            write_ply(out / "temple" / "chunk_{:02d}_{:02d}_{:02d}.ply".format(*key), chunk)
-            advance()
-        write_ply(out / "ground.ply", ground)
-        write_ply(out / "filler.ply", filler)
-        advance(2)
-
     site = (synthetic.SITE["latitude_deg"], synthetic.SITE["longitude_deg"], synthetic.SITE["elevation_m"])
     with progress.task("sky probes", total=len(times)) as advance:
         images, truth = sky_day(times, site, *s.sky_size, seed=seed, progress=advance)
-    names = [f"sky_{t.strftime('%H%M')}.hdr" for t in times]
-    for name, image in zip(names, images):
-        write_hdr(out / "sky" / name, image)
-
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["file", "time", "azimuth_deg", "elevation_deg", "true_elevation_deg", "dir_x", "dir_y",
-                     "dir_z", "irradiance_r", "irradiance_g", "irradiance_b", "clear_irradiance_r",
-                     "clear_irradiance_g", "clear_irradiance_b", "cloud_transmittance", "airmass"])
-    for k, (name, t) in enumerate(zip(names, times)):
-        d = truth["direction"][k]
-        row = [name, t.isoformat(), truth["azimuth_deg"][k], truth["elevation_deg"][k],
-               truth["true_elevation_deg"][k], *d, *truth["irradiance"][k], *truth["clear_irradiance"][k],
-               truth["cloud_transmittance"][k], truth["airmass"][k]]
-        writer.writerow([row[0], row[1]] + [f"{x:.9g}" for x in row[2:]])
-    (out / "sky" / "sun_truth.csv").write_text(buf.getvalue())
-    (out / "truth").mkdir(exist_ok=True)
-
     n_temple = temple.n_faces
     facts = {
         "scale": s.name, "seed": seed, "date": date.isoformat(),
@@ -121,12 +158,11 @@ def _write(out, s, seed, date, times, progress):
                 "cover_hours": truth["cover_hours"].tolist()},
         "parts": list(PARTS),
     }
-    (out / "truth" / "scene.json").write_text(json.dumps(facts, indent=2) + "\n")
-    (out / "scene.toml").write_text(manifest_text(date, times, len(chunks), s.name, seed))
-    return {"stage": "synth", "input_triangles": 0,
-            "output_triangles": n_temple + ground.n_faces + filler.n_faces,
-            "temple_triangles": n_temple, "temple_target": s.temple_triangles,
-            "ground_triangles": ground.n_faces, "filler_triangles": filler.n_faces,
-            "chunks": len(chunks), "sky_images": len(times),
-            "sun_covered_images": int(np.sum(truth["cloud_transmittance"] < 0.5)),
-            "scale": s.name, "seed": seed}
+    report = {"stage": "synth", "input_triangles": 0,
+              "output_triangles": n_temple + ground.n_faces + filler.n_faces,
+              "temple_triangles": n_temple, "temple_target": s.temple_triangles,
+              "ground_triangles": ground.n_faces, "filler_triangles": filler.n_faces,
+              "chunks": len(chunks), "sky_images": len(times),
+              "sun_covered_images": int(np.sum(truth["cloud_transmittance"] < 0.5)),
+              "scale": s.name, "seed": seed}
+    return _SceneFiles(s, seed, date, times, chunks, ground, filler, images, truth, facts), report

@@ -107,6 +107,7 @@ class BakedPackage:
 
     @classmethod
     def load(cls, folder):
+        """Read the package ``meshprep bake`` wrote into ``folder`` (baked.glb + lapse.json)."""
         from meshprep.gltf import read_glb
 
         folder = Path(folder)
@@ -120,12 +121,18 @@ class BakedPackage:
             raise InputError(f"{lapse_path}: not valid JSON ({exc})") from None
         if not lapse.get("entries"):
             raise InputError(f"{lapse_path}: no entries")
+        return cls.from_gltf_meshes(read_glb(glb), lapse, folder, glb)
+
+    @classmethod
+    def from_gltf_meshes(cls, meshes, lapse, folder, source="baked.glb"):
+        """The package from glTF meshes as :func:`meshprep.gltf.read_glb` gives them (or as
+        bake hands them to :func:`meshprep.gltf.write_glb`) and the lapse table."""
         buffers = []
-        for m in read_glb(glb):
+        for m in meshes:
             a = m["attributes"]
             missing = [k for k in ("POSITION", "NORMAL", "COLOR_0", "_SHADOWMASK", "_SHTRANSFER") if k not in a]
             if missing:
-                raise InputError(f"{glb}: mesh {m['name']!r} lacks {', '.join(missing)}: not a baked package")
+                raise InputError(f"{source}: mesh {m['name']!r} lacks {', '.join(missing)}: not a baked package")
             n = len(a["POSITION"])
             blocks = [np.asarray(a[k], np.float32).reshape(n, -1)
                       for k in ("_SHTRANSFER", "_SHTRANSFER1", "_SHTRANSFER2") if k in a]
@@ -135,20 +142,32 @@ class BakedPackage:
             mask = np.zeros((n, 4), np.float32)
             m4 = np.asarray(a["_SHADOWMASK"], np.float32).reshape(n, -1)[:, :4]
             mask[:, :m4.shape[1]] = m4
-            buffers.append({"name": m["name"], "indices": m["indices"], "position": np.asarray(a["POSITION"], np.float32),
+            buffers.append({"name": m["name"], "indices": np.asarray(m["indices"], np.int64).reshape(-1, 3),
+                            "position": np.asarray(a["POSITION"], np.float32),
                             "normal": np.asarray(a["NORMAL"], np.float32),
                             "albedo": np.asarray(a["COLOR_0"], np.float32)[:, :3],
                             "mask": mask, "transfer": t})
         if not buffers:
-            raise InputError(f"{glb}: no meshes")
+            raise InputError(f"{source}: no meshes")
         return cls(buffers, lapse, folder)
+
+    @property
+    def sh_coefficients(self):
+        """int: SH coefficients per colour channel of the sky and the transfer (4 for order
+        1, 9 for order 2), from the lapse table's ``sh_order``."""
+        from . import sh
+
+        order = self.lapse.get("sh_order")
+        if order not in (1, 2):
+            raise InputError(f"{self.folder / 'lapse.json'}: sh_order must be 1 or 2, got {order!r}")
+        return sh.n_coefficients(order)
 
     def concatenated(self):
         """Every buffer's vertex arrays stacked: dict of (n_total, k) float32 arrays, the
-        transfer cut to the lapse's SH coefficient count (4 or 9)."""
+        transfer cut to the lapse's SH coefficient count (:attr:`sh_coefficients`)."""
         out = {k: np.ascontiguousarray(np.concatenate([b[k] for b in self.buffers]))
                for k in ("position", "normal", "albedo", "mask", "transfer")}
-        out["transfer"] = np.ascontiguousarray(out["transfer"][:, :len(self.lapse["entries"][0]["sky_sh_rgb"])])
+        out["transfer"] = np.ascontiguousarray(out["transfer"][:, :self.sh_coefficients])
         return out
 
     @property

@@ -1,0 +1,344 @@
+"""The artefacts that flow between stages, and one reader and one writer per kind.
+
+A stage's :class:`~meshprep.pipelines.registry.Port` names a kind; whoever runs the stage
+(the command line, ``meshprep run``) reads its inputs and writes its outputs through the
+kind. ``save`` writes an artefact and returns it *as stored* — what ``load`` reads back from
+the file (a mesh with float32 coordinates, 8-bit albedo) — and ``stored`` gives that form
+without writing, so a stage downstream gets the same input whether the artefact comes from
+the cache, from a fresh file or from memory.
+
+Kinds: ``scene`` (scene.toml), ``mesh`` (PLY or OBJ), ``mesh64`` (a mesh whose PLY keeps float64
+coordinates), ``meshes`` (several), ``lapse``
+(lapse.json), ``path`` (a file the stage reads itself: one probe), ``probes`` (a scene's probe
+files), ``sh`` (one probe's SH, JSON), ``buffers`` (a
+folder of buffer OBJs, buffers.glb and index_maps.npz; read back as the buffer layout),
+``package`` (baked.glb, lapse.json, shadow_uint32.npz and baked_view.png), ``picture``
+(a PNG drawn on request), ``frames`` (PNG frames), ``video`` (.mp4 or .gif), and
+``folder`` (a folder a stage fills itself: the synthetic scene).
+"""
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from meshprep.atomic import atomic_path, output_dir, write_npz, write_text
+from meshprep.errors import InputError
+
+
+@dataclass(frozen=True)
+class Kind:
+    """How one kind of artefact is read and written.
+
+    ``load(path)`` reads it; ``save(obj, path)`` writes it (a file atomically; a folder kind
+    into the existing, empty folder ``path``) and returns it as stored; ``stored(obj)`` the
+    stored form without writing; ``suffixes`` the file suffixes it may be written as (the
+    command line checks an output's suffix before any work).
+    """
+
+    name: str
+    load: Callable | None = None
+    save: Callable | None = None
+    stored: Callable | None = None
+    suffixes: tuple = ()
+    folder: bool = False
+
+    def check_output(self, path, option):
+        """Refuse an output path this kind cannot be written as (before any work)."""
+        if self.suffixes and Path(path).suffix.lower() not in self.suffixes:
+            names = " or ".join(self.suffixes)
+            raise InputError(f"{path}: {option} must name a {names} file")
+
+    def as_stored(self, obj):
+        return obj if self.stored is None or obj is None else self.stored(obj)
+
+
+@dataclass
+class Picture:
+    """A picture a stage can draw: ``draw(path, *args)`` once asked for (drawing is the
+    costly part, so it waits for a writer)."""
+
+    draw: Callable
+    args: tuple = ()
+
+    def __call__(self, path):
+        self.draw(path, *self.args)
+        return path
+
+
+@dataclass
+class Frames:
+    """Rendered frames: ``images`` {label: uint8 (H, W, 3)}; written as ``frame_<label>.png``
+    in a folder, or as one PNG."""
+
+    images: dict
+
+
+@dataclass
+class Video:
+    """Frames of one size and their rate, for :func:`meshprep.pipelines.render.write_video`."""
+
+    frames: list
+    fps: float
+
+
+@dataclass
+class FolderContent:
+    """A folder's content that its stage writes itself: ``write(folder)``."""
+
+    write: Callable
+    value: Any = None
+
+
+# -- readers and writers ---------------------------------------------------------------------
+
+def _load_scene(path):
+    from meshprep.manifest import load_scene
+
+    return load_scene(path)
+
+
+def _load_mesh(path, units="m"):
+    from meshprep.meshio import load_mesh
+
+    return load_mesh(path, units)
+
+
+def _save_mesh(mesh, path, double=None):
+    from meshprep.meshio import ply_stored, write_mesh
+
+    write_mesh(path, mesh, double)
+    if Path(path).suffix.lower() == ".ply":
+        return ply_stored(mesh, double)
+    return _load_mesh(path)  # OBJ stores text: read back what was written
+
+
+def _stored_mesh(mesh, double=None):
+    from meshprep.meshio import ply_stored
+
+    return ply_stored(mesh, double)
+
+
+def _load_json(path, what):
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file (give {what})")
+    try:
+        return json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+
+
+def _load_lapse(path):
+    doc = _load_json(path, "the lapse.json that `meshprep sky` wrote")
+    if not isinstance(doc, dict) or doc.get("format") != "meshprep lapse 1" or not doc.get("entries"):
+        raise InputError(f"{path}: not a lapse table (no 'format': 'meshprep lapse 1' with entries); give the "
+                         "lapse.json that `meshprep sky` wrote")
+    return doc
+
+
+def lapse_text(doc):
+    """lapse.json's text for the lapse table ``doc`` (one layout wherever it is written)."""
+    return json.dumps(doc, indent=1) + "\n"
+
+
+def _save_lapse(doc, path):
+    text = lapse_text(doc)
+    write_text(path, text)
+    return json.loads(text)
+
+
+def _stored_lapse(doc):
+    return json.loads(lapse_text(doc))
+
+
+def _save_json(doc, path):
+    write_text(path, json.dumps(doc, indent=1) + "\n")
+    return doc
+
+
+def _buffer_layout(buffers):
+    from meshprep.buffers import BufferLayout
+
+    return [BufferLayout(f"buffer_{k:04d}", b.mesh.faces, b.face_src, b.vert_src) for k, b in enumerate(buffers)]
+
+
+def _save_buffers(buffers, folder):
+    from meshprep.gltf import write_glb
+    from meshprep.meshio import write_obj
+
+    from .pictures import buffers_picture
+
+    folder = Path(folder)
+    gl = []
+    for k, b in enumerate(buffers):
+        write_obj(folder / f"buffer_{k:04d}.obj", b.mesh, b.normals)
+        attrs = {"POSITION": b.mesh.vertices.astype(np.float32), "NORMAL": b.normals}
+        if b.mesh.albedo is not None:
+            attrs["COLOR_0"] = b.mesh.albedo.astype(np.float32)
+        gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs})
+    write_glb(folder / "buffers.glb", gl)
+    write_npz(folder / "index_maps.npz", {**{f"face_src_{k:04d}": b.face_src for k, b in enumerate(buffers)},
+                                          **{f"vert_src_{k:04d}": b.vert_src for k, b in enumerate(buffers)}})
+    buffers_picture(folder / "buffers.png", buffers)
+    return _buffer_layout(buffers)
+
+
+def _load_buffers(folder):
+    """The buffer layout of a folder ``meshprep buffers`` wrote: per buffer its faces (the
+    glTF's indices), source faces and source vertices (index_maps.npz)."""
+    from meshprep.buffers import BufferLayout
+    from meshprep.gltf import read_glb
+
+    folder = Path(folder)
+    glb, maps = folder / "buffers.glb", folder / "index_maps.npz"
+    for p in (glb, maps):
+        if not p.is_file():
+            raise InputError(f"{folder}: no {p.name} — give the folder `meshprep buffers` wrote")
+    try:
+        index = np.load(maps)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{maps}: not readable ({exc})") from None
+    out = []
+    for m in read_glb(glb):
+        name = m["name"]
+        if f"face_src_{name[-4:]}" not in index.files:
+            raise InputError(f"{maps}: no index maps for {name!r}; the folder's files do not belong together")
+        out.append(BufferLayout(name, m["indices"], index[f"face_src_{name[-4:]}"].astype(np.int64),
+                                index[f"vert_src_{name[-4:]}"].astype(np.int64)))
+    return out
+
+
+def _stored_buffers(buffers):
+    return _buffer_layout(buffers)
+
+
+def _save_package(result, folder):
+    return result.write(Path(folder))
+
+
+def _load_package(folder):
+    from meshprep.shading.runtime import BakedPackage
+
+    return BakedPackage.load(folder)
+
+
+def _save_picture(picture, path):
+    with atomic_path(path) as tmp:
+        picture(Path(tmp))
+    return path
+
+
+def _save_png(image, path):
+    import imagecodecs
+
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(imagecodecs.png_encode(image))
+    return path
+
+
+def _save_frames(frames, path):
+    path = Path(path)
+    if path.suffix.lower() == ".png":  # one frame, named by the command line
+        if len(frames.images) != 1:
+            raise InputError(f"{path}: {len(frames.images)} frames cannot go to one PNG; give one time")
+        _save_png(next(iter(frames.images.values())), path)
+    else:  # a folder: frame_<label>.png each
+        for label, image in frames.images.items():
+            _save_png(image, path / f"frame_{label}.png")
+    return frames
+
+
+def _save_video(video, path):
+    from .render import write_video
+
+    write_video(path, video.frames, video.fps)
+    return path
+
+
+def _save_folder(content, folder):
+    content.write(Path(folder))
+    return content.value
+
+
+KINDS = {k.name: k for k in [
+    Kind("scene", load=_load_scene, suffixes=(".toml",)),
+    Kind("mesh", load=_load_mesh, save=_save_mesh, stored=_stored_mesh, suffixes=(".ply", ".obj")),
+    # a mesh whose coordinates go on in full (float64 PLY): the repaired filler, whose edge
+    # midpoints stay where the subdivision put them
+    Kind("mesh64", load=_load_mesh, save=lambda m, p: _save_mesh(m, p, True), stored=lambda m: _stored_mesh(m, True),
+         suffixes=(".ply", ".obj")),
+    Kind("meshes", load=_load_mesh),
+    Kind("lapse", load=_load_lapse, save=_save_lapse, stored=_stored_lapse, suffixes=(".json",)),
+    Kind("path", load=Path),
+    Kind("probes"),
+    Kind("sh", save=_save_json, suffixes=(".json",)),
+    Kind("buffers", load=_load_buffers, save=_save_buffers, stored=_stored_buffers, folder=True),
+    Kind("package", load=_load_package, save=_save_package, folder=True),
+    Kind("picture", save=_save_picture, suffixes=(".png",)),
+    Kind("frames", save=_save_frames, suffixes=(".png",)),
+    Kind("video", save=_save_video, suffixes=(".mp4", ".gif")),
+    Kind("folder", save=_save_folder, folder=True),
+]}
+
+
+def save(kind, obj, path, force=True):
+    """Write ``obj`` as ``kind`` to ``path`` on the command line: a file atomically; a
+    folder kind into a fresh folder that replaces ``path`` once complete (``force``: replace
+    an existing non-empty folder; else that is an error before any work). Returns it as
+    stored."""
+    k = KINDS[kind]
+    if k.folder:
+        with output_dir(path, force) as tmp:
+            return k.save(obj, tmp)
+    return k.save(obj, path)
+
+
+# -- the files a scene manifest names ------------------------------------------------------
+
+#: the parts of a scene that stages take (``upstream="scene.<part>"``)
+SCENE_PARTS = ("chunks", "ground", "filler", "probes")
+
+
+def scene_files(scene, part):
+    """The files behind ``scene.<part>`` (a list of paths; empty when the scene has none)."""
+    if part == "chunks":
+        return list(scene.model.chunks)
+    if part in ("ground", "filler"):
+        path = getattr(scene.model, part)
+        return [path] if path else []
+    if part == "probes":
+        return list(scene.sky.probes) if scene.sky else []
+    raise KeyError(f"a scene has no part {part!r}; it has {', '.join(SCENE_PARTS)}")
+
+
+def scene_part(scene, part, progress=None):
+    """``scene.<part>`` loaded: ``chunks`` a list of Mesh (one per chunk file), ``ground``
+    and ``filler`` a Mesh or None, ``probes`` the list of probe paths (the sky stage reads
+    them one at a time). Meshes are read in the manifest's ``[model] units``."""
+    from meshprep.meshio import load_mesh
+
+    from ..progress import Silent
+
+    files = scene_files(scene, part)
+    if part == "probes":
+        return files
+    units = scene.model.units
+    if part == "chunks":
+        out = []
+        with (progress or Silent()).task("loading chunks", total=len(files)) as advance:
+            for path in files:
+                out.append(load_mesh(path, units))
+                advance()
+        return out
+    return load_mesh(files[0], units) if files else None
+
+
+def load_scene_meshes(scene, progress=None):
+    """The scene's chunks (one Mesh, concatenated), ground and filler (Mesh or None), checked."""
+    from meshprep.mesh import concatenate
+
+    return (concatenate(scene_part(scene, "chunks", progress), name="chunks"), scene_part(scene, "ground"),
+            scene_part(scene, "filler"))

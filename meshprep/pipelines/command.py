@@ -1,0 +1,169 @@
+"""One stage run as its command runs it: the inputs read from the files given, the ones not
+given made by their upstream stages (in memory, through the same records ``meshprep run``
+uses), the stage called once, its outputs written atomically. :mod:`meshprep.cli` parses
+the command line into a call of :func:`run_command`; nothing here knows about click.
+"""
+
+from pathlib import Path
+
+from meshprep.errors import InputError
+from meshprep.progress import Silent
+
+from . import artefacts
+from .artefacts import KINDS
+
+
+class Resolver:
+    """The inputs of one command: files given on the command line, the scene's parts, and
+    the outputs of upstream stages run here (each at most once, with ``upstream_params``).
+    An artefact the command was given stands for its upstream reference everywhere: when
+    bake cuts the buffers itself, it cuts them from the mesh it was given."""
+
+    def __init__(self, registry, scene=None, upstream_params=None, progress=None):
+        self.registry = registry
+        self.scene = scene
+        self.upstream_params = upstream_params or {}
+        self.progress = progress or Silent()
+        self.known = {}  # upstream reference -> value given on the command line
+        self.parts = {}
+        self.outputs = {}
+        self.reports = {}
+
+    def part(self, name):
+        if name not in self.parts:
+            self.parts[name] = artefacts.scene_part(self.scene, name, self.progress)
+        return self.parts[name]
+
+    def source(self, port, owner):
+        """The value of ``port`` (of stage ``owner``) from its upstream."""
+        ref = port.upstream
+        if ref is None:
+            return None
+        if ref in self.known:
+            return self.known[ref]
+        if ref == "scene" or ref.startswith("scene."):
+            if self.scene is None:
+                if port.required:
+                    raise InputError(f"{owner}: no scene manifest to take {port.name} from")
+                return None
+            return self.scene if ref == "scene" else self.part(ref.split(".", 1)[1])
+        stage_name, out_name = ref.split(".")
+        if stage_name not in self.outputs:
+            stage = self.registry[stage_name]
+            inputs = {p.name: self.source(p, stage_name) for p in stage.takes}
+            params = stage.resolve(self.upstream_params.get(stage_name, {}))
+            self.outputs[stage_name], self.reports[stage_name] = stage.function(inputs, params, self.progress)
+        port_out = self.registry[stage_name].output(out_name)
+        return KINDS[port_out.kind].as_stored(self.outputs[stage_name][out_name])
+
+
+def _load(port, value):
+    kind = KINDS[port.kind]
+    if kind.load is None:
+        raise InputError(f"{port.cli}: cannot be read from a file")
+    if port.multiple:
+        return [kind.load(v) for v in value]
+    return kind.load(value)
+
+
+def _given(value):
+    return value is not None and value != () and value != []
+
+
+def check_outputs(stage, outputs, params):
+    """Refuse, before any work, outputs that cannot be written: a wrong suffix, a folder
+    where a file goes (or a file where a folder goes), a non-empty folder without ``force``."""
+    force = params.get("force", True)
+    for port in stage.writes:
+        path = outputs.get(port.name)
+        if not _given(path):
+            continue
+        kind = KINDS[port.kind]
+        p = Path(path)
+        if kind.folder:
+            if p.exists() and not p.is_dir():
+                raise InputError(f"{p} exists and is not a folder")
+            if p.is_dir() and any(p.iterdir()) and not force:
+                raise InputError(f"{p} exists and is not empty (pass --force to replace it)")
+        else:
+            kind.check_output(p, port.cli)
+            if p.is_dir():
+                raise InputError(f"{p} is a folder; {port.cli} names a file")
+
+
+def run_command(stage, inputs, outputs, params, upstream_params=None, registry=None, progress=None):
+    """Run ``stage`` as its command does.
+
+    Parameters
+    ----------
+    inputs : {port name: path, or list of paths} — the files given for the stage's inputs
+        (an input not given comes from its upstream)
+    outputs : {port name: path} — where to write the stage's outputs (an output not given is
+        not written)
+    params : {name: value} — the stage's parameters as given (the rest take their default)
+    upstream_params : {stage name: {name: value}} — parameters of upstream stages this
+        command runs itself (the record's ``expose``)
+
+    Returns the report, with ``upstream`` holding the reports of the stages run for inputs
+    that were not given, and the paths written.
+    """
+    registry = registry or _registry()
+    progress = progress or Silent()
+    precheck = stage.extra.get("precheck")
+    if precheck is not None:
+        precheck()
+    params = stage.resolve({k: v for k, v in params.items() if v is not None})
+    check_outputs(stage, outputs, params)
+    scene_port = next((p for p in stage.takes if p.kind == "scene"), None)
+    scene = None
+    if scene_port is not None and _given(inputs.get(scene_port.name)):
+        scene = _load(scene_port, inputs[scene_port.name])
+    resolver = Resolver(registry, scene, upstream_params, progress)
+    values = {}
+    for port in stage.takes:
+        if port is scene_port:
+            values[port.name] = scene
+        elif _given(inputs.get(port.name)):
+            values[port.name] = _load(port, inputs[port.name])
+            if port.upstream:
+                resolver.known[port.upstream] = values[port.name]
+    for port in stage.takes:
+        if port is not scene_port and not _given(inputs.get(port.name)):
+            values[port.name] = resolver.source(port, stage.name)
+    made, report = stage.function(values, params, progress)
+    written = {}
+    for port in stage.writes:
+        path = outputs.get(port.name)
+        if _given(path) and made.get(port.name) is not None:
+            artefacts.save(port.kind, made[port.name], path, force=True)
+            written[port.name] = str(path)
+    if written:
+        report["output"] = next(iter(written.values()))
+        report["written"] = written
+    if resolver.reports:
+        report["upstream"] = resolver.reports
+    return report
+
+
+def _registry():
+    from .stages import REGISTRY
+
+    return REGISTRY
+
+
+def run_files(name, inputs=None, outputs=None, progress=None, **params):
+    """Stage ``name`` run from Python as its command runs it: ``inputs`` and ``outputs`` map
+    the record's port names to paths, ``params`` are the stage's (and, as ``<stage>__<name>``,
+    an upstream stage's the command exposes). Returns the report.
+
+    >>> run_files("sky", {"scene": "scene.toml"}, {"lapse": "lapse.json"}, order=2)  # doctest: +SKIP
+    """
+    registry = _registry()
+    own, upstream = {}, {}
+    for key, value in params.items():
+        if "__" in key:
+            stage, pname = key.split("__", 1)
+            upstream.setdefault(stage, {})[pname] = value
+        else:
+            own[key] = value
+    return run_command(registry[name], inputs or {}, outputs or {}, own, upstream, registry, progress)

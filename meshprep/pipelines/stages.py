@@ -1,0 +1,325 @@
+"""The stage registry: one record per stage — its parameters, the artefacts it takes and
+writes, its function and its summary line. The command line (:mod:`meshprep.cli`),
+``meshprep run``'s options, cache keys and report (:mod:`meshprep.pipelines.run`) are
+generated from :data:`REGISTRY`; docs/design.md says how to add a stage.
+
+The pipeline's graph is the ``upstream`` of each record's inputs::
+
+    scene.filler, scene.chunks ──> split ──filler──> lod <── scene, scene.chunks, scene.ground
+                                     │                │
+                                     │               mesh
+                                     │                v
+                                     │              cull <── scene ──> sky <── scene.probes
+                                     │                │                 │
+                                     │               mesh             lapse
+                                     │                v                 │
+                                     │             buffers              │
+                                     │                │                 │
+                                     │             buffers              │
+                                     v                v                 v
+          scene.chunks, scene.ground, filler ──────> bake <── cull's mesh
+                                                      │
+                                                   package
+                                                      v
+                                                    render
+"""
+
+import datetime as dt
+
+from meshprep.cull.sampler import RAYS_PER_PIXEL
+from meshprep.synthetic.scales import SCALES
+
+from .bake import bake_stage, bake_summary
+from .buffers import buffers_stage, buffers_summary
+from .check import check_stage, check_summary
+from .cull import cull_stage, cull_summary
+from .lod import lod_stage, lod_summary
+from .registry import Param, Port, Stage
+from .render import (check_eye, check_size, check_times, need_display, parse_eye, parse_size, parse_times,
+                     render_stage, render_summary, timelapse_stage, timelapse_summary, view_stage)
+from .sky import probe_stage, probe_summary, sky_stage, sky_summary
+from .split import split_stage, split_summary
+from .synth import synth_stage, synth_summary
+
+
+def _parse_date(text):
+    from meshprep.errors import InputError
+
+    try:
+        return dt.date.fromisoformat(str(text))
+    except ValueError:
+        raise InputError(f"--date {text!r}: give the day as YYYY-MM-DD, e.g. 2026-06-21") from None
+
+
+def _wxh(size):
+    return f"{size[0]}x{size[1]}"
+
+
+def _check_date(value):
+    if isinstance(value, dt.datetime):
+        return value.date()
+    if isinstance(value, dt.date):
+        return value
+    return _parse_date(value)
+
+
+# -- parameters several stages share: one declaration each -----------------------------------
+
+THREADS = Param("threads", int, None, "Worker threads for the ray casts; the result does not depend on it", low=1,
+                short="-j", cache=False, derived="every core")
+SEED = Param("seed", int, 0, "Random seed: the same seed gives the same result")
+ORDER = Param("order", int, 1, "SH order of the sky and the transfer: 1 (4 coefficients, the seed system's) or "
+              "2 (9)", choices=(1, 2))
+WINDOW = Param("window", str, None, "Draw only this window", derived="every window, side by side", metavar="NAME",
+               run=False)
+EYE = Param("eye", tuple, None, "Eye position in the room", unit="m", derived="the room's centre", metavar="X,Y,Z",
+            parse=parse_eye, normalise=check_eye, run=False)
+EXPOSURE = Param("exposure", float, None, "Exposure", unit="stops", derived="each lapse entry's automatic one",
+                 metavar="STOPS", run=False)
+STEREO = Param("stereo", bool, False, "A left | right pair per window (off-axis from each eye)", run=False)
+EYE_SEPARATION = Param("eye_separation", float, 0.064, "Stereo eye separation", unit="m", above=0, run=False)
+
+# -- the artefacts stages hand on ------------------------------------------------------------
+
+SCENE = Port("scene", "scene", "The scene manifest (room box, windows, site, sky)", cli="--scene",
+             upstream="scene")
+SCENE_ARG = Port("scene", "scene", "The scene manifest", cli="SCENE", upstream="scene")
+CHUNKS = Port("chunks", "meshes", "The scanned chunks (full resolution)", upstream="scene.chunks")
+GROUND = Port("ground", "mesh", "The ground", required=False, upstream="scene.ground")
+REPAIRED_FILLER = Port("filler", "mesh", "The repaired CAD filler (`meshprep split`'s output); default: split "
+                       "the manifest's filler first", cli="--filler", required=False, upstream="split.filler")
+PACKAGE = Port("package", "package", "A baked package (the folder `meshprep bake` wrote)", cli="PACKAGE",
+               upstream="bake.package")
+
+
+SPLIT = Stage(
+    name="split",
+    help="Repair CAD filler: conforming split to a max edge, remove self-intersecting and redundant parts.",
+    function=split_stage, summary=split_summary,
+    params=(
+        Param("max_edge", float, None, "Longest edge allowed", unit="m", above=0,
+              derived="the scan's median edge length", metavar="M"),
+        Param("tolerance", float, None, "Distance within which a filler face lies on the scan", unit="m",
+              above=0, derived="half the scan's resolution", metavar="M"),
+        THREADS,
+    ),
+    takes=(
+        Port("filler", "mesh", "The CAD filler mesh", cli="FILLER", upstream="scene.filler"),
+        Port("scan", "meshes", "Scanned mesh(es) the filler must not duplicate", cli="--scan", required=False,
+             multiple=True, upstream="scene.chunks"),
+    ),
+    writes=(
+        Port("filler", "mesh64", "The repaired filler (PLY/OBJ)", cli="-o", file="filler_split.ply"),
+        Port("picture", "picture", "A PNG of the filler coloured by what became of each face", cli="--picture",
+             required=False, file="split.png", optional_output=True),
+    ),
+)
+
+LOD = Stage(
+    name="lod",
+    help="Distance-banded static LOD: merge chunks, simplify per band, crack-free seams.",
+    function=lod_stage, summary=lod_summary,
+    params=(
+        Param("budget", int, None, "Total triangle budget (one pixel error shared by every band) instead of "
+              "--pixel-error", unit="triangles", low=1),
+        Param("pixel_error", float, 1.0, "Geometric error allowed, in window pixels seen from the room point "
+              "nearest to each band", unit="px", above=0, metavar="PX"),
+        Param("first_band", float, 10.0, "Outer limit of the first band; the limits double", unit="m", above=0,
+              metavar="M", run=False),
+        Param("enforce", bool, True, "Tighten meshoptimizer's error per band until the measured Hausdorff distance "
+              "fits the pixel error", run=False),
+    ),
+    takes=(SCENE_ARG, CHUNKS, GROUND, REPAIRED_FILLER),
+    writes=(
+        Port("mesh", "mesh", "The simplified scene (PLY/OBJ)", cli="-o", file="lod.ply"),
+        Port("picture", "picture", "A PNG of the bands", cli="--picture", required=False, file="lod.png",
+             optional_output=True),
+    ),
+)
+
+CULL = Stage(
+    name="cull",
+    help="Remove every face no point of the room can see through its windows; measure the error.",
+    doc="""Remove every face that no point of the room box can see through a window.
+
+    Exact passes first (faces back-facing from all 8 box corners; faces outside every shaft
+    from the box through a window), then from-region visibility sampling with Embree (box
+    corners, random rays, adaptive phases around new finds and their silhouettes) and a
+    safety ring. --validate N renders N random eye points through every window (first hit
+    per pixel against the full model) and reports the missing pixels.""",
+    function=cull_stage, summary=cull_summary,
+    params=(
+        Param("validate", int, 0, "Measure missing pixels from N random eye points (independent of the sampler's)",
+              unit="eye points", low=0, run_default=100),
+        Param("pixel_stride", int, 1, "Validate every S-th pixel in each direction (counts scaled by S*S)", low=1,
+              run_default=4),
+        SEED,
+        Param("random_rays", int, None, "Rays of the random sampling phase", unit="rays", low=0,
+              derived=f"{RAYS_PER_PIXEL} per window pixel", aliases=("--rays",), run_aliases=("--cull-rays",)),
+        Param("ring", int, 1, "Rings of adjacent faces kept around the faces seen", low=0),
+        Param("min_new", int, None, "Stop the adaptive phases when one finds fewer new faces", unit="faces",
+              low=1, derived="1, when one finds none"),
+        Param("double_sided", bool, False, "Faces are seen from both sides (thin or two-sided geometry): no "
+              "back-face pass, and hits from behind count"),
+        Param("curve", bool, False, "With --validate: also measure the result after each sampling phase",
+              run=False),
+        THREADS,
+    ),
+    takes=(
+        Port("mesh", "mesh", "The mesh to cull (lod's output)", cli="MESH", upstream="lod.mesh"),
+        SCENE,
+        Port("occluders", "meshes", "Meshes that block the view but are not culled or written", cli="--occluders",
+             required=False, multiple=True),
+    ),
+    writes=(
+        Port("mesh", "mesh", "The culled mesh (PLY/OBJ)", cli="-o", file="cull.ply"),
+        Port("picture", "picture", "A PNG of the kept and removed faces by pass, and the hit heat map",
+             cli="--picture", required=False, file="cull.png", optional_output=True),
+    ),
+)
+
+BUFFERS = Stage(
+    name="buffers",
+    help="Cut into spatially compact, vertex-cache-optimised buffers (numbered OBJ + one glTF).",
+    function=buffers_stage, summary=buffers_summary,
+    params=(
+        Param("max_triangles", int, 20000, "Triangles per buffer at most", unit="triangles", low=1),
+        Param("max_vertices", int, 65535, "Vertices per buffer at most (16-bit indices)", unit="vertices", low=3,
+              high=65535, cli=False, run=False),
+    ),
+    takes=(Port("mesh", "mesh", "The mesh to cut (cull's output)", cli="MESH", upstream="cull.mesh"),),
+    writes=(Port("buffers", "buffers", "The folder of buffers: buffer_NNNN.obj, buffers.glb, index_maps.npz, "
+                 "buffers.png", cli="-o", file=""),),
+)
+
+SKY = Stage(
+    name="sky",
+    help="Sun direction/colour and sky SH per time step (lapse.json), or one probe's SH.",
+    doc="""Sun direction and colour and the sky's SH per time step, from a scene's day of probes
+    (SCENE -o lapse.json: the lapse table); or one probe's SH coefficients and sun
+    (--probe FILE -o sh.json).""",
+    function=sky_stage, summary=sky_summary,
+    params=(ORDER,),
+    takes=(Port("scene", "scene", "The scene manifest (a day of probes)", cli="SCENE", upstream="scene"),
+           Port("probes", "probes", "The day's probes", upstream="scene.probes")),
+    writes=(Port("lapse", "lapse", "The lapse table (lapse.json)", cli="-o", file="lapse.json"),),
+)
+
+PROBE = Stage(
+    name="probe",
+    help="One HDR probe's SH coefficients and sun.",
+    function=probe_stage, summary=probe_summary, in_run=False, command=False,
+    params=(
+        Param("mapping", str, "equirect", "The probe's mapping", choices=("equirect", "angular")),
+        ORDER,
+        Param("keep_sun", bool, False, "Do not mask the sun out of the SH projection"),
+    ),
+    takes=(Port("probe", "path", "One HDR probe instead of a scene's day", cli="--probe"),),
+    writes=(Port("sh", "sh", "with --probe, the probe's SH coefficients and sun (sh.json)", cli="-o"),),
+)
+
+BAKE = Stage(
+    name="bake",
+    help="Per-vertex shadow bits per sun step and SH transfer with interreflections (baked.glb + lapse.json).",
+    function=bake_stage, summary=bake_summary,
+    params=(
+        Param("transfer_rays", int, 256, "Transfer rays per vertex (stratified, cosine-weighted)", unit="rays",
+              low=1, aliases=("--rays",), run_aliases=("--bake-rays",)),
+        Param("bounces", int, 4, "Interreflection bounces", low=0),
+        SEED,
+        THREADS,
+    ),
+    takes=(
+        Port("mesh", "mesh", "The runtime mesh (cull's output)", cli="MESH", upstream="cull.mesh"),
+        SCENE,
+        Port("lapse", "lapse", "The lapse table (`meshprep sky`'s lapse.json); default: run the sky stage first",
+             cli="--lapse", required=False, upstream="sky.lapse", expose=("order",)),
+        Port("buffers", "buffers", "The mesh's buffers (the folder `meshprep buffers` wrote for it); default: cut "
+             "them first", cli="--buffers", required=False, upstream="buffers.buffers", expose=("max_triangles",)),
+        CHUNKS, GROUND, REPAIRED_FILLER,
+    ),
+    writes=(Port("package", "package", "The baked package: baked.glb, lapse.json, shadow_uint32.npz, "
+                 "baked_view.png", cli="-o", file=""),),
+)
+
+RENDER = Stage(
+    name="render",
+    help="Render a baked package through the windows at a time of day (PNG; stereo pairs).",
+    doc="""Render a baked package (the folder `meshprep bake` wrote) through the scene's windows:
+    the seed system's vertex shader (shadow bit x Lambert + SH dot product, x albedo,
+    exposure, sRGB) in OpenGL, headless, with the sky probe on a dome.""",
+    function=render_stage, summary=render_summary,
+    params=(
+        Param("times", tuple, None, "Local time HH:MM, or several comma-separated (the nearest lapse entry each)",
+              metavar="HH:MM", parse=parse_times,
+              normalise=check_times, required=True, flag="--time", run_flag="--frames", run_default=("07:30", "13:15", "19:00")),
+        Param("size", tuple, None, "Pixels per view", derived="the window's", metavar="WxH", parse=parse_size,
+              normalise=check_size, format=_wxh,
+              run_flag="--frame-size", run_default=(512, 384)),
+        EXPOSURE, EYE, STEREO, EYE_SEPARATION, WINDOW,
+        Param("timelapse", bool, False, "Also write the day's video (day.mp4)", cli=False, run_default=True),
+    ),
+    takes=(PACKAGE, SCENE),
+    writes=(Port("frames", "frames", "The frame (.png)", cli="-o", file=""),
+            Port("video", "video", "The day's video", file="day.mp4")),
+)
+
+TIMELAPSE = Stage(
+    name="timelapse",
+    help="The whole day through the windows as a video (.mp4 or .gif); reports frames per second.",
+    doc="""The whole day through every window, one frame per lapse entry (two sky images per
+    shadow step, as the seed system played it).""",
+    function=timelapse_stage, summary=timelapse_summary, in_run=False,
+    params=(
+        Param("fps", float, 24.0, "Frames per second of the video", above=0),
+        Param("size", tuple, (512, 384), "Pixels per view", metavar="WxH", parse=parse_size, normalise=check_size,
+              format=_wxh),
+        Param("every", int, 1, "Use every N-th lapse entry", low=1),
+        WINDOW, EYE,
+        Param("heads", str, None, "Head positions, one 'x y z' line per frame (a file, or - for stdin)", metavar="FILE"),
+        EXPOSURE, STEREO, EYE_SEPARATION,
+    ),
+    takes=(PACKAGE, SCENE),
+    writes=(Port("video", "video", "DAY.mp4 (H.264) or DAY.gif", cli="-o"),),
+)
+
+VIEW = Stage(
+    name="view",
+    help="Open an interactive viewer (time slider, play/pause, exposure) where a display exists.",
+    doc="""Interactive pyvista window on a baked package: a time slider, space to play or pause,
+    + and - for exposure. Needs a display; headless, use render or timelapse.""",
+    function=view_stage, in_run=False, extra={"precheck": need_display},
+    takes=(PACKAGE, SCENE),
+)
+
+SYNTH = Stage(
+    name="synth",
+    help="Write a synthetic Parthenon-like scene with a day of HDR skies and its scene.toml.",
+    function=synth_stage, summary=synth_summary, in_run=False,
+    params=(
+        Param("scale", str, "small", "small ~150k scan triangles (tests), medium ~2M, large ~10M",
+              choices=tuple(SCALES)),
+        SEED,
+        Param("date", dt.date, None, "Day of the sky probes", derived="2026-06-21", metavar="YYYY-MM-DD", parse=_parse_date,
+              normalise=_check_date),
+        Param("minutes", int, None, "Minutes between sky probes", low=1, high=180, derived="by scale: 20/10/5"),
+        Param("force", bool, False, "Replace OUTDIR if it exists (only once the new scene is complete)",
+              cache=False),
+    ),
+    writes=(Port("scene", "folder", "The scene's folder", cli="OUTDIR"),),
+)
+
+CHECK = Stage(
+    name="check",
+    help="Validate SCENE.toml and load every mesh it names; print what it holds.",
+    function=check_stage, summary=check_summary, in_run=False,
+    takes=(SCENE_ARG, CHUNKS, GROUND, Port("filler", "mesh", "The CAD filler", required=False,
+                                           upstream="scene.filler"),
+           Port("probes", "probes", "The day's probes", required=False, upstream="scene.probes")),
+)
+
+#: every stage, in pipeline order (the order of ``meshprep --help`` and ``meshprep run``)
+REGISTRY = {s.name: s for s in (SYNTH, CHECK, SPLIT, LOD, CULL, BUFFERS, SKY, PROBE, BAKE, RENDER, TIMELAPSE, VIEW)}
+
+#: commands made of several records: the first whose required inputs are given runs
+VARIANTS = {"sky": ("probe", "sky")}
