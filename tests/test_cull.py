@@ -320,7 +320,93 @@ def test_same_seed_same_result_and_offset_by_a_million_metres(small_scene):
     assert a.report["removed_fraction"] > 0.5
 
 
-def test_no_face_seen_by_a_validation_ray_was_removed_by_an_exact_pass(small_scene):
+def _raw_scene(V, F):
+    """The test's own Embree scene (robust traversal, as documented), of faces F."""
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    scene = rtcore_scene.EmbreeScene(robust=True)
+    TriangleMesh(scene, np.ascontiguousarray(V, np.float32), np.ascontiguousarray(F, np.int32))
+    return scene
+
+
+def _eye_window_rays(box, windows, n_eyes, per_window, rng):
+    """Rays from random eyes in ``box`` through random points of each window: (O, D) float64."""
+    O, D = [], []
+    for eye in box.sample(n_eyes, rng=rng):
+        for w in windows:
+            q = w.points(per_window, rng=rng)
+            d = q - eye
+            O.append(np.broadcast_to(eye, d.shape))
+            D.append(d / np.linalg.norm(d, axis=1, keepdims=True))
+    return np.concatenate(O), np.concatenate(D)
+
+
+def _first_front_hits(scene, O, D, normals, rounds=16):
+    """(n,) int64: the face each ray meets first from the front (-1: none), going on
+    through faces met from behind, as a single-sided renderer draws; the test's own loop."""
+    O = np.asarray(O, np.float64).copy()
+    D32 = np.ascontiguousarray(D, np.float32)
+    out = np.full(len(O), -1, np.int64)
+    live = np.arange(len(O))
+    for _ in range(rounds):
+        res = scene.run(np.ascontiguousarray(O[live], np.float32), D32[live], query="INTERSECT", output=1)
+        prim, tfar = res["primID"].astype(np.int64), res["tfar"].astype(np.float64)
+        hit = prim >= 0
+        behind = np.zeros(len(live), bool)
+        behind[hit] = np.einsum("ij,ij->i", D[live[hit]], normals[prim[hit]]) > 0
+        front = hit & ~behind
+        out[live[front]] = prim[front]
+        step = tfar[behind] * (1 + 1e-5) + 1e-5
+        O[live[behind]] += step[:, None] * D[live[behind]]
+        live = live[behind]
+        if not len(live):
+            break
+    return out
+
+
+def test_the_exact_passes_remove_only_faces_no_eye_can_see(small_scene):
+    """The back-face and shaft passes, checked by computations of the test's own: every
+    face the back-face pass removed has the 8 box corners behind its plane, and rays from
+    random eyes through the windows meet it from behind only; no such ray meets a face the
+    shaft pass removed at all."""
+    from meshprep.manifest import load_scene
+    from meshprep.pipelines.artefacts import load_scene_meshes
+
+    folder, _ = small_scene
+    scene = load_scene(folder / "scene.toml")
+    chunks, ground, _ = load_scene_meshes(scene)
+    mesh = concatenate([chunks, ground])
+    res = cull(mesh, scene.room, scene.windows, random_rays=2_000_000, seed=2, ring_k=0)
+    back, shaft_out = res.removed_by == BACKFACE, res.removed_by == SHAFT
+    assert back.sum() > 10_000 and shaft_out.sum() > 1_000
+    # the plane test, in float64 here: signed distances of the 8 corners to each face's plane
+    shift = scene.room.center
+    V = mesh.vertices - shift
+    tri = V[mesh.faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    side = (scene.room.corners() - shift)[None] - tri[:, :1]  # (n_faces, 8, 3)
+    dist = np.einsum("fkj,fj->fk", side, n)
+    assert (dist[back] < 0).all()  # every corner behind every removed face
+    assert not back[(dist > 1e-3).any(axis=1)].any()  # a face some corner sees from 1 mm in front stays
+    # rays from random eyes through random window points: the test's own scenes of the removed faces
+    rng = np.random.default_rng(11)
+    O, D = _eye_window_rays(scene.room, scene.windows, 400, 2000, rng)
+    O = O - shift
+    only_back = _raw_scene(V, mesh.faces[back])
+    r = only_back.run(O.astype(np.float32), D.astype(np.float32), query="INTERSECT", output=1)
+    prim = r["primID"]
+    assert (prim >= 0).sum() > 1000  # the rays do reach back faces...
+    nb = n[back]
+    assert (np.einsum("ij,ij->i", D[prim >= 0], nb[prim[prim >= 0]]) > 0).all()  # ...from behind only
+    only_shaft = _raw_scene(V, mesh.faces[shaft_out])
+    assert (only_shaft.run(O.astype(np.float32), D.astype(np.float32)) == -1).all()
+
+
+def test_small_scene_cull_meets_its_error_targets(small_scene):
+    """mean <= 1 and max <= 50 missing pixels a view (DESIGN.md's measure), with the
+    validation's counts recomputed for some views by the test's own single-sided render."""
     from meshprep.manifest import load_scene
     from meshprep.pipelines.artefacts import load_scene_meshes
 
@@ -332,20 +418,30 @@ def test_no_face_seen_by_a_validation_ray_was_removed_by_an_exact_pass(small_sce
                validate_stride=4)
     v = res.report["validation"]
     assert v["views"] == 24 and v["mean_model_px"] > 1e5
-    # the occlusion pass is a sampled estimate: its error is small and measured...
-    assert v["mean_missing_share"] < 2e-4, v
-    # ...but the exact passes never remove a face any ray can see
-    exact = res.removed_by == BACKFACE
-    exact |= res.removed_by == SHAFT
+    assert v["mean_missing_px"] <= 1.0 and v["max_missing_px"] <= 50, v
+    # the same measure, by the test's own render: first front hit per pixel centre (stride 4)
+    # from the validation's eyes; a pixel is missing where that face was removed
+    from meshprep.cull.validation import validation_eyes
+
     shift = scene.room.center
-    caster = VisibilityCaster(mesh.vertices - shift, mesh.faces, mesh.n_faces, 400.0)
-    try:
-        eyes = scene.room.sample(12, rng=99) - shift
-        frames = [window_in_frame(w, shift) for w in scene.windows]
-        check = validate(caster, [~exact], frames, eyes, stride=4)
-    finally:
-        caster.close()
-    assert check["missing"][0].max() == 0 and check["covered"].min() > 0
+    V = mesh.vertices - shift
+    tri = V[mesh.faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    raw = _raw_scene(V, mesh.faces)
+    box_l = RoomBox(scene.room.min - shift, scene.room.max - shift)
+    eyes = validation_eyes(box_l, 12, 2)
+    ours, covered = [], []
+    for eye in eyes[:4]:
+        for w in scene.windows:
+            centres = w.pixel_centers(4).reshape(-1, 3) - shift
+            d = centres - eye
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            hit = _first_front_hits(raw, np.broadcast_to(eye, d.shape), d, normals)
+            ours.append(16 * int((~res.kept[hit[hit >= 0]]).sum()))
+            covered.append(16 * int((hit >= 0).sum()))
+    # the validation's views go eye by eye, each through every window
+    assert np.abs(np.array(covered) - res.validation["covered"][:8]).max() <= 1e-3 * max(covered)
+    assert np.abs(np.array(ours) - res.validation["missing"][0][:8]).max() <= 16 * 2, ours
 
 
 def test_zurich_buildings_from_a_room_in_a_street():

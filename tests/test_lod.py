@@ -26,6 +26,35 @@ def grid(n, size, offset, noise=0.0, rng=None):
     return Mesh(V, F, np.full((len(V), 3), 0.5, np.float32))
 
 
+def surface_samples(V, F, n, rng):
+    """``n`` points uniform by area on the triangles (V, F), and every vertex they use."""
+    tri = V[F]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    k = rng.choice(len(F), n, p=area / area.sum())
+    s, r = np.sqrt(rng.random(n))[:, None], rng.random(n)[:, None]
+    points = (1 - s) * tri[k, 0] + s * (1 - r) * tri[k, 1] + s * r * tri[k, 2]
+    return np.vstack([points, V[np.unique(F)]])
+
+
+def one_sided_distance(V_a, F_a, V_b, F_b, n=100_000, rng=None):
+    """Max over dense samples of surface a of the exact distance to surface b [m]: libigl's
+    AABB point-to-triangle distances, independent of lod's measure (pymeshlab's)."""
+    import igl
+
+    rng = rng or np.random.default_rng(0)
+    centre = V_a.mean(axis=0)  # in a local frame: float64 either way, but distances stay small numbers
+    P = surface_samples(V_a - centre, F_a, n, rng)
+    d2, _, _ = igl.point_mesh_squared_distance(P, np.ascontiguousarray(V_b - centre), np.ascontiguousarray(F_b))
+    return float(np.sqrt(d2.max()))
+
+
+def band_of(V, F, limits, box):
+    """(n_faces,) band of each face by its nearest corner's distance to ``box`` (the test's own)."""
+    gap = np.maximum(np.maximum(box.min - V, V - box.max), 0.0)
+    d = np.linalg.norm(gap, axis=1)[F].min(axis=1)
+    return np.searchsorted(limits, d, side="right") - 1
+
+
 def test_room_distance_and_pixel_angle():
     p = np.array([[2, 2, 1], [10, 2, 1], [10, 10, 1], [-3, 2, 6.5]], float)
     assert np.allclose(room_distance(p, BOX), [0, 6, np.hypot(6, 6), np.hypot(3, 4)])
@@ -46,8 +75,16 @@ def test_flat_noisy_wall_far_away_is_reduced_within_its_bound(rng):
     wall = grid(80, 40.0, 300.0, noise=0.002, rng=rng)
     out, face_src, vert_map, rep = lod(wall, BOX, [WINDOW])
     assert out.n_faces < 0.5 * wall.n_faces
-    for band in rep["bands"]:
-        assert band["hausdorff_m"] <= band["target_error_m"] * (1 + 1e-9)
+    # each band's two-sided distance, re-measured: the input band against its output faces
+    # (an output face's band is its source face's) and back
+    limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
+    band_in = band_of(wall.vertices, wall.faces, limits, BOX)
+    band_out = band_in[face_src]
+    for k, band in enumerate(rep["bands"]):
+        a, b = wall.faces[band_in == k], out.faces[band_out == k]
+        there = one_sided_distance(wall.vertices, a, out.vertices, b)
+        back = one_sided_distance(out.vertices, b, wall.vertices, a)
+        assert max(there, back) <= band["target_error_m"], (k, there, back, band["target_error_m"])
     assert len(new_boundary_edges(wall, out)) == 0  # the wall's border is locked
     # kept vertices are input vertices, unmoved, with their albedo
     kept = vert_map >= 0
@@ -89,10 +126,37 @@ def test_lod_on_the_synthetic_scene(small_scene, tmp_path):
     assert rep["new_boundary_edges"] == 0
     assert rep["output_triangles"] < rep["input_triangles"]
     assert set(rep["parts"]) == {"scan", "filler", "ground"} and rep["upstream"]["split"]["intersecting_pairs_after"] == 0
-    for b in rep["bands"]:
-        assert b["hausdorff_m"] <= b["target_error_m"] * (1 + 1e-9)
-        if b["distance_m"][0] > 0:
-            assert b["hausdorff_px"] <= 4.0 + 1e-9
     out = load_mesh(tmp_path / "lod.ply")
     assert out.n_faces == rep["output_triangles"] and out.albedo is not None
+    # the bound re-measured against lod's input, made again here: the welded chunks, the
+    # repaired filler, the ground. Dense samples of each band of the input lie within the
+    # band's bound of the output; samples of the output within the bound of the band its face
+    # falls in by its nearest corner (its source band or a farther one: a lenient but
+    # independent assignment), of the input
+    from meshprep.manifest import load_scene
+    from meshprep.pipelines.artefacts import load_scene_meshes
+    from meshprep.pipelines.lod import scene_model
+    from meshprep.pipelines.stages import REGISTRY
+
+    scene = load_scene(out_dir / "scene.toml")
+    chunks, ground, filler = load_scene_meshes(scene)
+    fixed, _ = REGISTRY["split"]({"filler": filler, "scan": [chunks]})
+    full, _, _ = scene_model(scene, [chunks], ground, fixed["filler"])
+    assert full.n_faces == rep["input_triangles"]
+    limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
+    band_in = band_of(full.vertices, full.faces, limits, scene.room)
+    band_out = band_of(out.vertices, out.faces, limits, scene.room)
+    checked = 0
+    for k, b in enumerate(rep["bands"]):
+        bound = b["target_error_m"]
+        assert bound == pytest.approx(4.0 * rep["pixel_angle_rad"] * b["distance_m"][0])
+        if bound == 0 or not (band_in == k).any():
+            continue
+        there = one_sided_distance(full.vertices, full.faces[band_in == k], out.vertices, out.faces, 50_000)
+        assert there <= bound, (k, there, bound)
+        if (band_out == k).any():
+            back = one_sided_distance(out.vertices, out.faces[band_out == k], full.vertices, full.faces, 50_000)
+            assert back <= bound, (k, back, bound)
+        checked += 1
+    assert checked >= 4
     assert (tmp_path / "lod.png").stat().st_size > 20_000

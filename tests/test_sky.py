@@ -126,10 +126,37 @@ def test_lapse_table_on_the_synthetic_day(small_scene, tmp_path):
     r = subprocess.run([sys.executable, "-m", "meshprep", "sky", str(out / "scene.toml"), "-o", str(tmp_path / "lapse.json"),
                         "--report", str(tmp_path / "r.json")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    rep = json.loads((tmp_path / "r.json").read_text())
-    assert rep["fitted_vs_truth_deg"]["max"] <= 0.25 and rep["fitted_vs_spa_deg"]["max"] <= 0.25
     lapse = json.loads((tmp_path / "lapse.json").read_text())
     entries = lapse["entries"]
+    # the fitted sun against the truth table, recomputed from the files: each lapse entry's
+    # direction against the true sun at its time (the truth's path interpolated, every 20 min)
+    # and against pvlib's SPA, computed here; both within 0.25 degrees while the sun is up
+    import csv
+    import datetime as dt
+
+    import pvlib
+
+    with open(out / "sky" / "sun_truth.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    t_truth = np.array([dt.datetime.fromisoformat(r["time"]).timestamp() for r in rows])
+    d_truth = np.array([[float(r[k]) for k in ("dir_x", "dir_y", "dir_z")] for r in rows])
+    t_entry = np.array([dt.datetime.fromisoformat(e["time_local"]).timestamp() for e in entries])
+    inside = (t_entry >= t_truth[0]) & (t_entry <= t_truth[-1])
+    truth_at = np.stack([np.interp(t_entry, t_truth, d_truth[:, c]) for c in range(3)], axis=1)
+    truth_at /= np.linalg.norm(truth_at, axis=1, keepdims=True)
+    fitted = np.array([e["sun_direction_enu"] for e in entries])
+    up = inside & (truth_at[:, 2] > 0.02)
+    assert up.sum() > 150
+    assert angle_deg(fitted[up], truth_at[up]).max() <= 0.25
+    site = lapse["site"]
+    import pandas as pd
+
+    spa = pvlib.solarposition.spa_python(pd.DatetimeIndex([e["time_local"] for e in entries]),
+                                         site["latitude_deg"], site["longitude_deg"], site["elevation_m"])
+    el, az = np.radians(spa["apparent_elevation"].to_numpy()), np.radians(spa["azimuth"].to_numpy())
+    d_spa = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=1)
+    high = d_spa[:, 2] > 0.02
+    assert angle_deg(fitted[high], d_spa[high]).max() <= 0.25
     assert len(entries) == 92 * 2 and len({e["shadow_step"] for e in entries}) == 92
     assert all(e["sun_elevation_deg"] >= -1e-6 for e in entries)
     times = [e["time_local"] for e in entries]
