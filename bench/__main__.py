@@ -104,8 +104,8 @@ def main(argv=None):
         results["bake"] = r
         sh, tr = r["shadow"], r["transfer"]
         rows.append(["bake shadow rays vs raw embreex (same rays)", sh["meshprep_seconds"], "embreex",
-                     sh["raw_two_threads_seconds"], sh["meshprep_seconds"] / sh["raw_two_threads_seconds"],
-                     f"{sh['rays']:,} rays, same bits: {sh['same_answer']}", peak])
+                     sh["raw_threads_seconds"], sh["meshprep_seconds"] / sh["raw_threads_seconds"],
+                     f"{sh['rays']:,} rays; {sh['bits_differing']:,} of {sh['bits_compared']:,} bits differ", peak])
         rows.append(["bake transfer: 4 bounces vs first pass", tr["bounces_seconds"], "first pass",
                      tr["first_pass_seconds"], tr["bounces_seconds"] / tr["first_pass_seconds"],
                      f"bounce change {tr['bounce_change'][-1]:.4f} at the 4th", None])

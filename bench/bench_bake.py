@@ -62,18 +62,19 @@ def main(argv=None):
 
     # the same rays, prepared up front, through raw embreex on two threads
     offset = rep["ray_offset_m"]
-    O, D = [], []
-    for l in steps:
+    O, D, segments = [], [], []
+    for j, l in enumerate(steps):
         if l[2] <= 0:
             continue
         idx = np.flatnonzero(N @ l > 0)
         O.append(scan.vertices[idx] + offset * N[idx])
         D.append(np.broadcast_to(l, (len(idx), 3)))
+        segments.append((j, idx))
     O = np.ascontiguousarray(np.concatenate(O) - rays.origin, np.float32)
     D = np.ascontiguousarray(np.concatenate(D), np.float32)
     batches = [slice(s, min(s + CHUNK, len(O))) for s in range(0, len(O), CHUNK)]
     t = time.perf_counter()
-    with ThreadPoolExecutor(2) as pool:
+    with ThreadPoolExecutor(rays.threads) as pool:
         raw = list(pool.map(lambda sl: rays.scene.run(O[sl], D[sl], query="OCCLUDED"), batches))
     t_raw = time.perf_counter() - t
     # best of --repeat for both sides, interleaved (this machine's timings drift)
@@ -82,7 +83,7 @@ def main(argv=None):
         shadow_bits(scan.vertices, N, steps, rays)
         t_ours = min(t_ours, time.perf_counter() - t)
         t = time.perf_counter()
-        with ThreadPoolExecutor(2) as pool:
+        with ThreadPoolExecutor(rays.threads) as pool:
             list(pool.map(lambda sl: rays.scene.run(O[sl], D[sl], query="OCCLUDED"), batches))
         t_raw = min(t_raw, time.perf_counter() - t)
     t = time.perf_counter()
@@ -90,12 +91,21 @@ def main(argv=None):
         rays.scene.run(O[sl], D[sl], query="OCCLUDED")
     t_raw1 = time.perf_counter() - t
     n = len(O)
-    shadow = {"rays": int(n), "meshprep_seconds": round(t_ours, 3), "raw_two_threads_seconds": round(t_raw, 3),
+    # raw's answer as bits, bit by bit against meshprep's: lit where the ray is free; never
+    # lit where the vertex faces away or the sun is down
+    free = np.concatenate([r == -1 for r in raw])
+    expected = np.zeros_like(bits)
+    start = 0
+    for j, idx in segments:
+        expected[idx, j] = free[start:start + len(idx)]
+        start += len(idx)
+    differ = int((expected != bits).sum())
+    shadow = {"rays": int(n), "threads": rays.threads, "meshprep_seconds": round(t_ours, 3),
+              "raw_threads_seconds": round(t_raw, 3),
               "raw_one_thread_seconds": round(t_raw1, 3), "meshprep_rays_per_s": round(n / t_ours),
               "raw_rays_per_s": round(n / t_raw), "throughput_ratio": round(t_raw / t_ours, 3),
               "skipped_facing_away": rep["skipped_facing_away"], "skipped_sun_down": rep["skipped_sun_down"],
-              "same_answer": bool(np.array_equal(np.concatenate([r != -1 for r in raw]).sum(),
-                                                 n - int(bits.sum())))}
+              "bits_compared": int(bits.size), "bits_differing": differ, "same_bits": differ == 0}
     print(json.dumps({"shadow": shadow}, indent=1), flush=True)
 
     if args.runtime:

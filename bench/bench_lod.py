@@ -98,21 +98,27 @@ def main(argv=None):
 
     import fast_simplification
 
-    t = time.perf_counter()
-    pts, fs = fast_simplification.simplify(mesh.vertices.astype(np.float32), mesh.faces.astype(np.int32),
-                                           target_reduction=1 - len(faces) / mesh.n_faces)
-    measure("fast-simplification", Mesh(pts, fs), time.perf_counter() - t)
+    # the peers timed as meshprep's side is: the best of --repeat runs each
+    times["fast_simplification"] = []
+    for _ in range(args.repeat):
+        t = time.perf_counter()
+        pts, fs = fast_simplification.simplify(mesh.vertices.astype(np.float32), mesh.faces.astype(np.int32),
+                                               target_reduction=1 - len(faces) / mesh.n_faces)
+        times["fast_simplification"].append(time.perf_counter() - t)
+    measure("fast-simplification", Mesh(pts, fs), min(times["fast_simplification"]))
 
     if not args.skip_pymeshlab:
         import pymeshlab
 
-        ms = pymeshlab.MeshSet()
-        ms.add_mesh(pymeshlab.Mesh(mesh.vertices, mesh.faces))
-        t = time.perf_counter()
-        ms.meshing_decimation_quadric_edge_collapse(targetfacenum=len(faces), preserveboundary=True)
-        el = time.perf_counter() - t
+        times["pymeshlab"] = []
+        for _ in range(args.repeat):
+            ms = pymeshlab.MeshSet()
+            ms.add_mesh(pymeshlab.Mesh(mesh.vertices, mesh.faces))
+            t = time.perf_counter()
+            ms.meshing_decimation_quadric_edge_collapse(targetfacenum=len(faces), preserveboundary=True)
+            times["pymeshlab"].append(time.perf_counter() - t)
         m = ms.current_mesh()
-        measure("pymeshlab quadric edge collapse", Mesh(m.vertex_matrix(), m.face_matrix()), el)
+        measure("pymeshlab quadric edge collapse", Mesh(m.vertex_matrix(), m.face_matrix()), min(times["pymeshlab"]))
 
     result = {"input_triangles": int(mesh.n_faces), "lod_default_triangles": int(target),
               "one_pass_triangles": int(len(faces)), "rows": rows,
