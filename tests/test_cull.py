@@ -405,7 +405,7 @@ def test_the_exact_passes_remove_only_faces_no_eye_can_see(small_scene):
 
 
 def test_small_scene_cull_meets_its_error_targets(small_scene):
-    """mean <= 1 and max <= 50 missing pixels a view (DESIGN.md's measure), with the
+    """mean <= 1 and max <= 50 missing pixels a view (docs/design.md's measure), with the
     validation's counts recomputed for some views by the test's own single-sided render."""
     from meshprep.manifest import load_scene
     from meshprep.pipelines.artefacts import load_scene_meshes

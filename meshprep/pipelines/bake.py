@@ -29,7 +29,7 @@ def vec4_attributes(name, values):
 
 
 def shade(albedo, normals, bits_t, transfer, entry):
-    """Linear radiance (n_verts, 3) of the DESIGN.md shading equation for one lapse entry
+    """Linear radiance (n_verts, 3) of the shading equation (docs/design.md) for one lapse entry
     (:func:`meshprep.shading.evaluate.radiance` with the entry's sun and sky)."""
     from meshprep.shading.evaluate import radiance
 

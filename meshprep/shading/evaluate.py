@@ -1,4 +1,4 @@
-"""The runtime's per-vertex shading (DESIGN.md, "Shading equation"), evaluated on the CPU:
+"""The runtime's per-vertex shading (docs/design.md, "Shading equation"), evaluated on the CPU:
 the reference the GLSL shader is tested against, and a fast path for headless use.
 
 For one time position the per-step constants — which float word and which bit hold the

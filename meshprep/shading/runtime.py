@@ -2,7 +2,7 @@
 vertex shader through a window's off-axis frustum, with a sky dome; headless through
 moderngl's EGL context (Mesa's llvmpipe here, a GPU where there is one).
 
-The vertex shader is the whole lighting model (DESIGN.md, "Shading equation"): the shadow
+The vertex shader is the whole lighting model (docs/design.md, "Shading equation"): the shadow
 bit decoded from a float word with the divide-and-check-the-rest trick, Lambert toward the
 sun, the SH dot product of transfer and sky, times albedo/π, the exposure, clamped, sRGB.
 The sky is the lapse entry's probe (equirect) on a dome around the eye, exposed the same
