@@ -23,3 +23,16 @@ class ManifestError(InputError):
 
 class MeshError(InputError):
     """A mesh file could not be read or holds invalid data."""
+
+
+def require_files(folder, names, made_by):
+    """The paths of ``names`` in ``folder``, or an :class:`InputError` naming the first one
+    missing and the command whose folder it should be (``made_by``, e.g. "meshprep bake")."""
+    from pathlib import Path
+
+    folder = Path(folder)
+    paths = [folder / n for n in names]
+    for p in paths:
+        if not p.is_file():
+            raise InputError(f"{folder}: no {p.name} — give the folder `{made_by}` wrote")
+    return paths

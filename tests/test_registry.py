@@ -178,6 +178,11 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
     # a bake option: bake and render run again, on artefacts read from the cached folders
     run_pipeline(folder / "scene.toml", out, registry=registry, **{**CHEAP, "bounces": 2})
     assert calls == {"bake": 1, "render": 1, "shadow_bits()": 1}, calls
+    # ... and they write what a fresh run handing everything on from memory writes
+    fresh = tmp_path / "fresh"
+    run_pipeline(folder / "scene.toml", fresh, **{**CHEAP, "bounces": 2})
+    for name in ("bake/baked.glb", "bake/shadow_uint32.npz", "bake/baked_view.png", "render/frame_1200.png"):
+        assert (out / name).read_bytes() == (fresh / name).read_bytes(), name
 
 
 def test_threads_change_nothing_but_the_time(small_scene):

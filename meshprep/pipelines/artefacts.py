@@ -25,7 +25,7 @@ from typing import Any, Callable
 import numpy as np
 
 from meshprep.atomic import atomic_path, output_dir, write_npz, write_text
-from meshprep.errors import InputError
+from meshprep.errors import InputError, require_files
 
 
 @dataclass(frozen=True)
@@ -192,11 +192,7 @@ def _load_buffers(folder):
     from meshprep.buffers import BufferLayout
     from meshprep.gltf import read_glb
 
-    folder = Path(folder)
-    glb, maps = folder / "buffers.glb", folder / "index_maps.npz"
-    for p in (glb, maps):
-        if not p.is_file():
-            raise InputError(f"{folder}: no {p.name} — give the folder `meshprep buffers` wrote")
+    glb, maps = require_files(folder, ("buffers.glb", "index_maps.npz"), "meshprep buffers")
     try:
         index = np.load(maps)
     except (OSError, ValueError) as exc:

@@ -109,9 +109,8 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     """
     registry = registry or _registry()
     progress = progress or Silent()
-    precheck = stage.extra.get("precheck")
-    if precheck is not None:
-        precheck()
+    if stage.precheck is not None:
+        stage.precheck()
     params = stage.resolve({k: v for k, v in params.items() if v is not None})
     check_outputs(stage, outputs, params)
     scene_port = next((p for p in stage.takes if p.kind == "scene"), None)

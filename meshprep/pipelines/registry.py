@@ -22,7 +22,7 @@ import dataclasses
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 from meshprep.errors import InputError
@@ -242,6 +242,8 @@ class Stage:
     in_run : a stage of ``meshprep run``
     command : has a command of its own (else it is part of another's, as ``probe`` is of
         ``sky``)
+    precheck : called before any input is read: refuses an environment the stage cannot
+        run in (``view`` without a display)
     """
 
     name: str
@@ -254,7 +256,7 @@ class Stage:
     doc: str = ""
     in_run: bool = True
     command: bool = True
-    extra: dict = field(default_factory=dict)
+    precheck: Callable | None = None
 
     def param(self, name):
         for p in self.params:

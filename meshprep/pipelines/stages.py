@@ -288,7 +288,7 @@ VIEW = Stage(
     help="Open an interactive viewer (time slider, play/pause, exposure) where a display exists.",
     doc="""Interactive pyvista window on a baked package: a time slider, space to play or pause,
     + and - for exposure. Needs a display; headless, use render or timelapse.""",
-    function=view_stage, in_run=False, extra={"precheck": need_display},
+    function=view_stage, in_run=False, precheck=need_display,
     takes=(PACKAGE, SCENE),
 )
 

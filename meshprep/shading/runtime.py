@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from meshprep.errors import InputError
+from meshprep.errors import InputError, require_files
 
 VERTEX_SHADER = """
 #version 330
@@ -111,10 +111,7 @@ class BakedPackage:
         from meshprep.gltf import read_glb
 
         folder = Path(folder)
-        glb, lapse_path = folder / "baked.glb", folder / "lapse.json"
-        for p in (glb, lapse_path):
-            if not p.is_file():
-                raise InputError(f"{folder}: no {p.name} — give the folder `meshprep bake` wrote")
+        glb, lapse_path = require_files(folder, ("baked.glb", "lapse.json"), "meshprep bake")
         try:
             lapse = json.loads(lapse_path.read_text())
         except (ValueError, UnicodeDecodeError) as exc:
