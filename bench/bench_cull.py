@@ -102,13 +102,13 @@ def main(argv=None):
     # load the compiled kernels once (numba's cache; a user pays this once per process)
     t = time.perf_counter()
     small, _, _ = mesh.submesh(np.arange(mesh.n_faces) < 20_000)
-    cull(small, scene.room, scene.windows, random_rays=100_000, validate_views=1, validate_stride=8)
+    cull(small, scene.room, scene.windows, random_rays=100_000, validate=1, pixel_stride=8)
     result["kernel_warm_up_seconds"] = round(time.perf_counter() - t, 2)
 
     # 1. the stage with its validation, timed as a whole
     t = time.perf_counter()
-    res = cull(mesh, scene.room, scene.windows, random_rays=rays, validate_views=args.views,
-               validate_stride=args.stride)
+    res = cull(mesh, scene.room, scene.windows, random_rays=rays, validate=args.views,
+               pixel_stride=args.stride)
     t_total = time.perf_counter() - t
     rep = res.report
     v = rep["validation"]

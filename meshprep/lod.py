@@ -2,7 +2,7 @@
 "multiresolution": geometry simplified to what the windows can show).
 
 The faces are banded by their nearest corner's distance to the room box (limits doubling from
-``first_band_m``); each band is simplified with meshoptimizer to an absolute geometric error
+``first_band``); each band is simplified with meshoptimizer to an absolute geometric error
 of ``pixel_error`` window pixels seen from the room point nearest to the band, with its
 border locked, so seams between bands (and the input's own boundaries) stay exactly as they
 were: no cracks. Albedo and normals weigh in the error (``simplify_with_attributes``).
@@ -51,9 +51,9 @@ def pixel_angle(box, windows):
     return min(angles)
 
 
-def band_limits(max_distance, first_band_m=10.0, ratio=2.0):
+def band_limits(max_distance, first_band=10.0, ratio=2.0):
     """(n_bands + 1,) float64 [m]: 0, first, first*ratio, ... up to past ``max_distance``."""
-    limits = [0.0, first_band_m]
+    limits = [0.0, first_band]
     for _ in range(64):
         if limits[-1] > max_distance:
             break
@@ -79,7 +79,7 @@ def _simplify(V32, F, attrs, weights, target_error, lock):
     return keep[faces]
 
 
-def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band_m=10.0, normals=None,
+def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals=None,
                    enforce=False, max_tightenings=6):
     """Simplify every band of ``mesh``; returns ``(faces, band_of_face, bands)``.
 
@@ -89,7 +89,7 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band_m=10.0, norma
     theta = pixel_angle(box, windows)
     V = mesh.vertices
     dist = face_room_distance(mesh, box)
-    limits = band_limits(float(dist.max()) if len(dist) else 0.0, first_band_m)
+    limits = band_limits(float(dist.max()) if len(dist) else 0.0, first_band)
     face_band = np.searchsorted(limits, dist, side="right") - 1
     if normals is None:
         normals = vertex_normals(mesh.vertices, mesh.faces)
@@ -166,7 +166,7 @@ def hausdorff(a, b, samples=200_000):
     return ab["max"], ba["max"], ab["mean"], ba["mean"]
 
 
-def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band_m=10.0, measure=True, enforce=True):
+def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measure=True, enforce=True):
     """Banded simplification of ``mesh``; returns ``(mesh_out, face_src, vert_map, report)``.
 
     ``budget`` : int or None — fit this many triangles in all by one pixel error shared by all
@@ -180,7 +180,7 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band_m=10.0, mea
     t0 = time.perf_counter()
     normals = vertex_normals(mesh.vertices, mesh.faces)
     def run(px, strict=False):
-        return simplify_bands(mesh, box, windows, px, first_band_m, normals, enforce=strict)
+        return simplify_bands(mesh, box, windows, px, first_band, normals, enforce=strict)
 
     fitted = None
     t_simplify = time.perf_counter()

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import tolerance
+from .tolerance import BROAD_PHASE
 from .geometry import closest_point_on_triangles, min_angles_deg, triangles_intersect, unique_edges
 from .mesh import Mesh, weld  # noqa: F401  (weld is part of this module's API)
 from .rays import EmbreeRays, resolve_threads
@@ -100,11 +100,11 @@ def intersecting_pairs(V, F, chunk=200_000):
     c = tri.mean(axis=1)
     radius = np.linalg.norm(tri - c[:, None], axis=2).max(axis=1)
     tree = cKDTree(c)
-    pairs = tree.query_pairs(2 * float(radius.max()) * (1 + tolerance.BROAD_PHASE), output_type="ndarray")
+    pairs = tree.query_pairs(2 * float(radius.max()) * (1 + BROAD_PHASE), output_type="ndarray")
     if len(pairs) == 0:
         return np.zeros((0, 2), np.int64)
     d = np.linalg.norm(c[pairs[:, 0]] - c[pairs[:, 1]], axis=1)
-    pairs = pairs[d <= (radius[pairs[:, 0]] + radius[pairs[:, 1]]) * (1 + tolerance.BROAD_PHASE)]
+    pairs = pairs[d <= (radius[pairs[:, 0]] + radius[pairs[:, 1]]) * (1 + BROAD_PHASE)]
     lo, hi = tri.min(axis=1), tri.max(axis=1)
     pairs = pairs[np.all((lo[pairs[:, 0]] <= hi[pairs[:, 1]]) & (lo[pairs[:, 1]] <= hi[pairs[:, 0]]), axis=1)]
     # adjacent faces (sharing two vertices) are not tested
@@ -269,16 +269,16 @@ class FillerRepair:
     report: dict
 
 
-def split_filler(filler, max_edge, scan=None, tol=None, threads=None):
+def split_filler(filler, max_edge, scan=None, tolerance=None, threads=None):
     """:func:`repair_filler` as a tuple ``(mesh, face_src, vert_map, labels, report)``."""
-    r = repair_filler(filler, max_edge, scan, tol, threads)
+    r = repair_filler(filler, max_edge, scan, tolerance, threads)
     return r.mesh, r.face_src, r.vert_map, r.labels, r.report
 
 
-def repair_filler(filler, max_edge, scan=None, tol=None, threads=None):
+def repair_filler(filler, max_edge, scan=None, tolerance=None, threads=None):
     """Repair ``filler`` (Mesh); returns a :class:`FillerRepair`.
 
-    ``scan`` : Mesh or None — the scanned surface; ``tol`` [m] defaults to half the scan
+    ``scan`` : Mesh or None — the scanned surface; ``tolerance`` [m] defaults to half the scan
     resolution; ``threads`` casts the buried test's rays (default: every core; the result does
     not depend on it). ``labels`` (n_subdivided_faces,) says what became of each face after
     subdivision: 0 kept, 1 on the scan, 2 inside the scan, 3 removed for an intersection.
@@ -306,7 +306,7 @@ def repair_filler(filler, max_edge, scan=None, tol=None, threads=None):
               "degenerate_faces_removed": int(degenerate.sum()),
               "subdivision_iterations": int(iterations), "subdivided_triangles": int(fine.n_faces)}
     if scan is not None:
-        tol = 0.5 * scan_resolution([scan]) if tol is None else float(tol)
+        tol = 0.5 * scan_resolution([scan]) if tolerance is None else float(tolerance)
         surface = ScanSurface(scan, threads=threads)
         try:
             on, inside = redundant_faces(fine, surface, tol)

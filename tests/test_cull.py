@@ -68,7 +68,7 @@ def small_window(pixels=(160, 160)):
 
 def test_closed_box_seen_through_a_window_matches_the_exact_answer():
     walls, side = cube_walls([5, -4, -3], [9, 4, 5], 16)
-    res = cull(walls, BOX, [small_window()], random_rays=400_000, ring_k=0, seed=3)
+    res = cull(walls, BOX, [small_window()], random_rays=400_000, ring=0, seed=3)
     # every side but the one facing the room is back-facing from all of the box: exact pass
     assert (res.removed_by[side != 0] == BACKFACE).all()
     # on the front wall (x = 5) the room sees exactly |y| <= 1.85, -0.85 <= z <= 2.85: the
@@ -89,8 +89,8 @@ def test_closed_box_seen_through_a_window_matches_the_exact_answer():
 
 def test_safety_ring_adds_only_adjacent_faces_and_is_counted():
     walls, side = cube_walls([5, -4, -3], [9, 4, 5], 16)
-    res0 = cull(walls, BOX, [small_window()], random_rays=200_000, ring_k=0, seed=1)
-    res1 = cull(walls, BOX, [small_window()], random_rays=200_000, ring_k=1, seed=1)
+    res0 = cull(walls, BOX, [small_window()], random_rays=200_000, ring=0, seed=1)
+    res1 = cull(walls, BOX, [small_window()], random_rays=200_000, ring=1, seed=1)
     assert (res1.kept >= res0.kept).all()
     added = res1.kept & ~res0.kept
     assert res1.report["ring"]["added"] == int(added.sum())
@@ -138,7 +138,7 @@ def test_slit_scene_target_is_seen_only_from_one_corner():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_face_seen_only_through_a_thin_gap_from_one_corner_is_kept(seed):
     mesh, is_target, window = slit_scene()
-    res = cull(mesh, BOX, [window], random_rays=200_000, ring_k=0, seed=seed)
+    res = cull(mesh, BOX, [window], random_rays=200_000, ring=0, seed=seed)
     assert res.kept[is_target].any()  # found by sampling (the ring is off)
     assert res.kept[is_target].all() or res.hits[is_target].sum() > 0
 
@@ -149,16 +149,16 @@ def test_face_in_the_window_plane():
     facing = grid(window.origin, window.u, window.v, 2, 2)  # normal u x v: into the room
     away = grid(window.origin, window.u, window.v, 2, 2)
     away.faces = away.faces[:, ::-1].copy()
-    res = cull(facing, BOX, [window], random_rays=20_000, ring_k=0)
+    res = cull(facing, BOX, [window], random_rays=20_000, ring=0)
     assert res.kept.all()
-    res = cull(away, BOX, [window], random_rays=20_000, ring_k=0)
+    res = cull(away, BOX, [window], random_rays=20_000, ring=0)
     assert not res.kept.any() and (res.removed_by == BACKFACE).all()
 
 
 def test_eyes_exactly_at_box_corners_see_nothing_removed():
     walls, _ = cube_walls([5, -4, -3], [9, 4, 5], 16)
     window = small_window()
-    res = cull(walls, BOX, [window], random_rays=100_000, ring_k=0, seed=5)
+    res = cull(walls, BOX, [window], random_rays=100_000, ring=0, seed=5)
     caster = VisibilityCaster(walls.vertices, walls.faces, walls.n_faces, 20.0)
     try:
         v = validate(caster, [res.kept], [window_in_frame(window, np.zeros(3))], BOX.corners(), stride=1)
@@ -377,7 +377,7 @@ def test_the_exact_passes_remove_only_faces_no_eye_can_see(small_scene):
     scene = load_scene(folder / "scene.toml")
     chunks, ground, _ = load_scene_meshes(scene)
     mesh = concatenate([chunks, ground])
-    res = cull(mesh, scene.room, scene.windows, random_rays=2_000_000, seed=2, ring_k=0)
+    res = cull(mesh, scene.room, scene.windows, random_rays=2_000_000, seed=2, ring=0)
     back, shaft_out = res.removed_by == BACKFACE, res.removed_by == SHAFT
     assert back.sum() > 10_000 and shaft_out.sum() > 1_000
     # the plane test, in float64 here: signed distances of the 8 corners to each face's plane
@@ -414,8 +414,8 @@ def test_small_scene_cull_meets_its_error_targets(small_scene):
     scene = load_scene(folder / "scene.toml")
     chunks, ground, _ = load_scene_meshes(scene)
     mesh = concatenate([chunks, ground])
-    res = cull(mesh, scene.room, scene.windows, random_rays=4_000_000, seed=2, validate_views=12,
-               validate_stride=4)
+    res = cull(mesh, scene.room, scene.windows, random_rays=4_000_000, seed=2, validate=12,
+               pixel_stride=4)
     v = res.report["validation"]
     assert v["views"] == 24 and v["mean_model_px"] > 1e5
     assert v["mean_missing_px"] <= 1.0 and v["max_missing_px"] <= 50, v
@@ -454,7 +454,7 @@ def test_zurich_buildings_from_a_room_in_a_street():
     window = Window(centre + [-0.6, -0.6, -0.4], np.array([0.0, 1.2, 0.0]), np.array([0.0, 0.0, 0.8]),
                     (192, 128), "west")
     # CityJSON surfaces here are not consistently oriented: two-sided
-    res = cull(city, box, [window], double_sided=True, random_rays=400_000, seed=0, validate_views=16)
+    res = cull(city, box, [window], double_sided=True, random_rays=400_000, seed=0, validate=16)
     rep = res.report
     assert rep["passes"][0]["removed"] == 0  # no back-face pass when double-sided
     assert rep["removed_fraction"] > 0.8 and rep["output_triangles"] > 10

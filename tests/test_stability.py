@@ -88,12 +88,12 @@ def test_float32_evaluator_against_float64_reference(rng):
 
 def test_degenerate_triangles_change_nothing_else():
     walls, _ = cube_walls([5, -4, -3], [9, 4, 5], 16)
-    a = cull(walls, BOX, [small_window()], random_rays=200_000, ring_k=0, seed=2)
+    a = cull(walls, BOX, [small_window()], random_rays=200_000, ring=0, seed=2)
     # add slivers: a repeated corner, three collinear points, a zero-area face on the front wall
     V = np.vstack([walls.vertices, [[5.0, 0.0, 1.0], [5.0, 0.5, 1.0], [5.0, 1.0, 1.0]]])
     n = len(walls.vertices)
     extra = np.array([[0, 0, 1], [n, n + 1, n + 2], [n, n, n + 1]])
-    b = cull(Mesh(V, np.vstack([walls.faces, extra])), BOX, [small_window()], random_rays=200_000, ring_k=0, seed=2)
+    b = cull(Mesh(V, np.vstack([walls.faces, extra])), BOX, [small_window()], random_rays=200_000, ring=0, seed=2)
     assert np.array_equal(a.kept, b.kept[:walls.n_faces])
     assert not b.kept[walls.n_faces:].any()  # nothing to see on a face without area
 
@@ -102,8 +102,8 @@ def test_degenerate_triangles_change_nothing_else():
 def test_very_small_and_very_large_scenes_cull_alike(scale):
     walls, _ = cube_walls([5, -4, -3], [9, 4, 5], 16)
     w = small_window()
-    a = cull(walls, BOX, [w], random_rays=200_000, ring_k=0, seed=1)
+    a = cull(walls, BOX, [w], random_rays=200_000, ring=0, seed=1)
     box = RoomBox(BOX.min * scale, BOX.max * scale)
     ws = Window(w.origin * scale, w.u * scale, w.v * scale, w.pixels, w.name)
-    b = cull(Mesh(walls.vertices * scale, walls.faces), box, [ws], random_rays=200_000, ring_k=0, seed=1)
+    b = cull(Mesh(walls.vertices * scale, walls.faces), box, [ws], random_rays=200_000, ring=0, seed=1)
     assert np.array_equal(a.kept, b.kept) and np.array_equal(a.removed_by, b.removed_by)

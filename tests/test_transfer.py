@@ -24,7 +24,7 @@ def _plane(n=10, size=20.0):
 def _run(mesh, albedo=0.5, bounces=4, order=1, rays=256):
     N = vertex_normals(mesh.vertices, mesh.faces)
     return sh_transfer(mesh.vertices, N, mesh.faces, np.full((mesh.n_verts, 3), albedo), EmbreeRays([mesh]),
-                       order=order, n_rays=rays, bounces=bounces)
+                       order=order, transfer_rays=rays, bounces=bounces)
 
 
 def test_cosine_samples_are_cosine_distributed(rng):

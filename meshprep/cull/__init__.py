@@ -37,11 +37,11 @@ import numpy as np
 
 from ..mesh import weld_arrays
 from ..room import RoomBox, shaft
-from .adjacency import face_neighbours, ring
+from . import adjacency, validation
+from .adjacency import face_neighbours
 from .caster import VisibilityCaster, window_in_frame
 from .exact import backfacing, outside_shafts, scale_epsilon
 from .sampler import RAYS_PER_PIXEL, VisibilitySampler
-from .validation import summarise_validation, validate, validation_eyes
 
 #: passes that remove faces, in order; the report and the pictures use these names
 PASSES = ("backface", "shaft", "occluded")
@@ -57,8 +57,8 @@ class CullResult:
     validation: dict | None = None
 
 
-def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None, min_new=None, ring_k=1,
-         seed=0, validate_views=0, validate_stride=1, max_phases=64, threads=None, progress=None,
+def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None, min_new=None, ring=1,
+         seed=0, validate=0, pixel_stride=1, max_phases=64, threads=None, progress=None,
          curve=False, record=None):
     """Cull ``mesh`` (a Mesh) for eyes in ``box`` (RoomBox) looking through ``windows``.
 
@@ -70,8 +70,9 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
         window pixel)
     min_new : stop when an adaptive phase finds fewer new faces (default 1: when one finds
         nothing new)
-    ring_k : vertex-adjacent rings kept around the faces found
-    validate_views : random eye points (independent of the sampler's) for the error measure
+    ring : vertex-adjacent rings kept around the faces found
+    validate : random eye points (independent of the sampler's) for the error measure,
+        each seen through every window at every ``pixel_stride``-th pixel each way
     curve : also validate the result as it stood after each phase (rays vs missing pixels)
     record : a list to receive every sampling batch as (origins, directions) float32 in the
         local frame (benchmarks re-cast them with raw Embree)
@@ -133,7 +134,7 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
         if (state.visible & ~candidates).any():  # cannot happen for an exact pass: say so
             raise AssertionError(f"{int((state.visible & ~candidates).sum())} faces hit by rays were removed by "
                                  "an exact pass")
-        kept = ring(Fw, found, ring_k, allowed=candidates)
+        kept = adjacency.ring(Fw, found, ring, allowed=candidates)
         ring_added = kept & ~found
         removed_by[candidates & ~kept] = 2
 
@@ -145,7 +146,7 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
             "double_sided": bool(double_sided),
             "epsilon_m": eps,
             "passes": [],
-            "ring": {"k": int(ring_k), "added": int(ring_added.sum())},
+            "ring": {"k": int(ring), "added": int(ring_added.sum())},
             "sampling": {
                 "seed": int(seed), "random_rays": int(random_rays), "min_new_faces": int(min_new),
                 "rays": int(sampling_rays), "rays_through_back_faces": int(caster.continued),
@@ -166,23 +167,23 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
             report["passes"].append({"pass": name, "faces_in": left, "removed": r, "faces_out": left - r,
                                      "seconds": round(timings.get(name, timings["sampling"]), 3)})
             left -= r
-        validation = None
-        if validate_views:
+        measured = None
+        if validate:
             t0 = time.perf_counter()
-            eyes = validation_eyes(box_l, validate_views, seed)
+            eyes = validation.validation_eyes(box_l, validate, seed)
             masks = [kept]
             if curve:
-                masks += _phase_masks(state, Fw, ring_k, candidates)
-            res = validate(caster, masks, frames, eyes, validate_stride)
-            validation = res
+                masks += _phase_masks(state, Fw, ring, candidates)
+            res = validation.validate(caster, masks, frames, eyes, pixel_stride)
+            measured = res
             eyes_world = eyes + shift
-            report["validation"] = summarise_validation(res, 0, frames, eyes_world, validate_stride)
+            report["validation"] = validation.summarise_validation(res, 0, frames, eyes_world, pixel_stride)
             report["validation"]["seconds"] = round(time.perf_counter() - t0, 3)
             if curve:
                 cum = np.cumsum([h["rays"] for h in state.history])
                 report["error_curve"] = []
                 for k in range(1, len(masks)):
-                    s = summarise_validation(res, k, frames, eyes_world, validate_stride)
+                    s = validation.summarise_validation(res, k, frames, eyes_world, pixel_stride)
                     report["error_curve"].append({"after_phase": k - 1, "rays": int(cum[k - 1]),
                                                   "kept_faces": int(masks[k].sum()),
                                                   "mean_missing_px": s["mean_missing_px"],
@@ -190,13 +191,13 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
     finally:
         caster.close()
     report["seconds"] = round(time.perf_counter() - t_start, 3)
-    return CullResult(kept, removed_by, state.hits, ring_added, report, validation)
+    return CullResult(kept, removed_by, state.hits, ring_added, report, measured)
 
 
-def _phase_masks(state, Fw, ring_k, candidates):
+def _phase_masks(state, Fw, ring, candidates):
     """The kept set as it stood after each sampling phase (for the error curve)."""
     masks = []
     for k in range(len(state.history)):
         found = (state.phase >= 0) & (state.phase <= k) & candidates
-        masks.append(ring(Fw, found, ring_k, allowed=candidates))
+        masks.append(adjacency.ring(Fw, found, ring, allowed=candidates))
     return masks

@@ -112,7 +112,8 @@ def bake_stage(inputs, params, progress):
     try:
         with progress.task("SH transfer", total=1) as advance:
             transfer, transfer_report = sh_transfer(mesh.vertices, normals, mesh.faces, mesh.albedo, receivers, order,
-                                                    params["transfer_rays"], params["bounces"], params["seed"])
+                                                    transfer_rays=params["transfer_rays"], bounces=params["bounces"],
+                                                    seed=params["seed"])
             advance()
     finally:
         receivers.close()

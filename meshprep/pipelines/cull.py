@@ -22,9 +22,9 @@ def cull_stage(inputs, params, progress):
                          f"(rays from it meet faces from behind in nearly every direction); move [room] in "
                          f"{scene.path} into open space")
     with progress.task("culling (passes, phases)", total=None) as advance:
-        result = cull(mesh, scene.room, scene.windows, occluders, params["double_sided"], params["random_rays"],
-                      params["min_new"], params["ring"], params["seed"], params["validate"], params["pixel_stride"],
-                      threads=params["threads"], progress=advance, curve=params["curve"])
+        result = cull(mesh, scene.room, scene.windows, occluders, progress=advance,
+                      **{k: params[k] for k in ("double_sided", "random_rays", "min_new", "ring", "seed", "validate",
+                                                "pixel_stride", "threads", "curve")})
     out_mesh, _, _ = mesh.submesh(result.kept, name=f"{mesh.name} (culled)")
     report = result.report
     report["input"] = mesh.name

@@ -37,8 +37,7 @@ def lod_stage(inputs, params, progress):
     scene = inputs["scene"]
     mesh, names, labels = scene_model(scene, inputs["chunks"], inputs["ground"], inputs["filler"])
     with progress.task("simplifying bands", total=1) as advance:
-        out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, params["pixel_error"], params["budget"],
-                                            params["first_band"], enforce=params["enforce"])
+        out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, **params)
         advance()
     report["new_boundary_edges"] = int(len(new_boundary_edges(mesh, out_mesh)))
     report["parts"] = {n: int((labels == k).sum()) for k, n in enumerate(names)}

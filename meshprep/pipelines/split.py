@@ -28,7 +28,7 @@ def split_stage(inputs, params, progress):
         raise InputError(f"--max-edge {max_edge} m is too small for a filler {extent:.1f} m across "
                          f"(over 10^8 triangles); check the units")
     with progress.task("repairing the filler", total=1) as advance:
-        r = repair_filler(filler, max_edge, scan, params["tolerance"], params["threads"])
+        r = repair_filler(filler, max_edge, scan, tolerance=params["tolerance"], threads=params["threads"])
         advance()
     report = r.report
     report["input"] = filler.name

@@ -42,7 +42,7 @@ def tangent_frames(normals):
     return np.stack([T, B, N], axis=1)
 
 
-def sh_transfer(vertices, normals, faces, albedo, rays, order=1, n_rays=256, bounces=4, seed=0, offset=None,
+def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=256, bounces=4, seed=0, offset=None,
                 block=4096):
     """Transfer coefficients (n_verts, n_coef) float32 and a report.
 
@@ -56,7 +56,7 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, n_rays=256, bou
     rho = (np.full(len(V), float(REC709_Y @ DEFAULT_ALBEDO)) if albedo is None else np.asarray(albedo, np.float64) @ REC709_Y)
     n_coef = sh.n_coefficients(order)
     rng = np.random.default_rng(seed)
-    local = stratified_cosine(n_rays, rng)  # (R, 3)
+    local = stratified_cosine(transfer_rays, rng)  # (R, 3): transfer_rays rounded to a square
     R = len(local)
     if offset is None:
         offset = tolerance.transfer_offset(rays.extent if hasattr(rays, "extent") else float(np.ptp(V, axis=0).max()))
