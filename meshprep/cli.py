@@ -92,8 +92,8 @@ def stage_command(records, registry):
         required = len(pairs) == len(records) and all(port.required for _, port in pairs)
         params.append(_port_param(seen_ports[cli_name], [port for _, port in pairs], required))
     for rec in records[::-1]:
-        exposed = [(registry[port.upstream_stage], name) for port in rec.takes if port.cli for name in port.expose]
-        for owner, p in [(rec, p) for p in rec.params if p.cli] + [(o, o.param(n)) for o, n in exposed]:
+        exposed = [registry[port.upstream_stage].param(name) for port in rec.takes if port.cli for name in port.expose]
+        for p in [p for p in rec.params if p.cli] + exposed:
             other = seen_params.get(p.option)
             if other is not None:
                 if other[0] is not p:

@@ -76,6 +76,10 @@ def test_parameters_are_checked_for_python_calls_too():
         REGISTRY["sky"].resolve({"order": 3})
     with pytest.raises(InputError, match="--ring must be a whole number"):
         cull.resolve({"ring": 1.5})
+    with pytest.raises(InputError, match="--ring must be finite"):
+        cull.resolve({"ring": float("nan")})
+    with pytest.raises(InputError, match="--pixel-error must be finite"):
+        REGISTRY["lod"].resolve({"pixel_error": float("inf")})
     assert cull.resolve({"ring": "2"})["ring"] == 2  # text, as the command line gives it
     assert REGISTRY["render"].resolve({"times": "07:30, 12:00"})["times"] == ("07:30", "12:00")
     with pytest.raises(InputError, match="HH:MM"):

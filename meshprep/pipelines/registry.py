@@ -128,14 +128,14 @@ class Param:
                     value = self.type(value)
                 except (TypeError, ValueError):
                     raise InputError(f"{self.named} must be a number, got {value!r}") from None
+            if not math.isfinite(float(value)):
+                raise InputError(f"{self.named} must be finite, got {value!r}")
             if self.type is int:
                 if float(value) != int(value):
                     raise InputError(f"{self.named} must be a whole number, got {value!r}")
                 value = int(value)
             else:
                 value = float(value)
-                if not math.isfinite(value):
-                    raise InputError(f"{self.named} must be finite, got {value!r}")
         elif self.type is str and self.parse is None and not isinstance(value, str):
             raise InputError(f"{self.named} must be text, got {value!r}")
         unit = f" {self.unit}" if self.unit else ""

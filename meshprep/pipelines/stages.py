@@ -250,7 +250,8 @@ RENDER = Stage(
     exposure, sRGB) in OpenGL, headless, with the sky probe on a dome.""",
     function=render_stage, summary=render_summary,
     params=(
-        Param("times", tuple, None, "Local time HH:MM, or several comma-separated (the nearest lapse entry each)",
+        Param("times", tuple, None, "Local time HH:MM (the nearest lapse entry is drawn; meshprep run takes "
+              "several, comma-separated)",
               metavar="HH:MM", parse=parse_times,
               normalise=check_times, required=True, flag="--time", run_flag="--frames", run_default=("07:30", "13:15", "19:00")),
         Param("size", tuple, None, "Pixels per view", derived="the window's", metavar="WxH", parse=parse_size,
