@@ -13,8 +13,6 @@ def buffers_stage(inputs, params, progress):
         buffers, report = make_buffers(inputs["mesh"], params["max_triangles"], params["max_vertices"])
         advance()
     report["seconds"] = round(time.perf_counter() - t0, 3)
-    report["files"] = [f"buffer_{k:04d}.obj" for k in range(len(buffers))] + ["buffers.glb", "index_maps.npz",
-                                                                               "buffers.png"]
     return {"buffers": buffers}, report
 
 

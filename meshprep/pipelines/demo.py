@@ -51,7 +51,8 @@ def demo(outdir, progress=None):
     t = time.perf_counter()
     pics = [str(out / "split" / "split.png"), str(out / "lod" / "lod.png"), str(out / "cull" / "cull.png"),
             str(out / "buffers" / "buffers.png"), str(out / "bake" / "baked_view.png")]
-    pics += [str(out / "render" / f"frame_{t_.replace(':', '')}.png") for t_ in run_report["options"]["render"]["times"]]
+    times = run_report["options"]["render"]["times"]
+    pics += [str(out / "render" / f"frame_{hhmm.replace(':', '')}.png") for hhmm in times]
     pics += [str(out / "render" / "day.mp4"), str(out / "report.md")]
     with progress.task("pictures", total=4) as advance:
         pics.append(str(pictures.scene_overview(out / "overview.png", scene, [chunks, ground],

@@ -204,7 +204,6 @@ class Port:
     file : where ``meshprep run`` writes it in the stage's folder (``""``: the folder itself)
     expose : parameters of the upstream stage that this stage's command offers too, for
         when it runs that stage itself
-    optional_output : written only when asked for (pictures on the command line)
     """
 
     name: str
@@ -216,7 +215,6 @@ class Port:
     upstream: str | None = None
     file: str | None = None
     expose: tuple = ()
-    optional_output: bool = False
 
     @property
     def upstream_stage(self):
@@ -263,12 +261,6 @@ class Stage:
             if p.name == name:
                 return p
         raise KeyError(f"stage {self.name!r} has no parameter {name!r}")
-
-    def take(self, name):
-        for p in self.takes:
-            if p.name == name:
-                return p
-        raise KeyError(f"stage {self.name!r} takes no {name!r}")
 
     def output(self, name):
         for p in self.writes:

@@ -99,19 +99,19 @@ def parse_times(text):
     return times
 
 
-def check_times(times):
+def normal_times(times):
     """A sequence of "HH:MM" -> tuple (each checked)."""
     if isinstance(times, str) or not all(isinstance(s, str) for s in times):
         raise InputError(f"times {times!r}: give a list of local times as 'HH:MM'")
     return parse_times(",".join(times))
 
 
-def check_eye(eye):
+def normal_eye(eye):
     """A sequence of 3 numbers -> (3,) float64 (checked as --eye is)."""
     return parse_eye(",".join(str(float(x)) for x in np.asarray(eye, np.float64).reshape(-1)))
 
 
-def check_size(size):
+def normal_size(size):
     """(width, height) -> a checked pair (as --size is)."""
     return parse_size("x".join(str(int(x)) for x in size))
 

@@ -111,11 +111,6 @@ def _complete(folder, key):
         return False
 
 
-def _relocate(report, tmp, final):
-    """Paths in a report written in the partial folder, as they will be after the rename."""
-    return json.loads(json.dumps(report, default=str).replace(str(tmp), str(final)))
-
-
 def run_stage(stage, params, store, progress):
     """Run ``stage`` into ``out/<name>`` unless its key is already there; returns (report,
     ran: bool). Outputs are written in a partial folder that replaces the stage's folder
@@ -141,7 +136,6 @@ def run_stage(stage, params, store, progress):
             continue
         path = tmp / port.file if port.file else tmp
         stored[port.name] = KINDS[port.kind].save(value, path)
-    report = _relocate(report, tmp, folder)
     report["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
     (tmp / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
     (tmp / ".key").write_text(key + "\n")  # last: the folder is complete

@@ -35,7 +35,7 @@ from .check import check_stage, check_summary
 from .cull import cull_stage, cull_summary
 from .lod import lod_stage, lod_summary
 from .registry import Param, Port, Stage
-from .render import (check_eye, check_size, check_times, need_display, parse_eye, parse_size, parse_times,
+from .render import (need_display, normal_eye, normal_size, normal_times, parse_eye, parse_size, parse_times,
                      render_stage, render_summary, timelapse_stage, timelapse_summary, view_stage)
 from .sky import probe_stage, probe_summary, sky_stage, sky_summary
 from .split import split_stage, split_summary
@@ -73,7 +73,7 @@ ORDER = Param("order", int, 1, "SH order of the sky and the transfer: 1 (4 coeff
 WINDOW = Param("window", str, None, "Draw only this window", derived="every window, side by side", metavar="NAME",
                run=False)
 EYE = Param("eye", tuple, None, "Eye position in the room", unit="m", derived="the room's centre", metavar="X,Y,Z",
-            parse=parse_eye, normalise=check_eye, run=False)
+            parse=parse_eye, normalise=normal_eye, run=False)
 EXPOSURE = Param("exposure", float, None, "Exposure", unit="stops", derived="each lapse entry's automatic one",
                  metavar="STOPS", run=False)
 STEREO = Param("stereo", bool, False, "A left | right pair per window (off-axis from each eye)", run=False)
@@ -111,7 +111,7 @@ SPLIT = Stage(
     writes=(
         Port("filler", "mesh64", "The repaired filler (PLY/OBJ)", cli="-o", file="filler_split.ply"),
         Port("picture", "picture", "A PNG of the filler coloured by what became of each face", cli="--picture",
-             required=False, file="split.png", optional_output=True),
+             required=False, file="split.png"),
     ),
 )
 
@@ -132,8 +132,7 @@ LOD = Stage(
     takes=(SCENE_ARG, CHUNKS, GROUND, REPAIRED_FILLER),
     writes=(
         Port("mesh", "mesh", "The simplified scene (PLY/OBJ)", cli="-o", file="lod.ply"),
-        Port("picture", "picture", "A PNG of the bands", cli="--picture", required=False, file="lod.png",
-             optional_output=True),
+        Port("picture", "picture", "A PNG of the bands", cli="--picture", required=False, file="lod.png",),
     ),
 )
 
@@ -174,7 +173,7 @@ CULL = Stage(
     writes=(
         Port("mesh", "mesh", "The culled mesh (PLY/OBJ)", cli="-o", file="cull.ply"),
         Port("picture", "picture", "A PNG of the kept and removed faces by pass, and the hit heat map",
-             cli="--picture", required=False, file="cull.png", optional_output=True),
+             cli="--picture", required=False, file="cull.png"),
     ),
 )
 
@@ -253,9 +252,10 @@ RENDER = Stage(
         Param("times", tuple, None, "Local time HH:MM (the nearest lapse entry is drawn; meshprep run takes "
               "several, comma-separated)",
               metavar="HH:MM", parse=parse_times,
-              normalise=check_times, required=True, flag="--time", run_flag="--frames", run_default=("07:30", "13:15", "19:00")),
+              normalise=normal_times, required=True, flag="--time", run_flag="--frames",
+              run_default=("07:30", "13:15", "19:00")),
         Param("size", tuple, None, "Pixels per view", derived="the window's", metavar="WxH", parse=parse_size,
-              normalise=check_size, format=_wxh,
+              normalise=normal_size, format=_wxh,
               run_flag="--frame-size", run_default=(512, 384)),
         EXPOSURE, EYE, STEREO, EYE_SEPARATION, WINDOW,
         Param("timelapse", bool, False, "Also write the day's video (day.mp4)", cli=False, run_default=True),
@@ -273,7 +273,7 @@ TIMELAPSE = Stage(
     function=timelapse_stage, summary=timelapse_summary, in_run=False,
     params=(
         Param("fps", float, 24.0, "Frames per second of the video", above=0),
-        Param("size", tuple, (512, 384), "Pixels per view", metavar="WxH", parse=parse_size, normalise=check_size,
+        Param("size", tuple, (512, 384), "Pixels per view", metavar="WxH", parse=parse_size, normalise=normal_size,
               format=_wxh),
         Param("every", int, 1, "Use every N-th lapse entry", low=1),
         WINDOW, EYE,
