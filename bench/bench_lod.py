@@ -28,12 +28,85 @@ import numpy as np
 from _common import scene_folder
 
 
+def scene_targets(folder, repeat=1):
+    """lod as ``meshprep lod`` runs it on the whole scene (the welded scan, split's repaired
+    filler, the ground), enforced, on 1 and 2 threads; one raw meshoptimizer pass over the
+    same bands at the same output counts; every band's two-sided distance re-measured with
+    pymeshlab (another library and sampling than lod's). Returns the figures."""
+    import meshoptimizer
+
+    from meshprep.lod import _compact, face_room_distance, hausdorff, lod
+    from meshprep.manifest import load_scene
+    from meshprep.meshopt import simplify
+    from meshprep.normals import vertex_normals
+    from meshprep.pipelines.artefacts import scene_part
+    from meshprep.pipelines.lod import scene_model
+    from meshprep.pipelines.stages import REGISTRY
+
+    scene = load_scene(folder / "scene.toml")
+    chunks = scene_part(scene, "chunks")
+    fixed, _ = REGISTRY["split"]({"filler": scene_part(scene, "filler"), "scan": chunks})
+    mesh, _, _ = scene_model(scene, chunks, scene_part(scene, "ground"), fixed["filler"])
+    print(f"scene: {mesh.n_faces:,} triangles", flush=True)
+    runs = {}
+    for threads in (1, 2):
+        best = None
+        for _ in range(repeat):
+            t = time.perf_counter()
+            out, face_src, _, rep = lod(mesh, scene.room, scene.windows, threads=threads)
+            s = time.perf_counter() - t
+            best = s if best is None else min(best, s)
+        runs[threads] = (best, out, face_src, rep)
+        print(f"lod enforced, {threads} thread(s): {best:.1f} s, {mesh.n_faces:,} -> {out.n_faces:,}", flush=True)
+    seconds, out, face_src, rep = runs[2]
+    same = bool(np.array_equal(runs[1][1].faces, out.faces) and np.array_equal(runs[1][1].vertices, out.vertices))
+    # one raw meshoptimizer pass over the same bands, each to the enforced band's output count
+    limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
+    band = np.searchsorted(limits, face_room_distance(mesh, scene.room), side="right") - 1
+    V32 = np.ascontiguousarray(mesh.vertices - mesh.vertices.mean(axis=0), np.float32)
+    attrs = np.hstack([mesh.albedo, vertex_normals(mesh.vertices, mesh.faces)]).astype(np.float32)
+    opts = meshoptimizer.SIMPLIFY_LOCK_BORDER
+    raw_s = 0.0
+    for k, b in enumerate(rep["bands"]):
+        F = mesh.faces[band == k]
+        if not len(F) or b["triangles_out"] == len(F):
+            continue
+        keep, local = np.unique(F, return_inverse=True)
+        err = b["target_error_m"]
+        w = np.array([err / 0.05] * 3 + [err / 0.25] * 3, np.float32)
+        t = time.perf_counter()
+        simplify(local.reshape(-1, 3), V32[keep], 1.0, attrs[keep], w, options=opts, target_triangles=b["triangles_out"])
+        raw_s += time.perf_counter() - t
+    print(f"raw meshoptimizer, the same bands to the same counts: {raw_s:.2f} s", flush=True)
+    bands = []
+    out_band = band[face_src]
+    for k, b in enumerate(rep["bands"]):
+        a = _compact(mesh.vertices, mesh.faces[band == k]) if (band == k).any() else None
+        if a is None or b["target_error_m"] == 0:
+            continue
+        s = _compact(out.vertices, out.faces[out_band == k])
+        h = hausdorff(a, s)
+        bands.append({"band": k, "target_m": b["target_error_m"], "pymeshlab_hausdorff_m": float(max(h[0], h[1])),
+                      "lod_measured_m": b.get("hausdorff_m"), "within": bool(max(h[0], h[1]) <= b["target_error_m"]),
+                      "triangles_in": b["triangles_in"], "at_target": b.get("triangles_at_target"),
+                      "out": b["triangles_out"], "locked_vertices": b.get("locked_vertices"),
+                      "certified_area_share": b.get("certified_area_share")})
+        print(json.dumps(bands[-1]), flush=True)
+    return {"input_triangles": int(mesh.n_faces), "output_triangles": int(out.n_faces),
+            "triangles_at_target": rep["triangles_at_target"], "reduction": round(mesh.n_faces / out.n_faces, 3),
+            "seconds_1_thread": round(runs[1][0], 3), "seconds_2_threads": round(seconds, 3),
+            "speedup_1_to_2_threads": round(runs[1][0] / seconds, 3), "same_result_1_and_2_threads": same,
+            "raw_meshoptimizer_same_counts_seconds": round(raw_s, 3), "ratio_to_raw": round(seconds / raw_s, 2),
+            "bands": bands, "every_band_within": all(b["within"] for b in bands)}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default=None, help="a synthetic scene folder (default: synthesise medium)")
     ap.add_argument("--out", default="bench_lod.json")
     ap.add_argument("--skip-pymeshlab", action="store_true", help="pymeshlab takes about 25 s per 2M triangles")
     ap.add_argument("--repeat", type=int, default=3, help="timing runs per method (the best is kept)")
+    ap.add_argument("--skip-peers", action="store_true", help="only lod on the whole scene (the targets)")
     args = ap.parse_args(argv)
 
     import meshoptimizer
@@ -47,6 +120,10 @@ def main(argv=None):
     from meshprep.split import weld
 
     folder = scene_folder(args.scene, "medium")
+    targets = scene_targets(folder)
+    if args.skip_peers:
+        Path(args.out).write_text(json.dumps({"scene": targets}, indent=2))
+        return 0
     scene = load_scene(folder / "scene.toml")
     mesh, _ = weld(concatenate([load_mesh(p) for p in scene.model.chunks]))
     print(f"input: {mesh.n_faces:,} triangles", flush=True)
@@ -120,7 +197,7 @@ def main(argv=None):
         m = ms.current_mesh()
         measure("pymeshlab quadric edge collapse", Mesh(m.vertex_matrix(), m.face_matrix()), min(times["pymeshlab"]))
 
-    result = {"input_triangles": int(mesh.n_faces), "lod_default_triangles": int(target),
+    result = {"scene": targets, "input_triangles": int(mesh.n_faces), "lod_default_triangles": int(target),
               "one_pass_triangles": int(len(faces)), "rows": rows,
               "ratio_lod_pass_to_raw_with_attributes": round(t_pass / t_raw_a, 3),
               "ratio_lod_pass_to_raw_plain": round(t_pass / t_raw, 3), "timings_s": times,

@@ -15,18 +15,25 @@ def unique_edges(faces):
     face_edge : (n_faces, 3) int64 — edge id of edge j = (f[j], f[(j+1) % 3])
     """
     F = np.asarray(faces, np.int64)
-    half = np.stack([F, np.roll(F, -1, axis=1)], axis=-1).reshape(-1, 2)  # (3 n_faces, 2)
-    half = np.sort(half, axis=1)
-    edges, inverse = np.unique(half, axis=0, return_inverse=True)
-    return edges, inverse.reshape(-1, 3)
+    keys, n = _edge_keys(F)
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    return np.stack([uniq // n, uniq % n], axis=1), inverse.reshape(-1, 3)
+
+
+def _edge_keys(F):
+    """(3 n_faces,) int64 keys lo * n + hi of each face's edges (j, j+1), and n: keys sort as
+    the sorted vertex pairs do, so one 1-D sort stands for a row sort (many times faster)."""
+    a, b = F.reshape(-1), np.roll(F, -1, axis=1).reshape(-1)
+    n = int(F.max()) + 1 if F.size else 1
+    return np.minimum(a, b) * n + np.maximum(a, b), n
 
 
 def boundary_edges(faces):
     """(n_boundary, 2) int64: sorted vertex pairs of edges used by exactly one face."""
-    F = np.asarray(faces, np.int64)
-    half = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=-1).reshape(-1, 2), axis=1)
-    edges, counts = np.unique(half, axis=0, return_counts=True)
-    return edges[counts == 1]
+    keys, n = _edge_keys(np.asarray(faces, np.int64))
+    uniq, counts = np.unique(keys, return_counts=True)
+    once = uniq[counts == 1]
+    return np.stack([once // n, once % n], axis=1)
 
 
 def min_angles_deg(V, F):

@@ -7,6 +7,15 @@ of ``pixel_error`` window pixels seen from the room point nearest to the band, w
 border locked, so seams between bands (and the input's own boundaries) stay exactly as they
 were: no cracks. Albedo and normals weigh in the error (``simplify_with_attributes``).
 Meshoptimizer only removes vertices, so kept vertices keep their position and attributes.
+
+A band is cut into spatial tiles (:data:`TILE_FACES` faces at most), simplified in parallel
+with their borders locked, and the faces near the tile borders are simplified again in a
+second pass (:class:`BandSimplifier`). Meshoptimizer's error is an area-weighted quadric, not
+a bound on the distance; with ``enforce`` each band's two-sided distance to its input is
+measured at dense samples (:class:`~meshprep.distance.BandDistance`), the input vertices next
+to every sample beyond the bound are locked and the band simplified again, until every
+sample fits (:func:`_enforce`): the bound is enforced where it is broken, and the rest of the
+band keeps the reduction meshoptimizer reaches at the target.
 """
 
 import time
@@ -62,30 +71,163 @@ def band_limits(max_distance, first_band=10.0, ratio=2.0):
     return np.array(limits)
 
 
+#: a band is cut into spatial tiles of at most this many faces, simplified in parallel
+TILE_FACES = 100_000
+#: vertex rings of faces around the tile borders that the second pass simplifies again
+SEAM_RINGS = 3
+#: enforcement rounds at most: each locks the input vertices next to samples beyond the bound
+MAX_ROUNDS = 32
+
+
 def _simplify(V32, F, attrs, weights, target_error, lock):
-    """One band through meshoptimizer, on the band's own vertices only (its cost then
-    scales with the band, not with the whole mesh); returns faces in the original indices."""
+    """One piece of a band through meshoptimizer, on the piece's own vertices only (its cost
+    then scales with the piece, not with the whole mesh), its border locked; returns faces in
+    the original indices."""
     import meshoptimizer
 
     from .meshopt import simplify
 
-    used = np.zeros(len(V32), bool)
-    used[F.reshape(-1)] = True
-    keep = np.flatnonzero(used)
-    local = np.cumsum(used) - 1  # old -> new for used vertices
+    keep, local = np.unique(F, return_inverse=True)
     options = meshoptimizer.SIMPLIFY_ERROR_ABSOLUTE | meshoptimizer.SIMPLIFY_LOCK_BORDER
-    faces, _ = simplify(local[F], V32[keep], target_error, attrs[keep], weights,
+    faces, _ = simplify(local.reshape(F.shape), V32[keep], target_error, attrs[keep], weights,
                         None if lock is None else lock[keep], options)
     return keep[faces]
 
 
-def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals=None,
-                   enforce=False, max_tightenings=6):
-    """Simplify every band of ``mesh``; returns ``(faces, band_of_face, bands)``.
+def tiles(vertices, faces, max_faces=TILE_FACES):
+    """Spatially compact tiles of at most ``max_faces`` faces: recursive median bisection of
+    the face centroids along their longest axis. Returns a list of sorted face index arrays
+    that partition ``faces`` (deterministic)."""
+    if len(faces) <= max_faces:
+        return [np.arange(len(faces))]
+    centroids = vertices[faces].mean(axis=1)
+    out, stack = [], [np.arange(len(faces))]
+    for _ in range(4 * (len(faces) // max(max_faces, 1) + 1) + 1):  # bounded: each cut halves a tile
+        if not stack:
+            break
+        idx = stack.pop()
+        if len(idx) <= max_faces:
+            out.append(np.sort(idx))
+            continue
+        c = centroids[idx]
+        axis = int(np.argmax(np.ptp(c, axis=0)))
+        k = len(idx) // 2
+        order = np.argpartition(c[:, axis], k)
+        stack += [idx[order[k:]], idx[order[:k]]]
+    return out
+
+
+def vertex_rings(faces, seeds, k, n_verts):
+    """(n_verts,) bool: the vertices within ``k`` face rings of the ``seeds`` (bool mask)."""
+    mask = seeds.copy()
+    for _ in range(k):
+        touched = mask[faces].any(axis=1)
+        grown = mask.copy()
+        grown[faces[touched].reshape(-1)] = True
+        if (grown == mask).all():
+            break
+        mask = grown
+    return mask
+
+
+class BandSimplifier:
+    """Simplifies one band in spatial tiles on a thread pool (meshoptimizer runs outside
+    Python's lock), tile borders locked; then a second pass over the faces within
+    :data:`SEAM_RINGS` rings of the tile borders, cut into tiles of their own, lets the
+    borders simplify too with the seams' outer edges locked — no cracks, as between bands.
+    A tile whose locked vertices did not change since the last call is not simplified again."""
+
+    def __init__(self, V, V32, F, attrs, weights, error, pool, max_faces=TILE_FACES):
+        self.V, self.V32, self.F = V, V32, F
+        self.attrs, self.weights, self.error = attrs, weights, error
+        self.pool = pool
+        self.max_faces = max_faces
+        self.tiles = tiles(V, F, max_faces)
+        owner = np.full(len(V), -1, np.int64)
+        self.seam = np.zeros(len(V), bool)  # vertices that faces of two tiles share
+        for k, idx in enumerate(self.tiles):
+            vs = np.unique(F[idx])
+            self.seam[vs[(owner[vs] >= 0) & (owner[vs] != k)]] = True
+            owner[vs] = k
+        self.tile_verts = [np.unique(F[idx]) for idx in self.tiles]
+        self.cache = {}
+        self.simplified = 0  # pieces simplified, for the report
+
+    def _map(self, job, items):
+        if self.pool is None or len(items) < 2:
+            return [job(x) for x in items]
+        return list(self.pool.map(job, items))
+
+    def __call__(self, lock):
+        def tile_job(k):
+            key = np.packbits(lock[self.tile_verts[k]]).tobytes()
+            hit = self.cache.get(k)
+            if hit is not None and hit[0] == key:
+                return hit[1]
+            G = _simplify(self.V32, self.F[self.tiles[k]], self.attrs, self.weights, self.error, lock)
+            self.cache[k] = (key, G)
+            self.simplified += 1
+            return G
+
+        parts = self._map(tile_job, list(range(len(self.tiles))))
+        G = np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)
+        if len(self.tiles) < 2 or not len(G):
+            return G
+        near = vertex_rings(G, self.seam, SEAM_RINGS, len(self.V))
+        zone = near[G].any(axis=1)
+        Z = G[zone]
+        pieces = [Z[idx] for idx in tiles(self.V, Z, self.max_faces)]
+        self.simplified += len(pieces)
+        again = self._map(lambda f: _simplify(self.V32, f, self.attrs, self.weights, self.error, lock), pieces)
+        return np.concatenate([G[~zone]] + again)
+
+
+def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS):
+    """Simplify, measure, lock the input vertices next to the samples beyond the bound,
+    again, until every sample fits; where a round finds nothing new to lock, the locks grow
+    by rings around the offending vertices (one more ring each time), so the loop converges
+    (a region locked whole is its input again). Returns (faces, figures)."""
+    lock = np.zeros(n_verts, bool)
+    first = None
+    level = 0
+    t_measure = 0.0
+    for rnd in range(max_rounds):
+        G = simplifier(lock)
+        if first is None:
+            first = len(G)
+        t = time.perf_counter()
+        m = measure.measure(G)
+        t_measure += time.perf_counter() - t
+        if m.violations == 0:
+            break
+        seeds = np.zeros(n_verts, bool)
+        seeds[m.lock] = True
+        new = seeds & ~lock
+        if not new.any():
+            level += 1
+            new = vertex_rings(measure.F, seeds, level, n_verts) & ~lock
+        lock |= new
+    return G, {"triangles_at_target": int(first), "rounds": rnd + 1, "locked_vertices": int(lock.sum()),
+               "bound_met": bool(m.violations == 0), "in_to_out_m": m.in_to_out, "out_to_in_m": m.out_to_in,
+               "measure_seconds": round(t_measure, 3)}
+
+
+def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals=None, enforce=False,
+                   measure=False, threads=None, max_faces=TILE_FACES):
+    """Simplify every band of ``mesh``; returns ``(faces, band_of_face, bands, face_band,
+    theta)``.
 
     ``faces`` (n_out, 3) int64 index ``mesh.vertices``; ``bands`` is a list of dicts with
-    the band's distance range, target error and triangle counts.
+    the band's distance range, target error, triangle counts and, with ``enforce`` or
+    ``measure``, its measured two-sided distance (:class:`~meshprep.distance.BandDistance`).
+    With ``enforce`` the input vertices next to samples beyond the bound are locked and the
+    band simplified again until every sample fits (:func:`_enforce`).
     """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .distance import BandDistance
+    from .rays import resolve_threads
+
     theta = pixel_angle(box, windows)
     V = mesh.vertices
     dist = face_room_distance(mesh, box)
@@ -94,52 +236,58 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     if normals is None:
         normals = vertex_normals(mesh.vertices, mesh.faces)
     centre = 0.5 * (V.min(axis=0) + V.max(axis=0)) if len(V) else np.zeros(3)
-    V32 = np.ascontiguousarray(V - centre, dtype=np.float32)  # float32 near the origin: 10^6 m safe
+    VL = V - centre  # float64 in a frame at the mesh's centre: the measure's
+    V32 = np.ascontiguousarray(VL, dtype=np.float32)  # float32 near the origin: 10^6 m safe
     albedo = mesh.albedo if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)
     attrs = np.ascontiguousarray(np.hstack([albedo, normals]).astype(np.float32))
+    threads = resolve_threads(threads)
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
     out, out_band, bands = [], [], []
-    for b in range(len(limits) - 1):
-        sel = face_band == b
-        if not sel.any():
-            continue
-        F = mesh.faces[sel]
-        error = pixel_error * theta * limits[b]
-        # attribute weights: an albedo step of 0.05 or a normal turn of 0.25 rad costs as much
-        # as the band's geometric budget
-        weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3, np.float32)
-        entry = {"band": b, "distance_m": [float(limits[b]), float(limits[b + 1])],
-                 "target_error_m": float(error), "triangles_in": int(len(F))}
-        G, used_error, h = F, 0.0, None
-        if error > 0:
-            # meshoptimizer's error is the root of an area-weighted quadric (a weighted RMS of
-            # distances to the original planes), not a bound on the Hausdorff distance, which
-            # runs 2-10x over it next to small, strongly curved parts (a coarse echinus): with
-            # ``enforce``, scale the error given to it by bound / measured until the measured
-            # two-sided Hausdorff distance fits
-            trial = error
-            if enforce:
-                band_in = _compact(mesh.vertices, F)
-            for k in range(max_tightenings + 1):
-                G = _simplify(V32, F, attrs, weights, trial, None)
-                used_error = trial
-                if len(G) == len(F):  # nothing collapsed: keep the band as it was
-                    G, h = F, ((0.0, 0.0, 0.0, 0.0) if enforce else None)
-                    break
-                if not enforce:
-                    break
-                h = hausdorff(band_in, _compact(mesh.vertices, G))
-                measured = max(h[0], h[1])
-                if measured <= error:
-                    break
-                trial *= min(0.5, 0.9 * error / measured) if k >= 2 else 0.9 * error / measured
-            else:
-                G, used_error, h = F, 0.0, (0.0, 0.0, 0.0, 0.0)  # no simplification meets the bound
-        entry.update({"simplifier_error_m": float(used_error), "triangles_out": int(len(G))})
-        if h is not None:
-            entry["_hausdorff"] = h
-        out.append(G)
-        out_band.append(np.full(len(G), b))
-        bands.append(entry)
+    try:
+        for b in range(len(limits) - 1):
+            sel = face_band == b
+            if not sel.any():
+                continue
+            F = mesh.faces[sel]
+            error = pixel_error * theta * limits[b]
+            # attribute weights: an albedo step of 0.05 or a normal turn of 0.25 rad costs as much
+            # as the band's geometric budget
+            weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3, np.float32)
+            entry = {"band": b, "distance_m": [float(limits[b]), float(limits[b + 1])],
+                     "target_error_m": float(error), "triangles_in": int(len(F))}
+            t = time.perf_counter()
+            if error > 0:
+                simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, pool, max_faces)
+                entry["tiles"] = len(simplifier.tiles)
+                if enforce:
+                    measured = BandDistance(VL, F, error)
+                    G, figures = _enforce(simplifier, measured, len(V))
+                    entry.update(figures)
+                else:
+                    G = simplifier(np.zeros(len(V), bool))
+                    entry["triangles_at_target"] = int(len(G))
+                    if measure:
+                        measured = BandDistance(VL, F, error)
+                        m = measured.measure(G)
+                        entry.update({"in_to_out_m": m.in_to_out, "out_to_in_m": m.out_to_in,
+                                      "bound_met": bool(m.violations == 0)})
+                if enforce or measure:
+                    entry.update({"certified_area_share": round(measured.certified_share(), 6),
+                                  "samples": int(measured.samples), "input_spacing_m": measured.spacing,
+                                  "pieces_simplified": int(simplifier.simplified)})
+            else:  # the first band is kept as it is (no error allowed)
+                G = F
+                entry.update({"triangles_at_target": int(len(F))})
+                if enforce or measure:
+                    entry.update({"in_to_out_m": 0.0, "out_to_in_m": 0.0, "bound_met": True,
+                                  "certified_area_share": 1.0})
+            entry.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - t, 3)})
+            out.append(G)
+            out_band.append(np.full(len(G), b))
+            bands.append(entry)
+    finally:
+        if pool is not None:
+            pool.shutdown()
     faces = np.concatenate(out) if out else np.zeros((0, 3), np.int64)
     return faces, np.concatenate(out_band) if out_band else np.zeros(0, int), bands, face_band, theta
 
@@ -166,7 +314,8 @@ def hausdorff(a, b, samples=200_000):
     return ab["max"], ba["max"], ab["mean"], ba["mean"]
 
 
-def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measure=True, enforce=True):
+def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measure=True, enforce=True,
+        threads=None):
     """Banded simplification of ``mesh``; returns ``(mesh_out, face_src, vert_map, report)``.
 
     ``budget`` : int or None — fit this many triangles in all by one pixel error shared by all
@@ -174,13 +323,18 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
     ``enforce`` : bool — keep each band's measured Hausdorff distance within its pixel error
     (meshoptimizer's own error estimate is not a Hausdorff bound); with a budget, the bound
     is the budget's pixel error and the count is fitted without it.
+    ``measure`` : bool — measure each band's two-sided distance (it is measured anyway when
+    enforced). ``threads`` : simplify tiles on this many threads (default: every core; the
+    result does not depend on it).
     ``face_src`` maps each output face to the input face of its band with the nearest
     centroid; ``vert_map`` maps input vertices to output ones (-1 where dropped).
     """
     t0 = time.perf_counter()
     normals = vertex_normals(mesh.vertices, mesh.faces)
-    def run(px, strict=False):
-        return simplify_bands(mesh, box, windows, px, first_band, normals, enforce=strict)
+
+    def run(px, strict=False, measured=False):
+        return simplify_bands(mesh, box, windows, px, first_band, normals, enforce=strict, measure=measured,
+                              threads=threads)
 
     fitted = None
     t_simplify = time.perf_counter()
@@ -199,10 +353,14 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
                 break
         if best is None:
             best = (mid, faces, fb, bands, face_band, theta)
-        fitted, faces, fb, bands, face_band, theta = best
+        fitted = best[0]
         pixel_error = fitted
+        if measure:  # the fitted result, measured
+            faces, fb, bands, face_band, theta = run(fitted, measured=True)
+        else:
+            _, faces, fb, bands, face_band, theta = best
     else:
-        faces, fb, bands, face_band, theta = run(pixel_error, enforce)
+        faces, fb, bands, face_band, theta = run(pixel_error, enforce, measure)
     t_simplify = time.perf_counter() - t_simplify
 
     used = np.unique(faces)
@@ -221,27 +379,18 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
         _, k = cKDTree(c_in[src]).query(c_out[fb == b])
         face_src[fb == b] = src[k]
 
-    if measure:
-        for entry in bands:
-            b = entry["band"]
-            a, _, _ = mesh.submesh(face_band == b)
-            s, _, _ = out.submesh(fb == b)
-            if "_hausdorff" in entry:
-                h = entry.pop("_hausdorff")
-            elif entry["triangles_out"] == entry["triangles_in"]:
-                h = (0.0, 0.0, 0.0, 0.0)
-            else:
-                h = hausdorff(a, s)
-            near = entry["distance_m"][0]
-            px = theta * near
-            entry.update({"hausdorff_m": float(max(h[0], h[1])), "hausdorff_in_to_out_m": float(h[0]),
-                          "hausdorff_out_to_in_m": float(h[1]), "mean_distance_m": float(max(h[2], h[3])),
-                          "hausdorff_px": float(max(h[0], h[1]) / px) if px > 0 else (0.0 if max(h[0], h[1]) == 0 else None)})
     for entry in bands:
-        entry.pop("_hausdorff", None)
-    report = {"stage": "lod", "enforced": bool(enforce and budget is None), "input_triangles": int(mesh.n_faces), "output_triangles": int(out.n_faces),
+        if "in_to_out_m" in entry:
+            h = max(entry["in_to_out_m"], entry["out_to_in_m"])
+            px = theta * entry["distance_m"][0]
+            entry.update({"hausdorff_m": float(h), "hausdorff_px": float(h / px) if px > 0 else (0.0 if h == 0 else None)})
+    from .rays import resolve_threads
+
+    report = {"stage": "lod", "enforced": bool(enforce and budget is None), "input_triangles": int(mesh.n_faces),
+              "output_triangles": int(out.n_faces),
+              "triangles_at_target": int(sum(b.get("triangles_at_target", b["triangles_out"]) for b in bands)),
               "pixel_error": float(pixel_error), "budget": budget, "pixel_angle_rad": float(theta),
-              "bands": bands, "simplify_seconds": round(t_simplify, 3),
+              "threads": resolve_threads(threads), "bands": bands, "simplify_seconds": round(t_simplify, 3),
               "seconds": round(time.perf_counter() - t0, 3)}
     return out, face_src, vert_map, report
 

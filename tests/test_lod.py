@@ -5,7 +5,7 @@ import pytest
 
 from conftest import shared
 from meshprep.geometry import boundary_edges
-from meshprep.lod import band_limits, lod, new_boundary_edges, pixel_angle, room_distance
+from meshprep.lod import band_limits, lod, new_boundary_edges, pixel_angle, room_distance, simplify_bands
 from meshprep.mesh import Mesh
 from meshprep.meshio import load_mesh
 from meshprep.room import RoomBox, Window
@@ -26,26 +26,21 @@ def grid(n, size, offset, noise=0.0, rng=None):
     return Mesh(V, F, np.full((len(V), 3), 0.5, np.float32))
 
 
-def surface_samples(V, F, n, rng):
-    """``n`` points uniform by area on the triangles (V, F), and every vertex they use."""
-    tri = V[F]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    k = rng.choice(len(F), n, p=area / area.sum())
-    s, r = np.sqrt(rng.random(n))[:, None], rng.random(n)[:, None]
-    points = (1 - s) * tri[k, 0] + s * (1 - r) * tri[k, 1] + s * r * tri[k, 2]
-    return np.vstack([points, V[np.unique(F)]])
-
-
 def one_sided_distance(V_a, F_a, V_b, F_b, n=100_000, rng=None):
-    """Max over dense samples of surface a of the exact distance to surface b [m]: libigl's
-    AABB point-to-triangle distances, independent of lod's measure (pymeshlab's)."""
-    import igl
+    """The largest distance [m] from dense samples of surface a (its vertices and ``n``
+    points on its faces) to surface b: pymeshlab's sampled Hausdorff distance, another
+    library and another sampling than lod's own measure (libigl's AABB at chosen points)."""
+    import pymeshlab
 
-    rng = rng or np.random.default_rng(0)
-    centre = V_a.mean(axis=0)  # in a local frame: float64 either way, but distances stay small numbers
-    P = surface_samples(V_a - centre, F_a, n, rng)
-    d2, _, _ = igl.point_mesh_squared_distance(P, np.ascontiguousarray(V_b - centre), np.ascontiguousarray(F_b))
-    return float(np.sqrt(d2.max()))
+    keep_a, Fa = np.unique(F_a, return_inverse=True)
+    keep_b, Fb = np.unique(F_b, return_inverse=True)
+    centre = V_a[keep_a].mean(axis=0)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V_a[keep_a] - centre, Fa.reshape(-1, 3)))
+    ms.add_mesh(pymeshlab.Mesh(V_b[keep_b] - centre, Fb.reshape(-1, 3)))
+    r = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleface=True,
+                                  samplenum=int(n))
+    return float(r["max"])
 
 
 def band_of(V, F, limits, box):
@@ -91,6 +86,33 @@ def test_flat_noisy_wall_far_away_is_reduced_within_its_bound(rng):
     assert np.array_equal(out.vertices[vert_map[kept]], wall.vertices[kept])
     assert np.array_equal(out.albedo[vert_map[kept]], wall.albedo[kept])
     assert face_src.min() >= 0 and face_src.max() < wall.n_faces
+
+
+def test_tiles_simplify_alike_on_any_thread_count_without_cracks(rng):
+    """A band cut into tiles — a few, or many (tile borders everywhere): no crack, the band's
+    own border kept edge for edge, a reduction like the one-tile result's with a few tiles
+    and still a large one with many (the second pass simplifies the seams), the bound met
+    (re-measured), and the same faces on 1 and 2 threads."""
+    from meshprep.geometry import boundary_edges
+
+    wall = grid(80, 40.0, 300.0, noise=0.002, rng=rng)  # 12,800 faces, one band
+    runs = {}
+    for threads, max_faces in ((1, 600), (2, 600), (2, 2000), (2, 10**6)):
+        faces, fb, bands, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=threads,
+                                                max_faces=max_faces)
+        runs[threads, max_faces] = (faces, bands[-1]["tiles"])
+    (tiled, n_tiles), (again, _), (few, n_few), (whole, n_whole) = (runs[1, 600], runs[2, 600], runs[2, 2000],
+                                                                   runs[2, 10**6])
+    assert n_tiles >= 20 and n_few >= 4 and n_whole == 1
+    assert np.array_equal(tiled, again)
+    for faces in (tiled, few):
+        assert len(new_boundary_edges(wall, Mesh(wall.vertices, faces))) == 0
+        keep = {tuple(e) for e in boundary_edges(faces).tolist()}
+        assert all(tuple(e) in keep for e in boundary_edges(wall.faces).tolist())  # the border, edge for edge
+    assert len(few) <= 1.3 * len(whole) and len(tiled) < 0.1 * wall.n_faces, (len(tiled), len(few), len(whole))
+    bound = bands[-1]["target_error_m"]
+    assert one_sided_distance(wall.vertices, wall.faces, wall.vertices, tiled) <= bound
+    assert one_sided_distance(wall.vertices, tiled, wall.vertices, wall.faces) <= bound
 
 
 def test_budget_is_met_with_equal_projected_error():

@@ -93,7 +93,7 @@ def test_the_registry_is_consistent():
     flags = [flag for flag, _, _ in table]
     assert len(flags) == len(set(flags))
     shared = {flag: stages for flag, _, stages in table if len(stages) > 1}
-    assert shared["--seed"] == ["cull", "bake"] and shared["--threads"] == ["split", "cull", "bake"]
+    assert shared["--seed"] == ["cull", "bake"] and shared["--threads"] == ["split", "lod", "cull", "bake"]
     names = list(REGISTRY)
     for stage in REGISTRY.values():
         assert len({p.name for p in stage.params}) == len(stage.params), stage.name

@@ -126,8 +126,9 @@ LOD = Stage(
               "nearest to each band", unit="px", above=0, metavar="PX"),
         Param("first_band", float, 10.0, "Outer limit of the first band; the limits double", unit="m", above=0,
               metavar="M", run=False),
-        Param("enforce", bool, True, "Tighten meshoptimizer's error per band until the measured Hausdorff distance "
-              "fits the pixel error", run=False),
+        Param("enforce", bool, True, "Keep every band's measured two-sided distance within its bound: lock the "
+              "input vertices where it is exceeded and simplify again", run=False),
+        THREADS,
     ),
     takes=(SCENE_ARG, CHUNKS, GROUND, REPAIRED_FILLER),
     writes=(

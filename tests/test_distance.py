@@ -1,0 +1,115 @@
+"""The distance lod enforces its bound with: exact point-triangle distances, the convex
+certificate's upper bound, the sampled two-sided measure and its incremental updates —
+each against brute force."""
+
+import numpy as np
+import pytest
+
+from meshprep.distance import (BandDistance, RowIndex, SurfaceIndex, certify, grid_samples, match_rows,
+                               point_triangle_distances)
+from meshprep.geometry import closest_point_on_triangles
+
+
+def brute_distance(P, V, F):
+    """(n,) exact distance from each point to the nearest of all triangles (V, F), the slow way."""
+    T = V[F]
+    out = np.full(len(P), np.inf)
+    for k in range(len(F)):
+        q = closest_point_on_triangles(P, *(np.broadcast_to(T[k, j], P.shape) for j in range(3)))
+        out = np.minimum(out, np.linalg.norm(q - P, axis=1))
+    return out
+
+
+def bumpy(n, amplitude, rng, size=1.0):
+    """A height field z = amplitude * noise over [0, size]², n x n cells."""
+    s = np.linspace(0, size, n + 1)
+    X, Y = np.meshgrid(s, s, indexing="ij")
+    V = np.stack([X, Y, amplitude * rng.standard_normal(X.shape)], -1).reshape(-1, 3)
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    F = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return V, F
+
+
+def test_point_triangle_distance_matches_the_region_by_region_reference(rng):
+    P = rng.normal(0, 2, (5000, 3))
+    T = rng.normal(0, 1, (5000, 3, 3))
+    T[:50, 2] = T[:50, 1]  # degenerate ones: a segment
+    T[50:60, 1:] = T[50:60, :1]  # and a point
+    ours = point_triangle_distances(P, T)
+    q = closest_point_on_triangles(P, T[:, 0], T[:, 1], T[:, 2])
+    assert np.allclose(ours, np.linalg.norm(q - P, axis=1), rtol=1e-9, atol=1e-12)
+
+
+def test_the_nearest_point_query_is_exact(rng):
+    V, F = bumpy(6, 0.05, rng)
+    P = rng.random((2000, 3)) * [1.2, 1.2, 0.4] - [0.1, 0.1, 0.2]
+    d, face = SurfaceIndex(V, F).nearest(P)
+    assert np.allclose(d, brute_distance(P, V, F), atol=1e-12)
+    assert np.allclose(point_triangle_distances(P, V[F[face]]), d, atol=1e-12)  # the face named is that near
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_certificate_bounds_every_point_of_each_triangle(seed):
+    """Upper bounds hold for every point (checked at dense random points by brute force),
+    lower bounds are distances at real points, and a piece is called violating only if some
+    point of it lies beyond the bound or it could not be decided."""
+    rng = np.random.default_rng(seed)
+    V, F = bumpy(5, 0.03, rng)  # the surface
+    A, FA = bumpy(3, 0.08, rng)  # triangles to certify against it
+    A[:, 2] += 0.01
+    S = SurfaceIndex(V, F)
+    bound = 0.06
+    cert = certify(A[FA], S, bound)
+    assert cert.pieces >= len(FA)
+    for k in range(len(FA)):
+        w = rng.dirichlet(np.ones(3), 400)
+        pts = np.vstack([w @ A[FA[k]], A[FA[k]]])
+        true = brute_distance(pts, V, F).max()
+        assert true <= cert.upper[k] + 1e-12 and cert.lower[k] <= cert.upper[k] + 1e-12
+        if not cert.violating[k]:
+            assert true <= bound + 1e-12
+
+
+def test_rows_are_found_in_any_vertex_order(rng):
+    rows = rng.integers(0, 40, (3000, 3))
+    index = RowIndex(rows)
+    queries = np.concatenate([rows[::7][:, [2, 0, 1]], rng.integers(40, 60, (100, 3))])
+    found = index.find(queries)
+    assert (found[:len(rows[::7])] >= 0).all() and (found[len(rows[::7]):] == -1).all()
+    assert (np.sort(rows[found[found >= 0]], 1) == np.sort(queries[found >= 0], 1)).all()
+    assert (match_rows(rows[:10], rows[10:20]) >= -1).all()
+
+
+def test_grid_samples_cover_each_triangle_at_the_spacing(rng):
+    T = rng.random((20, 3, 3)) * 3
+    spacing = np.full(20, 0.25)
+    P, owner = grid_samples(T, spacing)
+    for k in range(20):
+        mine = P[owner == k]
+        w = rng.dirichlet(np.ones(3), 300)
+        far = np.linalg.norm((w @ T[k])[:, None] - mine[None], axis=2).min(axis=1).max()
+        assert far <= 0.25  # every point of the triangle within one step of a sample
+        assert np.linalg.norm(T[k][:, None] - mine[None], axis=2).min(axis=1).max() < 1e-12  # corners included
+
+
+def test_band_distance_is_the_brute_force_distance_at_its_samples_and_stays_so_incrementally(rng):
+    """A simplified-looking output (a subset of the input's faces plus coarse ones over a
+    hole), measured once and again after it changes: each sample's kept distance is never
+    below the true one, and the violations are the brute-force ones."""
+    V, F = bumpy(8, 0.01, rng)
+    keep = np.ones(len(F), bool)
+    keep[20:60] = False  # a hole in the output...
+    G1 = F[keep]
+    measure = BandDistance(V, F, bound=0.004)
+    m1 = measure.measure(G1)
+    truth_a = brute_distance(measure.a_points, V, G1)
+    assert (measure.a_dist >= truth_a - 1e-12).all()  # certified or exact: never below the truth
+    assert m1.in_to_out == pytest.approx(truth_a.max(), abs=1e-12)
+    over = truth_a > 0.004
+    assert m1.violations >= over.sum() > 0
+    assert set(measure.a_owner[over].reshape(-1)[measure.a_owner[over].reshape(-1) >= 0]) <= set(m1.lock.tolist())
+    # ...filled again: the distances drop to zero where the faces came back
+    m2 = measure.measure(F)
+    assert m2.in_to_out == pytest.approx(0.0, abs=1e-12) and m2.out_to_in == 0.0 and m2.violations == 0
+    assert m2.queries < len(measure.a_points)  # incremental: the unchanged samples are not asked again
