@@ -1,22 +1,18 @@
-"""Certified one-sided distance from one triangle surface to another: an upper bound that
-holds for every point of the surface, not only for samples, and a lower bound from exact
-distances at sampled points — what lod enforces its bound with.
+"""The distance between a surface and a simplified version of it, as lod measures it to
+enforce its bound (:class:`BandDistance`): exact point-to-triangle distances through
+libigl's AABB tree (:class:`SurfaceIndex`) at dense samples, and convex certificates that
+prove the bound for whole edges and faces.
 
-For a triangle (or a piece of one) P and any triangle t of the other surface S, the
-distance d(p, t) is a convex function of p (the distance to a convex set), so its largest
-value over P is at one of P's three corners. Hence for every point p of P,
+The certificate: for a piece P of a surface (a triangle, or a segment) and any triangle t
+of the other surface S, the distance d(p, t) is a convex function of p (the distance to a
+convex set), so its largest value over P is at one of P's corners. Hence for every point p
+of P,
 
     d(p, S) <= d(p, t) <= max over P's corners of d(corner, t),
 
-an upper bound from three exact point–triangle distances. The candidates t are the
-triangles of S nearest to P's centroid and to each corner (libigl's AABB
-``squared_distance``); the smallest such bound is P's certificate. The exact distances of
-those four points to S are a lower bound of P's largest distance. A piece whose upper bound
-fits the bound is certified; one whose lower bound exceeds it violates the bound; one in
-between is cut in four at its edges' midpoints and each quarter decided the same way, down
-to ``max_depth`` levels (a piece still undecided there counts as a violation: the check is
-conservative). The density thus follows the geometry: one certificate per triangle where
-the surfaces are close, finer pieces only where the distance nears the bound.
+an upper bound from a few exact point-triangle distances; the candidates t are the faces of
+S nearest to P's corners (:func:`corner_certificate`). Where it fits the bound, every point
+of P is proven within it, with no sample inside P.
 """
 
 from dataclasses import dataclass
@@ -25,9 +21,6 @@ import numpy as np
 
 from .compiled import jit
 from .tolerance import AREA
-
-#: levels of quartering for a piece whose bounds straddle the bound (4^4 = 256 pieces at most)
-MAX_DEPTH = 4
 
 
 @jit
@@ -102,34 +95,12 @@ def point_triangle_distances(P, T):
 
 
 @jit
-def _corner_bounds(C, cand, SV, SF):
-    """For pieces with corners C (n, 3, 3) and candidate triangles ``cand`` (n, k) of the
-    surface (SV, SF): the smallest over candidates of the largest corner distance."""
-    n, k = cand.shape
-    out = np.empty(n)
-    for i in range(n):
-        best = np.inf
-        for j in range(k):
-            f = cand[i, j]
-            a, b, c = SF[f, 0], SF[f, 1], SF[f, 2]
-            worst = 0.0
-            for m in range(3):
-                d = _point_triangle_distance(C[i, m, 0], C[i, m, 1], C[i, m, 2], SV[a, 0], SV[a, 1], SV[a, 2],
-                                             SV[b, 0], SV[b, 1], SV[b, 2], SV[c, 0], SV[c, 1], SV[c, 2])
-                if d > worst:
-                    worst = d
-                if worst >= best:
-                    break
-            if worst < best:
-                best = worst
-        out[i] = best
-    return out
-
-
-@jit
-def _certify_with(C, cand, SV, SF):
-    """:func:`_corner_bounds` with the candidate that gives each bound: (bounds (n,),
-    faces (n,) int64)."""
+def corner_certificate(C, cand, SV, SF):
+    """The convex certificate of pieces with corners ``C`` (n, 3, 3) [m] (a segment: its
+    second end twice) against candidate triangles ``cand`` (n, k) of the surface (SV, SF):
+    for each piece the smallest over its candidates of the largest corner distance — every
+    point of the piece lies within it of the surface (module text) — and the candidate that
+    gives it. Returns (bounds (n,), faces (n,) int64)."""
     n, k = cand.shape
     out = np.empty(n)
     face = np.empty(n, np.int64)
@@ -201,71 +172,6 @@ def morton_order(points):
     q = ((points - lo) / np.maximum(hi - lo, 1e-300) * (2**21 - 1)).astype(np.uint64)
     code = _spread(q[:, 0]) | (_spread(q[:, 1]) << np.uint64(1)) | (_spread(q[:, 2]) << np.uint64(2))
     return np.argsort(code, kind="stable")
-
-
-@dataclass
-class Certificate:
-    """What :func:`certify` found for each piece it was given.
-
-    violating : (n,) bool — some point of the piece may lie farther than the bound
-    upper : (n,) float64 [m] — the largest certified distance over the piece (inf where
-        undecided at the deepest level)
-    lower : (n,) float64 [m] — the largest exact distance found at a point of the piece
-    near : (n, 4) int64 — the surface's faces nearest to the piece's centroid and corners
-        (for a piece that was quartered: its first quarter's)
-    pieces : int — pieces decided in all (a measure of the work)
-    """
-
-    violating: np.ndarray
-    upper: np.ndarray
-    lower: np.ndarray
-    near: np.ndarray
-    pieces: int
-
-
-def certify(corners, surface, bound, max_depth=MAX_DEPTH):
-    """Decide for each triangle ``corners`` (n, 3, 3) [m] whether every point of it lies
-    within ``bound`` [m] of ``surface`` (:class:`SurfaceIndex`); returns a
-    :class:`Certificate`. See the module's text for why the bound holds everywhere."""
-    corners = np.ascontiguousarray(corners, np.float64).reshape(-1, 3, 3)
-    n = len(corners)
-    upper = np.zeros(n)
-    lower = np.zeros(n)
-    violating = np.zeros(n, bool)
-    near = np.zeros((n, 4), np.int64)
-    owner = np.arange(n)
-    C = corners
-    pieces = 0
-    for depth in range(max_depth + 1):
-        if not len(C):
-            break
-        pieces += len(C)
-        points = np.concatenate([C.mean(axis=1), C[:, 0], C[:, 1], C[:, 2]])
-        d, face = surface.nearest(points)
-        m = len(C)
-        d, face = d.reshape(4, m).T, face.reshape(4, m).T  # (m, 4): centroid, corners
-        ub = _corner_bounds(C, np.ascontiguousarray(face), surface.V, surface.F)
-        lb = d.max(axis=1)
-        np.maximum.at(lower, owner, lb)
-        if depth == 0:
-            near[:] = face
-        bad = lb > bound
-        violating[owner[bad]] = True
-        undecided = (ub > bound) & ~bad
-        fine = ~bad & ~undecided
-        np.maximum.at(upper, owner[fine], ub[fine])
-        np.maximum.at(upper, owner[bad], ub[bad])
-        if depth == max_depth or not undecided.any():
-            violating[owner[undecided]] = True
-            upper[owner[undecided]] = np.inf
-            break
-        # quarter the undecided pieces at their edges' midpoints
-        U = C[undecided]
-        a, b, c = U[:, 0], U[:, 1], U[:, 2]
-        ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
-        C = np.concatenate([np.stack(q, axis=1) for q in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
-        owner = np.tile(owner[undecided], 4)
-    return Certificate(violating, upper, lower, near, pieces)
 
 
 def _row_keys(rows):
@@ -492,7 +398,7 @@ class BandDistance:
             C = np.ascontiguousarray(self.V[corners])
             if width == 2:  # a segment: its two ends, the second one twice
                 C = np.ascontiguousarray(np.concatenate([C, C[:, 1:]], axis=1))
-            ub, best = _certify_with(C, cand, self.V, G)
+            ub, best = corner_certificate(C, cand, self.V, G)
             ok = ub <= self.bound
             self.a_dist[s[ok]], self.a_face[s[ok]] = ub[ok], best[ok]
             ask = s[~ok]
@@ -512,7 +418,7 @@ class BandDistance:
         start_c = len(self.a_points) - len(self.F)
         cand = np.column_stack([self.a_face[start_c:], self.a_face[at[self.F[:, 0]]], self.a_face[at[self.F[:, 1]]],
                                 self.a_face[at[self.F[:, 2]]]])
-        ub = _corner_bounds(np.ascontiguousarray(C), np.ascontiguousarray(cand), self.V, self.G)
+        ub, _ = corner_certificate(np.ascontiguousarray(C), np.ascontiguousarray(cand), self.V, self.G)
         area = 0.5 * np.linalg.norm(np.cross(C[:, 1] - C[:, 0], C[:, 2] - C[:, 0]), axis=1)
         total = float(area.sum())
         return float(area[ub <= self.bound].sum() / total) if total > 0 else 1.0

@@ -5,7 +5,7 @@ each against brute force."""
 import numpy as np
 import pytest
 
-from meshprep.distance import (BandDistance, RowIndex, SurfaceIndex, certify, grid_samples, match_rows,
+from meshprep.distance import (BandDistance, RowIndex, SurfaceIndex, corner_certificate, grid_samples, match_rows,
                                point_triangle_distances)
 from meshprep.geometry import closest_point_on_triangles
 
@@ -50,25 +50,28 @@ def test_the_nearest_point_query_is_exact(rng):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_the_certificate_bounds_every_point_of_each_triangle(seed):
-    """Upper bounds hold for every point (checked at dense random points by brute force),
-    lower bounds are distances at real points, and a piece is called violating only if some
-    point of it lies beyond the bound or it could not be decided."""
+def test_the_certificate_bounds_every_point_of_each_triangle_and_segment(seed):
+    """The convex certificate of a triangle (and of a segment) against its corners' nearest
+    faces: every point of it, checked at dense random points by brute force, lies within the
+    bound of the surface."""
     rng = np.random.default_rng(seed)
     V, F = bumpy(5, 0.03, rng)  # the surface
     A, FA = bumpy(3, 0.08, rng)  # triangles to certify against it
     A[:, 2] += 0.01
     S = SurfaceIndex(V, F)
-    bound = 0.06
-    cert = certify(A[FA], S, bound)
-    assert cert.pieces >= len(FA)
+    C = A[FA]
+    _, near = S.nearest(C.reshape(-1, 3))
+    ub, face = corner_certificate(np.ascontiguousarray(C), np.ascontiguousarray(near.reshape(-1, 3)), S.V, S.F)
+    segments = np.ascontiguousarray(np.concatenate([C[:, :2], C[:, 1:2]], axis=1))
+    ub_s, _ = corner_certificate(segments, np.ascontiguousarray(near.reshape(-1, 3)[:, :2]), S.V, S.F)
     for k in range(len(FA)):
         w = rng.dirichlet(np.ones(3), 400)
-        pts = np.vstack([w @ A[FA[k]], A[FA[k]]])
-        true = brute_distance(pts, V, F).max()
-        assert true <= cert.upper[k] + 1e-12 and cert.lower[k] <= cert.upper[k] + 1e-12
-        if not cert.violating[k]:
-            assert true <= bound + 1e-12
+        pts = np.vstack([w @ C[k], C[k]])
+        assert brute_distance(pts, V, F).max() <= ub[k] + 1e-12
+        assert point_triangle_distances(pts, np.broadcast_to(V[F[face[k]]], (len(pts), 3, 3)).copy()).max() <= ub[k] + 1e-12
+        s = rng.random(200)[:, None]
+        on_segment = C[k, 0] + s * (C[k, 1] - C[k, 0])
+        assert brute_distance(on_segment, V, F).max() <= ub_s[k] + 1e-12
 
 
 def test_rows_are_found_in_any_vertex_order(rng):
