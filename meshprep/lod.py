@@ -135,14 +135,17 @@ class BandSimplifier:
     Python's lock), tile borders locked; then a second pass over the faces within
     :data:`SEAM_RINGS` rings of the tile borders, cut into tiles of their own, lets the
     borders simplify too with the seams' outer edges locked — no cracks, as between bands.
-    A tile whose locked vertices did not change since the last call is not simplified again."""
+    The vertices of non-manifold edges (three faces or more) are locked too: a tile holding
+    two of an edge's faces would see it as an inner edge and collapse it, and the third face,
+    in another tile, would be left on a new border. A tile whose locked vertices did not
+    change since the last call is not simplified again."""
 
-    def __init__(self, V, V32, F, attrs, weights, error, pool, max_faces=TILE_FACES):
+    def __init__(self, V, V32, F, attrs, weights, error, pool, max_faces=TILE_FACES, pieces=None):
         self.V, self.V32, self.F = V, V32, F
         self.attrs, self.weights, self.error = attrs, weights, error
         self.pool = pool
         self.max_faces = max_faces
-        self.tiles = tiles(V, F, max_faces)
+        self.tiles = tiles(V, F, max_faces) if pieces is None else list(pieces)  # face index arrays
         owner = np.full(len(V), -1, np.int64)
         self.seam = np.zeros(len(V), bool)  # vertices that faces of two tiles share
         for k, idx in enumerate(self.tiles):
@@ -150,6 +153,14 @@ class BandSimplifier:
             self.seam[vs[(owner[vs] >= 0) & (owner[vs] != k)]] = True
             owner[vs] = k
         self.tile_verts = [np.unique(F[idx]) for idx in self.tiles]
+        from .geometry import _edge_keys
+
+        keys, n = _edge_keys(F)
+        uniq, counts = np.unique(keys, return_counts=True)
+        many = uniq[counts > 2]
+        self.fixed = np.zeros(len(V), bool)  # vertices of non-manifold edges
+        self.fixed[many // n] = True
+        self.fixed[many % n] = True
         self.cache = {}
         self.simplified = 0  # pieces simplified, for the report
 
@@ -159,6 +170,8 @@ class BandSimplifier:
         return list(self.pool.map(job, items))
 
     def __call__(self, lock):
+        lock = lock | self.fixed
+
         def tile_job(k):
             key = np.packbits(lock[self.tile_verts[k]]).tobytes()
             hit = self.cache.get(k)

@@ -115,6 +115,43 @@ def test_tiles_simplify_alike_on_any_thread_count_without_cracks(rng):
     assert one_sided_distance(wall.vertices, tiled, wall.vertices, wall.faces) <= bound
 
 
+def test_a_non_manifold_edge_cut_by_tiles_opens_no_crack(rng):
+    """Three noisy pages sharing their spine (each spine edge has three faces), far from the
+    room, two pages in one tile and the third in another: the spine stays closed."""
+    from meshprep.mesh import concatenate
+
+    pages = []
+    for angle in (0.0, 2.1, 4.2):
+        page = grid(40, 20.0, 0.0)  # in the plane x = 0, y from -8 (the spine) to 12
+        r = page.vertices[:, 1] + 8.0  # distance from the spine
+        bump = np.where(r > 0, rng.normal(0, 0.001, len(r)), 0.0)  # noise off the spine only
+        page.vertices = np.stack([300.0 + r * np.cos(angle) - bump * np.sin(angle),
+                                  r * np.sin(angle) + bump * np.cos(angle) - 8.0, page.vertices[:, 2]], 1)
+        pages.append(page)
+    # the second page turned the other way: in the tile of the first two, the spine is an inner,
+    # manifold edge (two opposite half-edges) that a simplifier may collapse
+    pages[1].faces = pages[1].faces[:, ::-1].copy()
+    book = concatenate(pages)
+    from meshprep.mesh import weld
+
+    book, _ = weld(book)  # the spines' vertices coincide: one spine
+    from meshprep.geometry import _edge_keys
+
+    keys, _ = _edge_keys(book.faces)
+    assert (np.unique(keys, return_counts=True)[1] == 3).sum() >= 30  # a non-manifold spine
+    from meshprep.lod import BandSimplifier
+
+    n = pages[0].n_faces
+    V32 = book.vertices.astype(np.float32)
+    attrs = np.zeros((book.n_verts, 6), np.float32)
+    error = 0.01
+    simplifier = BandSimplifier(book.vertices, V32, book.faces, attrs, np.ones(6, np.float32), error, None,
+                                pieces=[np.arange(2 * n), np.arange(2 * n, 3 * n)])
+    faces = simplifier(np.zeros(book.n_verts, bool))
+    assert len(faces) < 0.5 * book.n_faces
+    assert len(new_boundary_edges(book, Mesh(book.vertices, faces))) == 0
+
+
 def test_budget_is_met_with_equal_projected_error():
     mesh = load_mesh(shared("meshes", "gargo.ply"))
     mesh.vertices = mesh.vertices / 100.0 + [60.0, 2.0, 1.0]  # a 2 m statue 56 m from the room
