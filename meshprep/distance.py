@@ -303,16 +303,14 @@ class BandDistance:
         np.maximum.at(self.step, E[:, 0], length)
         np.maximum.at(self.step, E[:, 1], length)
         self.spacing = float(np.median(length)) if len(length) else 0.0
-        self.a_points = np.concatenate([self.V[used], 0.5 * (self.V[E[:, 0]] + self.V[E[:, 1]]),
-                                        self.V[self.F].mean(axis=1)])
+        # the samples: the used vertices, the edges' midpoints, the faces' centroids, in that
+        # order (made on demand: :meth:`points`, :meth:`owners`)
+        self.used = used
         self.n_v, self.n_e = len(used), len(E)
+        self.n_samples = len(used) + len(E) + len(self.F)
         self.E = E
         self.vpos = np.full(len(self.V), -1, np.int64)  # vertex -> its sample
         self.vpos[used] = np.arange(len(used))
-        # the input vertices each sample belongs to (-1: none), locked where it exceeds the bound
-        none = np.full(max(len(used), len(E)), -1, np.int64)
-        self.a_owner = np.concatenate([np.column_stack([used, none[:len(used)], none[:len(used)]]),
-                                       np.column_stack([E, none[:len(E)]]), self.F])
         self.a_dist = None
         self.a_face = None
         self.G = None
@@ -320,7 +318,7 @@ class BandDistance:
         self.F_index = RowIndex(self.F)
         self.b_dist = None  # per face of G: the largest sampled distance
         self.b_worst = None  # per face of G: the input face nearest to that sample
-        self.samples = len(self.a_points)
+        self.samples = self.n_samples
 
     def measure(self, G):
         """Measure the output faces ``G`` (k, 3) (indices into the vertices); returns a
@@ -330,8 +328,8 @@ class BandDistance:
         G_index = RowIndex(G)
         b_dist, b_worst = np.zeros(len(G)), np.zeros(len(G), np.int64)
         if self.G is None:
-            self.a_dist, self.a_face = np.zeros(len(self.a_points)), np.zeros(len(self.a_points), np.int64)
-            redo = np.ones(len(self.a_points), bool)
+            self.a_dist, self.a_face = np.zeros(self.n_samples), np.zeros(self.n_samples, np.int64)
+            redo = np.ones(self.n_samples, bool)
             fresh = np.ones(len(G), bool)
         else:
             moved = G_index.find(self.G)
@@ -363,10 +361,28 @@ class BandDistance:
         self.G_index = G_index
         over_a = self.a_dist > self.bound
         over_b = b_dist > self.bound
-        lock = np.concatenate([self.a_owner[over_a].reshape(-1), self.F[b_worst[over_b]].reshape(-1)])
+        lock = np.concatenate([self.owners(np.flatnonzero(over_a)).reshape(-1), self.F[b_worst[over_b]].reshape(-1)])
         lock = np.unique(lock[lock >= 0])
         return Measurement(float(self.a_dist.max(initial=0.0)), float(b_dist.max(initial=0.0)), lock,
                            int(over_a.sum() + over_b.sum()), queries)
+
+    def owners(self, idx):
+        """(k, 3) int64: the input vertices samples ``idx`` belong to (-1 pads): a vertex's
+        own, an edge's two ends, a face's three corners."""
+        idx = np.asarray(idx, np.int64)
+        out = np.full((len(idx), 3), -1, np.int64)
+        v, e = idx < self.n_v, (idx >= self.n_v) & (idx < self.n_v + self.n_e)
+        f = idx >= self.n_v + self.n_e
+        out[v, 0] = self.used[idx[v]]
+        out[e, :2] = self.E[idx[e] - self.n_v]
+        out[f] = self.F[idx[f] - self.n_v - self.n_e]
+        return out
+
+    def points(self, idx):
+        """(k, 3) float64: the samples ``idx`` — a vertex, an edge's midpoint, a face's centroid."""
+        own = self.owners(idx)
+        count = (own >= 0).sum(axis=1)[:, None]
+        return np.where(own[..., None] >= 0, self.V[np.maximum(own, 0)], 0.0).sum(axis=1) / count
 
     def _measure_inputs(self, G, out, redo):
         """Distances of the input's samples ``redo`` (bool mask) to the output ``G`` (its
@@ -381,19 +397,19 @@ class BandDistance:
         v = np.flatnonzero(redo[:nv])
         incident = np.full(len(self.V), -1, np.int64)
         incident[G.reshape(-1)] = np.repeat(np.arange(len(G)), 3)
-        vid = self.a_owner[v, 0]
+        vid = self.used[v]
         kept = incident[vid] >= 0
         self.a_dist[v[kept]], self.a_face[v[kept]] = 0.0, incident[vid[kept]]
         ask = v[~kept]
         if len(ask):
-            self.a_dist[ask], self.a_face[ask] = out.nearest(self.a_points[ask])
+            self.a_dist[ask], self.a_face[ask] = out.nearest(self.points(ask))
             queries += len(ask)
         # edge midpoints and centroids: certified from their corners' faces where possible
         for start, count, width in ((nv, ne, 2), (nv + ne, len(self.F), 3)):
             s = start + np.flatnonzero(redo[start:start + count])
             if not len(s):
                 continue
-            corners = self.a_owner[s, :width]
+            corners = self.owners(s)[:, :width]
             cand = np.ascontiguousarray(self.a_face[self.vpos[corners]])  # (k, width)
             C = np.ascontiguousarray(self.V[corners])
             if width == 2:  # a segment: its two ends, the second one twice
@@ -403,7 +419,7 @@ class BandDistance:
             self.a_dist[s[ok]], self.a_face[s[ok]] = ub[ok], best[ok]
             ask = s[~ok]
             if len(ask):
-                self.a_dist[ask], self.a_face[ask] = out.nearest(self.a_points[ask])
+                self.a_dist[ask], self.a_face[ask] = out.nearest(self.points(ask))
                 queries += len(ask)
         return queries
 
@@ -415,7 +431,7 @@ class BandDistance:
         used = np.unique(self.F)
         at = np.full(len(self.V), -1, np.int64)
         at[used] = np.arange(len(used))
-        start_c = len(self.a_points) - len(self.F)
+        start_c = self.n_v + self.n_e
         cand = np.column_stack([self.a_face[start_c:], self.a_face[at[self.F[:, 0]]], self.a_face[at[self.F[:, 1]]],
                                 self.a_face[at[self.F[:, 2]]]])
         ub, _ = corner_certificate(np.ascontiguousarray(C), np.ascontiguousarray(cand), self.V, self.G)

@@ -106,13 +106,14 @@ def test_band_distance_is_the_brute_force_distance_at_its_samples_and_stays_so_i
     G1 = F[keep]
     measure = BandDistance(V, F, bound=0.004)
     m1 = measure.measure(G1)
-    truth_a = brute_distance(measure.a_points, V, G1)
+    truth_a = brute_distance(measure.points(np.arange(measure.n_samples)), V, G1)
     assert (measure.a_dist >= truth_a - 1e-12).all()  # certified or exact: never below the truth
     assert m1.in_to_out == pytest.approx(truth_a.max(), abs=1e-12)
     over = truth_a > 0.004
     assert m1.violations >= over.sum() > 0
-    assert set(measure.a_owner[over].reshape(-1)[measure.a_owner[over].reshape(-1) >= 0]) <= set(m1.lock.tolist())
+    own = measure.owners(np.flatnonzero(over)).reshape(-1)
+    assert set(own[own >= 0].tolist()) <= set(m1.lock.tolist())
     # ...filled again: the distances drop to zero where the faces came back
     m2 = measure.measure(F)
     assert m2.in_to_out == pytest.approx(0.0, abs=1e-12) and m2.out_to_in == 0.0 and m2.violations == 0
-    assert m2.queries < len(measure.a_points)  # incremental: the unchanged samples are not asked again
+    assert m2.queries < measure.n_samples  # incremental: the unchanged samples are not asked again
