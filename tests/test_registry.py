@@ -225,3 +225,20 @@ def test_threads_change_nothing_but_the_time(small_scene):
         rec.close()
     assert np.array_equal(results[0][0], results[1][0]) and np.array_equal(results[0][1], results[1][1])
     assert results[0][2] == results[1][2] > 0
+
+
+def test_peak_memory_sees_an_allocation_that_is_gone_by_the_end():
+    import time
+
+    from meshprep.memory import PeakMemory, resident_bytes
+
+    if resident_bytes() is None:
+        pytest.skip("no /proc/self/statm on this system")
+    with PeakMemory(interval=0.01) as quiet:
+        time.sleep(0.05)
+    with PeakMemory(interval=0.01) as busy:
+        big = np.ones(200_000_000 // 8)  # 200 MB, touched
+        time.sleep(0.1)
+        del big
+    assert busy.mb - quiet.mb > 150, (busy.mb, quiet.mb)
+    assert resident_bytes() / 1e6 < busy.mb - 150  # gone again: only the sampler saw it

@@ -129,7 +129,11 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     for port in stage.takes:
         if port is not scene_port and not _given(inputs.get(port.name)):
             values[port.name] = resolver.source(port, stage.name)
-    made, report = stage.function(values, params, progress)
+    from meshprep.memory import PeakMemory
+
+    with PeakMemory() as peak:
+        made, report = stage.function(values, params, progress)
+    report["peak_memory_mb"] = peak.mb
     written = {}
     for port in stage.writes:
         path = outputs.get(port.name)

@@ -127,7 +127,11 @@ def run_stage(stage, params, store, progress):
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    outputs, report = stage.function(inputs, params, progress)
+    from meshprep.memory import PeakMemory
+
+    with PeakMemory() as peak:
+        outputs, report = stage.function(inputs, params, progress)
+    report["peak_memory_mb"] = peak.mb  # the process's, while the stage ran (its inputs included)
     stored = {}
     for port in stage.writes:
         value = outputs.get(port.name)
@@ -207,12 +211,13 @@ def markdown_report(run_report, out, registry):
     lines = [f"# meshprep run: {run_report['scene']}", "",
              f"{len(run_report['stages'])} stages in {run_report['seconds']:.1f} s "
              f"({sum(1 for s in run_report['stages'] if not s['ran'])} from the cache).", "",
-             "| stage | status | seconds | measured |", "|---|---|---|---|"]
+             "| stage | status | seconds | peak MB | measured |", "|---|---|---|---|---|"]
     for s in run_report["stages"]:
         r = s["report"]
         summary = registry[s["stage"]].summary
+        peak = r.get("peak_memory_mb")
         lines.append(f"| {s['stage']} | {'ran' if s['ran'] else 'cached'} | {r.get('seconds', 0):.1f} | "
-                     f"{summary(r) if summary else ''} |")
+                     f"{peak if peak is not None else '-'} | {summary(r) if summary else ''} |")
     lines += [""]
     for s in run_report["stages"]:
         folder = out / s["stage"]
