@@ -50,13 +50,18 @@ class BufferLayout:
 
     def matches(self, mesh):
         """Whether this layout was cut from ``mesh``: its faces are the source faces
-        ``face_src`` through ``vert_src``, exactly."""
+        ``face_src`` through ``vert_src`` — the same corners in the same cyclic order (the
+        vertex-cache optimiser may start a triangle at another corner; it never flips one)."""
         f, v = self.face_src, self.vert_src
         if len(f) and (f.min() < 0 or f.max() >= mesh.n_faces) or len(v) and (v.min() < 0 or v.max() >= mesh.n_verts):
             return False
-        if len(self.faces) and (self.faces.min() < 0 or self.faces.max() >= len(v)):
+        if len(self.faces) != len(f) or len(self.faces) and (self.faces.min() < 0 or self.faces.max() >= len(v)):
             return False
-        return bool(np.array_equal(v[self.faces], mesh.faces[f]))
+        ours, theirs = v[self.faces], mesh.faces[f]
+        same = np.zeros(len(f), bool)
+        for shift in range(3):
+            same |= (np.roll(ours, shift, axis=1) == theirs).all(axis=1)
+        return bool(same.all())
 
 
 def _bisect(mesh, faces, centroids, max_triangles, max_vertices):

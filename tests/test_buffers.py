@@ -88,3 +88,29 @@ def test_buffers_cli_writes_obj_and_gltf(small_scene, tmp_path):
     g = next(iter(scene.geometry.values()))
     assert g.visual.kind == "vertex"  # COLOR_0 carried along
     assert (tmp_path / "b" / "buffers.png").stat().st_size > 10_000
+
+
+def test_a_layout_matches_its_mesh_whatever_corner_its_triangles_start_at(rng):
+    """bake lays its data out by the buffers stage's layout and refuses one cut from another
+    mesh; a triangle the vertex-cache optimiser starts at another corner is the same one, a
+    flipped or another triangle is not."""
+    from meshprep.buffers import BufferLayout
+
+    V = rng.random((30, 3))
+    F = np.array([[0, 1, 2], [2, 1, 3], [3, 4, 2], [5, 6, 7]])
+    mesh = Mesh(V, F)
+    vert_src = np.array([3, 2, 1, 0, 4])  # local -> source
+    local = np.full(30, -1)
+    local[vert_src] = np.arange(5)
+    faces = local[F[:3]]
+    layout = BufferLayout("buffer_0000", np.roll(faces, 1, axis=1), np.arange(3), vert_src)
+    assert layout.matches(mesh)
+    assert not BufferLayout("b", faces[:, ::-1], np.arange(3), vert_src).matches(mesh)  # flipped
+    assert not BufferLayout("b", faces, np.array([0, 1, 3]), vert_src).matches(mesh)  # another face
+    assert not BufferLayout("b", faces, np.arange(3), vert_src[::-1]).matches(mesh)
+    # and a real cut, through the vertex-cache optimiser, matches its mesh
+    from meshprep.pipelines.artefacts import KINDS
+
+    real = load_mesh(shared("meshes", "fandisk.obj"))
+    buffers, _ = make_buffers(real, max_triangles=2000)
+    assert all(b.matches(real) for b in KINDS["buffers"].as_stored(buffers))
