@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .tolerance import BROAD_PHASE
-from .geometry import closest_point_on_triangles, min_angles_deg, triangles_intersect, unique_edges
+from .geometry import min_angles_deg, triangles_intersect, unique_edges
 from .mesh import Mesh, weld  # noqa: F401  (weld is part of this module's API)
 from .rays import EmbreeRays, resolve_threads
 
@@ -153,32 +153,26 @@ def cover_pairs(pairs, area):
 
 
 class ScanSurface:
-    """The scanned surface for redundancy tests: nearest triangles (k-d tree on centroids)
-    and ray parity (Embree, through :class:`~meshprep.rays.EmbreeRays` on ``threads``
-    threads), built once."""
+    """The scanned surface for redundancy tests: exact distances to it (libigl's AABB tree,
+    :class:`~meshprep.distance.SurfaceIndex`, every core) and ray parity (Embree, through
+    :class:`~meshprep.rays.EmbreeRays` on ``threads`` threads), each built once, when first
+    needed."""
 
-    def __init__(self, mesh, k=24, threads=None):
-        from scipy.spatial import cKDTree
-
+    def __init__(self, mesh, threads=None):
         self.mesh = mesh
-        self.k = min(k, mesh.n_faces)
-        self.tri = mesh.triangles()
-        self.tree = cKDTree(self.tri.mean(axis=1))
         self.threads = resolve_threads(threads)
         self._rays = None
+        self._index = None
 
     def distance(self, points):
-        """(n,) float64 [m]: distance to the scan (an upper bound: the exact distance to the
-        nearest of the k triangles whose centroids are closest)."""
-        points = np.asarray(points, float)
-        _, idx = self.tree.query(points, k=self.k)
-        idx = idx.reshape(len(points), -1)
-        best = np.full(len(points), np.inf)
-        for j in range(idx.shape[1]):
-            t = self.tri[idx[:, j]]
-            q = closest_point_on_triangles(points, t[:, 0], t[:, 1], t[:, 2])
-            best = np.minimum(best, np.linalg.norm(q - points, axis=1))
-        return best
+        """(n,) float64 [m]: the exact distance from each point to the scan."""
+        from .distance import SurfaceIndex
+
+        if self._index is None:
+            centre = self.mesh.bounds().mean(axis=0)  # libigl in float64 near the origin
+            self._centre = centre
+            self._index = SurfaceIndex(self.mesh.vertices - centre, self.mesh.faces)
+        return self._index.nearest(np.asarray(points, float) - self._centre)[0]
 
     def first_hits(self, origins, direction):
         """For rays from ``origins`` (n, 3) along unit ``direction`` (3,): (hit (n,) bool,
@@ -186,7 +180,7 @@ class ScanSurface:
         normal points along the ray), i.e. the ray starts inside the scanned solid."""
         if self._rays is None:
             self._rays = EmbreeRays([self.mesh], self.threads)
-            t = self.tri
+            t = self.mesh.triangles()
             self._normals = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
         origins = np.asarray(origins, float)
         res = self._rays.first_hits(origins, np.broadcast_to(np.asarray(direction, np.float32), origins.shape))
