@@ -24,6 +24,22 @@ def _publish(tmp, path, mode):
 
 
 @contextlib.contextmanager
+def write_errors(path):
+    """Turn an ``OSError`` raised while writing ``path`` into a
+    :class:`~meshprep.errors.WriteError` naming it and the reason (exit status 2, one line)."""
+    from .errors import WriteError
+
+    try:
+        yield
+    except WriteError:
+        raise
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise WriteError(f"{path}: could not be written ({reason}); nothing was replaced — free space or "
+                         "choose another output path") from None
+
+
+@contextlib.contextmanager
 def atomic_path(path):
     """Yield a temporary path beside ``path``; rename it to ``path`` if the block succeeds.
 
@@ -33,12 +49,14 @@ def atomic_path(path):
         The final file name. Its folder is created if missing.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    with write_errors(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
     try:
-        yield Path(tmp)
-        _publish(tmp, path, 0o666)
+        with write_errors(path):
+            yield Path(tmp)
+            _publish(tmp, path, 0o666)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -68,10 +86,12 @@ def atomic_dir(path, overwrite=False):
         raise FileExistsError(f"{path} exists and is not a folder")
     if path.exists() and any(path.iterdir()) and not overwrite:
         raise FileExistsError(f"{path} exists and is not empty (pass --force to replace it)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    with write_errors(path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
-        yield tmp
+        with write_errors(path):
+            yield tmp
         if path.exists():
             old = path.with_name(f".{path.name}.old-{os.getpid()}")
             os.replace(path, old)
@@ -86,17 +106,22 @@ def atomic_dir(path, overwrite=False):
 
 @contextlib.contextmanager
 def output_dir(path, overwrite=False):
-    """:func:`atomic_dir` for a stage's output folder: a folder that exists and is not empty
-    (without ``overwrite``) is bad input (:class:`~meshprep.errors.InputError`)."""
+    """:func:`atomic_dir` for a stage's output folder, marked as meshprep's
+    (:data:`meshprep.guard.MARKER`). An existing non-empty folder is replaced only when it
+    holds that marker or with ``overwrite`` (``--force``); else it is bad input
+    (:class:`~meshprep.errors.InputError`), before any work."""
     from .errors import InputError
+    from .guard import check_replaceable, write_marker
 
-    target = atomic_dir(path, overwrite)
+    check_replaceable(path, overwrite)
+    target = atomic_dir(path, True)
     try:
         tmp = target.__enter__()
     except FileExistsError as exc:
         raise InputError(str(exc)) from None
     try:
         yield Path(tmp)
+        write_marker(tmp)
     except BaseException as exc:
         target.__exit__(type(exc), exc, exc.__traceback__)
         raise

@@ -10,6 +10,7 @@ import json
 import os
 import sys
 import traceback
+from pathlib import Path
 
 import click
 
@@ -116,7 +117,8 @@ def stage_command(records, registry):
                 upstream[up.name] = {n: kw[seen_params[up.param(n).option][1]] for n in port.expose}
                 upstream[up.name] = {k: v for k, v in upstream[up.name].items() if v is not None}
         with Bars() as bars:
-            rep = run_command(chosen, inputs, outputs, given, upstream, registry, bars)
+            rep = run_command(chosen, inputs, outputs, given, upstream, registry, bars,
+                              extra_outputs=[("--report", report)])
         _write_report(report, rep)
         line = chosen.summary(rep) if chosen.summary else ""
         if "output" in rep:
@@ -181,16 +183,24 @@ def _run_command(registry):
     options = run_command_options(registry)
     params = [click.Argument(["scene"], type=click.Path(dir_okay=False), metavar="SCENE"),
               click.Option(["outdir", "-o"], required=True, type=click.Path(file_okay=False),
-                           help="The run's folder: a sub-folder per stage, report.md, run_report.json.")]
+                           help="The run's folder: a sub-folder per stage, report.md, run_report.json. It must be "
+                                "new, empty or an earlier run's folder."),
+              click.Option(["force", "--force"], is_flag=True, default=False,
+                           help="Use OUTDIR even if it is not empty and not a run's folder (the run still never "
+                                "writes over its inputs).")]
     params += [opt for opt, _ in options] + [_report_option()]
 
-    def callback(scene, outdir, report=None, **kw):
-        from .pipelines.run import run_pipeline
+    def callback(scene, outdir, report=None, force=False, **kw):
+        from .guard import check_overlap
+        from .manifest import load_scene
+        from .pipelines.run import run_paths, run_pipeline
         from .progress import Bars
 
         given = {p.name: kw[opt.name] for opt, p in options if kw[opt.name] is not None}
+        if report:
+            check_overlap([("--report", report, False)], run_paths(load_scene(scene), Path(outdir), [])[1])
         with Bars() as bars:
-            rep = run_pipeline(scene, outdir, progress=bars, registry=registry, **given)
+            rep = run_pipeline(scene, outdir, progress=bars, registry=registry, force=force, **given)
         _write_report(report, rep)
         ran = [s["stage"] for s in rep["stages"] if s["ran"]]
         click.echo(f"wrote {outdir}/report.md: {len(rep['stages'])} stages in {rep['seconds']:.1f} s; ran "

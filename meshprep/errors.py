@@ -21,6 +21,11 @@ class ManifestError(InputError):
         super().__init__(f"{where}[{key}] {reason}" if key else f"{where}{reason}")
 
 
+class WriteError(InputError):
+    """An output could not be written (a full disk, a file-size limit, a permission): the
+    message names the path and the system's reason; the previous file, if any, is intact."""
+
+
 class MeshError(InputError):
     """A mesh file could not be read or holds invalid data."""
 

@@ -72,8 +72,11 @@ def _given(value):
 
 def check_outputs(stage, outputs, params):
     """Refuse, before any work, outputs that cannot be written: a wrong suffix, a folder
-    where a file goes (or a file where a folder goes), a non-empty folder without ``force``."""
-    force = params.get("force", True)
+    where a file goes (or a file where a folder goes), a non-empty folder that meshprep did
+    not write, without ``force`` (:func:`meshprep.guard.check_replaceable`)."""
+    from meshprep.guard import check_replaceable
+
+    force = params.get("force", False)
     for port in stage.writes:
         path = outputs.get(port.name)
         if not _given(path):
@@ -81,17 +84,43 @@ def check_outputs(stage, outputs, params):
         kind = KINDS[port.kind]
         p = Path(path)
         if kind.folder:
-            if p.exists() and not p.is_dir():
-                raise InputError(f"{p} exists and is not a folder")
-            if p.is_dir() and any(p.iterdir()) and not force:
-                raise InputError(f"{p} exists and is not empty (pass --force to replace it)")
+            check_replaceable(p, force, what=port.cli)
         else:
             kind.check_output(p, port.cli)
             if p.is_dir():
                 raise InputError(f"{p} is a folder; {port.cli} names a file")
 
 
-def run_command(stage, inputs, outputs, params, upstream_params=None, registry=None, progress=None):
+def input_paths(stage, inputs, scene, params):
+    """Every path the command reads, as (label, path, is_folder): the files and folders
+    given for its inputs, the scene manifest and every file it names (upstream stages run
+    here read them), and file-valued parameters (``metavar="FILE"``, e.g. ``--heads``)."""
+    out = []
+    for port in stage.takes:
+        value = inputs.get(port.name)
+        if not _given(value):
+            continue
+        for p in (value if port.multiple else [value]):
+            out.append((port.cli or port.name, p, KINDS[port.kind].folder))
+    if scene is not None:
+        out.append(("the scene manifest", scene.path, False))
+        for part in artefacts.SCENE_PARTS:
+            out += [(f"the scene's {part}", f, False) for f in artefacts.scene_files(scene, part)]
+    for p in stage.params:
+        value = params.get(p.name)
+        if p.metavar == "FILE" and isinstance(value, (str, Path)) and str(value) != "-":
+            out.append((p.option, value, False))
+    return out
+
+
+def output_paths(stage, outputs):
+    """Every path the command writes, as (label, path, is_folder)."""
+    return [(port.cli or port.name, outputs[port.name], KINDS[port.kind].folder)
+            for port in stage.writes if _given(outputs.get(port.name))]
+
+
+def run_command(stage, inputs, outputs, params, upstream_params=None, registry=None, progress=None,
+                extra_outputs=()):
     """Run ``stage`` as its command does.
 
     Parameters
@@ -103,6 +132,8 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     params : {name: value} — the stage's parameters as given (the rest take their default)
     upstream_params : {stage name: {name: value}} — parameters of upstream stages this
         command runs itself (the record's ``expose``)
+    extra_outputs : (label, path) pairs the caller writes itself (``--report``): checked,
+        like every output, against every input before any work
 
     Returns the report, with ``upstream`` holding the reports of the stages run for inputs
     that were not given, and the paths written.
@@ -112,11 +143,15 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     if stage.precheck is not None:
         stage.precheck()
     params = stage.resolve({k: v for k, v in params.items() if v is not None})
-    check_outputs(stage, outputs, params)
     scene_port = next((p for p in stage.takes if p.kind == "scene"), None)
     scene = None
     if scene_port is not None and _given(inputs.get(scene_port.name)):
         scene = _load(scene_port, inputs[scene_port.name])
+    from meshprep.guard import check_overlap
+
+    check_overlap(output_paths(stage, outputs) + [(label, p, False) for label, p in extra_outputs if p],
+                  input_paths(stage, inputs, scene, params))
+    check_outputs(stage, outputs, params)
     resolver = Resolver(registry, scene, upstream_params, progress)
     values = {}
     for port in stage.takes:
@@ -138,7 +173,7 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     for port in stage.writes:
         path = outputs.get(port.name)
         if _given(path) and made.get(port.name) is not None:
-            artefacts.save(port.kind, made[port.name], path, force=True)
+            artefacts.save(port.kind, made[port.name], path, force=params.get("force", False))
             written[port.name] = str(path)
     if written:
         report["output"] = next(iter(written.values()))

@@ -44,7 +44,7 @@ def demo(outdir, progress=None):
     from .run import run_pipeline
     from .stages import REGISTRY
 
-    run_report = run_pipeline(scene.path, out, progress, **DEMO_OPTIONS)
+    run_report = run_pipeline(scene.path, out, progress, force=True, **DEMO_OPTIONS)  # a demo folder (checked above)
     for st in run_report["stages"]:
         rows.append((st["stage"], "done" if st["ran"] else "done (cached)", REGISTRY[st["stage"]].summary(st["report"]),
                      st["seconds"]))

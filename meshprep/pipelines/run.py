@@ -23,8 +23,9 @@ import shutil
 import time
 from pathlib import Path
 
-from meshprep.atomic import write_text
+from meshprep.atomic import write_errors, write_text
 from meshprep.errors import InputError
+from meshprep.guard import LOCK_NAME, RUN_MARKER, RunLock, check_overlap, check_replaceable, write_marker
 from meshprep.manifest import load_scene
 from meshprep.progress import Silent
 
@@ -129,23 +130,33 @@ def run_stage(stage, params, store, progress):
     tmp.mkdir(parents=True)
     from meshprep.memory import PeakMemory
 
-    with PeakMemory() as peak:
-        outputs, report = stage.function(inputs, params, progress)
-    report["peak_memory_mb"] = peak.mb  # the process's, while the stage ran (its inputs included)
-    stored = {}
-    for port in stage.writes:
-        value = outputs.get(port.name)
-        if value is None or port.file is None:
-            stored[port.name] = None
-            continue
-        path = tmp / port.file if port.file else tmp
-        stored[port.name] = KINDS[port.kind].save(value, path)
-    report["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
-    (tmp / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
-    (tmp / ".key").write_text(key + "\n")  # last: the folder is complete
+    try:
+        with PeakMemory() as peak:
+            outputs, report = stage.function(inputs, params, progress)
+        report["peak_memory_mb"] = peak.mb  # the process's, while the stage ran (its inputs included)
+        stored = {}
+        for port in stage.writes:
+            value = outputs.get(port.name)
+            if value is None or port.file is None:
+                stored[port.name] = None
+                continue
+            path = tmp / port.file if port.file else tmp
+            stored[port.name] = KINDS[port.kind].save(value, path)
+        report["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
+        with write_errors(tmp / "report.json"):
+            (tmp / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
+            (tmp / ".key").write_text(key + "\n")  # last: the folder is complete
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)  # the stage's previous folder stays as it was
+        raise
+    # the complete folder replaces the old one by renames: a kill in between leaves one of them
+    old = out / f".{stage.name}.old"
+    if old.exists():
+        shutil.rmtree(old)
     if folder.exists():
-        shutil.rmtree(folder)
+        folder.rename(old)
     tmp.rename(folder)
+    shutil.rmtree(old, ignore_errors=True)
     store.fresh[stage.name] = stored
     return report, True
 
@@ -162,7 +173,18 @@ def stage_params(registry, options):
             for s in registry.values() if s.in_run}
 
 
-def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, **options):
+def run_paths(scene, out, stages):
+    """What a run writes, as (label, path, is_folder), and what it reads."""
+    writes = [(f"{s.name}'s folder", out / s.name, True) for s in stages]
+    writes += [(name, out / name, False) for name in ("run_report.json", "report.md", ".meshprep-hashes.json",
+                                                      RUN_MARKER, LOCK_NAME)]
+    reads = [("the scene manifest", scene.path, False)]
+    for part in artefacts.SCENE_PARTS:
+        reads += [(f"the scene's {part}", f, False) for f in artefacts.scene_files(scene, part)]
+    return writes, reads
+
+
+def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, force=False, **options):
     """Every stage of the scene into ``outdir``; returns the run's report (and writes
     ``report.md`` and ``run_report.json`` there).
 
@@ -170,6 +192,11 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, **
     ``transfer_rays``, ...): :func:`~meshprep.pipelines.registry.run_params` lists them. A
     parameter several stages share (``seed``, ``threads``) sets all of them. ``only`` stops
     after that stage.
+
+    ``outdir`` must be new, empty or a run folder (:data:`~meshprep.guard.RUN_MARKER`;
+    ``force`` takes any folder), and no stage folder or file of the run may hold or be an
+    input (:func:`~meshprep.guard.check_overlap`), checked before any work; the folder is
+    locked while the run writes it (:class:`~meshprep.guard.RunLock`).
     """
     from .stages import REGISTRY
 
@@ -181,25 +208,36 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, **
     out = Path(outdir)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    hashes = FileHashes(out / ".meshprep-hashes.json")
-    store = Store(scene, out, hashes, registry, progress)
     stages = [s for s in registry.values() if s.in_run]
     if only is not None:
         stages = stages[:[s.name for s in stages].index(only) + 1]
-    results = []
-    try:
-        for stage in stages:
-            t = time.perf_counter()
-            report, ran = run_stage(stage, params[stage.name], store, progress)
-            results.append({"stage": stage.name, "ran": ran, "key": store.keys[stage.name],
-                            "seconds": round(time.perf_counter() - t, 3), "report": report})
-    finally:
-        hashes.save()
+    check_replaceable(out, force, what="the run folder, -o", run=True)
+    writes, reads = run_paths(scene, out, [s for s in registry.values() if s.in_run])
+    check_overlap(writes, reads)
+    out.mkdir(parents=True, exist_ok=True)
+    with RunLock(out) as lock:
+        write_marker(out, run=True)
+        hashes = FileHashes(out / ".meshprep-hashes.json")
+        store = Store(scene, out, hashes, registry, progress)
+        results = []
+        try:
+            for stage in stages:
+                t = time.perf_counter()
+                report, ran = run_stage(stage, params[stage.name], store, progress)
+                results.append({"stage": stage.name, "ran": ran, "key": store.keys[stage.name],
+                                "seconds": round(time.perf_counter() - t, 3), "report": report})
+        finally:
+            hashes.save()
+        return _finish(scene, out, params, results, registry, t0, lock)
+
+
+def _finish(scene, out, params, results, registry, t0, lock):
     run_report = {"stage": "run", "scene": str(scene.path), "options": params, "stages": results,
                   "input_triangles": results[0]["report"].get("input_triangles", 0),
                   "output_triangles": results[-1]["report"].get("output_triangles", 0),
                   "seconds": round(time.perf_counter() - t0, 3)}
+    if lock.stale:
+        run_report["stale_lock"] = lock.stale  # a killed run's lock, taken over
     write_text(out / "run_report.json", json.dumps(run_report, indent=2, default=str) + "\n")
     write_text(out / "report.md", markdown_report(run_report, out, registry))
     return run_report
