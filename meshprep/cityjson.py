@@ -87,6 +87,17 @@ def load_cityjson(path):
     if not isinstance(doc, dict) or doc.get("type") != "CityJSON":
         raise MeshError(f"{path}: a .json mesh must be CityJSON (its \"type\" must be \"CityJSON\")")
     try:
+        return _read_doc(doc, path)
+    except MeshError:
+        raise
+    except (AttributeError, TypeError, ValueError, KeyError, IndexError, OverflowError) as exc:
+        raise MeshError(f"{path}: malformed CityJSON ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+                        "check it with cjio validate") from None
+
+
+def _read_doc(doc, path):
+    """The mesh of a parsed CityJSON document (a structure error raises from numpy or dict access)."""
+    try:
         verts = np.asarray(doc["vertices"], dtype=np.float64).reshape(-1, 3)
     except (KeyError, ValueError, TypeError):
         raise MeshError(f"{path}: CityJSON \"vertices\" missing or not a list of [x, y, z]") from None

@@ -127,6 +127,11 @@ def concatenate(meshes, name="mesh", default_albedo=None):
     return Mesh(vertices, faces, albedo, name)
 
 
+#: the largest coordinate a mesh may hold [m]: a thousand times the Earth's radius, well beyond
+#: any georeferenced frame (ECEF, UTM, national grids), and far from float64 overflow in areas
+MAX_COORDINATE = 1e10
+
+
 def check_mesh(mesh, name=None):
     """Raise :class:`MeshError` unless ``mesh`` holds finite vertices and valid triangles.
 
@@ -141,6 +146,10 @@ def check_mesh(mesh, name=None):
         first = int(np.flatnonzero(bad)[0])
         raise MeshError(f"{name}: {int(bad.sum())} vertices have NaN or infinite coordinates "
                         f"(first: vertex {first}); repair or remove them before running meshprep")
+    far = np.abs(mesh.vertices).max(axis=1) > MAX_COORDINATE
+    if far.any():
+        raise MeshError(f"{name}: {int(far.sum())} vertices lie beyond {MAX_COORDINATE:.0e} m from the origin "
+                        f"(first: vertex {int(np.flatnonzero(far)[0])}); wrong units or a corrupt file")
     lo, hi = int(mesh.faces.min()), int(mesh.faces.max())
     if lo < 0 or hi >= mesh.n_verts:
         out = int(((mesh.faces < 0) | (mesh.faces >= mesh.n_verts)).any(axis=1).sum())

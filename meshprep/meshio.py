@@ -4,6 +4,7 @@ Vertex colours in files are 8-bit *linear* albedo (value / 255), the same number
 glTF's COLOR_0 holds; that is how meshprep writes them and how it reads them back.
 """
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -65,7 +66,8 @@ def load_mesh(path, units="m", check=True):
     if fmt == "CityJSON":
         from .cityjson import load_cityjson
 
-        mesh = load_cityjson(path)
+        with quiet_reader():
+            mesh = load_cityjson(path)
     else:
         mesh = _load_trimesh(path, fmt)
     if UNITS[units] != 1.0:
@@ -78,22 +80,51 @@ def load_mesh(path, units="m", check=True):
 def _load_trimesh(path, fmt):
     import trimesh
 
+    from .claims import check_claims
+
+    check_claims(path, fmt)  # counts a header claims that the file cannot hold: refused before allocating
     try:
-        loaded = trimesh.load(str(path), process=False, force="mesh")
+        with quiet_reader():
+            loaded = trimesh.load(str(path), process=False, force="mesh")
     except Exception as exc:  # trimesh raises many types for corrupt files
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise MeshError(f"{path}: cannot read as {fmt}: {reason}") from None
+        raise MeshError(f"{path}: cannot read as {fmt}: {_reason(exc)}") from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(f"{path}: holds no triangle mesh (read as {type(loaded).__name__})")
-    vertices = np.asarray(loaded.vertices, dtype=np.float64)
-    faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
-    albedo = None
-    visual = getattr(loaded, "visual", None)
-    if visual is not None and getattr(visual, "kind", None) == "vertex":
-        colors = np.asarray(visual.vertex_colors)
-        if colors.shape[0] == len(vertices):
-            albedo = colors[:, :3].astype(np.float32) / 255.0
-    return Mesh(vertices, faces, albedo, str(path))
+    try:
+        vertices = np.asarray(loaded.vertices, dtype=np.float64)
+        faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
+        albedo = None
+        visual = getattr(loaded, "visual", None)
+        if visual is not None and getattr(visual, "kind", None) == "vertex":
+            colors = np.asarray(visual.vertex_colors)
+            if colors.shape[0] == len(vertices):
+                albedo = colors[:, :3].astype(np.float32) / 255.0
+        return Mesh(vertices, faces, albedo, str(path))
+    except (ValueError, TypeError, IndexError) as exc:  # ragged or mistyped arrays from a corrupt file
+        raise MeshError(f"{path}: cannot read as {fmt}: {_reason(exc)}") from None
+
+
+@contextlib.contextmanager
+def quiet_reader():
+    """A reader's own chatter kept off the terminal: trimesh logs tracebacks for the formats it
+    tries on a corrupt file, numpy warns of overflows; the error meshprep raises is the one line."""
+    import logging
+    import warnings
+
+    logger = logging.getLogger("trimesh")
+    level = logger.level
+    logger.setLevel(logging.CRITICAL)
+    try:
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        logger.setLevel(level)
+
+
+def _reason(exc):
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 #: the suffixes meshprep writes meshes as

@@ -262,8 +262,11 @@ def read_heads(heads):
     else:
         if not Path(heads).is_file():
             raise InputError(f"--heads {heads}: no such file")
-        with open(heads) as fh:
-            track = list(read_head_positions(fh))
+        try:
+            with open(heads, encoding="utf-8") as fh:
+                track = list(read_head_positions(fh))
+        except UnicodeDecodeError:
+            raise InputError(f"--heads {heads}: not UTF-8 text (one 'x y z' line per frame)") from None
     if not track:
         raise InputError(f"--heads {heads}: no positions")
     return track

@@ -6,6 +6,9 @@ zenith, the last row the nadir. Pixel (row i, column j) has its centre at compas
 ``(((j + 0.5) / W) - 0.5) * 360°`` and elevation ``(0.5 - (i + 0.5) / H) * 180°``.
 """
 
+import contextlib
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +29,28 @@ def read_probe(path):
 
 def read_exr(path):
     """(H, W, 3) float32 from an OpenEXR file's RGB(A) or R, G, B channels."""
-    import OpenEXR
-
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such EXR file")
+    with _c_stderr() as said:  # libOpenEXR prints its own lines on a corrupt file: they join our one line
+        return _read_exr(path, said)
+
+
+def _read_exr(path, said):
+    import OpenEXR
+
+    def reason(exc):
+        lines = [line.strip() for line in said().splitlines() if line.strip()]
+        return (lines[0] if lines else str(exc)).replace(str(path) + ": ", "")
+
+    try:
+        with OpenEXR.File(str(path), header_only=True) as exr:
+            (x0, y0), (x1, y1) = np.asarray(exr.header()["dataWindow"], np.int64).reshape(2, 2)
+    except Exception as exc:
+        raise InputError(f"{path}: cannot read as OpenEXR ({reason(exc)})") from None
+    from meshprep.claims import check_pixels
+
+    check_pixels(path, int(x1 - x0 + 1), int(y1 - y0 + 1), "EXR image")  # before the pixels are allocated
     try:
         with OpenEXR.File(str(path)) as exr:
             channels = exr.channels()
@@ -43,11 +63,29 @@ def read_exr(path):
     except InputError:
         raise
     except Exception as exc:
-        raise InputError(f"{path}: cannot read as OpenEXR ({exc})") from None
+        raise InputError(f"{path}: cannot read as OpenEXR ({reason(exc)})") from None
     image = np.ascontiguousarray(pixels, dtype=np.float32)
     if image.ndim != 3 or not np.isfinite(image).all():
         raise InputError(f"{path}: EXR image holds NaN or infinite values, or is not a 2D RGB image")
     return np.clip(image, 0, None)
+
+
+@contextlib.contextmanager
+def _c_stderr():
+    """Capture what C libraries write to file descriptor 2 while the block runs; yields a
+    function that returns it so far."""
+    import tempfile
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield lambda: (os.lseek(tmp.fileno(), 0, os.SEEK_SET), os.read(tmp.fileno(), 4096))[1].decode(
+                "utf-8", "replace")
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
 
 
 def read_hdr(path):
@@ -64,7 +102,9 @@ def read_hdr(path):
     if not data.startswith(b"#?"):
         raise InputError(f"{path}: not a Radiance HDR file (no '#?' signature)")
     try:
-        image = _decode_rgbe(data)
+        image = _decode_rgbe(data, path)
+    except InputError:
+        raise
     except (ValueError, IndexError) as exc:
         raise InputError(f"{path}: corrupt HDR image ({exc})") from None
     if not np.isfinite(image).all():
@@ -72,7 +112,7 @@ def read_hdr(path):
     return image
 
 
-def _decode_rgbe(data):
+def _decode_rgbe(data, path=""):
     end = data.find(b"\n\n")
     if end < 0:
         raise ValueError("header has no end (blank line)")
@@ -89,6 +129,11 @@ def _decode_rgbe(data):
     H, W = int(res[1]), int(res[3])
     if not (0 < H <= 65536 and 0 < W <= 65536):
         raise ValueError(f"bad size {W}x{H}")
+    if len(data) - line_end - 1 < 4 * H:  # every scanline takes 4 bytes at least
+        raise ValueError(f"claims {H} scanlines but holds {len(data) - line_end - 1} bytes of pixels")
+    from meshprep.claims import check_pixels
+
+    check_pixels(path, W, H, "HDR image")
     buf = np.frombuffer(data, np.uint8)
     pos = line_end + 1
     out = np.empty((H, W, 4), np.uint8)
