@@ -59,6 +59,14 @@ def check_claims(path, fmt):
         _gltf(path, size)
 
 
+def _memory(path, n_verts, n_faces):
+    """A mesh of this size as read (float64 vertices, int64 faces) and the reader's copies."""
+    from .limits import check_memory
+
+    check_memory(3 * (n_verts * 24 + n_faces * 24), f"{path} ({n_verts:,} vertices, {n_faces:,} triangles)",
+                 "cut it into chunks (the manifest's [model] chunks) or simplify it first")
+
+
 def _refuse(path, claim, need, have):
     raise MeshError(f"{path}: its header claims {claim} (at least {need:,} bytes) but the file holds {have:,}; "
                     "the file is truncated or corrupt")
@@ -99,6 +107,8 @@ def _ply(path, head, size):
     if need > body:
         what = " and ".join(f"{n:,} {name}" for name, n, _ in claims)
         _refuse(path, what, need, body)
+    counts = {name: n for name, n, _ in claims}
+    _memory(path, counts.get("vertex", 0), counts.get("face", 0))
 
 
 def _off(path, head, size):
@@ -115,6 +125,7 @@ def _off(path, head, size):
     need = nv * 6 + nf * 8  # "0 0 0\n" per vertex, "3 0 0 0\n" per face
     if need > size:
         _refuse(path, f"{nv:,} vertices and {nf:,} faces", need, size)
+    _memory(path, nv, nf)
 
 
 def _stl(path, head, size):
@@ -123,6 +134,7 @@ def _stl(path, head, size):
     (n,) = struct.unpack("<I", head[80:84])
     binary_size = 84 + 50 * n
     if binary_size == size:
+        _memory(path, 3 * n, n)
         return  # a binary STL (whatever its header says)
     if head.lstrip().startswith(b"solid"):
         return  # an ASCII STL: parsed as text

@@ -254,6 +254,11 @@ def _window(path, i, raw, box):
     if not isinstance(pixels, list) or len(pixels) != 2:
         raise ManifestError(path, f"{key}.pixels", f"must be [width, height], got {pixels!r}")
     pixels = tuple(_int(path, f"{key}.pixels", p, 1, 32768) for p in pixels)
+    from .claims import max_pixels
+
+    if pixels[0] * pixels[1] > max_pixels():
+        raise ManifestError(path, f"{key}.pixels", f"{pixels[0]} x {pixels[1]} is more than the limit of "
+                            f"{max_pixels():,} pixels (set MESHPREP_MAX_PIXELS to raise it)")
     name = raw.get("name", f"window{i}")
     if not isinstance(name, str):
         raise ManifestError(path, f"{key}.name", f"must be a string, got {name!r}")

@@ -127,7 +127,7 @@ def _load_json(path, what):
         raise InputError(f"{path}: no such file (give {what})")
     try:
         return json.loads(path.read_text())
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise InputError(f"{path}: not valid JSON ({exc})") from None
 
 
@@ -136,7 +136,54 @@ def _load_lapse(path):
     if not isinstance(doc, dict) or doc.get("format") != "meshprep lapse 1" or not doc.get("entries"):
         raise InputError(f"{path}: not a lapse table (no 'format': 'meshprep lapse 1' with entries); give the "
                          "lapse.json that `meshprep sky` wrote")
+    check_lapse(doc, path)
     return doc
+
+
+def _finite(value, shape):
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        return False
+    return a.shape == shape and bool(np.isfinite(a).all())
+
+
+def _whole(value, low=0):
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+def check_lapse(doc, path):
+    """Refuse a lapse table whose fields the stages read are missing, mistyped or not
+    finite; the message names the first bad field."""
+    import datetime as dt
+
+    def bad(where, what):
+        raise InputError(f"{path}: lapse table {where} {what}; give the lapse.json that `meshprep sky` wrote")
+
+    for key in ("sh_order", "sky_per_step", "shadow_steps"):
+        if not _whole(doc.get(key), 1 if key != "sh_order" else 0):
+            bad(f"'{key}'", "is not a whole number in range")
+    n_coeff = (doc["sh_order"] + 1) ** 2
+    entries = doc["entries"]
+    if not isinstance(entries, list):
+        bad("'entries'", "is not a list")
+    for k, e in enumerate(entries):
+        where = f"entries[{k}]"
+        if not isinstance(e, dict):
+            bad(where, "is not an object")
+        checks = [("sun_direction_enu", _finite(e.get("sun_direction_enu"), (3,))),
+                  ("sun_irradiance_rgb", _finite(e.get("sun_irradiance_rgb"), (3,))),
+                  ("sky_sh_rgb", _finite(e.get("sky_sh_rgb"), (n_coeff, 3))),
+                  ("sun_elevation_deg", _finite(e.get("sun_elevation_deg"), ())),
+                  ("exposure_stops", _finite(e.get("exposure_stops"), ())),
+                  ("shadow_step", _whole(e.get("shadow_step")) and e.get("shadow_step") < doc["shadow_steps"])]
+        for key, ok in checks:
+            if not ok:
+                bad(f"{where}.{key}", "is missing, of the wrong shape or not finite")
+        try:
+            dt.datetime.fromisoformat(str(e.get("time_local")))
+        except ValueError:
+            bad(f"{where}.time_local", "is not an ISO time")
 
 
 def lapse_text(doc):

@@ -87,6 +87,9 @@ def bake_stage(inputs, params, progress):
     (:class:`BakeResult`)."""
     t0 = time.perf_counter()
     scene, mesh, lapse, layout = inputs["scene"], inputs["mesh"], inputs["lapse"], inputs["buffers"]
+    from meshprep.shading.transfer import check_transfer_memory
+
+    check_transfer_memory(mesh.n_verts, params["transfer_rays"])  # before the shadow rays
     scene.check_model_bounds(mesh.bounds(), name=mesh.name)
     for b in layout:
         if not b.matches(mesh):

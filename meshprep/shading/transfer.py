@@ -32,6 +32,16 @@ def stratified_cosine(n_rays, rng):
     return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.clip(1 - u1, 0, 1))], axis=1)
 
 
+def check_transfer_memory(n_verts, transfer_rays):
+    """Refuse a transfer bake whose interreflection matrix (up to three weights, float64 and
+    an int32 column, per ray) would not fit in memory (:func:`meshprep.limits.check_memory`)."""
+    from meshprep.limits import check_memory
+
+    R = max(1, int(round(math.sqrt(transfer_rays)))) ** 2
+    check_memory(n_verts * R * 3 * 12, f"--transfer-rays {transfer_rays} on {n_verts:,} vertices",
+                 "lower --transfer-rays")
+
+
 def tangent_frames(normals):
     """(n, 3, 3) float64: rows tangent, bitangent, normal for unit ``normals`` (n, 3)."""
     N = np.asarray(normals, np.float64)
@@ -56,6 +66,7 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
     rho = (np.full(len(V), float(REC709_Y @ DEFAULT_ALBEDO)) if albedo is None else np.asarray(albedo, np.float64) @ REC709_Y)
     n_coef = sh.n_coefficients(order)
     rng = np.random.default_rng(seed)
+    check_transfer_memory(len(V), transfer_rays)
     local = stratified_cosine(transfer_rays, rng)  # (R, 3): transfer_rays rounded to a square
     R = len(local)
     if offset is None:
