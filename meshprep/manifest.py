@@ -6,8 +6,10 @@ reason. Paths are relative to the manifest's folder.
     [site]   latitude_deg, longitude_deg, elevation_m, date, timezone (, name)
     [model]  chunks (glob or list of globs), ground, filler (, units = "m")
     [room]   min, max, and one or more [[room.window]]: origin, u, v, pixels (, name)
-    [sky]    probes (glob), mapping ("equirect" | "angular"), times (one per probe)
-    [lapse]  shadow_steps (92), sky_per_step (2)
+    [sky]    probes (glob), mapping ("equirect" | "angular"), times (one per probe),
+             model ("clear"), turbidity (2.5) — the whole section optional: without probes
+             the day's light comes from the sun's ephemeris and the clear-sky model
+    [lapse]  shadow_steps (92), sky_per_step (2), date (the day to show; default [site] date)
 """
 
 import datetime as dt
@@ -32,12 +34,15 @@ SCHEMA = {
     "model": {"chunks", "ground", "filler", "units"},
     "room": {"min", "max", "window"},
     "room.window": {"name", "origin", "u", "v", "pixels"},
-    "sky": {"probes", "mapping", "times"},
-    "lapse": {"shadow_steps", "sky_per_step"},
+    "sky": {"probes", "mapping", "times", "model", "turbidity"},
+    "lapse": {"shadow_steps", "sky_per_step", "date"},
 }
 REQUIRED = {"site": ["latitude_deg", "longitude_deg", "date", "timezone"], "model": ["chunks"],
             "room": ["min", "max", "window"], "room.window": ["origin", "u", "v"]}
 MAPPINGS = ("equirect", "angular")
+SKY_MODELS = ("clear",)
+#: the turbidities Preetham's fits were made for (1999, section 3)
+TURBIDITY_RANGE = (1.7, 10.0)
 #: the seed system's shadow-mask layout: 4 float32 words of 23 bits
 MAX_SHADOW_STEPS = 1024
 
@@ -72,9 +77,18 @@ class Sky:
 
 
 @dataclass(frozen=True)
+class ClearSky:
+    """The physical sky model that fills the day where probes are missing."""
+
+    model: str = "clear"
+    turbidity: float = 2.5
+
+
+@dataclass(frozen=True)
 class Lapse:
     shadow_steps: int = 92
     sky_per_step: int = 2
+    date: dt.date | None = None  # the day shown; None: the site's date (the probes' day)
 
 
 @dataclass(frozen=True)
@@ -84,8 +98,14 @@ class Scene:
     model: Model
     room: RoomBox
     windows: tuple
-    sky: Sky | None = None
+    sky: Sky | None = None  # the probes; None where there are none
     lapse: Lapse = field(default_factory=Lapse)
+    clear_sky: ClearSky = field(default_factory=ClearSky)
+
+    @property
+    def day(self):
+        """The date the lapse table shows."""
+        return self.lapse.date or self.site.date
 
     @property
     def root(self):
@@ -343,10 +363,18 @@ def parse_scene(raw, path):
     windows = tuple(_window(path, i, w, box) for i, w in enumerate(wins))
 
     sky = None
+    clear = ClearSky()
     if "sky" in raw:
         s = raw["sky"]
-        if "probes" not in s:
-            raise ManifestError(path, "sky.probes", "missing")
+        model_name = s.get("model", "clear")
+        if model_name not in SKY_MODELS:
+            raise ManifestError(path, "sky.model", f"must be one of {', '.join(SKY_MODELS)}, got {model_name!r}")
+        lo, hi = TURBIDITY_RANGE
+        clear = ClearSky(model_name, _number(path, "sky.turbidity", s.get("turbidity", 2.5), lo, hi))
+        if "probes" not in s and ("mapping" in s or "times" in s):
+            raise ManifestError(path, "sky.probes", "missing (mapping and times describe probes)")
+    if "sky" in raw and "probes" in raw["sky"]:
+        s = raw["sky"]
         probes = tuple(sorted(_files(path, "sky.probes", s["probes"], root, meshes=False)))
         mapping = s.get("mapping", "equirect")
         if mapping not in MAPPINGS:
@@ -366,6 +394,12 @@ def parse_scene(raw, path):
     lapse = Lapse()
     if "lapse" in raw:
         l = raw["lapse"]
+        day = l.get("date")
+        if day is not None and not (isinstance(day, dt.date) and not isinstance(day, dt.datetime)):
+            try:
+                day = dt.date.fromisoformat(str(day))
+            except ValueError:
+                raise ManifestError(path, "lapse.date", f"bad date {day!r}: use YYYY-MM-DD") from None
         lapse = Lapse(_int(path, "lapse.shadow_steps", l.get("shadow_steps", 92), 1, MAX_SHADOW_STEPS),
-                      _int(path, "lapse.sky_per_step", l.get("sky_per_step", 2), 1, 64))
-    return Scene(path, site, model, box, windows, sky, lapse)
+                      _int(path, "lapse.sky_per_step", l.get("sky_per_step", 2), 1, 64), day)
+    return Scene(path, site, model, box, windows, sky, lapse, clear)

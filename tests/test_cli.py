@@ -84,7 +84,7 @@ def test_demo_ends_with_pictures(tmp_path):
         assert (tmp_path / "demo" / name).stat().st_size > 1000, name
     rep = json.loads((tmp_path / "demo" / "demo_report.json").read_text())
     assert rep["stage"] == "demo" and all(s["status"] == "done" for s in rep["stages"])
-    assert [s["stage"] for s in rep["stages"]][:7] == ["synth", "check", "split", "lod", "cull", "buffers", "sky"]
+    assert [s["stage"] for s in rep["stages"]][:7] == ["synth", "check", "sky", "split", "lod", "cull", "buffers"]
     # a second run replaces its own outputs; the stages come from the cache (same content)
     assert meshprep("demo", "-o", tmp_path / "demo").returncode == 0
     rep = json.loads((tmp_path / "demo" / "demo_report.json").read_text())

@@ -295,6 +295,9 @@ BOMBS = {  # headers that claim what the file does not hold: refused before allo
     "hdr": ("hdr", ".hdr", lambda: b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 60000 +X 60000\n" + b"\2\2\xea\x60" * 64),
     "hdr_2m": ("hdr", ".hdr", lambda: b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 2000000 +X 2000000\n" + b"\0" * 64),
     "exr": ("exr", ".exr", lambda: _exr_claiming(2_000_000, 2_000_000)),
+    # within the pixel limit, but more than a 400-byte file can hold at any compression (420 MB
+    # allocated by libOpenEXR when fuzzing found it)
+    "exr_in_limit": ("exr", ".exr", lambda: _exr_claiming(4096, 8192)),
 }
 
 

@@ -24,7 +24,7 @@ def test_run_caches_resumes_and_reruns_only_what_changed(small_scene, tmp_path):
     scene = folder / "scene.toml"
     out = tmp_path / "run"
     first = run_pipeline(scene, out, **CHEAP)
-    assert ran(first) == ["split", "lod", "cull", "buffers", "sky", "bake", "render"]
+    assert ran(first) == ["sky", "split", "lod", "cull", "buffers", "bake", "render"]
     for name in ("lod/lod.ply", "cull/cull.ply", "buffers/buffers.glb", "sky/lapse.json", "bake/baked.glb",
                  "render/frame_1200.png", "report.md", "run_report.json"):
         assert (out / name).is_file(), name

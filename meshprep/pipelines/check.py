@@ -5,7 +5,6 @@ import time
 import numpy as np
 
 from meshprep.mesh import concatenate
-from meshprep.shading.probes import read_probe
 
 
 def check_stage(inputs, params, progress):
@@ -18,10 +17,10 @@ def check_stage(inputs, params, progress):
     ground, filler = inputs["ground"], inputs["filler"]
     scene.check_model_bounds(chunks.bounds())
     probes = inputs["probes"] or []
-    with progress.task("reading probes", total=len(probes)) as advance:
-        for p in probes:
-            read_probe(p)
-            advance()
+    # everything the sky stage needs, checked by running it (it reads every probe)
+    from .sky import sky_stage, sky_summary
+
+    _, sky_report = sky_stage({"scene": scene}, {"order": 1}, progress)
     degenerate = int(chunks.degenerate_faces().sum())
     lo, hi = chunks.bounds()
     summary = [
@@ -34,8 +33,9 @@ def check_stage(inputs, params, progress):
         f"  filler    {filler.n_faces:,} triangles" if filler else "  filler    none",
         f"  room      {np.round(scene.room.size, 2).tolist()} m, {len(scene.windows)} window(s): "
         + ", ".join(f"{w.name} {w.width:.2f}x{w.height:.2f} m @ {w.pixels[0]}x{w.pixels[1]}" for w in scene.windows),
-        f"  sky       {len(probes)} {scene.sky.mapping} probes {scene.sky.times[0]:%H:%M}-{scene.sky.times[-1]:%H:%M}"
-        if scene.sky else "  sky       none (ephemeris only)",
+        (f"  sky       {len(probes)} {scene.sky.mapping} probes {scene.sky.times[0]:%H:%M}-{scene.sky.times[-1]:%H:%M}"
+         if scene.sky else "  sky       no probes: the ephemeris and the clear-sky model"),
+        f"  day       {scene.day.isoformat()}: {sky_summary(sky_report)}",
     ]
     n_in = chunks.n_faces + (ground.n_faces if ground else 0) + (filler.n_faces if filler else 0)
     return {}, {"stage": "check", "input_triangles": n_in, "output_triangles": n_in,

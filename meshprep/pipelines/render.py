@@ -37,7 +37,9 @@ def parse_size(text):
 
 
 class SkyImages:
-    """The scene's probes by lapse entry, decoded once each (equirect only: the dome)."""
+    """The dome's image per lapse entry: the scene's probe (equirect only), decoded once
+    each; where the scene has no probes, the clear-sky model's image at the entry's sun
+    (:func:`meshprep.shading.skymodel.clear_sky_image`, 512 x 256)."""
 
     def __init__(self, scene):
         self.scene = scene
@@ -45,7 +47,16 @@ class SkyImages:
 
     def __call__(self, entry):
         sky = self.scene.sky
-        if sky is None or sky.mapping != "equirect":
+        if sky is None:
+            key = ("model", entry["index"])
+            if key not in self.cache:
+                from meshprep.shading.skymodel import clear_sky_image
+
+                image = clear_sky_image(entry["sun_direction_enu"], entry["sun_irradiance_rgb"], 512, 256,
+                                        self.scene.clear_sky.turbidity)
+                self.cache = {key: image.astype(np.float32)}
+            return self.cache[key]
+        if sky.mapping != "equirect":
             return None
         k = int(entry.get("sky_image_index", -1))
         if not 0 <= k < len(sky.probes):

@@ -195,12 +195,13 @@ BUFFERS = Stage(
 SKY = Stage(
     name="sky",
     help="Sun direction/colour and sky SH per time step (lapse.json), or one probe's SH.",
-    doc="""Sun direction and colour and the sky's SH per time step, from a scene's day of probes
-    (SCENE -o lapse.json: the lapse table); or one probe's SH coefficients and sun
-    (--probe FILE -o sh.json).""",
+    doc="""Sun direction and colour and the sky's SH per time step (SCENE -o lapse.json: the
+    lapse table), from a scene's probes where it has them and from the sun's ephemeris and a
+    clear-sky model (Preetham, [sky] turbidity) between, beyond or instead of them; or one
+    probe's SH coefficients and sun (--probe FILE -o sh.json).""",
     function=sky_stage, summary=sky_summary,
     params=(ORDER,),
-    takes=(Port("scene", "scene", "The scene manifest (a day of probes)", cli="SCENE", upstream="scene"),
+    takes=(Port("scene", "scene", "The scene manifest (its probes, if any)", cli="SCENE", upstream="scene"),
            Port("probes", "probes", "The day's probes", upstream="scene.probes")),
     writes=(Port("lapse", "lapse", "The lapse table (lapse.json)", cli="-o", file="lapse.json"),),
 )
@@ -320,8 +321,9 @@ CHECK = Stage(
            Port("probes", "probes", "The day's probes", required=False, upstream="scene.probes")),
 )
 
-#: every stage, in pipeline order (the order of ``meshprep --help`` and ``meshprep run``)
-REGISTRY = {s.name: s for s in (SYNTH, CHECK, SPLIT, LOD, CULL, BUFFERS, SKY, PROBE, BAKE, RENDER, TIMELAPSE, VIEW)}
+#: every stage, in pipeline order (the order of ``meshprep --help`` and ``meshprep run``): the sky
+#: stage first, as it needs no geometry, so that a run that would fail there fails before lod
+REGISTRY = {s.name: s for s in (SYNTH, CHECK, SKY, PROBE, SPLIT, LOD, CULL, BUFFERS, BAKE, RENDER, TIMELAPSE, VIEW)}
 
 #: commands made of several records: the first whose required inputs are given runs
 VARIANTS = {"sky": ("probe", "sky")}

@@ -27,6 +27,11 @@ def read_probe(path):
     raise InputError(f"{path}: unknown probe format {suffix!r}; meshprep reads Radiance .hdr and OpenEXR .exr")
 
 
+#: the most a compressed EXR can expand (zlib's limit is about 1032:1; a constant image in
+#: ZIP blocks reaches that): a header claiming more pixels than this times its file is corrupt
+EXR_MAX_RATIO = 4096
+
+
 def read_exr(path):
     """(H, W, 3) float32 from an OpenEXR file's RGB(A) or R, G, B channels."""
     path = Path(path)
@@ -50,7 +55,12 @@ def _read_exr(path, said):
         raise InputError(f"{path}: cannot read as OpenEXR ({reason(exc)})") from None
     from meshprep.claims import check_pixels
 
-    check_pixels(path, int(x1 - x0 + 1), int(y1 - y0 + 1), "EXR image")  # before the pixels are allocated
+    width, height = int(x1 - x0 + 1), int(y1 - y0 + 1)
+    check_pixels(path, width, height, "EXR image")  # before the pixels are allocated
+    size = path.stat().st_size
+    if width * height * 12 > EXR_MAX_RATIO * size + (1 << 20):
+        raise InputError(f"{path}: the EXR header claims {width} x {height} pixels, more than its {size:,} bytes can "
+                         f"hold at any compression (at most {EXR_MAX_RATIO}:1); the file is truncated or corrupt")
     try:
         with OpenEXR.File(str(path)) as exr:
             channels = exr.channels()

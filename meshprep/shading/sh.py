@@ -62,3 +62,20 @@ def irradiance(coefficients, normals):
     bands = np.array([0, 1, 1, 1, 2, 2, 2, 2, 2][: len(c)])
     weights = np.array(A_HAT)[bands]
     return basis(normals, order) @ (c * weights[:, None])
+
+
+def rotate_z(coefficients, phi):
+    """SH coefficients (n_coef, ...) of the environment turned by ``phi`` [rad] about +z
+    (counter-clockwise seen from above: east towards north). Each pair of bands (l, ±m)
+    turns by m·phi: L1-1, L11 as (y, x); L2-1, L21 as (yz, xz); L2-2, L22 as (2xy, x²-y²)
+    by 2·phi."""
+    c = np.array(coefficients, np.float64, copy=True)
+    cos1, sin1, cos2, sin2 = math.cos(phi), math.sin(phi), math.cos(2 * phi), math.sin(2 * phi)
+    pairs = [(3, 1, cos1, sin1)]  # (index of m > 0 "x-like", index of m < 0 "y-like", cos, sin)
+    if len(c) >= 9:
+        pairs += [(7, 5, cos1, sin1), (8, 4, cos2, sin2)]
+    out = c.copy()
+    for ix, iy, co, si in pairs:
+        out[ix] = co * c[ix] - si * c[iy]
+        out[iy] = si * c[ix] + co * c[iy]
+    return out

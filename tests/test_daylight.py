@@ -1,0 +1,236 @@
+"""A day of light for every scene (meshprep/pipelines/sky.py, meshprep/shading/skymodel.py):
+no probes, three probes, probes of another day — each checked against pvlib, the model's
+published formulas, and the probes themselves; and a run that will fail at the sky stage
+fails before any geometry work."""
+
+import datetime as dt
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+
+from meshprep.errors import InputError
+from meshprep.manifest import load_scene
+from meshprep.pipelines.sky import DayLight, analyse_probes, sky_stage
+from meshprep.progress import Silent
+
+THREE = ("09:00", "12:00", "15:00")
+
+
+def variant(small_scene, folder, kind):
+    """A copy of the small scene's manifest beside links to its data: ``none`` (no [sky]),
+    ``three`` (three of its probes), ``winter`` (its June probes, the lapse table for
+    21 December)."""
+    src = small_scene[0]
+    folder.mkdir(exist_ok=True)
+    for name in ("temple", "ground.ply", "filler.ply", "sky"):
+        if not (folder / name).exists():
+            (folder / name).symlink_to(src / name)
+    text = (src / "scene.toml").read_text()
+    if kind == "none":
+        text = re.sub(r"\[sky\]\n(?:.*\n)*?\n", "", text)
+    elif kind == "three":
+        (folder / "sky3").mkdir(exist_ok=True)
+        for t in THREE:
+            name = f"sky_{t.replace(':', '')}.hdr"
+            if not (folder / "sky3" / name).exists():
+                (folder / "sky3" / name).symlink_to(src / "sky" / name)
+        text = text.replace('probes = "sky/sky_*.hdr"', 'probes = "sky3/sky_*.hdr"')
+        text = re.sub(r"times = \[.*\]", "times = [" + ", ".join(f'"{t}"' for t in THREE) + "]", text)
+    elif kind == "winter":
+        text = text.replace("[lapse]\n", "[lapse]\ndate = 2026-12-21\n")
+    path = folder / "scene.toml"
+    path.write_text(text)
+    return path
+
+
+def lapse_of(path):
+    return sky_stage({"scene": load_scene(path)}, {"order": 1}, Silent())
+
+
+def pvlib_directions(entries, scene):
+    import pandas as pd
+    import pvlib
+
+    times = pd.DatetimeIndex([dt.datetime.fromisoformat(e["time_local"]) for e in entries])
+    pos = pvlib.solarposition.get_solarposition(times, scene.site.latitude_deg, scene.site.longitude_deg,
+                                                altitude=scene.site.elevation_m, method="nrel_numpy")
+    az, el = np.radians(pos["azimuth"].to_numpy()), np.radians(pos["apparent_elevation"].to_numpy())
+    return np.stack([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)], axis=1)
+
+
+def angles_deg(a, b):
+    """Angles [deg] between rows of ``a`` and ``b`` (normalised; atan2, not arccos: exact near 0)."""
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=1, keepdims=True)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b)))
+
+
+def test_the_clear_sky_at_the_zenith_is_preetham_s_formula():
+    """Preetham, Shirley & Smits (1999), eq. in appendix A.2: Y_z = (4.0453 T - 4.9710) tan chi
+    - 0.2155 T + 2.4192 [kcd/m²], chi = (4/9 - T/120)(pi - 2 theta_s)."""
+    from meshprep.colour import REC709_Y
+    from meshprep.shading.skymodel import EFFICACY, preetham_sky
+
+    for T in (2.0, 3.0, 6.0):
+        for theta_s in (10.0, 35.0, 60.0, 80.0):
+            t = math.radians(theta_s)
+            sun = np.array([0.0, math.sin(t), math.cos(t)])
+            chi = (4 / 9 - T / 120) * (math.pi - 2 * t)
+            expected = ((4.0453 * T - 4.9710) * math.tan(chi) - 0.2155 * T + 2.4192) * 1000.0
+            rgb = preetham_sky(np.array([[0.0, 0.0, 1.0]]), sun, T)[0]
+            assert EFFICACY * float(REC709_Y @ rgb) == pytest.approx(expected, rel=2e-3), (T, theta_s)
+
+
+def test_a_scene_without_probes_gets_its_day_from_the_ephemeris_and_the_model(small_scene, tmp_path):
+    from meshprep.shading.ephemeris import sunrise_sunset
+
+    path = variant(small_scene, tmp_path / "none", "none")
+    scene = load_scene(path)
+    assert scene.sky is None
+    out, report = lapse_of(path)
+    lapse = out["lapse"]
+    entries = lapse["entries"]
+    assert report["sun_direction_source"] == "spa" and report["sun_direction_reason"] == "no probes"
+    assert {e["sources"]["sky"] for e in entries} == {"model"} and {e["sources"]["sun_irradiance"] for e in entries} == {"model"}
+    # the sun within 0.01 deg of pvlib's SPA at every entry
+    ours = np.array([e["sun_direction_enu"] for e in entries])
+    assert angles_deg(ours, pvlib_directions(entries, scene)).max() < 0.01
+    # from sunrise to sunset: the apparent centre on the horizon, the true one about 0.57 deg
+    # below it (refraction there); pvlib at minute resolution
+    rise, sets = sunrise_sunset(scene.site.date, scene.site.tz, scene.site.latitude_deg, scene.site.longitude_deg,
+                                scene.site.elevation_m, horizon_deg=-0.57)
+    first, last = (dt.datetime.fromisoformat(entries[i]["time_local"]) for i in (0, -1))
+    assert abs((first - rise).total_seconds()) < 150 and abs((last - sets).total_seconds()) < 150
+    # the model's sun: brightest at noon, reddened low (its red exceeds its blue near the horizon)
+    E = np.array([e["sun_irradiance_rgb"] for e in entries])
+    assert np.argmax(E[:, 1]) in range(len(E) // 2 - 12, len(E) // 2 + 12)
+    assert E[0, 0] > E[0, 2] and E[len(E) // 2, 1] > 500
+
+
+def test_three_probes_give_the_ephemeris_sun_and_a_day_continuous_at_each_probe(small_scene, tmp_path):
+    path = variant(small_scene, tmp_path / "three", "three")
+    scene = load_scene(path)
+    out, report = lapse_of(path)
+    entries = out["lapse"]["entries"]
+    assert report["sun_direction_source"] == "spa"
+    assert "visible in 3 of 3 probes" in report["sun_direction_reason"]
+    ours = np.array([e["sun_direction_enu"] for e in entries])
+    assert angles_deg(ours, pvlib_directions(entries, scene)).max() < 0.01
+    # the day is the whole sunlit day, not the probes' 09:00-15:00
+    assert entries[0]["time_local"][11:13] in ("05", "06") and entries[-1]["time_local"][11:13] in ("20", "21")
+    # at each probe the day's light is the probe's own; just before and after, nearly so
+    probes = analyse_probes(scene, 1)
+    light = DayLight(scene.site, scene.day, probes, 1, scene.clear_sky.turbidity)
+    for p in probes:
+        h = p["hours"]
+        at = light.at([h - 1e-4, h, h + 1e-4])
+        np.testing.assert_allclose(at["sky_sh"][1], p["sh"], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(at["sun_irradiance"][1], p["irradiance"], rtol=1e-9, atol=1e-9)
+        scale = np.abs(p["sh"]).max()
+        assert np.abs(at["sky_sh"][0] - at["sky_sh"][2]).max() < 1e-3 * scale  # no step across the probe
+        assert at["sources"][1]["sky"] == "probe"
+    # between probes: the model scaled to them, between the probes' values
+    mid = light.at([10.5])
+    assert mid["sources"][0]["sky"] == "model scaled to probes"
+    lo = min(probes[0]["sh"][0, 1], probes[1]["sh"][0, 1])
+    hi = max(probes[0]["sh"][0, 1], probes[1]["sh"][0, 1])
+    assert 0.8 * lo < mid["sky_sh"][0, 0, 1] < 1.2 * hi
+
+
+def test_probes_of_another_day_are_matched_by_the_sun_s_zenith_angle(small_scene, tmp_path):
+    from meshprep.shading import sh
+    from meshprep.shading.ephemeris import sun_positions
+
+    path = variant(small_scene, tmp_path / "winter", "winter")
+    scene = load_scene(path)
+    assert scene.day == dt.date(2026, 12, 21) and scene.site.date == dt.date(2026, 6, 21)
+    out, report = lapse_of(path)
+    entries = out["lapse"]["entries"]
+    assert report["sun_direction_source"] == "spa" and "2026-06-21" in report["sun_direction_reason"]
+    assert all(e["time_local"].startswith("2026-12-21") for e in entries)
+    ours = np.array([e["sun_direction_enu"] for e in entries])
+    assert angles_deg(ours, pvlib_directions(entries, scene)).max() < 0.01
+    # a winter day at 38 deg N: about 9.6 h of sun, the sun no higher than 28.6 deg
+    hours = (dt.datetime.fromisoformat(entries[-1]["time_local"]) - dt.datetime.fromisoformat(entries[0]["time_local"]))
+    assert 9.3 < hours.total_seconds() / 3600 < 9.9
+    assert max(e["sun_elevation_deg"] for e in entries) < 29.0
+    # a winter morning time whose sun has the zenith angle of a June morning probe: the sky is
+    # that probe's, turned about the vertical by the difference in the sun's azimuth
+    probes = analyse_probes(scene, 1)
+    light = DayLight(scene.site, scene.day, probes, 1, scene.clear_sky.turbidity, key="zenith")
+    p = next(q for q in probes if q["time"].strftime("%H:%M") == "08:00")
+    z_probe = sun_positions([p["time"]], scene.site.latitude_deg, scene.site.longitude_deg,
+                            scene.site.elevation_m)["zenith_deg"][0]
+    lo, hi = 8.0, 12.0  # bisect the winter morning for that zenith angle
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        z = light.at([mid])["spa"]["zenith_deg"][0]
+        lo, hi = (mid, hi) if z > z_probe else (lo, mid)
+    at = light.at([0.5 * (lo + hi)])
+    turn = math.radians(at["spa"]["azimuth_deg"][0] - sun_positions(
+        [p["time"]], scene.site.latitude_deg, scene.site.longitude_deg, scene.site.elevation_m)["azimuth_deg"][0])
+    expected = sh.rotate_z(p["sh"], -turn)
+    assert np.abs(at["sky_sh"][0] - expected).max() < 0.02 * np.abs(p["sh"]).max()
+    # the sun's irradiance: the probe's, as the model sun at equal zenith angle is the same
+    np.testing.assert_allclose(at["sun_irradiance"][0], p["irradiance"], rtol=0.01)
+
+
+def test_the_sky_turns_with_rotate_z():
+    """sh.rotate_z against the projection of a turned environment."""
+    from meshprep.shading import sh
+    from meshprep.shading.probes import equirect_directions, equirect_solid_angles
+
+    d, w = equirect_directions(256, 128), equirect_solid_angles(256, 128)
+
+    def env(x):
+        return np.stack([np.exp(3 * (x @ np.array([0.6, 0.3, 0.74]))), 1 + x[..., 0] * x[..., 1], (x[..., 2] + 1) ** 2], -1)
+
+    phi = 0.7
+    R = np.array([[math.cos(phi), -math.sin(phi), 0], [math.sin(phi), math.cos(phi), 0], [0, 0, 1]])
+    for order in (1, 2):
+        turned = sh.project(env(d @ R), d, w, order)  # env(R^-1 x): the environment turned by phi
+        np.testing.assert_allclose(sh.rotate_z(sh.project(env(d), d, w, order), phi), turned, atol=1e-9)
+
+
+def test_a_run_that_will_fail_at_the_sky_stage_fails_before_lod(small_scene, tmp_path, capfd):
+    from meshprep.cli import main
+    from meshprep.pipelines.run import run_pipeline
+
+    folder = tmp_path / "broken"
+    path = variant(small_scene, folder, "three")
+    (folder / "sky3" / "sky_1200.hdr").unlink()
+    (folder / "sky3" / "sky_1200.hdr").write_bytes(b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 64 +X 128\n")
+    with pytest.raises(InputError, match="sky_1200.hdr"):
+        run_pipeline(path, tmp_path / "run")
+    assert not (tmp_path / "run" / "split").exists() and not (tmp_path / "run" / "lod").exists()
+    assert main(["check", str(path)]) == 2
+    assert "sky_1200.hdr" in capfd.readouterr().err
+
+
+def test_each_kind_of_day_bakes_and_renders(small_scene, tmp_path):
+    """The three scenes through the sky stage, bake and render (the geometry of one run of
+    the small scene: what changes between them is the light)."""
+    import imagecodecs
+
+    from meshprep.pipelines.command import run_files
+    from meshprep.pipelines.run import run_pipeline
+
+    base = tmp_path / "run"
+    run_pipeline(small_scene[0] / "scene.toml", base, only="buffers", validate=0)
+    for kind in ("none", "three", "winter"):
+        path = variant(small_scene, tmp_path / kind, kind)
+        lapse = tmp_path / f"{kind}.json"
+        run_files("sky", {"scene": path}, {"lapse": lapse})
+        run_files("bake", {"mesh": base / "cull" / "cull.ply", "scene": path, "lapse": lapse,
+                           "buffers": base / "buffers"}, {"package": tmp_path / f"pkg_{kind}"}, transfer_rays=16)
+        frame = tmp_path / f"{kind}.png"
+        report = run_files("render", {"package": tmp_path / f"pkg_{kind}", "scene": path}, {"frames": frame},
+                           times=("12:00",), size=(128, 96))
+        image = imagecodecs.png_decode(frame.read_bytes())
+        assert image.shape[0] == 96 and image.shape[1] >= 256 and report["frames"][0]["sky_dome"]  # two windows
+        assert 40 < image.mean() < 230, (kind, image.mean())  # exposed: neither black nor white
+        doc = json.loads(lapse.read_text())
+        assert doc["site"]["date"] == ("2026-12-21" if kind == "winter" else "2026-06-21")
