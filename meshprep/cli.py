@@ -22,12 +22,54 @@ EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
 
 
 def _write_report(path, report):
-    if path:
-        write_text(path, json.dumps(report, indent=2, default=str) + "\n")
+    """The JSON report to ``path`` (atomically), or to standard output for ``-``."""
+    if not path:
+        return
+    text = json.dumps(report, indent=2, default=str) + "\n"
+    if str(path) == "-":
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    else:
+        write_text(path, text)
+
+
+def _say(line, report=None):
+    """The command's one-line summary: on standard output, unless the JSON report goes there
+    (``--report -``: then on standard error) or ``--quiet`` was given."""
+    if _STATE["quiet"] or not line:
+        return
+    click.echo(line, err=str(report) == "-")
+
+
+def _bars():
+    from .progress import Bars, Silent
+
+    return Silent() if _STATE["quiet"] else Bars()
+
+
+#: the group's -q/-v, for the commands it runs
+_STATE = {"quiet": False}
 
 
 def _report_option():
-    return click.Option(["report", "--report"], type=click.Path(dir_okay=False), help="Write the JSON report here.")
+    return click.Option(["report", "--report"], type=click.Path(dir_okay=False, allow_dash=True),
+                        help="Write the JSON report here (- for standard output).")
+
+
+def _configure_logging(verbose, quiet):
+    """meshprep's log records on standard error: warnings by default, -v info, -vv debug,
+    -q errors only."""
+    import logging
+
+    level = logging.ERROR if quiet else {0: logging.WARNING, 1: logging.INFO}.get(verbose, logging.DEBUG)
+    logger = logging.getLogger("meshprep")
+    logger.setLevel(level)
+    if not any(getattr(h, "_meshprep", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("meshprep: %(levelname)s: %(message)s"))
+        handler._meshprep = True
+        logger.addHandler(handler)
+    logger.propagate = False
 
 
 class PipelineOrder(click.Group):
@@ -68,7 +110,8 @@ def _port_param(dest, ports, required):
     helps = list(dict.fromkeys(p.help for p in ports if p.help))
     text = "; or ".join(helps) + ("." if helps else "")
     if port.cli.startswith("-"):
-        return click.Option([dest, port.cli], type=path, multiple=port.multiple, required=required, help=text)
+        names = [dest, port.cli] + (["--output"] if port.cli == "-o" else [])
+        return click.Option(names, type=path, multiple=port.multiple, required=required, help=text)
     return click.Argument([dest], type=path, required=required, nargs=-1 if port.multiple else 1,
                           metavar=port.cli)
 
@@ -78,7 +121,6 @@ def stage_command(records, registry):
     ``sky`` and ``probe`` records): its artefacts, its parameters, the parameters it
     exposes of the upstream stages it may run, and ``--report``."""
     from .pipelines.command import run_command
-    from .progress import Bars
 
     main = records[-1]
     params, seen_ports, seen_params = [], {}, {}
@@ -116,15 +158,12 @@ def stage_command(records, registry):
                 up = registry[port.upstream_stage]
                 upstream[up.name] = {n: kw[seen_params[up.param(n).option][1]] for n in port.expose}
                 upstream[up.name] = {k: v for k, v in upstream[up.name].items() if v is not None}
-        with Bars() as bars:
+        with _bars() as bars:
             rep = run_command(chosen, inputs, outputs, given, upstream, registry, bars,
-                              extra_outputs=[("--report", report)])
+                              extra_outputs=[("--report", report if report != "-" else None)])
         _write_report(report, rep)
         line = chosen.summary(rep) if chosen.summary else ""
-        if "output" in rep:
-            click.echo(f"wrote {rep['output']}: {line} ({rep.get('seconds', 0.0):.1f} s)")
-        elif line:
-            click.echo(line)
+        _say(f"wrote {rep['output']}: {line} ({rep.get('seconds', 0.0):.1f} s)" if "output" in rep else line, report)
 
     doc = main.doc or main.help
     return click.Command(main.name, params=params, callback=callback, help=doc, short_help=main.help)
@@ -161,14 +200,18 @@ def build_cli(registry=None, variants=None):
     variants = VARIANTS if variants is None else variants
 
     @click.group(cls=PipelineOrder, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
-    @click.version_option(__version__, prog_name="meshprep")
-    def cli():
+    @click.version_option(__version__, "-V", "--version", prog_name="meshprep")
+    @click.option("-v", "--verbose", count=True, help="Log what each stage does (-vv: more).")
+    @click.option("-q", "--quiet", is_flag=True, help="No progress bars, no summary line; errors only.")
+    def cli(verbose=0, quiet=False):
         """Prepare a huge scanned model and a day of HDR skies for real-time, pre-lit display
         from a fixed viewing region (a VR room, a kiosk, a virtual window).
 
         Every stage reads the scene manifest or the previous stage's files, takes --report R.json,
         and exits 0 on success, 2 on bad input, 1 on an internal failure.
         """
+        _STATE["quiet"] = quiet
+        _configure_logging(verbose, quiet)
 
     for stage in registry.values():
         if stage.command:
@@ -182,7 +225,7 @@ def build_cli(registry=None, variants=None):
 def _run_command(registry):
     options = run_command_options(registry)
     params = [click.Argument(["scene"], type=click.Path(dir_okay=False), metavar="SCENE"),
-              click.Option(["outdir", "-o"], required=True, type=click.Path(file_okay=False),
+              click.Option(["outdir", "-o", "--output"], required=True, type=click.Path(file_okay=False),
                            help="The run's folder: a sub-folder per stage, report.md, run_report.json. It must be "
                                 "new, empty or an earlier run's folder."),
               click.Option(["force", "--force"], is_flag=True, default=False,
@@ -194,17 +237,16 @@ def _run_command(registry):
         from .guard import check_overlap
         from .manifest import load_scene
         from .pipelines.run import run_paths, run_pipeline
-        from .progress import Bars
 
         given = {p.name: kw[opt.name] for opt, p in options if kw[opt.name] is not None}
-        if report:
+        if report and report != "-":
             check_overlap([("--report", report, False)], run_paths(load_scene(scene), Path(outdir), [])[1])
-        with Bars() as bars:
+        with _bars() as bars:
             rep = run_pipeline(scene, outdir, progress=bars, registry=registry, force=force, **given)
         _write_report(report, rep)
         ran = [s["stage"] for s in rep["stages"] if s["ran"]]
-        click.echo(f"wrote {outdir}/report.md: {len(rep['stages'])} stages in {rep['seconds']:.1f} s; ran "
-                   f"{', '.join(ran) if ran else 'none'}; cached {len(rep['stages']) - len(ran)}")
+        _say(f"wrote {outdir}/report.md: {len(rep['stages'])} stages in {rep['seconds']:.1f} s; ran "
+             f"{', '.join(ran) if ran else 'none'}; cached {len(rep['stages']) - len(ran)}", report)
 
     stages = [s.name for s in registry.values() if s.in_run]
     return click.Command("run", params=params, callback=callback,
@@ -251,27 +293,89 @@ def greedy_options(registry=None):
                          and p.cli.startswith("-")}))
 
 
-def expand_greedy(argv, options=None):
-    """Rewrite ``--scan a b c`` as ``--scan a --scan b --scan c`` (up to the next option)."""
+def positional_counts(registry=None):
+    """Per command, how many positional arguments it requires (``split``: FILLER)."""
+    from .pipelines.stages import REGISTRY, VARIANTS
+
+    registry = REGISTRY if registry is None else registry
+    out = {"run": 1}
+    for name, stage in registry.items():
+        if stage.command:
+            records = [registry[n] for n in VARIANTS.get(name, (name,))] if registry is REGISTRY else [stage]
+            out[name] = min(sum(1 for p in r.takes if p.cli and not p.cli.startswith("-") and p.required)
+                            for r in records)
+    return out
+
+
+def expand_greedy(argv, options=None, positionals=None, valued=()):
+    """Rewrite ``--scan a b c`` as ``--scan a --scan b --scan c`` (up to the next option).
+
+    Where the command's required positional arguments (``positionals``: command -> count)
+    would be missing, the last values of the last such run are left to them: ``split --scan
+    a.ply b.ply FILLER -o out.ply`` is ``split FILLER --scan a.ply --scan b.ply -o out.ply``.
+    ``valued``: the options that take one value (their value is not a positional argument)."""
     options = greedy_options() if options is None else options
-    out, current = [], None
+    positionals = positionals or {}
+    out, runs, current, skip = [], [], None, False
+    command = None
     for arg in argv:
-        if arg in options:
-            current = arg
+        if command is None and not arg.startswith("-"):
+            command = arg
+            out.append(arg)
             continue
-        if current and not arg.startswith("-"):
-            out += [current, arg]
+        if arg in options:
+            current = [arg, []]
+            runs.append((len(out), current))
+            out.append(current)
+            continue
+        if current is not None and not arg.startswith("-"):
+            current[1].append(arg)
             continue
         current = None
         out.append(arg)
-    return out
+    # count the positional arguments outside the runs
+    given, skip = 0, False
+    for item in out[out.index(command) + 1:] if command in out else []:
+        if isinstance(item, list):
+            continue
+        if skip:
+            skip = False
+        elif item in valued:
+            skip = True
+        elif not item.startswith("-"):
+            given += 1
+    missing = max(0, positionals.get(command, 0) - given)
+    if missing and runs:
+        _, last = runs[-1]
+        moved, last[1] = last[1][len(last[1]) - missing:], last[1][:len(last[1]) - missing]
+        out.extend(moved)
+    flat = []
+    for item in out:
+        if isinstance(item, list):
+            for v in item[1]:
+                flat += [item[0], v]
+        else:
+            flat.append(item)
+    return flat
+
+
+def valued_options(cli):
+    """The option spellings of every command of ``cli`` that take one value."""
+    out = set()
+    for cmd in cli.commands.values():
+        for p in cmd.params:
+            if isinstance(p, click.Option) and not p.is_flag and not p.count:
+                out.update(p.opts)
+    return tuple(sorted(out))
 
 
 def main(argv=None, registry=None):
     """Entry point: run the command line and map failures to exit statuses."""
-    argv = expand_greedy(sys.argv[1:] if argv is None else list(argv), greedy_options(registry))
+    cli = build_cli(registry)
+    argv = expand_greedy(sys.argv[1:] if argv is None else list(argv), greedy_options(registry),
+                         positional_counts(registry), valued_options(cli))
     try:
-        build_cli(registry).main(args=argv, prog_name="meshprep", standalone_mode=False)
+        cli.main(args=argv, prog_name="meshprep", standalone_mode=False)
     except click.exceptions.Exit as exc:
         return exc.exit_code
     except click.exceptions.Abort:

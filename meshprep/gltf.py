@@ -1,10 +1,23 @@
-"""A small glTF 2.0 binary (GLB) writer: one mesh per buffer, any vertex attributes.
+"""A small glTF 2.0 binary (GLB) writer and reader: one mesh per buffer, any vertex
+attributes.
 
 Written by hand rather than through a scene graph library so that custom attributes
 (``_SHADOWMASK``, ``_SHTRANSFER``) and exact dtypes pass through unchanged.
+
+**Frames.** meshprep works in metres, x east, y north, z up (ENU); glTF 2.0 is y-up. The
+file keeps the vertex data in ENU and says how to stand it up in its node tree: a root node
+``meshprep_enu_to_gltf`` rotates by -90° about x ((e, n, u) -> (e, u, -n): up is +y, north
+is -z), and its child ``origin_enu`` translates by the float64 origin. POSITION is float32
+*relative to that origin*, so a georeferenced model at UTM-sized coordinates keeps
+sub-millimetre precision (float32 has 24 bits: at 4.2e6 m its step is 0.5 m, at 100 m from
+the origin 8 µm). A root rotation rather than converted coordinates because the per-vertex
+data that is not a position — normals, the sun directions of the lapse table the shadow bits
+were baked for, the SH transfer's basis — stays in the frame it was computed in; every
+glTF viewer applies the node transforms. :func:`read_glb` undoes both.
 """
 
 import json
+import math
 import struct
 
 import numpy as np
@@ -16,15 +29,45 @@ _COMPONENT = {np.dtype("float32"): 5126, np.dtype("uint32"): 5125, np.dtype("uin
 _TYPE = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}
 
 
-def write_glb(path, meshes, generator="meshprep"):
-    """Write ``meshes`` to ``path`` (GLB), atomically.
+#: the root node's rotation, (x, y, z, w): -90° about x, ENU (z up) to glTF (y up)
+ENU_TO_GLTF = (-math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+_R_ENU_TO_GLTF = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+
+
+def enu_to_gltf(points):
+    """(n, 3) ENU coordinates as glTF's y-up ones: (e, n, u) -> (e, u, -n)."""
+    return np.asarray(points, np.float64) @ _R_ENU_TO_GLTF.T
+
+
+def gltf_to_enu(points):
+    """(n, 3) glTF y-up coordinates as ENU: (x, y, z) -> (x, -z, y)."""
+    return np.asarray(points, np.float64) @ _R_ENU_TO_GLTF
+
+
+def default_origin(meshes):
+    """The centre of the meshes' POSITION bounds, to the metre (float64, ENU)."""
+    pts = [np.asarray(m["attributes"]["POSITION"], np.float64) for m in meshes if len(m["attributes"]["POSITION"])]
+    if not pts:
+        return np.zeros(3)
+    lo = np.min([p.min(axis=0) for p in pts], axis=0)
+    hi = np.max([p.max(axis=0) for p in pts], axis=0)
+    return np.round(0.5 * (lo + hi))
+
+
+def write_glb(path, meshes, generator="meshprep", origin=None, extras=None):
+    """Write ``meshes`` to ``path`` (GLB), atomically; returns them as :func:`read_glb`
+    reads them back (POSITION float64 ENU, as stored: float32 relative to the origin).
 
     Parameters
     ----------
     meshes : list of dict with ``name`` (str), ``indices`` (n_faces, 3) int (uint16 where all
-        indices < 65536, else uint32), ``attributes`` {glTF name: (n_verts, k) array}. POSITION
-        must be float32 (n_verts, 3) and gets min/max. COLOR_0 float32 is linear RGB.
+        indices < 65535 — 65535 is WebGL 2's primitive restart —, else uint32), ``attributes``
+        {glTF name: (n_verts, k) array}. POSITION (n_verts, 3) [m, ENU] in float64 (or float32),
+        stored relative to ``origin``, with min/max. COLOR_0 float32 is linear RGB.
+    origin : (3,) float64 [m, ENU] or None — default :func:`default_origin`
+    extras : dict or None — kept in ``asset.extras.meshprep`` (e.g. the reference system)
     """
+    origin = default_origin(meshes) if origin is None else np.asarray(origin, np.float64)
     blob = bytearray()
     views, accessors, gl_meshes, nodes = [], [], [], []
 
@@ -47,18 +90,26 @@ def write_glb(path, meshes, generator="meshprep"):
         attrs = {}
         for name, values in m["attributes"].items():
             values = np.asarray(values)
+            if name == "POSITION":
+                values = np.asarray(values, np.float64) - origin
             if values.dtype.kind == "f":
                 values = values.astype(np.float32)
             attrs[name] = add(values, 34962, minmax=(name == "POSITION"))
         idx = np.asarray(m["indices"]).reshape(-1)
-        idx = idx.astype(np.uint16 if idx.size and idx.max() < 65536 else np.uint32)
+        idx = idx.astype(np.uint16 if idx.size and idx.max() < 65535 else np.uint32)
         prim = {"attributes": attrs, "indices": add(idx, 34963), "mode": 4}
         gl_meshes.append({"name": m["name"], "primitives": [prim]})
         nodes.append({"name": m["name"], "mesh": len(gl_meshes) - 1})
     while len(blob) % 4:
         blob.append(0)
-    doc = {"asset": {"version": "2.0", "generator": generator}, "scene": 0,
-           "scenes": [{"nodes": list(range(len(nodes)))}], "nodes": nodes, "meshes": gl_meshes,
+    n_mesh_nodes = len(nodes)
+    nodes.append({"name": "origin_enu", "translation": [float(x) for x in origin],
+                  "children": list(range(n_mesh_nodes))})
+    nodes.append({"name": "meshprep_enu_to_gltf", "rotation": list(ENU_TO_GLTF), "children": [n_mesh_nodes]})
+    info = {"frame": "metres, x east, y north, z up; the root node stands it up as glTF's y-up",
+            "origin_enu": [float(x) for x in origin], **(extras or {})}
+    doc = {"asset": {"version": "2.0", "generator": generator, "extras": {"meshprep": info}}, "scene": 0,
+           "scenes": [{"nodes": [len(nodes) - 1]}], "nodes": nodes, "meshes": gl_meshes,
            "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(blob)}]}
     text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
     text += b" " * (-len(text) % 4)
@@ -69,10 +120,45 @@ def write_glb(path, meshes, generator="meshprep"):
         fh.write(text)
         fh.write(struct.pack("<I4s", len(blob), b"BIN\x00"))
         fh.write(bytes(blob))
+    return read_glb(path)
 
 
 _DTYPE = {v: k for k, v in _COMPONENT.items()}
 _WIDTH = {v: k for k, v in _TYPE.items()}
+
+
+def _node_matrix(node):
+    if "matrix" in node:
+        return np.asarray(node["matrix"], np.float64).reshape(4, 4).T  # column-major
+    M = np.eye(4)
+    x, y, z, w = node.get("rotation", (0.0, 0.0, 0.0, 1.0))
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    M[:3, :3] = R * np.asarray(node.get("scale", (1.0, 1.0, 1.0)), np.float64)[None, :]
+    M[:3, 3] = node.get("translation", (0.0, 0.0, 0.0))
+    return M
+
+
+def _mesh_transforms(doc):
+    """mesh index -> its node's world matrix (4, 4) in the glTF frame (the first node that
+    draws it, in the default scene)."""
+    out = {}
+    nodes = doc.get("nodes", [])
+    scenes = doc.get("scenes", [])
+    roots = scenes[doc.get("scene", 0)]["nodes"] if scenes else list(range(len(nodes)))
+    stack = [(r, np.eye(4)) for r in roots]
+    for _ in range(len(nodes) + 1):  # bounded: a node tree visits each node once
+        if not stack:
+            break
+        nxt = []
+        for k, parent in stack:
+            M = parent @ _node_matrix(nodes[k])
+            if "mesh" in nodes[k]:
+                out.setdefault(nodes[k]["mesh"], M)
+            nxt += [(c, M) for c in nodes[k].get("children", [])]
+        stack = nxt
+    return out
 
 
 def read_glb(path):
@@ -80,7 +166,10 @@ def read_glb(path):
     indexed triangle lists in its one BIN buffer, unstrided).
 
     Returns a list of dict ``name``, ``indices`` (n_faces, 3) int64, ``attributes``
-    {glTF name: (n_verts, k) array}. Raises :class:`InputError` on a file that is not one.
+    {glTF name: (n_verts, k) array}, with POSITION (float64) and NORMAL turned into meshprep's
+    frame (ENU): the node transforms applied, then glTF's y-up turned to z-up (for a file
+    meshprep wrote: its origin added back). Raises :class:`InputError` on a file that is not
+    one.
     """
     from .errors import InputError
 
@@ -114,12 +203,26 @@ def read_glb(path):
         a = np.frombuffer(blob, dtype, acc["count"] * k, start)
         return a.reshape(acc["count"], k) if k > 1 else a
 
+    legacy = doc.get("asset", {}).get("generator") == "meshprep" and "extras" not in doc.get("asset", {})
+    transforms = _mesh_transforms(doc)
+    to_enu = np.eye(4)
+    if not legacy:  # a file meshprep wrote before its root node stood it up was in ENU already
+        to_enu[:3, :3] = _R_ENU_TO_GLTF.T
     out = []
-    for m in doc.get("meshes", []):
+    for k, m in enumerate(doc.get("meshes", [])):
+        M = to_enu @ transforms.get(k, np.eye(4))
         for prim in m["primitives"]:
             if prim.get("mode", 4) != 4 or "indices" not in prim:
                 raise InputError(f"{path}: mesh {m.get('name')!r} is not an indexed triangle list")
+            attrs = {name: accessor(i) for name, i in prim["attributes"].items()}
+            turned = not np.allclose(M[:3, :3], np.eye(3), rtol=0, atol=1e-12)
+            if "POSITION" in attrs:  # meshprep's own files: origin + position, exactly
+                p = attrs["POSITION"].astype(np.float64)
+                attrs["POSITION"] = (p @ M[:3, :3].T if turned else p) + M[:3, 3]
+            if "NORMAL" in attrs and turned:
+                n = attrs["NORMAL"].astype(np.float64) @ np.linalg.inv(M[:3, :3])  # inverse transpose
+                attrs["NORMAL"] = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)).astype(np.float32)
             out.append({"name": m.get("name", f"mesh_{len(out)}"),
                         "indices": accessor(prim["indices"]).astype(np.int64).reshape(-1, 3),
-                        "attributes": {name: accessor(i) for name, i in prim["attributes"].items()}})
+                        "attributes": attrs})
     return out

@@ -92,6 +92,10 @@ def _load_trimesh(path, fmt):
         raise MeshError(f"{path}: holds no triangle mesh (read as {type(loaded).__name__})")
     try:
         vertices = np.asarray(loaded.vertices, dtype=np.float64)
+        if fmt == "glTF":  # glTF is y-up (trimesh applied the node transforms): turn it to z-up
+            from .gltf import gltf_to_enu
+
+            vertices = gltf_to_enu(vertices)
         faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
         albedo = None
         visual = getattr(loaded, "visual", None)

@@ -7,6 +7,12 @@ import sys
 class Silent:
     """Progress that shows nothing."""
 
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
     @contextlib.contextmanager
     def task(self, description, total=None):
         yield lambda n=1: None

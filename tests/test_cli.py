@@ -106,3 +106,26 @@ def test_outputs_have_ordinary_permissions(tmp_path):
         os.umask(mask)
     assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o644
     assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755
+
+
+def test_command_line_habits(small_scene, tmp_path):
+    """-V, --output, --report - (the JSON alone on standard output), -q, -v (log records on
+    standard error), and a multi-value option before the positional argument."""
+    from meshprep import __version__
+
+    folder = small_scene[0]
+    r = meshprep("-V")
+    assert r.returncode == 0 and __version__ in r.stdout
+    r = meshprep("buffers", folder / "ground.ply", "--output", tmp_path / "b", "--report", "-")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)  # nothing else on stdout
+    assert report["stage"] == "buffers" and (tmp_path / "b" / "buffers.glb").is_file()
+    assert "wrote" in r.stderr
+    r = meshprep("-q", "buffers", folder / "ground.ply", "-o", tmp_path / "b")
+    assert r.returncode == 0 and r.stdout == "" and r.stderr == ""
+    r = meshprep("-v", "buffers", folder / "ground.ply", "-o", tmp_path / "b")
+    assert r.returncode == 0 and "meshprep: INFO: buffers: running with max_triangles=20000" in r.stderr
+    chunks = sorted((folder / "temple").glob("chunk_*.ply"))[:2]
+    r = meshprep("split", "--scan", *chunks, folder / "filler.ply", "-o", tmp_path / "f.ply")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "f.ply").is_file()

@@ -132,7 +132,9 @@ def test_gltf_vertex_colours_kept(tmp_path):
     trimesh.Trimesh(V, F, vertex_colors=colours, process=False).export(tmp_path / "t.glb")
     mesh = load_mesh(tmp_path / "t.glb")
     assert mesh.n_faces == 4 and mesh.albedo is not None
-    # glTF may reorder vertices: match colours by position
-    for v, c in zip(V, colours):
+    # glTF may reorder vertices: match colours by position (glTF is y-up: read as z-up)
+    from meshprep.gltf import gltf_to_enu
+
+    for v, c in zip(gltf_to_enu(V), colours):
         k = np.flatnonzero(np.all(np.isclose(mesh.vertices, v), axis=1))[0]
         assert np.allclose(mesh.albedo[k], c[:3] / 255.0, atol=1 / 255)

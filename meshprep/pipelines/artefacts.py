@@ -222,7 +222,7 @@ def _save_buffers(buffers, folder):
     gl = []
     for k, b in enumerate(buffers):
         write_obj(folder / f"buffer_{k:04d}.obj", b.mesh, b.normals)
-        attrs = {"POSITION": b.mesh.vertices.astype(np.float32), "NORMAL": b.normals}
+        attrs = {"POSITION": b.mesh.vertices, "NORMAL": b.normals}  # float64: stored relative to the origin
         if b.mesh.albedo is not None:
             attrs["COLOR_0"] = b.mesh.albedo.astype(np.float32)
         gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs})

@@ -72,12 +72,12 @@ class BakeResult:
 
         from .artefacts import lapse_text
 
-        write_glb(folder / "baked.glb", self.meshes)
+        stored = write_glb(folder / "baked.glb", self.meshes)
         write_text(folder / "lapse.json", lapse_text(self.lapse))
         write_npz(folder / "shadow_uint32.npz", self.words)
         if self.picture is not None:
             self.picture(folder / "baked_view.png")
-        return BakedPackage.from_gltf_meshes(self.meshes, self.lapse, folder)
+        return BakedPackage.from_gltf_meshes(stored, self.lapse, folder)
 
 
 def bake_stage(inputs, params, progress):
@@ -126,7 +126,8 @@ def bake_stage(inputs, params, progress):
     gl, shadow_words = [], {}
     for b in layout:
         v = b.vert_src
-        attrs = {"POSITION": mesh.vertices[v].astype(np.float32), "NORMAL": normals[v].astype(np.float32),
+        # POSITION in float64: write_glb stores it relative to its origin
+        attrs = {"POSITION": mesh.vertices[v], "NORMAL": normals[v].astype(np.float32),
                  "COLOR_0": albedo[v].astype(np.float32)}
         attrs.update(vec4_attributes("_SHADOWMASK", masks[v]))
         attrs.update(vec4_attributes("_SHTRANSFER", transfer[v]))

@@ -4,6 +4,7 @@ uses), the stage called once, its outputs written atomically. :mod:`meshprep.cli
 the command line into a call of :func:`run_command`; nothing here knows about click.
 """
 
+import logging
 from pathlib import Path
 
 from meshprep.errors import InputError
@@ -11,6 +12,9 @@ from meshprep.progress import Silent
 
 from . import artefacts
 from .artefacts import KINDS
+
+
+log = logging.getLogger("meshprep.command")
 
 
 class Resolver:
@@ -52,6 +56,7 @@ class Resolver:
             stage = self.registry[stage_name]
             inputs = {p.name: self.source(p, stage_name) for p in stage.takes}
             params = stage.resolve(self.upstream_params.get(stage_name, {}))
+            log.info("%s: running it for its %s (not given)", stage_name, out_name)
             self.outputs[stage_name], self.reports[stage_name] = stage.function(inputs, params, self.progress)
         port_out = self.registry[stage_name].output(out_name)
         return KINDS[port_out.kind].as_stored(self.outputs[stage_name][out_name])
@@ -166,6 +171,7 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
             values[port.name] = resolver.source(port, stage.name)
     from meshprep.memory import PeakMemory
 
+    log.info("%s: running with %s", stage.name, ", ".join(f"{k}={v}" for k, v in params.items()))
     with PeakMemory() as peak:
         made, report = stage.function(values, params, progress)
     report["peak_memory_mb"] = peak.mb

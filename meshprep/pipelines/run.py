@@ -19,6 +19,7 @@ either way.
 
 import hashlib
 import json
+import logging
 import shutil
 import time
 from pathlib import Path
@@ -33,8 +34,10 @@ from . import artefacts
 from .artefacts import KINDS
 from .registry import run_params, stage_key
 
+log = logging.getLogger("meshprep.run")
+
 #: bump when a stage's code changes what it writes, so that old caches are not reused
-CODE_VERSION = "2"
+CODE_VERSION = "3"
 
 
 class FileHashes:
@@ -224,6 +227,8 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
             for stage in stages:
                 t = time.perf_counter()
                 report, ran = run_stage(stage, params[stage.name], store, progress)
+                log.info("%s: %s in %.1f s", stage.name, "ran" if ran else "from the cache", time.perf_counter() - t)
+                log.debug("%s: key %s, report %s", stage.name, store.keys[stage.name], json.dumps(report, default=str)[:400])
                 results.append({"stage": stage.name, "ran": ran, "key": store.keys[stage.name],
                                 "seconds": round(time.perf_counter() - t, 3), "report": report})
         finally:

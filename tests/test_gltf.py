@@ -1,0 +1,136 @@
+"""The GLB files meshprep writes (meshprep/gltf.py): upright as glTF requires, georeferenced
+without loss, valid for the Khronos validator, no index 65535; glTF input turned to z-up."""
+
+import json
+import shutil
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshprep.gltf import read_glb, write_glb
+
+from conftest import ROOT, shared
+
+VALIDATOR = ROOT / "tools" / "gltf-validator"
+
+
+def validate(path):
+    """The Khronos validator's issues for ``path`` (skips where node or the validator is absent)."""
+    if shutil.which("node") is None:
+        pytest.skip("node is not installed (the glTF validator runs on it)")
+    if not (VALIDATOR / "node_modules" / "gltf-validator").is_dir():
+        pytest.skip(f"the glTF validator is not installed: npm install --prefix {VALIDATOR}")
+    r = subprocess.run(["node", str(VALIDATOR / "validate.mjs"), str(path)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.splitlines()[0])["issues"]
+
+
+def box(lo, hi):
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    corners = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
+    V = lo + corners * (hi - lo)
+    F = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7],
+                  [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+    return V, F
+
+
+def glb_json(path):
+    data = Path(path).read_bytes()
+    (n,) = struct.unpack_from("<I", data, 12)
+    return json.loads(data[20:20 + n])
+
+
+def test_meshprep_s_glb_is_y_up_and_reads_back_in_its_frame(tmp_path):
+    import trimesh
+
+    V, F = box([10, 20, 0], [12, 21, 30])  # a tower: 30 m up (z), 1 m north, 2 m east
+    path = tmp_path / "tower.glb"
+    stored = write_glb(path, [{"name": "tower", "indices": F, "attributes": {"POSITION": V}}])
+    # what any glTF viewer sees (trimesh applies the node tree): the tower stands on +y
+    seen = trimesh.load(str(path), force="mesh", process=False)
+    ext = seen.vertices.max(axis=0) - seen.vertices.min(axis=0)
+    np.testing.assert_allclose(ext, [2, 30, 1], atol=1e-5)
+    assert seen.vertices[:, 1].min() == pytest.approx(0.0, abs=1e-5)  # on the ground
+    assert seen.vertices[:, 2].max() == pytest.approx(-20.0, abs=1e-5)  # north is -z
+    # meshprep's reader and the mesh reader give the ENU coordinates back
+    np.testing.assert_allclose(read_glb(path)[0]["attributes"]["POSITION"], V, atol=1e-5)
+    np.testing.assert_allclose(stored[0]["attributes"]["POSITION"], V, atol=1e-5)
+    from meshprep.meshio import load_mesh
+
+    np.testing.assert_allclose(np.sort(load_mesh(path).vertices, axis=0), np.sort(V, axis=0), atol=1e-5)
+
+
+def test_georeferenced_positions_keep_sub_millimetre_precision(small_scene, tmp_path):
+    from meshprep.meshio import load_mesh
+
+    ground = load_mesh(small_scene[0] / "ground.ply")
+    shift = np.array([4.2e6, 4.5e5, 0.0])  # UTM-sized: float32's step there is 0.5 m
+    V = ground.vertices + shift
+    path = tmp_path / "geo.glb"
+    write_glb(path, [{"name": "ground", "indices": ground.faces, "attributes": {"POSITION": V}}])
+    back = read_glb(path)[0]["attributes"]["POSITION"]
+    assert np.abs(back - V).max() < 1e-3
+    doc = glb_json(path)
+    origin = next(n for n in doc["nodes"] if n["name"] == "origin_enu")["translation"]
+    assert abs(origin[0] - 4.2e6) < 100 and doc["asset"]["extras"]["meshprep"]["origin_enu"] == origin
+    assert np.abs(V.astype(np.float32).astype(np.float64) - V).max() > 0.01  # what float32 alone would lose
+
+
+def test_index_65535_is_never_a_16_bit_index(tmp_path):
+    for top, component in ((65534, 5123), (65535, 5125)):
+        n = top + 1
+        V = np.zeros((n, 3))
+        V[:, 0] = np.arange(n) % 300
+        V[:, 1] = np.arange(n) // 300
+        F = np.array([[top - 2, top - 1, top], [0, 1, 301]])
+        path = tmp_path / f"i{top}.glb"
+        write_glb(path, [{"name": "strip", "indices": F, "attributes": {"POSITION": V}}])
+        doc = glb_json(path)
+        acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["indices"]]
+        assert acc["componentType"] == component, top
+        np.testing.assert_array_equal(read_glb(path)[0]["indices"], F)
+
+
+def test_gltf_input_is_turned_to_z_up():
+    """A glTF written by another tool (trimesh's sample building; the Bali mask, a Blender
+    export) is read with glTF's +y as up."""
+    import trimesh
+
+    from meshprep.meshio import load_mesh
+
+    for path in (shared("meshes", "no_indices_3storybuilding.glb"),
+                 shared("meshes", "textured", "bali_mask", "mask-gltf-2.0_separated-valid.gltf")):
+        raw = trimesh.load(str(path), force="mesh", process=False).vertices
+        ours = load_mesh(path).vertices
+        np.testing.assert_allclose(ours[:, 2], raw[:, 1], atol=1e-9)  # glTF up is z
+        np.testing.assert_allclose(ours[:, 1], -raw[:, 2], atol=1e-9)  # glTF -z is north
+        np.testing.assert_allclose(ours[:, 0], raw[:, 0], atol=1e-9)
+
+
+def test_every_glb_meshprep_writes_passes_the_khronos_validator(small_scene, tmp_path):
+    from meshprep.pipelines.command import run_files
+    from meshprep.pipelines.run import run_pipeline
+
+    out = tmp_path / "run"
+    run_pipeline(small_scene[0] / "scene.toml", out, only="bake", validate=0, transfer_rays=16)
+    files = [out / "buffers" / "buffers.glb", out / "bake" / "baked.glb"]
+    # and one whose largest index needs 32 bits
+    n = 70_000
+    V = np.stack([np.arange(n) % 300, np.arange(n) // 300, np.zeros(n)], 1).astype(float)
+    F = np.array([[0, 1, 300], [n - 301, n - 2, n - 1], [65533, 65534, 65535]])
+    write_glb(tmp_path / "big.glb", [{"name": "big", "indices": F, "attributes": {"POSITION": V}}])
+    files.append(tmp_path / "big.glb")
+    for path in files:
+        issues = validate(path)
+        assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, (path.name, issues["messages"])
+    # the run's package reads back in the scene's frame: the same positions as the culled mesh
+    from meshprep.meshio import load_mesh
+
+    cull = load_mesh(out / "cull" / "cull.ply")
+    baked = np.concatenate([m["attributes"]["POSITION"] for m in read_glb(out / "bake" / "baked.glb")])
+    lo, hi = cull.bounds()
+    assert (baked.min(axis=0) >= lo - 1e-4).all() and (baked.max(axis=0) <= hi + 1e-4).all()
