@@ -54,7 +54,7 @@ def default_origin(meshes):
     return np.round(0.5 * (lo + hi))
 
 
-def write_glb(path, meshes, generator="meshprep", origin=None, extras=None):
+def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, compress=False):
     """Write ``meshes`` to ``path`` (GLB), atomically; returns them as :func:`read_glb`
     reads them back (POSITION float64 ENU, as stored: float32 relative to the origin).
 
@@ -66,16 +66,43 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None):
         stored relative to ``origin``, with min/max. COLOR_0 float32 is linear RGB.
     origin : (3,) float64 [m, ENU] or None — default :func:`default_origin`
     extras : dict or None — kept in ``asset.extras.meshprep`` (e.g. the reference system)
+    compress : bool — every buffer view through meshoptimizer's vertex and index codecs
+        (``EXT_meshopt_compression``, required; lossless: each attribute decodes bit for bit,
+        and each triangle to the same corners, maybe starting at another one — the index
+        codec may rotate a triangle; its winding is kept)
     """
     origin = default_origin(meshes) if origin is None else np.asarray(origin, np.float64)
+    if compress:
+        import meshoptimizer
+
+        meshoptimizer.encode_vertex_version(0)  # the version EXT_meshopt_compression specifies
     blob = bytearray()
     views, accessors, gl_meshes, nodes = [], [], [], []
+
+    packed = bytearray()  # with compress: the codecs' output, the file's one BIN buffer
 
     def add(array, target, minmax=False):
         array = np.ascontiguousarray(array)
         while len(blob) % 4:
             blob.append(0)
-        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": array.nbytes, "target": target})
+        view = {"buffer": 0, "byteOffset": len(blob), "byteLength": array.nbytes, "target": target}
+        if compress:
+            view["buffer"] = 1  # the uncompressed layout: a fallback buffer with no data
+            while len(packed) % 4:
+                packed.append(0)
+            if target == 34963:  # indices: the triangle codec
+                data = meshoptimizer.encode_index_buffer(array.astype(np.uint32), len(array))
+                ext = {"mode": "TRIANGLES", "byteStride": array.itemsize, "count": int(len(array))}
+            else:
+                rows = array.reshape(len(array), -1)
+                stride = rows.shape[1] * rows.itemsize
+                data = meshoptimizer.encode_vertex_buffer(rows, len(rows), stride)
+                ext = {"mode": "ATTRIBUTES", "byteStride": stride, "count": int(len(rows))}
+                view["byteStride"] = stride
+            ext.update({"buffer": 0, "byteOffset": len(packed), "byteLength": len(data)})
+            view["extensions"] = {"EXT_meshopt_compression": ext}
+            packed.extend(data)
+        views.append(view)
         blob.extend(array.tobytes())
         k = 1 if array.ndim == 1 else array.shape[1]
         acc = {"bufferView": len(views) - 1, "componentType": _COMPONENT[array.dtype],
@@ -111,6 +138,13 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None):
     doc = {"asset": {"version": "2.0", "generator": generator, "extras": {"meshprep": info}}, "scene": 0,
            "scenes": [{"nodes": [len(nodes) - 1]}], "nodes": nodes, "meshes": gl_meshes,
            "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(blob)}]}
+    if compress:
+        while len(packed) % 4:
+            packed.append(0)
+        doc["extensionsUsed"] = doc["extensionsRequired"] = ["EXT_meshopt_compression"]
+        doc["buffers"] = [{"byteLength": len(packed)},
+                          {"byteLength": len(blob), "extensions": {"EXT_meshopt_compression": {"fallback": True}}}]
+        blob = packed
     text = json.dumps(doc, separators=(",", ":")).encode("utf-8")
     text += b" " * (-len(text) % 4)
     total = 12 + 8 + len(text) + 8 + len(blob)
@@ -192,15 +226,46 @@ def read_glb(path):
     if doc is None:
         raise InputError(f"{path}: GLB without a JSON chunk")
 
+    decoded = {}
+
+    def view_bytes(v):
+        """A buffer view's bytes and its offset in them (decoded where compressed)."""
+        view = doc["bufferViews"][v]
+        ext = view.get("extensions", {}).get("EXT_meshopt_compression")
+        if ext is None:
+            if view.get("byteStride") and view.get("target") != 34962:
+                raise InputError(f"{path}: strided buffer views are not supported")
+            return blob, view.get("byteOffset", 0)
+        if v not in decoded:
+            import meshoptimizer
+
+            data = blob[ext.get("byteOffset", 0):ext.get("byteOffset", 0) + ext["byteLength"]]
+            try:
+                if ext["mode"] == "ATTRIBUTES":
+                    # decoded as float32 rows, then taken as bytes (the stride is a multiple of 4)
+                    out = meshoptimizer.decode_vertex_buffer(ext["count"], ext["byteStride"], bytes(data))
+                elif ext["mode"] == "TRIANGLES":
+                    out = meshoptimizer.decode_index_buffer(ext["count"], ext["byteStride"], bytes(data))
+                else:
+                    raise InputError(f"{path}: meshopt mode {ext['mode']!r} is not supported")
+            except (ValueError, RuntimeError) as exc:
+                raise InputError(f"{path}: a compressed buffer view does not decode ({exc})") from None
+            decoded[v] = np.ascontiguousarray(out).tobytes()
+        return decoded[v], 0
+
     def accessor(i):
         acc = doc["accessors"][i]
         view = doc["bufferViews"][acc["bufferView"]]
-        if view.get("byteStride"):
-            raise InputError(f"{path}: strided buffer views are not supported")
+        data, offset = view_bytes(acc["bufferView"])
         dtype = np.dtype(_DTYPE[acc["componentType"]])
         k = _WIDTH[acc["type"]]
-        start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
-        a = np.frombuffer(blob, dtype, acc["count"] * k, start)
+        start = offset + acc.get("byteOffset", 0)
+        stride = view.get("byteStride") or dtype.itemsize * k
+        if stride == dtype.itemsize * k:
+            a = np.frombuffer(data, dtype, acc["count"] * k, start)
+        else:
+            a = np.lib.stride_tricks.as_strided(np.frombuffer(data, np.uint8, offset=start).view(dtype),
+                                                (acc["count"], k), (stride, dtype.itemsize)).copy()
         return a.reshape(acc["count"], k) if k > 1 else a
 
     legacy = doc.get("asset", {}).get("generator") == "meshprep" and "extras" not in doc.get("asset", {})

@@ -14,19 +14,24 @@ from meshprep.gltf import read_glb, write_glb
 
 from conftest import ROOT, shared
 
-VALIDATOR = ROOT / "tools" / "gltf-validator"
+VALIDATOR = ROOT / "tools" / "gltf"
+
+
+def node_tool(script, package, path):
+    """Run ``tools/gltf/<script>`` on ``path`` with node; its first JSON line (skips where node
+    or the npm package is absent)."""
+    if shutil.which("node") is None:
+        pytest.skip("node is not installed (the glTF tools run on it)")
+    if not (VALIDATOR / "node_modules" / package).is_dir():
+        pytest.skip(f"{package} is not installed: npm install --prefix {VALIDATOR}")
+    r = subprocess.run(["node", str(VALIDATOR / script), str(path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.splitlines()[0])
 
 
 def validate(path):
-    """The Khronos validator's issues for ``path`` (skips where node or the validator is absent)."""
-    if shutil.which("node") is None:
-        pytest.skip("node is not installed (the glTF validator runs on it)")
-    if not (VALIDATOR / "node_modules" / "gltf-validator").is_dir():
-        pytest.skip(f"the glTF validator is not installed: npm install --prefix {VALIDATOR}")
-    r = subprocess.run(["node", str(VALIDATOR / "validate.mjs"), str(path)], capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 0, r.stderr
-    return json.loads(r.stdout.splitlines()[0])["issues"]
+    """The Khronos validator's issues for ``path``."""
+    return node_tool("validate.mjs", "gltf-validator", path)["issues"]
 
 
 def box(lo, hi):
@@ -134,3 +139,49 @@ def test_every_glb_meshprep_writes_passes_the_khronos_validator(small_scene, tmp
     baked = np.concatenate([m["attributes"]["POSITION"] for m in read_glb(out / "bake" / "baked.glb")])
     lo, hi = cull.bounds()
     assert (baked.min(axis=0) >= lo - 1e-4).all() and (baked.max(axis=0) <= hi + 1e-4).all()
+
+
+def test_compressed_glb_keeps_the_bake_and_three_js_decodes_it(small_scene, tmp_path):
+    """--compress: EXT_meshopt_compression, every attribute decoding bit for bit (our reader)
+    and to the same values in three.js's GLTFLoader with its MeshoptDecoder; each triangle
+    the same corners in the same winding; valid (the validator does not know the extension:
+    no error, no warning)."""
+    from meshprep.pipelines.command import run_files
+    from meshprep.pipelines.run import run_pipeline
+
+    out = tmp_path / "run"
+    run_pipeline(small_scene[0] / "scene.toml", out, only="bake", validate=0, transfer_rays=16)
+    plain = out / "bake"
+    packed = tmp_path / "packed"
+    run_files("bake", {"mesh": out / "cull" / "cull.ply", "scene": small_scene[0] / "scene.toml",
+                       "lapse": out / "sky" / "lapse.json", "buffers": out / "buffers"}, {"package": packed},
+              transfer_rays=16, compress=True)
+    a, b = read_glb(plain / "baked.glb"), read_glb(packed / "baked.glb")
+    assert glb_json(packed / "baked.glb")["extensionsRequired"] == ["EXT_meshopt_compression"]
+    size_plain, size_packed = (plain / "baked.glb").stat().st_size, (packed / "baked.glb").stat().st_size
+    assert size_packed < 0.8 * size_plain, (size_plain, size_packed)
+    for x, y in zip(a, b):
+        assert x["attributes"].keys() == y["attributes"].keys()
+        for k in x["attributes"]:
+            np.testing.assert_array_equal(x["attributes"][k], y["attributes"][k], err_msg=k)
+
+        def canon(t):
+            r = np.argmin(t, axis=1)
+            return np.stack([t[np.arange(len(t)), (r + j) % 3] for j in range(3)], 1)
+
+        np.testing.assert_array_equal(canon(x["indices"]), canon(y["indices"]))
+    issues = validate(packed / "baked.glb")
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
+    # three.js, as a web viewer loads it: the same counts and values (sums) per attribute
+    seen = {m["name"]: m for m in node_tool("decode.mjs", "three", packed / "baked.glb")}
+    doc = glb_json(packed / "baked.glb")
+    origin = np.array(doc["asset"]["extras"]["meshprep"]["origin_enu"])
+    for m in b:
+        got = seen[m["name"]]
+        assert got["index"] == m["indices"].size
+        for k, v in m["attributes"].items():
+            local = (v - origin).astype(np.float32) if k == "POSITION" else v  # as stored
+            g = got["attrs"][k.lower() if k.startswith("_") else {"POSITION": "position", "NORMAL": "normal",
+                                                                   "COLOR_0": "color"}[k]]
+            assert g["count"] == len(v) and g["itemSize"] == v.shape[1]
+            assert g["sum"] == pytest.approx(float(np.asarray(local, np.float64).sum()), rel=1e-6, abs=1e-3), k

@@ -226,7 +226,7 @@ def _save_buffers(buffers, folder):
         if b.mesh.albedo is not None:
             attrs["COLOR_0"] = b.mesh.albedo.astype(np.float32)
         gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs})
-    write_glb(folder / "buffers.glb", gl)
+    write_glb(folder / "buffers.glb", gl, compress=getattr(buffers, "compress", False))
     write_npz(folder / "index_maps.npz", {**{f"face_src_{k:04d}": b.face_src for k, b in enumerate(buffers)},
                                           **{f"vert_src_{k:04d}": b.vert_src for k, b in enumerate(buffers)}})
     buffers_picture(folder / "buffers.png", buffers)

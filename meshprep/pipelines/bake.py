@@ -62,6 +62,7 @@ class BakeResult:
     lapse: dict
     words: dict  # buffer name -> (n_verts, n_words) uint32 shadow words
     picture: object  # Picture of the baked view
+    compress: bool = False  # baked.glb with EXT_meshopt_compression
 
     def write(self, folder):
         """baked.glb, lapse.json, shadow_uint32.npz and baked_view.png into ``folder``;
@@ -72,7 +73,7 @@ class BakeResult:
 
         from .artefacts import lapse_text
 
-        stored = write_glb(folder / "baked.glb", self.meshes)
+        stored = write_glb(folder / "baked.glb", self.meshes, compress=self.compress)
         write_text(folder / "lapse.json", lapse_text(self.lapse))
         write_npz(folder / "shadow_uint32.npz", self.words)
         if self.picture is not None:
@@ -148,7 +149,8 @@ def bake_stage(inputs, params, progress):
               "sky": {"probes": len(probes), "probes_with_sun": sum(1 for p in probes if p.get("sun_found")),
                       "entries": len(lapse["entries"])},
               "picture_time": entry["time_local"], "seconds": round(seconds, 3)}
-    return {"package": BakeResult(gl, lapse, shadow_words, picture)}, report
+    report["compressed"] = bool(params.get("compress", False))
+    return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)))}, report
 
 
 def bake_summary(r):

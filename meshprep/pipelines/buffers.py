@@ -6,14 +6,24 @@ import time
 from meshprep.buffers import make_buffers
 
 
+class Buffers(list):
+    """The buffers (a list of :class:`~meshprep.buffers.Buffer`) and how buffers.glb is
+    written (``compress``: EXT_meshopt_compression)."""
+
+    compress = False
+
+
 def buffers_stage(inputs, params, progress):
-    """inputs: ``mesh``; outputs: ``buffers`` (list of :class:`~meshprep.buffers.Buffer`)."""
+    """inputs: ``mesh``; outputs: ``buffers`` (:class:`Buffers`)."""
     t0 = time.perf_counter()
     with progress.task("cutting buffers", total=1) as advance:
         buffers, report = make_buffers(inputs["mesh"], params["max_triangles"], params["max_vertices"])
         advance()
+    out = Buffers(buffers)
+    out.compress = bool(params.get("compress", False))
+    report["compressed"] = out.compress
     report["seconds"] = round(time.perf_counter() - t0, 3)
-    return {"buffers": buffers}, report
+    return {"buffers": out}, report
 
 
 def buffers_summary(r):

@@ -68,6 +68,8 @@ def _check_date(value):
 THREADS = Param("threads", int, None, "Worker threads for the ray casts; the result does not depend on it", low=1,
                 short="-j", cache=False, derived="every core")
 SEED = Param("seed", int, 0, "Random seed: the same seed gives the same result")
+COMPRESS = Param("compress", bool, False, "Write the GLB with EXT_meshopt_compression (meshoptimizer's codecs; "
+                 "lossless: every attribute, the bake's included, decodes bit for bit)")
 ORDER = Param("order", int, 1, "SH order of the sky and the transfer: 1 (4 coefficients, the seed system's) or "
               "2 (9)", choices=(1, 2))
 WINDOW = Param("window", str, None, "Draw only this window", derived="every window, side by side", metavar="NAME",
@@ -186,6 +188,7 @@ BUFFERS = Stage(
         Param("max_triangles", int, 20000, "Triangles per buffer at most", unit="triangles", low=1),
         Param("max_vertices", int, 65535, "Vertices per buffer at most (16-bit indices)", unit="vertices", low=3,
               high=65535, cli=False, run=False),
+        COMPRESS,
     ),
     takes=(Port("mesh", "mesh", "The mesh to cut (cull's output)", cli="MESH", upstream="cull.mesh"),),
     writes=(Port("buffers", "buffers", "The folder of buffers: buffer_NNNN.obj, buffers.glb, index_maps.npz, "
@@ -229,6 +232,7 @@ BAKE = Stage(
         Param("bounces", int, 4, "Interreflection bounces", low=0),
         SEED,
         THREADS,
+        COMPRESS,
     ),
     takes=(
         Port("mesh", "mesh", "The runtime mesh (cull's output)", cli="MESH", upstream="cull.mesh"),
