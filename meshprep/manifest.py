@@ -3,7 +3,7 @@
 Every mistake raises :class:`~meshprep.errors.ManifestError` naming the key and the
 reason. Paths are relative to the manifest's folder.
 
-    [site]   latitude_deg, longitude_deg, elevation_m, date, timezone (, name)
+    [site]   latitude_deg, longitude_deg, elevation_m, date, timezone (, name, crs)
     [model]  chunks (glob or list of globs), ground, filler (, units = "m")
     [room]   min, max, and one or more [[room.window]]: origin, u, v, pixels (, name)
     [sky]    probes (glob), mapping ("equirect" | "angular"), times (one per probe),
@@ -30,7 +30,7 @@ from .meshio import UNITS, mesh_format
 from .room import RoomBox, Window, shaft
 
 SCHEMA = {
-    "site": {"name", "latitude_deg", "longitude_deg", "elevation_m", "date", "timezone"},
+    "site": {"name", "latitude_deg", "longitude_deg", "elevation_m", "date", "timezone", "crs"},
     "model": {"chunks", "ground", "filler", "units"},
     "room": {"min", "max", "window"},
     "room.window": {"name", "origin", "u", "v", "pixels"},
@@ -55,6 +55,7 @@ class Site:
     date: dt.date
     timezone: str
     name: str = ""
+    crs: str = ""  # the model's coordinate reference system, e.g. "EPSG:2100" (carried into baked.glb)
 
     @property
     def tz(self):
@@ -256,7 +257,10 @@ def _site(path, raw):
     name = raw.get("name", "")
     if not isinstance(name, str):
         raise ManifestError(path, "site.name", f"must be a string, got {name!r}")
-    return Site(lat, lon, elev, date, tzname, name)
+    crs = raw.get("crs", "")
+    if not isinstance(crs, str):
+        raise ManifestError(path, "site.crs", f"must be a string such as 'EPSG:2100', got {crs!r}")
+    return Site(lat, lon, elev, date, tzname, name, crs)
 
 
 def _window(path, i, raw, box):

@@ -153,11 +153,20 @@ def test_compressed_glb_keeps_the_bake_and_three_js_decodes_it(small_scene, tmp_
     run_pipeline(small_scene[0] / "scene.toml", out, only="bake", validate=0, transfer_rays=16)
     plain = out / "bake"
     packed = tmp_path / "packed"
-    run_files("bake", {"mesh": out / "cull" / "cull.ply", "scene": small_scene[0] / "scene.toml",
+    # the same scene with its reference system named: it goes into the asset's extras
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    for name in ("temple", "ground.ply", "filler.ply", "sky"):
+        (folder / name).symlink_to(small_scene[0] / name)
+    text = (small_scene[0] / "scene.toml").read_text().replace("[site]\n", '[site]\ncrs = "EPSG:2100"\n', 1)
+    (folder / "scene.toml").write_text(text)
+    run_files("bake", {"mesh": out / "cull" / "cull.ply", "scene": folder / "scene.toml",
                        "lapse": out / "sky" / "lapse.json", "buffers": out / "buffers"}, {"package": packed},
               transfer_rays=16, compress=True)
     a, b = read_glb(plain / "baked.glb"), read_glb(packed / "baked.glb")
     assert glb_json(packed / "baked.glb")["extensionsRequired"] == ["EXT_meshopt_compression"]
+    assert glb_json(packed / "baked.glb")["asset"]["extras"]["meshprep"]["crs"] == "EPSG:2100"
+    assert "crs" not in glb_json(plain / "baked.glb")["asset"]["extras"]["meshprep"]
     size_plain, size_packed = (plain / "baked.glb").stat().st_size, (packed / "baked.glb").stat().st_size
     assert size_packed < 0.8 * size_plain, (size_plain, size_packed)
     for x, y in zip(a, b):

@@ -63,6 +63,7 @@ class BakeResult:
     words: dict  # buffer name -> (n_verts, n_words) uint32 shadow words
     picture: object  # Picture of the baked view
     compress: bool = False  # baked.glb with EXT_meshopt_compression
+    crs: str = ""  # the scene's reference system, into the GLB's asset extras
 
     def write(self, folder):
         """baked.glb, lapse.json, shadow_uint32.npz and baked_view.png into ``folder``;
@@ -73,7 +74,8 @@ class BakeResult:
 
         from .artefacts import lapse_text
 
-        stored = write_glb(folder / "baked.glb", self.meshes, compress=self.compress)
+        stored = write_glb(folder / "baked.glb", self.meshes, compress=self.compress,
+                           extras={"crs": self.crs} if self.crs else None)
         write_text(folder / "lapse.json", lapse_text(self.lapse))
         write_npz(folder / "shadow_uint32.npz", self.words)
         if self.picture is not None:
@@ -150,7 +152,8 @@ def bake_stage(inputs, params, progress):
                       "entries": len(lapse["entries"])},
               "picture_time": entry["time_local"], "seconds": round(seconds, 3)}
     report["compressed"] = bool(params.get("compress", False))
-    return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)))}, report
+    return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)),
+                                  scene.site.crs)}, report
 
 
 def bake_summary(r):
