@@ -210,27 +210,26 @@ def test_a_run_that_will_fail_at_the_sky_stage_fails_before_lod(small_scene, tmp
     assert "sky_1200.hdr" in capfd.readouterr().err
 
 
-def test_each_kind_of_day_bakes_and_renders(small_scene, tmp_path):
-    """The three scenes through the sky stage, bake and render (the geometry of one run of
-    the small scene: what changes between them is the light)."""
+def test_each_kind_of_day_runs_to_rendered_frames(small_scene, tmp_path):
+    """No probes, three probes, probes of another day: each through ``meshprep run`` to its
+    rendered frames, exposed (neither black nor white), the dome drawn."""
     import imagecodecs
 
-    from meshprep.pipelines.command import run_files
     from meshprep.pipelines.run import run_pipeline
 
-    base = tmp_path / "run"
-    run_pipeline(small_scene[0] / "scene.toml", base, only="buffers", validate=0)
+    cheap = dict(random_rays=200_000, validate=0, transfer_rays=16, bounces=2, times=("09:00", "16:30"),
+                 size="128x96", timelapse=False)
     for kind in ("none", "three", "winter"):
         path = variant(small_scene, tmp_path / kind, kind)
-        lapse = tmp_path / f"{kind}.json"
-        run_files("sky", {"scene": path}, {"lapse": lapse})
-        run_files("bake", {"mesh": base / "cull" / "cull.ply", "scene": path, "lapse": lapse,
-                           "buffers": base / "buffers"}, {"package": tmp_path / f"pkg_{kind}"}, transfer_rays=16)
-        frame = tmp_path / f"{kind}.png"
-        report = run_files("render", {"package": tmp_path / f"pkg_{kind}", "scene": path}, {"frames": frame},
-                           times=("12:00",), size=(128, 96))
-        image = imagecodecs.png_decode(frame.read_bytes())
-        assert image.shape[0] == 96 and image.shape[1] >= 256 and report["frames"][0]["sky_dome"]  # two windows
-        assert 40 < image.mean() < 230, (kind, image.mean())  # exposed: neither black nor white
-        doc = json.loads(lapse.read_text())
+        out = tmp_path / f"run_{kind}"
+        report = run_pipeline(path, out, **cheap)
+        render = next(s for s in report["stages"] if s["stage"] == "render")["report"]
+        assert [f["time"] for f in render["frames"]] == ["09:00", "16:30"] and all(f["sky_dome"] for f in render["frames"])
+        for name in ("frame_0900.png", "frame_1630.png"):
+            image = imagecodecs.png_decode((out / "render" / name).read_bytes())
+            assert image.shape[0] == 96 and image.shape[1] >= 256  # two windows side by side
+            assert 40 < image.mean() < 230, (kind, name, image.mean())
+        doc = json.loads((out / "sky" / "lapse.json").read_text())
         assert doc["site"]["date"] == ("2026-12-21" if kind == "winter" else "2026-06-21")
+        sky = next(s for s in report["stages"] if s["stage"] == "sky")["report"]
+        assert sky["sun_direction_source"] == "spa"
