@@ -12,7 +12,6 @@ derandomised (the same cases in every CI run); cases found once are kept as file
 ``tests/fuzz_corpus/<reader>/`` and replayed by :func:`test_corpus`.
 """
 
-import io
 import json
 import os
 import re
@@ -65,7 +64,6 @@ def _hdr():
     rng = np.random.default_rng(0)
     image = (rng.random((8, 16, 3)) * 4).astype(np.float32)
     image[:, :8] = 1.0  # runs for the run-length coder
-    buf = io.BytesIO()
     import tempfile
 
     with tempfile.TemporaryDirectory() as d:

@@ -117,7 +117,6 @@ def test_gltf_input_is_turned_to_z_up():
 
 
 def test_every_glb_meshprep_writes_passes_the_khronos_validator(small_scene, tmp_path):
-    from meshprep.pipelines.command import run_files
     from meshprep.pipelines.run import run_pipeline
 
     out = tmp_path / "run"

@@ -27,8 +27,6 @@ import math
 
 import numpy as np
 
-from meshprep.colour import REC709_Y
-
 from .probes import equirect_directions, equirect_solid_angles
 
 SUN_RADIUS_DEG = 0.2666
