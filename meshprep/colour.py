@@ -16,3 +16,10 @@ DEFAULT_ALBEDO = (0.5, 0.5, 0.5)
 
 #: albedo given to the CAD filler, which carries none: the synthetic temple's plain marble
 FILLER_ALBEDO = (0.62, 0.58, 0.52)
+
+
+def srgb_to_linear(x):
+    """Linear values in [0, 1] from sRGB-encoded ones in [0, 1] (IEC 61966-2-1's inverse
+    transfer function: x / 12.92 up to 0.04045, ((x + 0.055) / 1.055)^2.4 above)."""
+    x = np.asarray(x, np.float64)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)

@@ -103,9 +103,48 @@ def _load_trimesh(path, fmt):
             colors = np.asarray(visual.vertex_colors)
             if colors.shape[0] == len(vertices):
                 albedo = colors[:, :3].astype(np.float32) / 255.0
+        elif visual is not None and getattr(visual, "kind", None) == "texture":
+            albedo = _texture_albedo(path, visual, len(vertices))
         return Mesh(vertices, faces, albedo, str(path))
     except (ValueError, TypeError, IndexError) as exc:  # ragged or mistyped arrays from a corrupt file
         raise MeshError(f"{path}: cannot read as {fmt}: {_reason(exc)}") from None
+
+
+def _texture_albedo(path, visual, n_verts):
+    """(n_verts, 3) float32 linear albedo from a texture atlas, sampled at each vertex's UV
+    (trimesh's nearest texel), decoded from sRGB and multiplied by the base colour factor;
+    None, with a warning, where the atlas cannot be sampled. meshprep keeps colour per vertex:
+    detail finer than the mesh is lost, and the warning says so."""
+    import logging
+
+    from .colour import srgb_to_linear
+
+    log = logging.getLogger("meshprep.meshio")
+    try:
+        with quiet_reader():
+            colors = np.asarray(visual.to_color().vertex_colors)
+    except Exception as exc:  # a missing or unreadable image, no UVs: trimesh raises many types
+        log.warning("%s: its texture could not be sampled (%s); it is rendered with the default grey albedo",
+                    path, _reason(exc))
+        return None
+    if colors.ndim != 2 or colors.shape[0] != n_verts:
+        log.warning("%s: its texture gave no colour per vertex; it is rendered with the default grey albedo", path)
+        return None
+    material = getattr(visual, "material", None)
+    factor = getattr(material, "baseColorFactor", None)
+    f = None if factor is None else np.asarray(factor, np.float64).reshape(-1)[:3]
+    if f is not None and f.max() > 1.0:
+        f = f / 255.0  # trimesh keeps the factor as 8-bit
+    textured = getattr(material, "baseColorTexture", None) is not None or getattr(material, "image", None) is not None
+    if textured:  # glTF: the base colour is the factor (linear) times the texture (sRGB)
+        albedo = srgb_to_linear(colors[:, :3] / 255.0) * (1.0 if f is None else f)
+    elif f is not None:  # a factor alone is linear already
+        albedo = np.broadcast_to(f, (n_verts, 3)).copy()
+    else:
+        albedo = srgb_to_linear(colors[:, :3] / 255.0)
+    log.warning("%s: its texture atlas is sampled at the %d vertices (meshprep keeps colour per vertex: "
+                "detail finer than the mesh is lost)", path, n_verts)
+    return np.clip(albedo, 0.0, 1.0).astype(np.float32)
 
 
 @contextlib.contextmanager
