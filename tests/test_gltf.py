@@ -193,3 +193,50 @@ def test_compressed_glb_keeps_the_bake_and_three_js_decodes_it(small_scene, tmp_
                                                                    "COLOR_0": "color"}[k]]
             assert g["count"] == len(v) and g["itemSize"] == v.shape[1]
             assert g["sum"] == pytest.approx(float(np.asarray(local, np.float64).sum()), rel=1e-6, abs=1e-3), k
+
+
+def test_a_georeferenced_package_renders_as_the_local_one(small_scene, tmp_path):
+    """The small scene's package and its room moved to UTM-sized coordinates (4.2e6, 4.5e5, 0):
+    baked.glb keeps every position within 1 mm and the frame rendered through the windows is
+    the same picture (float32 world positions would put the model on a 0.5 m grid)."""
+    import re
+
+    import imagecodecs
+
+    from meshprep.pipelines.command import run_files
+    from meshprep.pipelines.run import run_pipeline
+
+    shift = np.array([4.2e6, 4.5e5, 0.0])
+    out = tmp_path / "run"
+    run_pipeline(small_scene[0] / "scene.toml", out, only="bake", validate=0, transfer_rays=16)
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for name in ("lapse.json", "shadow_uint32.npz"):
+        shutil.copy(out / "bake" / name, moved / name)
+    meshes = read_glb(out / "bake" / "baked.glb")
+    for m in meshes:
+        m["attributes"]["POSITION"] = m["attributes"]["POSITION"] + shift
+    back = write_glb(moved / "baked.glb", meshes)
+    for m, b in zip(read_glb(out / "bake" / "baked.glb"), back):
+        assert np.abs(b["attributes"]["POSITION"] - shift - m["attributes"]["POSITION"]).max() < 1e-3
+    # the manifest with its room and windows moved by the same shift
+    folder = tmp_path / "scene"
+    folder.mkdir()
+    for name in ("temple", "ground.ply", "filler.ply", "sky"):
+        (folder / name).symlink_to(small_scene[0] / name)
+
+    def move(m):
+        x, y, z = (float(v) for v in m.group(2).split(","))
+        return f"{m.group(1)} = [{float(x + shift[0])!r}, {float(y + shift[1])!r}, {float(z + shift[2])!r}]"
+
+    text = (small_scene[0] / "scene.toml").read_text()
+    text = re.sub(r"^(min|max|origin) = \[([^\]]*)\]", move, text, flags=re.M)
+    (folder / "scene.toml").write_text(text)
+    frames = {}
+    for name, package, scene in (("local", out / "bake", small_scene[0] / "scene.toml"),
+                                 ("moved", moved, folder / "scene.toml")):
+        png = tmp_path / f"{name}.png"
+        run_files("render", {"package": package, "scene": scene}, {"frames": png}, times=("12:00",), size=(256, 192))
+        frames[name] = imagecodecs.png_decode(png.read_bytes()).astype(np.int16)
+    diff = np.abs(frames["local"] - frames["moved"])
+    assert diff.mean() < 0.05 and (diff > 8).mean() < 1e-3, (diff.mean(), (diff > 8).mean())

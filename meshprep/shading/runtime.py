@@ -94,8 +94,8 @@ class BakedPackage:
 
     Attributes
     ----------
-    buffers : list of dict — ``name``, ``indices`` (n_faces, 3), ``position``, ``normal``,
-        ``albedo`` (n, 3) float32, ``mask`` (n, 4) float32 (float23 words), ``transfer``
+    buffers : list of dict — ``name``, ``indices`` (n_faces, 3), ``position`` (n, 3) float64
+        [m, ENU], ``normal``, ``albedo`` (n, 3) float32, ``mask`` (n, 4) float32 (float23 words), ``transfer``
         (n, 12) float32 (the SH transfer, zero-padded to 12)
     lapse : dict — lapse.json
     """
@@ -140,7 +140,7 @@ class BakedPackage:
             m4 = np.asarray(a["_SHADOWMASK"], np.float32).reshape(n, -1)[:, :4]
             mask[:, :m4.shape[1]] = m4
             buffers.append({"name": m["name"], "indices": np.asarray(m["indices"], np.int64).reshape(-1, 3),
-                            "position": np.asarray(a["POSITION"], np.float32),
+                            "position": np.asarray(a["POSITION"], np.float64),  # float64: georeferenced positions stay exact
                             "normal": np.asarray(a["NORMAL"], np.float32),
                             "albedo": np.asarray(a["COLOR_0"], np.float32)[:, :3],
                             "mask": mask, "transfer": t})
