@@ -3,7 +3,9 @@ and the time to encode and decode, on a baked package.
 
     python bench/bench_gltf.py PACKAGE_FOLDER [--repeat 3]
 
-Every attribute of the compressed file is checked to decode bit for bit to the plain file's.
+The compressed file's bake attributes and albedo are checked to decode bit for bit to the
+plain file's; its quantised positions and normals give their largest error (KHR_mesh_quantization
+where within 1 mm and 0.4°).
 """
 
 import argparse
@@ -41,9 +43,16 @@ def main(argv=None):
             reads[name] = back
             out[name] = {"bytes": path.stat().st_size, "write_seconds": round(best_w, 4),
                          "read_seconds": round(best_r, 4)}
-    out["meshopt"]["attributes_bit_for_bit"] = bool(all(
+    pairs = list(zip(reads["plain"], reads["meshopt"]))
+    out["meshopt"]["bake_and_albedo_bit_for_bit"] = bool(all(
         np.array_equal(p["attributes"][k], c["attributes"][k])
-        for p, c in zip(reads["plain"], reads["meshopt"]) for k in p["attributes"]))
+        for p, c in pairs for k in p["attributes"] if k not in ("POSITION", "NORMAL")))
+    out["meshopt"]["position_max_error_m"] = float(max(np.abs(p["attributes"]["POSITION"] - c["attributes"]["POSITION"]).max()
+                                                       for p, c in pairs))
+    cos = [np.einsum("ij,ij->i", p["attributes"]["NORMAL"].astype(np.float64),
+                     c["attributes"]["NORMAL"] / np.linalg.norm(c["attributes"]["NORMAL"], axis=1, keepdims=True))
+           for p, c in pairs]
+    out["meshopt"]["normal_max_error_deg"] = float(max(np.degrees(np.arccos(np.clip(x, -1, 1))).max() for x in cos))
     out["ratio"] = round(out["meshopt"]["bytes"] / out["plain"]["bytes"], 4)
     print(json.dumps(out, indent=1))
     return 0

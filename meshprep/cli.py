@@ -257,6 +257,42 @@ def _run_command(registry):
                               "names the stages it sets. Writes OUTDIR/report.md.")
 
 
+def synopsis(registry=None, width=110):
+    """One usage line per command (wrapped, continuation lines indented), generated from the
+    click commands the registry makes: the README's command-line section is this text
+    (``python -c "from meshprep.cli import synopsis; print(synopsis())"``; a test checks it)."""
+    cli = build_cli(registry)
+    lines = []
+    for name, cmd in cli.commands.items():
+        words = [f"meshprep {name}"]
+        args = [p for p in cmd.params if isinstance(p, click.Argument)]
+        opts = [p for p in cmd.params if isinstance(p, click.Option)]
+        words += [(p.metavar or p.name.upper()) + (" ..." if p.nargs == -1 else "") for p in args]
+        for p in sorted(opts, key=lambda p: not p.required):
+            flag = next((o for o in p.opts if not o.startswith("--")), p.opts[0])  # the short spelling first
+            if p.is_flag and p.secondary_opts:
+                text = f"{p.opts[0]}/{p.secondary_opts[0]}"
+            elif p.is_flag or p.count:
+                text = flag
+            else:
+                meta = p.metavar or (p.type.name.upper() if hasattr(p.type, "name") else "X")
+                if isinstance(p.type, click.Choice):
+                    meta = "|".join(map(str, p.type.choices))
+                elif isinstance(p.type, click.Path):
+                    meta = "PATH"
+                text = f"{flag} {meta}" + (" ..." if p.multiple else "")
+            words.append(text if p.required else f"[{text}]")
+        line, indent = "    " + words[0], " " * (4 + len(words[0]) + 1)
+        for w in words[1:]:
+            if len(line) + 1 + len(w) > width:
+                lines.append(line)
+                line = indent + w
+            else:
+                line += " " + w
+        lines.append(line)
+    return "\n".join(lines)
+
+
 def _demo_command():
     def callback(outdir, report=None):
         from rich.console import Console

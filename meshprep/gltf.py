@@ -25,7 +25,9 @@ import numpy as np
 from .atomic import atomic_path
 
 _COMPONENT = {np.dtype("float32"): 5126, np.dtype("uint32"): 5125, np.dtype("uint16"): 5123,
-              np.dtype("uint8"): 5121}
+              np.dtype("uint8"): 5121, np.dtype("int16"): 5122, np.dtype("int8"): 5120}
+#: the largest position error [m] KHR_mesh_quantization may add (int16 per buffer)
+QUANTIZE_POSITION_M = 1e-3
 _TYPE = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}
 
 
@@ -69,7 +71,12 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
     compress : bool — every buffer view through meshoptimizer's vertex and index codecs
         (``EXT_meshopt_compression``, required; lossless: each attribute decodes bit for bit,
         and each triangle to the same corners, maybe starting at another one — the index
-        codec may rotate a triangle; its winding is kept)
+        codec may rotate a triangle; its winding is kept), and ``KHR_mesh_quantization``
+        where its loss is within a stated bound: NORMAL as normalised int8 (within 0.4° of the
+        unit normal, every time), POSITION as normalised int16 over the buffer's own box,
+        scaled back by the mesh's node, where that keeps every position within
+        :data:`QUANTIZE_POSITION_M` (a buffer larger than about 38 m keeps float32 positions).
+        The shadow words, the transfer and the albedo stay float32 (not quantisable without loss).
     """
     origin = default_origin(meshes) if origin is None else np.asarray(origin, np.float64)
     if compress:
@@ -81,7 +88,9 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
 
     packed = bytearray()  # with compress: the codecs' output, the file's one BIN buffer
 
-    def add(array, target, minmax=False):
+    quantized = False
+
+    def add(array, target, minmax=False, components=None, normalized=False):
         array = np.ascontiguousarray(array)
         while len(blob) % 4:
             blob.append(0)
@@ -104,21 +113,43 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
             packed.extend(data)
         views.append(view)
         blob.extend(array.tobytes())
-        k = 1 if array.ndim == 1 else array.shape[1]
+        k = (1 if array.ndim == 1 else array.shape[1]) if components is None else components
+        if array.ndim == 2 and k != array.shape[1]:  # padded rows: the view is strided
+            view["byteStride"] = array.shape[1] * array.itemsize
         acc = {"bufferView": len(views) - 1, "componentType": _COMPONENT[array.dtype],
                "count": int(array.shape[0]), "type": _TYPE[k]}
+        if normalized:
+            acc["normalized"] = True
         if minmax:
-            acc["min"] = array.min(axis=0).astype(float).tolist()
-            acc["max"] = array.max(axis=0).astype(float).tolist()
+            body = array[:, :k] if array.ndim == 2 else array
+            acc["min"] = body.min(axis=0).astype(float).tolist()
+            acc["max"] = body.max(axis=0).astype(float).tolist()
         accessors.append(acc)
         return len(accessors) - 1
 
     for m in meshes:
         attrs = {}
+        node = {"name": m["name"]}
         for name, values in m["attributes"].items():
             values = np.asarray(values)
             if name == "POSITION":
                 values = np.asarray(values, np.float64) - origin
+                if compress and len(values):
+                    lo, hi = values.min(axis=0), values.max(axis=0)
+                    centre, half = 0.5 * (lo + hi), float(0.5 * (hi - lo).max()) or 1.0
+                    if math.sqrt(3) * half / 65534 <= QUANTIZE_POSITION_M:  # the rounding, at worst
+                        q = np.zeros((len(values), 4), np.int16)
+                        q[:, :3] = np.round((values - centre) / half * 32767).clip(-32767, 32767)
+                        node.update({"translation": [float(x) for x in centre], "scale": [half] * 3})
+                        attrs[name] = add(q, 34962, minmax=True, components=3, normalized=True)
+                        quantized = True
+                        continue
+            if name == "NORMAL" and compress:
+                n = np.zeros((len(values), 4), np.int8)
+                n[:, :3] = np.round(np.asarray(values, np.float64) * 127).clip(-127, 127)
+                attrs[name] = add(n, 34962, components=3, normalized=True)
+                quantized = True
+                continue
             if values.dtype.kind == "f":
                 values = values.astype(np.float32)
             attrs[name] = add(values, 34962, minmax=(name == "POSITION"))
@@ -126,7 +157,8 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
         idx = idx.astype(np.uint16 if idx.size and idx.max() < 65535 else np.uint32)
         prim = {"attributes": attrs, "indices": add(idx, 34963), "mode": 4}
         gl_meshes.append({"name": m["name"], "primitives": [prim]})
-        nodes.append({"name": m["name"], "mesh": len(gl_meshes) - 1})
+        node["mesh"] = len(gl_meshes) - 1
+        nodes.append(node)
     while len(blob) % 4:
         blob.append(0)
     n_mesh_nodes = len(nodes)
@@ -141,7 +173,8 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
     if compress:
         while len(packed) % 4:
             packed.append(0)
-        doc["extensionsUsed"] = doc["extensionsRequired"] = ["EXT_meshopt_compression"]
+        doc["extensionsUsed"] = doc["extensionsRequired"] = (
+            ["EXT_meshopt_compression"] + (["KHR_mesh_quantization"] if quantized else []))
         doc["buffers"] = [{"byteLength": len(packed)},
                           {"byteLength": len(blob), "extensions": {"EXT_meshopt_compression": {"fallback": True}}}]
         blob = packed
@@ -264,8 +297,13 @@ def read_glb(path):
         if stride == dtype.itemsize * k:
             a = np.frombuffer(data, dtype, acc["count"] * k, start)
         else:
-            a = np.lib.stride_tricks.as_strided(np.frombuffer(data, np.uint8, offset=start).view(dtype),
-                                                (acc["count"], k), (stride, dtype.itemsize)).copy()
+            # the rows' bytes, the last one padded to a whole stride, then viewed row by row
+            raw = bytes(data[start:start + (acc["count"] - 1) * stride + dtype.itemsize * k])
+            rows = np.frombuffer(raw + bytes(stride - dtype.itemsize * k), dtype)
+            a = np.lib.stride_tricks.as_strided(rows, (acc["count"], k), (stride, dtype.itemsize)).copy()
+        if acc.get("normalized") and dtype.kind in "iu":  # KHR_mesh_quantization's normalised integers
+            top = float(np.iinfo(dtype).max)
+            a = np.maximum(a.astype(np.float32) / top, -1.0)
         return a.reshape(acc["count"], k) if k > 1 else a
 
     legacy = doc.get("asset", {}).get("generator") == "meshprep" and "extras" not in doc.get("asset", {})

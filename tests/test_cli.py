@@ -129,3 +129,16 @@ def test_command_line_habits(small_scene, tmp_path):
     r = meshprep("split", "--scan", *chunks, folder / "filler.ply", "-o", tmp_path / "f.ply")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "f.ply").is_file()
+
+
+def test_the_readme_synopsis_is_the_generated_one():
+    """The README's command-line section is generated from the registry; a parameter added,
+    renamed or removed without regenerating it fails here."""
+    from pathlib import Path
+
+    from meshprep.cli import synopsis
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    start = text.index("(tests/test_cli.py checks it) -->\n\n") + len("(tests/test_cli.py checks it) -->\n\n")
+    end = text.index("\n\n<!-- end of the generated synopsis -->")
+    assert text[start:end] == synopsis(), "regenerate the README's synopsis (see the comment above it)"

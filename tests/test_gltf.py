@@ -141,10 +141,11 @@ def test_every_glb_meshprep_writes_passes_the_khronos_validator(small_scene, tmp
 
 
 def test_compressed_glb_keeps_the_bake_and_three_js_decodes_it(small_scene, tmp_path):
-    """--compress: EXT_meshopt_compression, every attribute decoding bit for bit (our reader)
-    and to the same values in three.js's GLTFLoader with its MeshoptDecoder; each triangle
-    the same corners in the same winding; valid (the validator does not know the extension:
-    no error, no warning)."""
+    """--compress: EXT_meshopt_compression and KHR_mesh_quantization — the bake's attributes and
+    the albedo decoding bit for bit (our reader) and to the same values in three.js's
+    GLTFLoader with its MeshoptDecoder, positions within 1 mm, normals within 0.4°; each
+    triangle the same corners in the same winding; valid (the validator does not know the
+    meshopt extension: no error, no warning)."""
     from meshprep.pipelines.command import run_files
     from meshprep.pipelines.run import run_pipeline
 
@@ -163,15 +164,23 @@ def test_compressed_glb_keeps_the_bake_and_three_js_decodes_it(small_scene, tmp_
                        "lapse": out / "sky" / "lapse.json", "buffers": out / "buffers"}, {"package": packed},
               transfer_rays=16, compress=True)
     a, b = read_glb(plain / "baked.glb"), read_glb(packed / "baked.glb")
-    assert glb_json(packed / "baked.glb")["extensionsRequired"] == ["EXT_meshopt_compression"]
+    assert glb_json(packed / "baked.glb")["extensionsRequired"][0] == "EXT_meshopt_compression"
     assert glb_json(packed / "baked.glb")["asset"]["extras"]["meshprep"]["crs"] == "EPSG:2100"
     assert "crs" not in glb_json(plain / "baked.glb")["asset"]["extras"]["meshprep"]
     size_plain, size_packed = (plain / "baked.glb").stat().st_size, (packed / "baked.glb").stat().st_size
     assert size_packed < 0.8 * size_plain, (size_plain, size_packed)
+    assert "KHR_mesh_quantization" in glb_json(packed / "baked.glb")["extensionsRequired"]
     for x, y in zip(a, b):
         assert x["attributes"].keys() == y["attributes"].keys()
         for k in x["attributes"]:
-            np.testing.assert_array_equal(x["attributes"][k], y["attributes"][k], err_msg=k)
+            if k == "POSITION":  # int16 over the buffer's box: within the stated millimetre
+                assert np.abs(x["attributes"][k] - y["attributes"][k]).max() <= 1e-3
+            elif k == "NORMAL":  # int8: within 0.4 degrees
+                n = y["attributes"][k] / np.linalg.norm(y["attributes"][k], axis=1, keepdims=True)
+                cos = np.einsum("ij,ij->i", n, x["attributes"][k].astype(np.float64))
+                assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() <= 0.4
+            else:  # the bake, the albedo: bit for bit
+                np.testing.assert_array_equal(x["attributes"][k], y["attributes"][k], err_msg=k)
 
         def canon(t):
             r = np.argmin(t, axis=1)
@@ -182,17 +191,15 @@ def test_compressed_glb_keeps_the_bake_and_three_js_decodes_it(small_scene, tmp_
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues["messages"]
     # three.js, as a web viewer loads it: the same counts and values (sums) per attribute
     seen = {m["name"]: m for m in node_tool("decode.mjs", "three", packed / "baked.glb")}
-    doc = glb_json(packed / "baked.glb")
-    origin = np.array(doc["asset"]["extras"]["meshprep"]["origin_enu"])
     for m in b:
         got = seen[m["name"]]
         assert got["index"] == m["indices"].size
         for k, v in m["attributes"].items():
-            local = (v - origin).astype(np.float32) if k == "POSITION" else v  # as stored
             g = got["attrs"][k.lower() if k.startswith("_") else {"POSITION": "position", "NORMAL": "normal",
                                                                    "COLOR_0": "color"}[k]]
             assert g["count"] == len(v) and g["itemSize"] == v.shape[1]
-            assert g["sum"] == pytest.approx(float(np.asarray(local, np.float64).sum()), rel=1e-6, abs=1e-3), k
+            if k not in ("POSITION", "NORMAL"):  # three keeps quantised ones as integers: their sums differ
+                assert g["sum"] == pytest.approx(float(np.asarray(v, np.float64).sum()), rel=1e-6, abs=1e-3), k
 
 
 def test_a_georeferenced_package_renders_as_the_local_one(small_scene, tmp_path):
