@@ -247,3 +247,18 @@ def test_a_georeferenced_package_renders_as_the_local_one(small_scene, tmp_path)
         frames[name] = imagecodecs.png_decode(png.read_bytes()).astype(np.int16)
     diff = np.abs(frames["local"] - frames["moved"])
     assert diff.mean() < 0.05 and (diff > 8).mean() < 1e-3, (diff.mean(), (diff > 8).mean())
+
+
+def test_the_reference_system_comes_from_the_manifest_or_the_cityjson(small_scene):
+    from meshprep.manifest import load_scene
+    from meshprep.meshio import load_mesh
+    from meshprep.pipelines.bake import reference_system
+
+    zurich = load_mesh(shared("meshes", "zurich_subset_lod2.json"))
+    scene = load_scene(small_scene[0] / "scene.toml")  # names none
+    assert reference_system(scene, [zurich, zurich]).endswith("EPSG/0/2056")
+    assert reference_system(scene, [load_mesh(small_scene[0] / "ground.ply")]) == ""
+    import dataclasses
+
+    named = dataclasses.replace(scene, site=dataclasses.replace(scene.site, crs="EPSG:2100"))
+    assert reference_system(named, [zurich]) == "EPSG:2100"  # the manifest's wins

@@ -83,6 +83,15 @@ class BakeResult:
         return BakedPackage.from_gltf_meshes(stored, self.lapse, folder)
 
 
+def reference_system(scene, chunks):
+    """The model's reference system: the manifest's ``[site] crs``, else the one its CityJSON
+    chunks name (``metadata.referenceSystem``), else ""."""
+    if scene.site.crs:
+        return scene.site.crs
+    found = {str(c.meta["crs"]) for c in chunks if c.meta.get("crs")}
+    return found.pop() if len(found) == 1 else ""
+
+
 def bake_stage(inputs, params, progress):
     """inputs: ``mesh`` (the runtime mesh), ``scene``, ``lapse`` (the sky stage's table),
     ``buffers`` (the buffers stage's layout of ``mesh``), and the full-resolution occluders
@@ -153,7 +162,7 @@ def bake_stage(inputs, params, progress):
               "picture_time": entry["time_local"], "seconds": round(seconds, 3)}
     report["compressed"] = bool(params.get("compress", False))
     return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)),
-                                  scene.site.crs)}, report
+                                  reference_system(scene, inputs["chunks"]))}, report
 
 
 def bake_summary(r):
