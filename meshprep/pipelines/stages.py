@@ -68,8 +68,9 @@ def _check_date(value):
 THREADS = Param("threads", int, None, "Worker threads for the ray casts; the result does not depend on it", low=1,
                 short="-j", cache=False, derived="every core")
 SEED = Param("seed", int, 0, "Random seed: the same seed gives the same result")
-COMPRESS = Param("compress", bool, False, "Write the GLB with EXT_meshopt_compression (meshoptimizer's codecs; "
-                 "lossless: every attribute, the bake's included, decodes bit for bit)")
+COMPRESS = Param("compress", bool, False, "Write the GLB with EXT_meshopt_compression (meshoptimizer's codecs) and "
+                 "KHR_mesh_quantization where within bounds (positions within 1 mm, normals within 0.4 deg); the "
+                 "bake's attributes and the albedo decode bit for bit")
 ORDER = Param("order", int, 1, "SH order of the sky and the transfer: 1 (4 coefficients, the seed system's) or "
               "2 (9)", choices=(1, 2))
 WINDOW = Param("window", str, None, "Draw only this window", derived="every window, side by side", metavar="NAME",
