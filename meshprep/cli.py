@@ -10,7 +10,6 @@ import json
 import os
 import sys
 import traceback
-from pathlib import Path
 
 import click
 
@@ -234,15 +233,12 @@ def _run_command(registry):
     params += [opt for opt, _ in options] + [_report_option()]
 
     def callback(scene, outdir, report=None, force=False, **kw):
-        from .guard import check_overlap
-        from .manifest import load_scene
-        from .pipelines.run import run_paths, run_pipeline
+        from .pipelines.run import run_pipeline
 
         given = {p.name: kw[opt.name] for opt, p in options if kw[opt.name] is not None}
-        if report and report != "-":
-            check_overlap([("--report", report, False)], run_paths(load_scene(scene), Path(outdir), [])[1])
         with _bars() as bars:
-            rep = run_pipeline(scene, outdir, progress=bars, registry=registry, force=force, **given)
+            rep = run_pipeline(scene, outdir, progress=bars, registry=registry, force=force,
+                               extra_outputs=[("--report", report if report != "-" else None)], **given)
         _write_report(report, rep)
         ran = [s["stage"] for s in rep["stages"] if s["ran"]]
         _say(f"wrote {outdir}/report.md: {len(rep['stages'])} stages in {rep['seconds']:.1f} s; ran "

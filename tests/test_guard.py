@@ -109,6 +109,9 @@ def test_run_into_the_scene_folder_is_refused_and_deletes_nothing(scene, capfd):
     # --force takes a foreign folder, but the sky stage's folder would still replace the probes
     line = refused(capfd, ["run", scene / "scene.toml", "-o", scene, "--force"], "sky")
     assert "the scene's probes" in line
+    line = refused(capfd, ["run", scene / "scene.toml", "-o", scene.parent / "elsewhere", "--report",
+                           scene / "scene.toml"], "--report")
+    assert not (scene.parent / "elsewhere").exists()  # refused before the run's folder is made
     assert digest(scene) == before  # the probes, the manifest, every mesh: untouched, nothing added
 
 

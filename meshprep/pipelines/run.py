@@ -187,7 +187,8 @@ def run_paths(scene, out, stages):
     return writes, reads
 
 
-def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, force=False, **options):
+def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, force=False, extra_outputs=(),
+                 **options):
     """Every stage of the scene into ``outdir``; returns the run's report (and writes
     ``report.md`` and ``run_report.json`` there).
 
@@ -199,7 +200,8 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
     ``outdir`` must be new, empty or a run folder (:data:`~meshprep.guard.RUN_MARKER`;
     ``force`` takes any folder), and no stage folder or file of the run may hold or be an
     input (:func:`~meshprep.guard.check_overlap`), checked before any work; the folder is
-    locked while the run writes it (:class:`~meshprep.guard.RunLock`).
+    locked while the run writes it (:class:`~meshprep.guard.RunLock`). ``extra_outputs``:
+    (label, path) pairs the caller writes itself (``--report``), checked against the inputs too.
     """
     from .stages import REGISTRY
 
@@ -216,7 +218,7 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
         stages = stages[:[s.name for s in stages].index(only) + 1]
     check_replaceable(out, force, what="the run folder, -o", run=True)
     writes, reads = run_paths(scene, out, [s for s in registry.values() if s.in_run])
-    check_overlap(writes, reads)
+    check_overlap(writes + [(label, p, False) for label, p in extra_outputs if p], reads)
     out.mkdir(parents=True, exist_ok=True)
     with RunLock(out) as lock:
         write_marker(out, run=True)

@@ -99,6 +99,7 @@ class DayLight:
 
     def __init__(self, site, day, probes, order, turbidity, key="hours"):
         self.site, self.day, self.order, self.turbidity, self.key_kind = site, day, order, turbidity, key
+        self._noons = {}
         self.probes = probes
         n = len(probes)
         self.n_coef = sh.n_coefficients(order)
@@ -123,11 +124,16 @@ class DayLight:
     def _key(self, hours, spa, date):
         if self.key_kind == "hours":
             return np.asarray(hours, np.float64)
-        fine = np.linspace(0, 24, 24 * 60 + 1)[:-1]
-        pos = sun_positions(_day_times(date, self.site.tz, fine), self.site.latitude_deg, self.site.longitude_deg,
-                            self.site.elevation_m)
-        noon = fine[int(np.argmax(pos["elevation_deg"]))]
-        return np.where(np.asarray(hours) < noon, -1.0, 1.0) * spa["zenith_deg"]
+        return np.where(np.asarray(hours) < self._noon(date), -1.0, 1.0) * spa["zenith_deg"]
+
+    def _noon(self, date):
+        """Local hours of the sun's highest point on ``date`` (minute resolution), once a date."""
+        if date not in self._noons:
+            fine = np.linspace(0, 24, 24 * 60 + 1)[:-1]
+            pos = sun_positions(_day_times(date, self.site.tz, fine), self.site.latitude_deg,
+                                self.site.longitude_deg, self.site.elevation_m)
+            self._noons[date] = fine[int(np.argmax(pos["elevation_deg"]))]
+        return self._noons[date]
 
     def _model_sun(self, spa):
         from meshprep.shading.skymodel import sun_irradiance
@@ -262,8 +268,9 @@ def sky_stage(inputs, params, progress):
     # entries evenly over the sunlit day; each shadow step starts at its first entry
     entry_hours = np.linspace(sunlit[0], sunlit[-1], n_steps * per_step)
     entry_step = np.repeat(np.arange(n_steps), per_step)
-    sun_dirs = direction(entry_hours)
     day = light.at(entry_hours)
+    # the ephemeris' directions are the ones DayLight just computed; a fitted path its own
+    sun_dirs = day["spa"]["direction"] if path is None else direction(entry_hours)
     base = dt.datetime.combine(scene.day, dt.time(0, 0), tzinfo=site.tz)
     entries = []
     for k, (h, step) in enumerate(zip(entry_hours, entry_step)):
