@@ -158,6 +158,20 @@ def partition_faces(mesh, max_triangles=20000, max_vertices=65535):
     return out
 
 
+def material_groups(mesh, max_triangles=20000, max_vertices=65535):
+    """:func:`partition_faces` within each texture atlas's faces (untextured faces first):
+    a buffer draws with one material."""
+    fm = mesh.face_material()
+    kinds = np.unique(fm)
+    if len(kinds) < 2:
+        return partition_faces(mesh, max_triangles, max_vertices)
+    out = []
+    for k in kinds:
+        sub, face_src, _ = mesh.submesh(fm == k)
+        out += [face_src[g] for g in partition_faces(sub, max_triangles, max_vertices)]
+    return out
+
+
 def _optimise(sub):
     """Vertex-cache then vertex-fetch order for one buffer; returns (face_order, vert_order)."""
     import meshoptimizer
@@ -190,7 +204,7 @@ def make_buffers(mesh, max_triangles=20000, max_vertices=65535, normals=None):
         raise ValueError(f"max_vertices must be <= 65535 for 16-bit indices, got {max_vertices}")
     if normals is None:
         normals = vertex_normals(mesh.vertices, mesh.faces)
-    groups = partition_faces(mesh, max_triangles, max_vertices)
+    groups = material_groups(mesh, max_triangles, max_vertices)
     buffers = []
     for k, faces in enumerate(groups):
         mask = np.zeros(mesh.n_faces, bool)
@@ -199,7 +213,7 @@ def make_buffers(mesh, max_triangles=20000, max_vertices=65535, normals=None):
         vert_src = np.flatnonzero(vert_map >= 0)  # new -> old (submesh keeps old order)
         face_order, vert_order, new_faces = _optimise(sub)
         albedo = None if sub.albedo is None else sub.albedo[vert_order]
-        out = Mesh(sub.vertices[vert_order], new_faces, albedo, sub.name)
+        out = Mesh(sub.vertices[vert_order], new_faces, albedo, sub.name, **sub.texture_fields(vert_order))
         buffers.append(Buffer(out, face_src[face_order], vert_src[vert_order],
                               normals[vert_src[vert_order]].astype(np.float32)))
     used = len(np.unique(mesh.faces))

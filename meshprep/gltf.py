@@ -19,6 +19,7 @@ glTF viewer applies the node transforms. :func:`read_glb` undoes both.
 import json
 import math
 import struct
+from pathlib import Path
 
 import numpy as np
 
@@ -67,6 +68,10 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
         {glTF name: (n_verts, k) array}. POSITION (n_verts, 3) [m, ENU] in float64 (or float32),
         stored relative to ``origin``, with min/max. COLOR_0 float32 is linear RGB.
     origin : (3,) float64 [m, ENU] or None — default :func:`default_origin`
+        A mesh's ``texture`` (:class:`meshprep.texture.Texture`), where given, becomes its
+        material: the atlas embedded in the file (its own JPEG or PNG bytes) as the base-colour
+        texture (sampler: linear, mipmapped, repeat), times its factor; TEXCOORD_0 is then
+        glTF's v-down coordinates. Meshes without one have no material (glTF's default).
     extras : dict or None — kept in ``asset.extras.meshprep`` (e.g. the reference system)
     compress : bool — every buffer view through meshoptimizer's vertex and index codecs
         (``EXT_meshopt_compression``, required; lossless: each attribute decodes bit for bit,
@@ -127,6 +132,27 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
         accessors.append(acc)
         return len(accessors) - 1
 
+    images, materials, material_of = [], [], {}
+
+    def add_image(data):
+        target = packed if compress else blob
+        while len(target) % 4:
+            target.append(0)
+        views.append({"buffer": 0, "byteOffset": len(target), "byteLength": len(data)})
+        target.extend(data)
+        return len(views) - 1
+
+    def material(tex):
+        if id(tex) not in material_of:
+            data, mime = tex.image_bytes()
+            images.append({"bufferView": add_image(data), "mimeType": mime, "name": Path(str(tex.name)).name})
+            materials.append({"name": f"atlas_{len(materials)}", "pbrMetallicRoughness": {
+                "baseColorTexture": {"index": len(images) - 1},
+                "baseColorFactor": [float(x) for x in tex.factor] + [1.0],
+                "metallicFactor": 0.0, "roughnessFactor": 1.0}})
+            material_of[id(tex)] = len(materials) - 1
+        return material_of[id(tex)]
+
     for m in meshes:
         attrs = {}
         node = {"name": m["name"]}
@@ -156,6 +182,8 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
         idx = np.asarray(m["indices"]).reshape(-1)
         idx = idx.astype(np.uint16 if idx.size and idx.max() < 65535 else np.uint32)
         prim = {"attributes": attrs, "indices": add(idx, 34963), "mode": 4}
+        if m.get("texture") is not None:
+            prim["material"] = material(m["texture"])
         gl_meshes.append({"name": m["name"], "primitives": [prim]})
         node["mesh"] = len(gl_meshes) - 1
         nodes.append(node)
@@ -170,6 +198,11 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
     doc = {"asset": {"version": "2.0", "generator": generator, "extras": {"meshprep": info}}, "scene": 0,
            "scenes": [{"nodes": [len(nodes) - 1]}], "nodes": nodes, "meshes": gl_meshes,
            "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(blob)}]}
+    if materials:
+        doc.update({"images": images, "materials": materials,
+                    "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}],
+                    "textures": [{"sampler": 0, "source": k} for k in range(len(images))]})
+        doc["buffers"][0]["byteLength"] = len(blob)
     if compress:
         while len(packed) % 4:
             packed.append(0)
@@ -306,6 +339,30 @@ def read_glb(path):
             a = np.maximum(a.astype(np.float32) / top, -1.0)
         return a.reshape(acc["count"], k) if k > 1 else a
 
+    atlases = {}
+
+    def texture(prim):
+        """The primitive's base-colour atlas (decoded once per image), or None."""
+        mat = prim.get("material")
+        if mat is None:
+            return None
+        pbr = doc["materials"][mat].get("pbrMetallicRoughness", {})
+        ref = pbr.get("baseColorTexture")
+        if ref is None:
+            return None
+        src = doc["textures"][ref["index"]]["source"]
+        if src not in atlases:
+            from .texture import texture_from_bytes
+
+            image = doc["images"][src]
+            if "bufferView" not in image:
+                raise InputError(f"{path}: image {src} is not embedded (meshprep reads embedded atlases)")
+            v = doc["bufferViews"][image["bufferView"]]
+            data = bytes(blob[v.get("byteOffset", 0):v.get("byteOffset", 0) + v["byteLength"]])
+            factor = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])[:3]
+            atlases[src] = texture_from_bytes(data, f"{path}", f"{path}: image {src}", factor)
+        return atlases[src]
+
     legacy = doc.get("asset", {}).get("generator") == "meshprep" and "extras" not in doc.get("asset", {})
     transforms = _mesh_transforms(doc)
     to_enu = np.eye(4)
@@ -327,5 +384,5 @@ def read_glb(path):
                 attrs["NORMAL"] = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)).astype(np.float32)
             out.append({"name": m.get("name", f"mesh_{len(out)}"),
                         "indices": accessor(prim["indices"]).astype(np.int64).reshape(-1, 3),
-                        "attributes": attrs})
+                        "attributes": attrs, "texture": texture(prim)})
     return out

@@ -75,6 +75,10 @@ def band_limits(max_distance, first_band=10.0, ratio=2.0):
 TILE_FACES = 100_000
 #: vertex rings of faces around the tile borders that the second pass simplifies again
 SEAM_RINGS = 3
+#: texture coordinates weigh in the simplification: a shift of this many texels of the
+#: largest atlas costs as much as the band's geometric budget (vertices on UV seams are
+#: duplicated at one position; meshoptimizer keeps the two sides of a seam together)
+UV_TEXELS = 2.0
 #: enforcement rounds at most: each locks the input vertices next to samples beyond the bound
 MAX_ROUNDS = 32
 
@@ -252,7 +256,10 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     VL = V - centre  # float64 in a frame at the mesh's centre: the measure's
     V32 = np.ascontiguousarray(VL, dtype=np.float32)  # float32 near the origin: 10^6 m safe
     albedo = mesh.albedo if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)
-    attrs = np.ascontiguousarray(np.hstack([albedo, normals]).astype(np.float32))
+    uv = mesh.uv if mesh.textured else np.zeros((mesh.n_verts, 0), np.float32)
+    attrs = np.ascontiguousarray(np.hstack([albedo, normals, uv]).astype(np.float32))
+    # a texture coordinate shift of UV_TEXELS texels of the largest atlas weighs as much as the budget
+    uv_step = UV_TEXELS / max((max(t.size) for t in mesh.textures), default=1) if mesh.textured else 1.0
     threads = resolve_threads(threads)
     pool = ThreadPoolExecutor(threads) if threads > 1 else None
     out, out_band, bands = [], [], []
@@ -265,7 +272,7 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
             error = pixel_error * theta * limits[b]
             # attribute weights: an albedo step of 0.05 or a normal turn of 0.25 rad costs as much
             # as the band's geometric budget
-            weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3, np.float32)
+            weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3 + [error / uv_step] * uv.shape[1], np.float32)
             entry = {"band": b, "distance_m": [float(limits[b]), float(limits[b + 1])],
                      "target_error_m": float(error), "triangles_in": int(len(F))}
             t = time.perf_counter()
@@ -380,7 +387,7 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
     vert_map = np.full(mesh.n_verts, -1, np.int64)
     vert_map[used] = np.arange(len(used))
     albedo = None if mesh.albedo is None else mesh.albedo[used]
-    out = Mesh(mesh.vertices[used], vert_map[faces], albedo, f"{mesh.name} (lod)")
+    out = Mesh(mesh.vertices[used], vert_map[faces], albedo, f"{mesh.name} (lod)", **mesh.texture_fields(used))
 
     from scipy.spatial import cKDTree
 
@@ -410,11 +417,14 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
 
 def new_boundary_edges(mesh_in, mesh_out, decimals=9):
     """(n, 2, 3) float64: boundary edges of ``mesh_out`` that are not boundary edges of
-    ``mesh_in``, compared by vertex positions (rounded to ``decimals``). Empty = crack-free."""
+    ``mesh_in``, compared by vertex positions (rounded to ``decimals``). Empty = crack-free.
+    Vertices at one position are one vertex here: the two sides of a UV seam are joined."""
     from .geometry import boundary_edges
+    from .mesh import weld_arrays
 
     def canon(mesh):
-        P = np.round(mesh.vertices[boundary_edges(mesh.faces)], decimals)  # (n, 2, 3)
+        V, F, _ = weld_arrays(mesh.vertices, mesh.faces)
+        P = np.round(V[boundary_edges(F)], decimals)  # (n, 2, 3)
         d = P[:, 0] - P[:, 1]
         first = np.argmax(d != 0, axis=1)
         a_first = d[np.arange(len(d)), first] <= 0  # a <= b lexicographically

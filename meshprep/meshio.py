@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
+from .atomic import atomic_path, write_bytes
 from .errors import MeshError
-from .mesh import Mesh, check_mesh
+from .mesh import Mesh, check_mesh, concatenate
 
 #: metres per unit, for the manifest's ``[model] units``
 UNITS = {"m": 1.0, "dm": 0.1, "cm": 0.01, "mm": 0.001, "km": 1000.0, "ft": 0.3048, "in": 0.0254}
@@ -83,68 +83,255 @@ def _load_trimesh(path, fmt):
     from .claims import check_claims
 
     check_claims(path, fmt)  # counts a header claims that the file cannot hold: refused before allocating
+    atlases = texture_references(path, fmt)  # every image the file names: missing -> MeshError, before reading
+    if fmt == "PLY" and atlases and _written_by_meshprep(path):
+        return _read_textured_ply(path, atlases)
     try:
         with quiet_reader():
-            loaded = trimesh.load(str(path), process=False, force="mesh")
+            loaded = trimesh.load(str(path), process=False)
     except Exception as exc:  # trimesh raises many types for corrupt files
         raise MeshError(f"{path}: cannot read as {fmt}: {_reason(exc)}") from None
-    if not isinstance(loaded, trimesh.Trimesh):
+    if isinstance(loaded, trimesh.Scene):
+        with quiet_reader():
+            parts = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
+        if not parts:
+            raise MeshError(f"{path}: holds no triangle mesh (a scene of {len(loaded.geometry)} other geometries)")
+    elif isinstance(loaded, trimesh.Trimesh):
+        parts = [loaded]
+    else:
         raise MeshError(f"{path}: holds no triangle mesh (read as {type(loaded).__name__})")
+    textures = [read_atlas(p, path) for p in atlases]
     try:
-        vertices = np.asarray(loaded.vertices, dtype=np.float64)
-        if fmt == "glTF":  # glTF is y-up (trimesh applied the node transforms): turn it to z-up
-            from .gltf import gltf_to_enu
-
-            vertices = gltf_to_enu(vertices)
-        faces = np.asarray(loaded.faces, dtype=np.int64).reshape(-1, 3)
-        albedo = None
-        visual = getattr(loaded, "visual", None)
-        if visual is not None and getattr(visual, "kind", None) == "vertex":
-            colors = np.asarray(visual.vertex_colors)
-            if colors.shape[0] == len(vertices):
-                albedo = colors[:, :3].astype(np.float32) / 255.0
-        elif visual is not None and getattr(visual, "kind", None) == "texture":
-            albedo = _texture_albedo(path, visual, len(vertices))
-        return Mesh(vertices, faces, albedo, str(path))
+        meshes = [_part(path, fmt, g, textures) for g in parts]
     except (ValueError, TypeError, IndexError) as exc:  # ragged or mistyped arrays from a corrupt file
         raise MeshError(f"{path}: cannot read as {fmt}: {_reason(exc)}") from None
+    coloured = any(m.albedo is not None or m.uv is not None for m in meshes)
+    mesh = concatenate(meshes, name=str(path)) if len(meshes) > 1 else meshes[0]
+    mesh.name = str(path)
+    if not coloured:
+        mesh.albedo = None
+    if mesh.uv is not None:
+        import logging
+
+        from .texture import vertex_albedo
+
+        check_mesh(mesh, str(path))
+        mesh.albedo = vertex_albedo(mesh)
+        used = sorted({int(k) for k in np.unique(mesh.material) if k >= 0})
+        logging.getLogger("meshprep.meshio").info(
+            "%s: %d texture atlas(es) read (%s), %d textured vertices", path, len(used),
+            ", ".join(f"{mesh.textures[k].size[0]}x{mesh.textures[k].size[1]}" for k in used),
+            int((mesh.material >= 0).sum()))
+    return mesh
 
 
-def _texture_albedo(path, visual, n_verts):
-    """(n_verts, 3) float32 linear albedo from a texture atlas, sampled at each vertex's UV
-    (trimesh's nearest texel), decoded from sRGB and multiplied by the base colour factor;
-    None, with a warning, where the atlas cannot be sampled. meshprep keeps colour per vertex:
-    detail finer than the mesh is lost, and the warning says so."""
-    import logging
+def _part(path, fmt, g, textures):
+    """One trimesh geometry as a Mesh: vertex colours as albedo, a texture as UVs and an atlas."""
+    vertices = np.asarray(g.vertices, dtype=np.float64)
+    if fmt == "glTF":  # glTF is y-up (trimesh applied the node transforms): turn it to z-up
+        from .gltf import gltf_to_enu
 
-    from .colour import srgb_to_linear
+        vertices = gltf_to_enu(vertices)
+    faces = np.asarray(g.faces, dtype=np.int64).reshape(-1, 3)
+    visual = getattr(g, "visual", None)
+    kind = getattr(visual, "kind", None)
+    if kind == "vertex":
+        colors = np.asarray(visual.vertex_colors)
+        albedo = colors[:, :3].astype(np.float32) / 255.0 if colors.shape[0] == len(vertices) else None
+        return Mesh(vertices, faces, albedo, str(path))
+    uv = getattr(visual, "uv", None)
+    if visual is None or (kind != "texture" and uv is None):
+        return Mesh(vertices, faces, None, str(path))
+    texture = _part_texture(path, visual, textures)
+    if texture is None or uv is None:
+        factor = _base_factor(getattr(visual, "material", None))
+        if factor is not None:  # a base colour alone (linear)
+            return Mesh(vertices, faces, np.broadcast_to(factor, (len(vertices), 3)).copy(), str(path))
+        return Mesh(vertices, faces, None, str(path))
+    if len(uv) != len(vertices):
+        raise MeshError(f"{path}: {len(uv)} texture coordinates for {len(vertices)} vertices; the file is corrupt")
+    return Mesh(vertices, faces, None, str(path), uv=np.asarray(uv, np.float64),
+                material=np.zeros(len(vertices), np.int32), textures=[texture])
 
-    log = logging.getLogger("meshprep.meshio")
-    try:
-        with quiet_reader():
-            colors = np.asarray(visual.to_color().vertex_colors)
-    except Exception as exc:  # a missing or unreadable image, no UVs: trimesh raises many types
-        log.warning("%s: its texture could not be sampled (%s); it is rendered with the default grey albedo",
-                    path, _reason(exc))
-        return None
-    if colors.ndim != 2 or colors.shape[0] != n_verts:
-        log.warning("%s: its texture gave no colour per vertex; it is rendered with the default grey albedo", path)
-        return None
-    material = getattr(visual, "material", None)
+
+def _base_factor(material):
     factor = getattr(material, "baseColorFactor", None)
-    f = None if factor is None else np.asarray(factor, np.float64).reshape(-1)[:3]
-    if f is not None and f.max() > 1.0:
-        f = f / 255.0  # trimesh keeps the factor as 8-bit
-    textured = getattr(material, "baseColorTexture", None) is not None or getattr(material, "image", None) is not None
-    if textured:  # glTF: the base colour is the factor (linear) times the texture (sRGB)
-        albedo = srgb_to_linear(colors[:, :3] / 255.0) * (1.0 if f is None else f)
-    elif f is not None:  # a factor alone is linear already
-        albedo = np.broadcast_to(f, (n_verts, 3)).copy()
-    else:
-        albedo = srgb_to_linear(colors[:, :3] / 255.0)
-    log.warning("%s: its texture atlas is sampled at the %d vertices (meshprep keeps colour per vertex: "
-                "detail finer than the mesh is lost)", path, n_verts)
-    return np.clip(albedo, 0.0, 1.0).astype(np.float32)
+    if factor is None:
+        return None
+    f = np.asarray(factor, np.float64).reshape(-1)[:3]
+    return (f / 255.0 if f.max() > 1.0 else f).astype(np.float32)  # trimesh keeps the factor as 8-bit
+
+
+def _part_texture(path, visual, textures):
+    """The atlas of one textured geometry: the image its material holds, found among the
+    atlases the file names (decoded by meshprep, so their own bytes can be written again);
+    an image embedded in the file is taken as trimesh decoded it."""
+    import hashlib
+
+    from .texture import Texture
+
+    material = getattr(visual, "material", None)
+    image = getattr(material, "baseColorTexture", None)
+    if image is None:
+        image = getattr(material, "image", None)
+    if image is None:
+        if textures:  # the file names an atlas, trimesh could not apply it
+            raise MeshError(f"{path}: its material names the texture atlas {textures[0].name}, which could not be "
+                            "applied; check the image and the texture coordinates")
+        return None
+    with quiet_reader():
+        arr = np.ascontiguousarray(np.asarray(image.convert("RGB")))
+    key = hashlib.sha1(arr.tobytes()).hexdigest()
+    factor = _base_factor(material)
+    factor = np.ones(3, np.float32) if factor is None else factor
+    for tex in textures:
+        if tex.image.shape == arr.shape and hashlib.sha1(tex.image.tobytes()).hexdigest() == key:
+            return Texture(tex.name, tex.image, factor, tex.encoded, tex.mime)
+    return Texture(f"{path}: embedded image", arr, factor)
+
+
+def read_atlas(image_path, mesh_path):
+    """The :class:`~meshprep.texture.Texture` of an atlas a mesh file names (errors name the mesh)."""
+    from .texture import read_image
+
+    return read_image(image_path, str(mesh_path))
+
+
+def texture_references(path, fmt):
+    """The texture atlases a mesh file names, as paths, in the file's order; raises
+    :class:`MeshError` naming the file where one (or an OBJ's material library) does not exist.
+    OBJ: its MTL files' ``map_Kd``; glTF: the base-colour images given by URI; PLY:
+    ``comment TextureFile``."""
+    path = Path(path)
+    found = []
+    if fmt == "OBJ":
+        for lib in _lines_starting(path, "mtllib"):
+            mtl = path.parent / lib
+            if not mtl.is_file():
+                raise MeshError(f"{path}: its material library {lib} does not exist beside it")
+            for rest in _lines_starting(mtl, "map_Kd"):
+                name = _map_name(mtl.parent, rest)
+                image = mtl.parent / name
+                if not image.is_file():
+                    raise MeshError(f"{mtl}: names the texture atlas {name}, which does not exist")
+                found.append(image)
+    elif fmt == "PLY":
+        for name in _ply_texture_files(path):
+            image = path.parent / name
+            if not image.is_file():
+                raise MeshError(f"{path}: names the texture atlas {name} (comment TextureFile), which does not exist")
+            found.append(image)
+    elif fmt == "glTF" and path.suffix.lower() == ".gltf":
+        found = _gltf_images(path)
+    return list(dict.fromkeys(found))
+
+
+def _gltf_images(path):
+    import json
+    from urllib.parse import unquote
+
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError, OSError):
+        return []  # the reader says what is wrong with it
+    if not isinstance(doc, dict):
+        return []
+    images, textures = doc.get("images") or [], doc.get("textures") or []
+    wanted = set()
+    for m in doc.get("materials") or []:
+        t = ((m or {}).get("pbrMetallicRoughness") or {}).get("baseColorTexture")
+        if isinstance(t, dict) and isinstance(t.get("index"), int) and 0 <= t["index"] < len(textures):
+            src = (textures[t["index"]] or {}).get("source")
+            if isinstance(src, int) and 0 <= src < len(images):
+                wanted.add(src)
+    found = []
+    for k in sorted(wanted):
+        uri = (images[k] or {}).get("uri")
+        if isinstance(uri, str) and not uri.startswith("data:"):
+            image = path.parent / unquote(uri)
+            if not image.is_file():
+                raise MeshError(f"{path}: its base-colour image {uri} does not exist beside it")
+            found.append(image)
+    return found
+
+
+def _lines_starting(path, keyword):
+    """The rest of every line of text file ``path`` that starts with ``keyword``."""
+    out = []
+    try:
+        with open(path, "rb") as fh:
+            for raw in fh:
+                line = raw.decode("utf-8", "replace").strip()
+                if line.split(None, 1)[:1] == [keyword]:
+                    out.append(line[len(keyword):].strip())
+    except OSError as exc:
+        raise MeshError(f"{path}: not readable ({exc.strerror})") from None
+    return out
+
+
+def _map_name(folder, rest):
+    """The image file of an MTL ``map_Kd`` line's arguments (options such as ``-s 1 1 1``
+    come first; a name may hold spaces)."""
+    if (folder / rest).is_file():
+        return rest
+    return rest.split()[-1] if rest.split() else rest
+
+
+def _ply_texture_files(path):
+    out = []
+    with open(path, "rb") as fh:
+        for _ in range(10_000):
+            line = fh.readline()
+            if not line or line.strip() == b"end_header":
+                break
+            parts = line.decode("latin-1").strip().split(None, 2)
+            if len(parts) == 3 and parts[0] == "comment" and parts[1].lower() == "texturefile":
+                out.append(parts[2].strip())
+    return out
+
+
+def _written_by_meshprep(path):
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    return b"comment written by meshprep" in head
+
+
+def _read_textured_ply(path, atlases):
+    """A textured PLY that :func:`write_ply` wrote: per-vertex ``texture_u texture_v``,
+    per-face ``texnumber`` (-1 untextured), its atlases named by ``comment TextureFile``."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    end = data.find(b"end_header\n")
+    counts, props, element = {}, {}, None
+    for line in data[:max(end, 0)].decode("latin-1").splitlines():
+        parts = line.split()
+        if parts[:1] == ["element"] and len(parts) == 3:
+            element = parts[1]
+            counts[element] = int(parts[2])
+            props[element] = []
+        elif parts[:1] == ["property"] and element:
+            props[element].append(parts[1:])
+    types = {"float": "<f4", "double": "<f8", "uchar": "u1", "int": "<i4"}
+    try:
+        vdt = np.dtype([(p[-1], types[p[0]]) for p in props["vertex"]])
+        fdt = np.dtype([("n", "u1"), ("i", "<i4", (3,)), ("texnumber", "<i4")])
+        body = end + len(b"end_header\n")
+        vert = np.frombuffer(data, vdt, counts["vertex"], body)
+        face = np.frombuffer(data, fdt, counts["face"], body + vert.nbytes)
+        uv = np.stack([vert["texture_u"], vert["texture_v"]], axis=1)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise MeshError(f"{path}: not a textured PLY as meshprep writes it ({_reason(exc)})") from None
+    V = np.stack([vert["x"], vert["y"], vert["z"]], axis=1).astype(np.float64)
+    albedo = None
+    if "red" in vert.dtype.names:
+        albedo = np.stack([vert["red"], vert["green"], vert["blue"]], axis=1).astype(np.float32) / 255.0
+    F = face["i"].astype(np.int64)
+    if len(F) and (F.min() < 0 or F.max() >= len(V)):
+        raise MeshError(f"{path}: faces index vertices outside 0..{len(V) - 1}; the file is corrupt")
+    material = np.full(len(V), -1, np.int32)
+    material[F.reshape(-1)] = np.repeat(face["texnumber"], 3)
+    textures = [read_atlas(p, path) for p in atlases]
+    return Mesh(V, F, albedo, str(path), uv=uv, material=material, textures=textures)
 
 
 @contextlib.contextmanager
@@ -190,7 +377,24 @@ def ply_stored(mesh, double=None):
     albedo = None
     if mesh.albedo is not None:
         albedo = np.clip(np.rint(np.asarray(mesh.albedo) * 255.0), 0, 255).astype(np.uint8).astype(np.float32) / 255.0
-    return Mesh(V, mesh.faces, albedo, mesh.name, dict(mesh.meta))
+    return Mesh(V, mesh.faces, albedo, mesh.name, dict(mesh.meta), **_stored_texture(mesh))
+
+
+def _stored_texture(mesh):
+    """The texture fields as a textured PLY keeps them: untextured vertices' UVs zero."""
+    if not mesh.textured:
+        return {}
+    material = np.full(mesh.n_verts, -1, np.int32)
+    material[mesh.faces.reshape(-1)] = np.repeat(mesh.face_material(), 3)
+    uv = np.where((material >= 0)[:, None], mesh.uv, 0.0).astype(np.float32)
+    return {"uv": uv, "material": material, "textures": mesh.textures}
+
+
+def atlas_names(path, mesh):
+    """The file names, beside ``path``, that :func:`write_ply` writes ``mesh``'s atlases as."""
+    stem = Path(path).stem
+    return [f"{stem}_atlas{k}.{'jpg' if t.image_bytes()[1] == 'image/jpeg' else 'png'}"
+            for k, t in enumerate(mesh.textures)]
 
 
 def write_mesh(path, mesh, double=None):
@@ -217,23 +421,39 @@ def write_ply(path, mesh, double=None):
     V = mesh.vertices
     double = _ply_double(V, double)
     vtype = "<f8" if double else "<f4"
+    textured = mesh.textured
     fields = [("x", vtype), ("y", vtype), ("z", vtype)]
     if mesh.albedo is not None:
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    if textured:
+        fields += [("texture_u", "<f4"), ("texture_v", "<f4")]
     vert = np.empty(len(V), dtype=fields)
     vert["x"], vert["y"], vert["z"] = V[:, 0], V[:, 1], V[:, 2]
     if mesh.albedo is not None:
         rgb = np.clip(np.rint(np.asarray(mesh.albedo) * 255.0), 0, 255).astype(np.uint8)
         vert["red"], vert["green"], vert["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
-    face = np.empty(len(mesh.faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face_fields = [("n", "u1"), ("i", "<i4", (3,))] + ([("texnumber", "<i4")] if textured else [])
+    face = np.empty(len(mesh.faces), dtype=face_fields)
     face["n"] = 3
     face["i"] = mesh.faces
     ptype = "double" if double else "float"
-    header = ["ply", "format binary_little_endian 1.0", "comment written by meshprep",
-              f"element vertex {len(V)}", f"property {ptype} x", f"property {ptype} y", f"property {ptype} z"]
+    header = ["ply", "format binary_little_endian 1.0", "comment written by meshprep"]
+    names = atlas_names(path, mesh) if textured else []
+    if textured:
+        stored = _stored_texture(mesh)
+        vert["texture_u"], vert["texture_v"] = stored["uv"][:, 0], stored["uv"][:, 1]
+        face["texnumber"] = mesh.face_material()
+        header += [f"comment TextureFile {n}" for n in names]
+    header += [f"element vertex {len(V)}", f"property {ptype} x", f"property {ptype} y", f"property {ptype} z"]
     if mesh.albedo is not None:
         header += ["property uchar red", "property uchar green", "property uchar blue"]
-    header += [f"element face {len(mesh.faces)}", "property list uchar int vertex_indices", "end_header"]
+    if textured:
+        header += ["property float texture_u", "property float texture_v"]
+    header += [f"element face {len(mesh.faces)}", "property list uchar int vertex_indices"]
+    header += ["property int texnumber"] if textured else []
+    header += ["end_header"]
+    for name, tex in zip(names, mesh.textures):  # the atlases beside the file, their own bytes
+        write_bytes(Path(path).parent / name, tex.image_bytes()[0])
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(vert.tobytes())

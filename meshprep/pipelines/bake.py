@@ -8,7 +8,7 @@ import numpy as np
 
 from meshprep.colour import DEFAULT_ALBEDO
 from meshprep.errors import InputError
-from meshprep.mesh import concatenate
+from meshprep.mesh import Mesh, concatenate
 from meshprep.normals import vertex_normals
 from meshprep.rays import EmbreeRays
 from meshprep.shading import sh
@@ -117,6 +117,11 @@ def bake_stage(inputs, params, progress):
     chunks = concatenate(inputs["chunks"], name="chunks")
     occluders = EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
     normals = vertex_normals(mesh.vertices, mesh.faces)
+    if mesh.textured:  # the interreflections see each vertex's mean albedo over its own footprint
+        from meshprep.texture import vertex_albedo
+
+        mesh = Mesh(mesh.vertices, mesh.faces, vertex_albedo(mesh), mesh.name, dict(mesh.meta),
+                    **mesh.texture_fields(slice(None)))
     try:
         with progress.task("shadow rays", total=1) as advance:
             bits, shadow_report = shadow_bits(mesh.vertices, normals, steps, occluders)
@@ -143,7 +148,11 @@ def bake_stage(inputs, params, progress):
                  "COLOR_0": albedo[v].astype(np.float32)}
         attrs.update(vec4_attributes("_SHADOWMASK", masks[v]))
         attrs.update(vec4_attributes("_SHTRANSFER", transfer[v]))
-        gl.append({"name": b.name, "indices": b.faces, "attributes": attrs})
+        atlas = int(mesh.material[v[0]]) if mesh.textured and len(v) else -1
+        if atlas >= 0:  # one atlas per buffer (the buffers stage cut them so)
+            attrs["TEXCOORD_0"] = np.stack([mesh.uv[v, 0], 1.0 - mesh.uv[v, 1]], axis=1).astype(np.float32)
+        gl.append({"name": b.name, "indices": b.faces, "attributes": attrs,
+                   "texture": mesh.textures[atlas] if atlas >= 0 else None})
         shadow_words[b.name] = words[v]
     from .artefacts import Picture
 

@@ -60,6 +60,32 @@ out vec4 colour;
 void main() { colour = vec4(v_colour, 1.0); }
 """
 
+# A textured buffer: the vertex shader's light without the albedo (linear, exposed), the
+# fragment shader multiplies it by the atlas's albedo (an sRGB texture: decoded per texel,
+# then filtered bilinearly) and the base-colour factor, clamps and encodes, as the seed's did.
+TEXTURED_VERTEX = VERTEX_SHADER.replace("in vec4 in_t2;", "in vec4 in_t2;\nin vec2 in_uv;\nout vec2 v_uv;").replace(
+    "out vec3 v_colour;", "out vec3 v_light;").replace(
+    """    vec3 x = clamp(scale * in_albedo * e, 0.0, 1.0);
+    v_colour = srgb(x);""", """    v_light = scale * e;
+    v_uv = in_uv;""")
+
+TEXTURED_FRAGMENT = """
+#version 330
+uniform sampler2D atlas;   // sRGB8: texels decoded to linear before filtering
+uniform vec3 factor;       // the material's base-colour factor (linear)
+in vec3 v_light;
+in vec2 v_uv;
+out vec4 colour;
+vec3 srgb(vec3 x) {
+    vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
+    return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
+}
+void main() {
+    vec3 x = clamp(v_light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
+    colour = vec4(srgb(x), 1.0);
+}
+"""
+
 SKY_VERTEX = """
 #version 330
 in vec2 in_xy;
@@ -95,8 +121,10 @@ class BakedPackage:
     Attributes
     ----------
     buffers : list of dict — ``name``, ``indices`` (n_faces, 3), ``position`` (n, 3) float64
-        [m, ENU], ``normal``, ``albedo`` (n, 3) float32, ``mask`` (n, 4) float32 (float23 words), ``transfer``
-        (n, 12) float32 (the SH transfer, zero-padded to 12)
+        [m, ENU], ``normal``, ``albedo`` (n, 3) float32 (a textured vertex's: the mean of its
+        texels), ``mask`` (n, 4) float32 (float23 words), ``transfer`` (n, 12) float32 (the SH
+        transfer, zero-padded to 12), ``texture`` (:class:`meshprep.texture.Texture` or None)
+        and, where textured, ``texcoord`` (n, 2) float32 (glTF's TEXCOORD_0: v down)
     lapse : dict — lapse.json
     """
 
@@ -143,7 +171,9 @@ class BakedPackage:
                             "position": np.asarray(a["POSITION"], np.float64),  # float64: georeferenced positions stay exact
                             "normal": np.asarray(a["NORMAL"], np.float32),
                             "albedo": np.asarray(a["COLOR_0"], np.float32)[:, :3],
-                            "mask": mask, "transfer": t})
+                            "mask": mask, "transfer": t, "texture": None})
+            if m.get("texture") is not None and "TEXCOORD_0" in a:
+                buffers[-1].update({"texture": m["texture"], "texcoord": np.asarray(a["TEXCOORD_0"], np.float32)})
         if not buffers:
             raise InputError(f"{source}: no meshes")
         return cls(buffers, lapse, folder)
@@ -198,6 +228,10 @@ class Renderer:
         self.size = tuple(int(x) for x in size)
         self.ctx = moderngl.create_standalone_context(backend="egl")
         self.prog = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER)
+        self.textured = None
+        if any(b.get("texture") is not None for b in package.buffers):
+            self.textured = self.ctx.program(vertex_shader=TEXTURED_VERTEX, fragment_shader=TEXTURED_FRAGMENT)
+        atlases = {}
         self.capture = self.ctx.program(vertex_shader=VERTEX_SHADER, varyings=["v_colour"])
         self.sky = self.ctx.program(vertex_shader=SKY_VERTEX, fragment_shader=SKY_FRAGMENT)
         lo = np.min([b["position"].min(axis=0) for b in package.buffers], axis=0).astype(np.float64)
@@ -206,12 +240,23 @@ class Renderer:
         self.vaos, self.capture_vaos, self.counts = [], [], []
         layout = "3f 3f 3f 4f 4f 4f 4f"
         names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2")
+        self.atlases = []  # per buffer: (moderngl texture, factor) or None
         for b in package.buffers:
             pos = (b["position"].astype(np.float64) - self.origin).astype(np.float32)
             data = np.hstack([pos, b["normal"], b["albedo"], b["mask"], b["transfer"]]).astype("f4")
             vbo = self.ctx.buffer(data.tobytes())
             ibo = self.ctx.buffer(b["indices"].astype("i4").tobytes())
-            self.vaos.append(self.ctx.vertex_array(self.prog, [(vbo, layout, *names)], ibo))
+            tex = b.get("texture")
+            if tex is not None:
+                if id(tex) not in atlases:
+                    atlases[id(tex)] = self._atlas(tex)
+                uvo = self.ctx.buffer(np.ascontiguousarray(b["texcoord"], "f4").tobytes())
+                self.vaos.append(self.ctx.vertex_array(
+                    self.textured, [(vbo, layout, *names), (uvo, "2f", "in_uv")], ibo, skip_errors=True))
+                self.atlases.append((atlases[id(tex)], tuple(float(x) for x in tex.factor)))
+            else:
+                self.vaos.append(self.ctx.vertex_array(self.prog, [(vbo, layout, *names)], ibo))
+                self.atlases.append(None)
             self.capture_vaos.append((self.ctx.vertex_array(self.capture, [(vbo, layout, *names)]), len(pos)))
             self.counts.append(len(b["indices"]) * 3)
         quad = self.ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], "f4").tobytes())
@@ -223,6 +268,18 @@ class Renderer:
 
     def release(self):
         self.ctx.release()
+
+    def _atlas(self, texture):
+        """The atlas as an sRGB8 texture (row 0 the image's top: glTF's v-down coordinates
+        address it directly), filtered bilinearly without mipmaps — the CPU reference
+        (:func:`meshprep.shading.raster.render_textured`) filters the same way —, repeating."""
+        import moderngl
+
+        img = np.ascontiguousarray(texture.image)
+        gl_tex = self.ctx.texture((img.shape[1], img.shape[0]), 3, img.tobytes(), internal_format=0x8C41)  # GL_SRGB8
+        gl_tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        gl_tex.repeat_x = gl_tex.repeat_y = True
+        return gl_tex
 
     def _uniforms(self, prog, c):
         prog["word"].value = int(c.word)
@@ -283,9 +340,16 @@ class Renderer:
             self.sky_vao.render(moderngl.TRIANGLES, vertices=3)
         self.ctx.enable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.front_face = "ccw"
-        self._uniforms(self.prog, c)
-        self.prog["mvp"].write((P @ V @ shift).T.astype("f4").tobytes())
-        for vao, count in zip(self.vaos, self.counts):
+        mvp = (P @ V @ shift).T.astype("f4").tobytes()
+        for prog in (self.prog, self.textured):
+            if prog is not None:
+                self._uniforms(prog, c)
+                prog["mvp"].write(mvp)
+        for vao, count, atlas in zip(self.vaos, self.counts, self.atlases):
+            if atlas is not None:
+                atlas[0].use(1)
+                self.textured["atlas"].value = 1
+                self.textured["factor"].value = atlas[1]
             vao.render(moderngl.TRIANGLES, vertices=count)
         data = np.frombuffer(self.fbo.read(components=3), np.uint8).reshape(self.size[1], self.size[0], 3)
         return data[::-1].copy()
