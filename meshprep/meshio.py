@@ -98,15 +98,20 @@ def _load_trimesh(path, fmt):
             raise MeshError(f"{path}: holds no triangle mesh (a scene of {len(loaded.geometry)} other geometries)")
     elif isinstance(loaded, trimesh.Trimesh):
         parts = [loaded]
+    elif isinstance(loaded, trimesh.PointCloud):  # vertices and no faces: the empty-mesh error follows
+        points = np.asarray(loaded.vertices, np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise MeshError(f"{path}: cannot read as {fmt}: vertices are not x y z triples")
+        return Mesh(points, np.zeros((0, 3), np.int64), None, str(path))
     else:
         raise MeshError(f"{path}: holds no triangle mesh (read as {type(loaded).__name__})")
     textures = [read_atlas(p, path) for p in atlases]
     try:
         meshes = [_part(path, fmt, g, textures) for g in parts]
+        mesh = concatenate(meshes, name=str(path)) if len(meshes) > 1 else meshes[0]
     except (ValueError, TypeError, IndexError) as exc:  # ragged or mistyped arrays from a corrupt file
         raise MeshError(f"{path}: cannot read as {fmt}: {_reason(exc)}") from None
     coloured = any(m.albedo is not None or m.uv is not None for m in meshes)
-    mesh = concatenate(meshes, name=str(path)) if len(meshes) > 1 else meshes[0]
     mesh.name = str(path)
     if not coloured:
         mesh.albedo = None
@@ -179,11 +184,14 @@ def _part_texture(path, visual, textures):
             raise MeshError(f"{path}: its material names the texture atlas {textures[0].name}, which could not be "
                             "applied; check the image and the texture coordinates")
         return None
+    factor = _base_factor(material)
+    factor = np.ones(3, np.float32) if factor is None else factor
+    if len(textures) == 1 and tuple(image.size) == textures[0].size:  # the one atlas the file names
+        tex = textures[0]
+        return Texture(tex.name, tex.image, factor, tex.encoded, tex.mime)
     with quiet_reader():
         arr = np.ascontiguousarray(np.asarray(image.convert("RGB")))
     key = hashlib.sha1(arr.tobytes()).hexdigest()
-    factor = _base_factor(material)
-    factor = np.ones(3, np.float32) if factor is None else factor
     for tex in textures:
         if tex.image.shape == arr.shape and hashlib.sha1(tex.image.tobytes()).hexdigest() == key:
             return Texture(tex.name, tex.image, factor, tex.encoded, tex.mime)
@@ -207,8 +215,13 @@ def texture_references(path, fmt):
     if fmt == "OBJ":
         for lib in _lines_starting(path, "mtllib"):
             mtl = path.parent / lib
-            if not mtl.is_file():
-                raise MeshError(f"{path}: its material library {lib} does not exist beside it")
+            if not mtl.is_file():  # the geometry is whole; what the materials held is lost, and said so
+                import logging
+
+                logging.getLogger("meshprep.meshio").warning(
+                    "%s: its material library %s does not exist beside it; its materials' colours and textures "
+                    "are lost (the default albedo is used)", path, lib)
+                continue
             for rest in _lines_starting(mtl, "map_Kd"):
                 name = _map_name(mtl.parent, rest)
                 image = mtl.parent / name
@@ -381,20 +394,25 @@ def ply_stored(mesh, double=None):
 
 
 def _stored_texture(mesh):
-    """The texture fields as a textured PLY keeps them: untextured vertices' UVs zero."""
+    """The texture fields as a textured PLY keeps them: only the atlases some face uses (in
+    their order, renumbered), untextured vertices' UVs zero."""
     if not mesh.textured:
         return {}
+    fm = mesh.face_material()
+    used = np.unique(fm[fm >= 0])
+    renumber = np.full(len(mesh.textures) + 1, -1, np.int32)  # renumber[-1] = -1
+    renumber[used] = np.arange(len(used))
     material = np.full(mesh.n_verts, -1, np.int32)
-    material[mesh.faces.reshape(-1)] = np.repeat(mesh.face_material(), 3)
+    material[mesh.faces.reshape(-1)] = np.repeat(renumber[fm], 3)
     uv = np.where((material >= 0)[:, None], mesh.uv, 0.0).astype(np.float32)
-    return {"uv": uv, "material": material, "textures": mesh.textures}
+    return {"uv": uv, "material": material, "textures": [mesh.textures[k] for k in used]}
 
 
-def atlas_names(path, mesh):
-    """The file names, beside ``path``, that :func:`write_ply` writes ``mesh``'s atlases as."""
+def atlas_names(path, textures):
+    """The file names, beside ``path``, that :func:`write_ply` writes ``textures`` as."""
     stem = Path(path).stem
     return [f"{stem}_atlas{k}.{'jpg' if t.image_bytes()[1] == 'image/jpeg' else 'png'}"
-            for k, t in enumerate(mesh.textures)]
+            for k, t in enumerate(textures)]
 
 
 def write_mesh(path, mesh, double=None):
@@ -438,11 +456,11 @@ def write_ply(path, mesh, double=None):
     face["i"] = mesh.faces
     ptype = "double" if double else "float"
     header = ["ply", "format binary_little_endian 1.0", "comment written by meshprep"]
-    names = atlas_names(path, mesh) if textured else []
+    stored = _stored_texture(mesh) if textured else {"textures": []}
+    names = atlas_names(path, stored["textures"])
     if textured:
-        stored = _stored_texture(mesh)
         vert["texture_u"], vert["texture_v"] = stored["uv"][:, 0], stored["uv"][:, 1]
-        face["texnumber"] = mesh.face_material()
+        face["texnumber"] = stored["material"][mesh.faces[:, 0]] if len(mesh.faces) else []
         header += [f"comment TextureFile {n}" for n in names]
     header += [f"element vertex {len(V)}", f"property {ptype} x", f"property {ptype} y", f"property {ptype} z"]
     if mesh.albedo is not None:
@@ -452,7 +470,7 @@ def write_ply(path, mesh, double=None):
     header += [f"element face {len(mesh.faces)}", "property list uchar int vertex_indices"]
     header += ["property int texnumber"] if textured else []
     header += ["end_header"]
-    for name, tex in zip(names, mesh.textures):  # the atlases beside the file, their own bytes
+    for name, tex in zip(names, stored["textures"]):  # the atlases beside the file, their own bytes
         write_bytes(Path(path).parent / name, tex.image_bytes()[0])
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(("\n".join(header) + "\n").encode("ascii"))

@@ -140,35 +140,3 @@ def test_gltf_vertex_colours_kept(tmp_path):
         assert np.allclose(mesh.albedo[k], c[:3] / 255.0, atol=1 / 255)
 
 
-def test_a_textured_scan_keeps_its_colour_per_vertex(caplog):
-    """The Bali mask (glTF, one 4096² JPEG atlas): its albedo is the atlas sampled at each
-    vertex's UV (nearest texel, glTF's v pointing up the image), decoded from sRGB — checked
-    against the JPEG read here with imagecodecs — and a warning says colour is kept per vertex."""
-    import imagecodecs
-    import trimesh
-
-    folder = shared("meshes", "textured", "bali_mask")
-    path = folder / "mask-gltf-2.0_separated-valid.gltf"
-    with caplog.at_level("WARNING", logger="meshprep"):
-        mesh = load_mesh(path)
-    assert any("texture atlas is sampled at the 62383 vertices" in r.getMessage() for r in caplog.records)
-    image = imagecodecs.jpeg8_decode((folder / "Image_0.jpg").read_bytes())
-    H, W = image.shape[:2]
-    uv = trimesh.load(str(path), force="mesh", process=False).visual.uv
-    x = np.clip(np.round(uv[:, 0] % 1.0 * (W - 1)).astype(int), 0, W - 1)
-    y = np.clip(np.round((1.0 - uv[:, 1] % 1.0) * (H - 1)).astype(int), 0, H - 1)
-    s = image[y, x, :3] / 255.0
-    linear = np.where(s <= 0.04045, s / 12.92, ((s + 0.055) / 1.055) ** 2.4)
-    assert np.abs(mesh.albedo - linear).mean() < 2 / 255
-    assert mesh.albedo.std(axis=0).min() > 0.02  # a coloured scan, not a flat grey
-
-
-def test_a_texture_that_cannot_be_read_is_grey_with_a_warning(tmp_path, caplog):
-    folder = shared("meshes", "textured", "bali_mask")
-    for name in ("mask-gltf-2.0_separated-valid.gltf", "mask-gltf-2.0_separated-valid.bin"):
-        (tmp_path / name).write_bytes((folder / name).read_bytes())  # the atlas left behind
-    with caplog.at_level("WARNING", logger="meshprep"):
-        mesh = load_mesh(tmp_path / "mask-gltf-2.0_separated-valid.gltf")
-    assert mesh.n_faces > 0
-    said = [r.getMessage() for r in caplog.records if "default grey albedo" in r.getMessage()]
-    assert mesh.albedo is None and said, [r.getMessage() for r in caplog.records]

@@ -311,6 +311,10 @@ SYNTH = Stage(
         Param("date", dt.date, None, "Day of the sky probes", derived="2026-06-21", metavar="YYYY-MM-DD", parse=_parse_date,
               normalise=_check_date),
         Param("minutes", int, None, "Minutes between sky probes", low=1, high=180, derived="by scale: 20/10/5"),
+        Param("textures", bool, False, "Texture atlases, as the seed's data had: marble on the east and west "
+              "facades (one atlas per chunk) and one on the ground; vertex colour elsewhere"),
+        Param("texel_mm", float, None, "Facade texel size with --textures", unit="mm", above=0,
+              derived="by scale: 20/10/5"),
         Param("force", bool, False, "Replace OUTDIR if it exists (only once the new scene is complete)",
               cache=False),
     ),

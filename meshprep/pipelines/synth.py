@@ -23,6 +23,10 @@ from meshprep.shading.probes import write_hdr
 from .artefacts import FolderContent
 
 
+#: the ground atlas's texel with --textures [m] (900 m square: 3600 texels a side)
+GROUND_TEXEL_M = 0.25
+
+
 def _toml_value(v):
     if isinstance(v, str):
         return json.dumps(v)
@@ -66,19 +70,24 @@ def synth_stage(inputs, params, progress):
     minutes = params["minutes"] or s.sky_minutes
     t0 = time.perf_counter()
     times = synthetic.probe_times(date, minutes, synthetic.SITE["timezone"])
-    files, report = _compute(s, seed, date, times, progress)
+    texel = None
+    if params.get("textures"):
+        texel = (params.get("texel_mm") or {"small": 20.0, "medium": 10.0, "large": 5.0}[s.name]) / 1000.0
+    files, report = _compute(s, seed, date, times, progress, texel)
     report["seconds"] = round(time.perf_counter() - t0, 3)
     return {"scene": FolderContent(files.write)}, report
 
 
-def synth(outdir, scale="small", seed=0, date=None, minutes=None, force=False, progress=None):
+def synth(outdir, scale="small", seed=0, date=None, minutes=None, force=False, progress=None, textures=False,
+          texel_mm=None):
     """Write the synthetic scene to ``outdir`` (the ``synth`` stage and its writer); returns
     the stage's report."""
     from .artefacts import save
     from .stages import REGISTRY
 
     stage = REGISTRY["synth"]
-    params = stage.resolve({"scale": scale, "seed": seed, "date": date, "minutes": minutes, "force": force})
+    params = stage.resolve({"scale": scale, "seed": seed, "date": date, "minutes": minutes, "force": force,
+                            "textures": textures, "texel_mm": texel_mm})
     out = Path(outdir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
         raise InputError(f"{out} exists and is not empty (pass --force to replace it)")
@@ -134,10 +143,27 @@ class _SceneFiles:
         (out / "scene.toml").write_text(manifest_text(self.date, self.times, len(self.chunks), self.s.name, self.seed))
 
 
-def _compute(s, seed, date, times, progress):
+def _compute(s, seed, date, times, progress, texel=None):
     with progress.task("geometry", total=2) as advance:
         temple, ground, filler, info = synthetic.make_geometry(s.name, seed, advance)
     chunks = voxel_chunks(temple, s.chunk_m, origin=temple.bounds()[0] - 1e-3)
+    atlases = {}
+    if texel is not None:
+        from meshprep.synthetic.textures import texture_facades, texture_ground
+
+        with progress.task("texture atlases", total=len(chunks) + 1) as advance:
+            done = []
+            for k, (key, chunk, src) in enumerate(chunks):
+                done.append((key, texture_facades(chunk, texel, seed * 1000 + k, "chunk_{:02d}_{:02d}_{:02d} facade"
+                                                  .format(*key)), src))
+                advance()
+            chunks = done
+            ground = texture_ground(ground, GROUND_TEXEL_M, seed)
+            advance()
+        atlases = {"facade_texel_m": texel, "ground_texel_m": GROUND_TEXEL_M,
+                   "chunk_atlases": sum(1 for _, c, _ in chunks if c.textured),
+                   "atlas_texels": int(sum(t.size[0] * t.size[1] for _, c, _ in chunks for t in c.textures)
+                                       + sum(t.size[0] * t.size[1] for t in ground.textures))}
     site = (synthetic.SITE["latitude_deg"], synthetic.SITE["longitude_deg"], synthetic.SITE["elevation_m"])
     with progress.task("sky probes", total=len(times)) as advance:
         images, truth = sky_day(times, site, *s.sky_size, seed=seed, progress=advance)
@@ -165,4 +191,7 @@ def _compute(s, seed, date, times, progress):
               "chunks": len(chunks), "sky_images": len(times),
               "sun_covered_images": int(np.sum(truth["cloud_transmittance"] < 0.5)),
               "scale": s.name, "seed": seed}
+    if atlases:
+        report["textures"] = atlases
+        facts["textures"] = atlases
     return _SceneFiles(s, seed, date, times, chunks, ground, filler, images, truth, facts), report

@@ -295,6 +295,10 @@ class Renderer:
     def vertex_colours(self, c):
         """The vertex shader's output colour for every vertex (transform feedback), buffer
         after buffer: (n_total, 3) float32 — what the differential test compares."""
+        with self.ctx:  # current again, where another context was made current since
+            return self._vertex_colours(c)
+
+    def _vertex_colours(self, c):
         self._uniforms(self.capture, c)
         self.capture["mvp"].write(np.eye(4, dtype="f4").tobytes())
         self.fbo.use()  # transform feedback needs a bound framebuffer (none by default headless)
@@ -320,6 +324,10 @@ class Renderer:
     def frame(self, window, eye, c, sky_image=None):
         """uint8 (H, W, 3) sRGB: the model (and the sky, when ``sky_image`` is an equirect
         float image) seen from ``eye`` [m] through ``window`` with its off-axis frustum."""
+        with self.ctx:  # current again, where another context was made current since
+            return self._frame(window, eye, c, sky_image)
+
+    def _frame(self, window, eye, c, sky_image=None):
         import moderngl
 
         eye = np.asarray(eye, np.float64)

@@ -292,17 +292,9 @@ def facade_mask(V, depth=6.0):
     return np.abs(V[:, 0]) > DIM.half_x - depth
 
 
-def marble_albedo(V, rng):
-    """(n_verts, 3) float32 [0, 1, linear]: Pentelic marble on the short facades, plain elsewhere.
-
-    The facades carry what a scan's albedo recovery gives: warm white marble with
-    low-frequency variation, darker golden patina towards the base, and grey veins.
-    """
-    albedo = np.broadcast_to(np.asarray(DEFAULT_ALBEDO, np.float32), V.shape).copy()
-    on = facade_mask(V)
-    if not on.any():
-        return albedo
-    P = V[on]
+def marble_colour(P):
+    """(n, 3) float64 [0, 1, linear]: the facades' Pentelic marble at points ``P`` (n, 3) —
+    warm white with low-frequency variation, darker golden patina towards the base, grey veins."""
     base = np.array([0.80, 0.76, 0.68])
     patina = np.array([0.62, 0.50, 0.34])
     low = fbm(P / 3.0, seed=101, octaves=4)  # [-1, 1]
@@ -310,6 +302,20 @@ def marble_albedo(V, rng):
     mix = np.clip(0.35 + 0.25 * low - 0.03 * P[:, 2], 0.0, 0.85)[:, None]
     colour = (1 - mix) * base + mix * patina
     colour *= (1 - 0.25 * veins)[:, None]
-    colour *= (1 + 0.03 * rng.standard_normal(len(P)))[:, None]
+    return colour
+
+
+def marble_albedo(V, rng):
+    """(n_verts, 3) float32 [0, 1, linear]: Pentelic marble on the short facades, plain elsewhere.
+
+    The facades carry what a scan's albedo recovery gives (:func:`marble_colour`), with a 3 %
+    variation per vertex.
+    """
+    albedo = np.broadcast_to(np.asarray(DEFAULT_ALBEDO, np.float32), V.shape).copy()
+    on = facade_mask(V)
+    if not on.any():
+        return albedo
+    colour = marble_colour(V[on])
+    colour *= (1 + 0.03 * rng.standard_normal(int(on.sum())))[:, None]
     albedo[on] = np.clip(colour, 0.02, 0.95)
     return albedo

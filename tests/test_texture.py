@@ -1,0 +1,325 @@
+"""Textured scans (meshprep/texture.py and the stages that carry atlases): read from OBJ + MTL,
+glTF and PLY, kept through the stages, written into baked.glb, drawn per fragment — the
+GLSL runtime against a CPU reference, the output's albedo against the full-resolution
+scan's; bad texture input refused with one line."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, shared
+from meshprep.errors import MeshError
+from meshprep.mesh import Mesh, check_mesh
+from meshprep.meshio import load_mesh, write_ply
+from meshprep.texture import Texture, bilinear, mean_albedo, sample
+
+MASK = ("meshes", "textured", "bali_mask", "mask-gltf-2.0_separated-valid.gltf")
+
+
+def linear(codes):
+    """sRGB codes (0..255) to linear, by the formula (not meshprep's table)."""
+    s = np.asarray(codes, np.float64) / 255.0
+    return np.where(s <= 0.04045, s / 12.92, ((s + 0.055) / 1.055) ** 2.4)
+
+
+def png(path, image):
+    import imagecodecs
+
+    path.write_bytes(imagecodecs.png_encode(np.ascontiguousarray(image, np.uint8)))
+
+
+# -- sampling ---------------------------------------------------------------------------------
+
+def test_bilinear_sampling_hits_texel_centres_wraps_and_decodes_before_filtering():
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (4, 8, 3), dtype=np.uint8)
+    tex = Texture("t", image, factor=[1.0, 0.5, 0.25])
+    H, W = 4, 8
+    rows, cols = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    uv = np.stack([(cols.ravel() + 0.5) / W, 1.0 - (rows.ravel() + 0.5) / H], axis=1)  # texel centres, v up
+    want = linear(image[rows.ravel(), cols.ravel()]) * [1.0, 0.5, 0.25]
+    assert np.allclose(sample(tex, uv), want, atol=1e-6)
+    assert np.allclose(sample(tex, uv + [3.0, -2.0]), want, atol=1e-5)  # outside [0, 1]: the atlas repeats
+    # half-way between two texels: the mean of the decoded values, not the decoded mean code
+    mid = np.array([[1.0 / W, 1.0 - 0.5 / H]])  # between columns 0 and 1 of row 0
+    assert np.allclose(sample(tex, mid)[0], 0.5 * (linear(image[0, 0]) + linear(image[0, 1])) * [1, .5, .25],
+                       atol=1e-6)
+
+
+def test_the_mean_albedo_of_a_wide_footprint_is_the_atlas_mean():
+    rng = np.random.default_rng(4)
+    image = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    tex = Texture("t", image)
+    whole = mean_albedo(tex, np.array([[0.5, 0.5]]), np.array([64.0]))[0]  # the 1x1 level
+    assert np.allclose(whole, linear(image).reshape(-1, 3).mean(axis=0), atol=1e-5)
+    # a 4-texel footprint at a 4x4 block's centre: the mean of that block, decoded
+    block = mean_albedo(tex, np.array([[6 / 64, 1 - 6 / 64]]), np.array([4.0]))[0]
+    assert np.allclose(block, linear(image[4:8, 4:8]).reshape(-1, 3).mean(axis=0), atol=1e-5)
+    # under two texels the atlas itself, bilinearly
+    assert np.allclose(mean_albedo(tex, np.array([[0.3, 0.6]]), np.array([1.0])), sample(tex, [[0.3, 0.6]]))
+
+
+# -- reading ----------------------------------------------------------------------------------
+
+def two_material_obj(folder, broken=None):
+    """Two unit quads side by side, each with its own material and solid-colour atlas."""
+    png(folder / "red.png", np.tile([200, 30, 20], (4, 4, 1)))
+    png(folder / "blue.png", np.tile([10, 40, 220], (8, 8, 1)))
+    (folder / "scan.mtl").write_text("newmtl red\nKd 1 1 1\nmap_Kd red.png\n\nnewmtl blue\nKd 1 1 1\nmap_Kd "
+                                     f"{broken or 'blue.png'}\n")
+    (folder / "scan.obj").write_text(
+        "mtllib scan.mtl\n"
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 2 0 0\nv 2 1 0\n"
+        "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+        "usemtl red\nf 1/1 2/2 3/3\nf 1/1 3/3 4/4\n"
+        "usemtl blue\nf 2/1 5/2 6/3\nf 2/1 6/3 3/4\n")
+    return folder / "scan.obj"
+
+
+def test_obj_with_two_materials_reads_two_atlases_and_round_trips_through_ply(tmp_path):
+    mesh = load_mesh(two_material_obj(tmp_path))
+    assert mesh.textured and len(mesh.textures) == 2
+    fm = mesh.face_material()
+    x = mesh.triangles().mean(axis=1)[:, 0]
+    red = [k for k, t in enumerate(mesh.textures) if t.image[0, 0, 0] == 200][0]
+    assert (fm[x < 1] == red).all() and (fm[x > 1] == 1 - red).all()
+    # the vertex albedo is its atlas's colour, linear
+    left = mesh.material == red
+    assert np.allclose(mesh.albedo[left], linear([200, 30, 20]), atol=1e-4)
+    assert np.allclose(mesh.albedo[~left], linear([10, 40, 220]), atol=1e-4)
+    # the seam between the quads: two vertices at x = 1 per corner (one per atlas), not welded
+    assert (np.isclose(mesh.vertices[:, 0], 1.0)).sum() == 4
+    write_ply(tmp_path / "out" / "m.ply", mesh) if (tmp_path / "out").mkdir() is None else None
+    back = load_mesh(tmp_path / "out" / "m.ply")
+    assert back.n_faces == mesh.n_faces and len(back.textures) == 2
+    assert np.array_equal(back.uv, mesh.uv.astype(np.float32)) and np.array_equal(back.face_material(), fm)
+    for a, b in zip(back.textures, mesh.textures):  # the atlases beside the PLY, their own bytes
+        assert np.array_equal(a.image, b.image)
+    assert (tmp_path / "out" / "m_atlas0.png").read_bytes() == (tmp_path / "red.png").read_bytes() or \
+        (tmp_path / "out" / "m_atlas0.png").read_bytes() == (tmp_path / "blue.png").read_bytes()
+
+
+def test_meshlab_ply_with_per_corner_texture_coordinates(tmp_path):
+    png(tmp_path / "atlas.png", np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 255]]]))
+    (tmp_path / "m.ply").write_text(
+        "ply\nformat ascii 1.0\ncomment TextureFile atlas.png\nelement vertex 4\nproperty float x\n"
+        "property float y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\n"
+        "property list uchar float texcoord\nend_header\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n"
+        "3 0 1 2 6 0.25 0.25 0.75 0.75 0.25 0.75\n"
+        "3 1 3 2 6 0.75 0.25 0.75 0.75 0.25 0.75\n")
+    mesh = load_mesh(tmp_path / "m.ply")
+    assert mesh.textured
+    at = np.flatnonzero(np.all(np.isclose(mesh.vertices, [1, 0, 0]), axis=1))
+    # corner (1, 0, 0) has two texture coordinates: two vertices at one position (a UV seam)
+    assert sorted(map(tuple, np.round(mesh.uv[at], 3).tolist())) == [(0.75, 0.25), (0.75, 0.75)]
+    top_right = at[np.isclose(mesh.uv[at, 1], 0.75)]
+    assert np.allclose(sample(mesh.textures[0], mesh.uv[top_right]), [0, 1, 0], atol=1e-6)  # green texel
+
+
+def test_the_real_scan_keeps_its_uvs_and_atlas():
+    """The Bali mask (glTF, one 4096² JPEG atlas): its texture coordinates are trimesh's
+    (v up), its atlas the JPEG decoded independently here, its vertex albedo near the texel
+    under each vertex (the mean over a footprint of a few texels)."""
+    import imagecodecs
+    import trimesh
+
+    path = shared(*MASK)
+    mesh = load_mesh(path)
+    image = imagecodecs.jpeg8_decode((path.parent / "Image_0.jpg").read_bytes())
+    assert np.array_equal(mesh.textures[0].image, image[..., :3])
+    assert mesh.textures[0].mime == "image/jpeg" and mesh.textures[0].encoded == (path.parent / "Image_0.jpg").read_bytes()
+    uv = trimesh.load(str(path), force="mesh", process=False).visual.uv
+    assert np.allclose(mesh.uv, uv, atol=1e-6)
+    H, W = image.shape[:2]
+    x = np.clip((uv[:, 0] % 1.0 * W).astype(int), 0, W - 1)
+    y = np.clip(((1.0 - uv[:, 1] % 1.0) * H).astype(int), 0, H - 1)
+    assert np.median(np.abs(mesh.albedo - linear(image[y, x, :3]))) < 4 / 255
+    assert mesh.albedo.std(axis=0).min() > 0.02  # a coloured scan, not a flat grey
+
+
+# -- bad input --------------------------------------------------------------------------------
+
+def cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "meshprep", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def one_line_exit_2(r, *words):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+def test_missing_or_broken_atlases_exit_2_naming_the_file_and_write_nothing(tmp_path):
+    # an MTL naming a missing image
+    a = tmp_path / "a"
+    a.mkdir()
+    r = cli("buffers", two_material_obj(a, broken="gone.png"), "-o", tmp_path / "out_a")
+    one_line_exit_2(r, "scan.mtl", "gone.png", "does not exist")
+    # an OBJ naming a missing MTL: the geometry is read, the lost colour said in a warning
+    b = tmp_path / "b"
+    b.mkdir()
+    two_material_obj(b).with_suffix(".mtl").unlink()
+    r = cli("buffers", b / "scan.obj", "-o", tmp_path / "b_out")
+    assert r.returncode == 0 and "scan.mtl does not exist" in r.stderr and "lost" in r.stderr, r.stderr
+    # an atlas that is not an image
+    c = tmp_path / "c"
+    c.mkdir()
+    two_material_obj(c)
+    (c / "blue.png").write_bytes(b"\x89PNG\r\n\x1a\n this is not a png")
+    one_line_exit_2(cli("buffers", c / "scan.obj", "-o", tmp_path / "out_c"), "blue.png", "does not decode")
+    # a glTF whose base-colour image is missing
+    folder = shared(*MASK).parent
+    d = tmp_path / "d"
+    d.mkdir()
+    for name in (MASK[-1], MASK[-1].replace(".gltf", ".bin")):
+        (d / name).write_bytes((folder / name).read_bytes())
+    one_line_exit_2(cli("buffers", d / MASK[-1], "-o", tmp_path / "out_d"), MASK[-1], "Image_0.jpg")
+    assert not any((tmp_path / f"out_{k}").exists() for k in "acd")
+
+
+def test_nan_texture_coordinates_exit_2(tmp_path):
+    two_material_obj(tmp_path)
+    text = (tmp_path / "scan.obj").read_text().replace("vt 1 1\n", "vt nan 1\n")
+    (tmp_path / "scan.obj").write_text(text)
+    one_line_exit_2(cli("buffers", tmp_path / "scan.obj", "-o", tmp_path / "out"), "scan.obj", "NaN or infinite",
+                    "texture coordinates")
+    assert not (tmp_path / "out").exists()
+
+
+def test_faces_mixing_textured_and_untextured_corners_are_refused():
+    tex = Texture("t", np.zeros((2, 2, 3), np.uint8))
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
+    F = np.array([[0, 1, 2], [1, 3, 2]])
+    ok = Mesh(V, F, uv=np.zeros((4, 2)), material=[0, 0, 0, 0], textures=[tex])
+    check_mesh(ok)
+    with pytest.raises(MeshError, match="mix corners"):
+        check_mesh(Mesh(V, F, uv=np.zeros((4, 2)), material=[0, 0, 0, -1], textures=[tex]))
+    with pytest.raises(MeshError, match="NaN"):
+        check_mesh(Mesh(V, F, uv=[[0, 0], [np.inf, 0], [0, 0], [0, 0]], material=[0] * 4, textures=[tex]))
+    # coordinates outside [0, 1] are data (the atlas repeats)
+    check_mesh(Mesh(V, F, uv=[[-3, 0], [7.5, 2], [0, 0], [0, 0]], material=[0] * 4, textures=[tex]))
+
+
+# -- through every stage ----------------------------------------------------------------------
+
+#: the real scan's scene: the mask read as a 220 m relief, a room 400 m south of it
+SCENE = ROOT / "tests" / "data" / "textured_scan.toml"
+
+
+@pytest.fixture(scope="module")
+def mask_run(tmp_path_factory):
+    """``meshprep run`` on the real textured scan (clear-sky model, 24 shadow steps)."""
+    shared(*MASK)
+    folder = tmp_path_factory.mktemp("mask")
+    r = cli("run", SCENE, "-o", folder / "run", "--frames", "13:00", "--frame-size", "1024x768", "--no-timelapse")
+    assert r.returncode == 0, r.stderr
+    return SCENE, folder / "run"
+
+
+def test_a_textured_scan_runs_through_every_stage_in_colour(mask_run):
+    import imagecodecs
+    from meshprep.manifest import load_scene
+    from meshprep.shading.raster import render_albedo
+
+    scene_path, run = mask_run
+    scene = load_scene(scene_path)
+    for stage in ("lod", "cull"):  # textured PLY between stages, the atlas beside it
+        mesh = load_mesh(run / stage / f"{stage}.ply")
+        assert mesh.textured and (run / stage / f"{stage}_atlas0.jpg").is_file()
+    frame = imagecodecs.png_decode((run / "render" / "frame_1300.png").read_bytes())[..., :3].astype(float)
+    albedo, cover = render_albedo(load_mesh(shared(*MASK), units="km"), scene.windows[0], scene.room.center,
+                                  (1024, 768))
+    # the frame's colours follow the atlas's: per pixel chroma (rgb / sum) correlates
+    f = frame[cover] / np.maximum(frame[cover].sum(axis=1, keepdims=True), 1)
+    a = albedo[cover].astype(float) / np.maximum(albedo[cover].sum(axis=1, keepdims=True), 1)
+    lit = frame[cover].sum(axis=1) > 60
+    for ch in range(3):
+        assert np.corrcoef(f[lit, ch], a[lit, ch])[0, 1] > 0.8
+    saturation = frame[cover].max(axis=1) - frame[cover].min(axis=1)
+    assert saturation.mean() > 15, saturation.mean()  # a coloured picture, not a grey one (0 where grey)
+
+
+def test_the_atlas_is_embedded_in_baked_glb_with_texcoords(mask_run):
+    from meshprep.gltf import read_glb
+
+    _, run = mask_run
+    data = (run / "bake" / "baked.glb").read_bytes()
+    n = int.from_bytes(data[12:16], "little")
+    doc = json.loads(data[20:20 + n])
+    assert len(doc["images"]) == 1 and doc["images"][0]["mimeType"] == "image/jpeg"
+    assert all("material" in p and "TEXCOORD_0" in p["attributes"] for m in doc["meshes"] for p in m["primitives"])
+    meshes = read_glb(run / "bake" / "baked.glb")
+    jpeg = (shared(*MASK).parent / "Image_0.jpg").read_bytes()
+    view = doc["bufferViews"][doc["images"][0]["bufferView"]]
+    body = data[20 + n + 8:]
+    assert body[view["byteOffset"]:view["byteOffset"] + view["byteLength"]] == jpeg  # the JPEG's own bytes
+    assert all(m["texture"] is meshes[0]["texture"] for m in meshes)  # one atlas, decoded once
+    from test_gltf import validate
+
+    issues = validate(run / "bake" / "baked.glb")
+    assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues
+
+
+def test_glsl_and_the_cpu_reference_agree_on_a_textured_model(mask_run):
+    """The GLSL runtime (vertex light, atlas in the fragment shader, an sRGB8 texture) against
+    the CPU reference (numpy evaluator, atlas read by numpy bilinearly): per pixel, at the
+    automatic exposure and 7 stops over it (light above 1 magnifies the GPU's 8-bit filter
+    weights: a few hundred pixels then differ by 3/255)."""
+    from meshprep.manifest import load_scene
+    from meshprep.shading.evaluate import step_constants
+    from meshprep.shading.raster import render_package
+    from meshprep.shading.runtime import BakedPackage, Renderer
+
+    scene_path, run = mask_run
+    scene = load_scene(scene_path)
+    pkg = BakedPackage.load(run / "bake")
+    assert all(b["texture"] is not None for b in pkg.buffers)
+    r = Renderer(pkg, (1024, 768))
+    try:
+        for hhmm, stops in (("13:00", None), ("07:30", 1.0)):
+            e = pkg.lapse["entries"][pkg.entry_at(hhmm)]
+            c = step_constants(e, stops=stops)
+            gl = r.frame(scene.windows[0], scene.room.center, c).astype(int)
+            cpu, cover = render_package(pkg, c, scene.windows[0], scene.room.center, (1024, 768))
+            d = np.abs(gl - cpu.astype(int))[cover].max(axis=1)
+            assert cover.mean() > 0.3
+            assert (d <= 2).mean() >= 0.999 and d.max() <= 3, (hhmm, (d > 2).sum(), d.max())
+            assert np.abs(gl - cpu.astype(int))[cover].mean() < 0.5
+    finally:
+        r.release()
+
+
+def test_the_albedo_error_of_lod_and_cull_through_the_window(mask_run):
+    """The full-resolution textured scan against the culled output, both drawn as albedo at
+    1024x768 from the room's centre: mean absolute difference per channel <= 2/255, 99th
+    percentile <= 16/255, over the pixels both cover; and seams stay welded (no crack:
+    boundary edges by position, recomputed here)."""
+    from meshprep.geometry import boundary_edges
+    from meshprep.manifest import load_scene
+    from meshprep.mesh import weld_arrays
+    from meshprep.shading.raster import render_albedo
+
+    scene_path, run = mask_run
+    scene = load_scene(scene_path)
+    full = load_mesh(shared(*MASK), units="km")
+    out = load_mesh(run / "cull" / "cull.ply")
+    a, ca = render_albedo(full, scene.windows[0], scene.room.center, (1024, 768))
+    b, cb = render_albedo(out, scene.windows[0], scene.room.center, (1024, 768))
+    both = ca & cb
+    d = np.abs(a.astype(int) - b.astype(int))[both]
+    assert both.sum() > 0.3 * both.size and (ca ^ cb).sum() < 1e-3 * both.sum()
+    assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 16, (d.mean(axis=0), d.max())
+    lod = load_mesh(run / "lod" / "lod.ply")
+    assert lod.n_faces < full.n_faces
+
+    def border(mesh):
+        V, F, _ = weld_arrays(mesh.vertices.astype(np.float32), mesh.faces)
+        return {tuple(sorted(map(tuple, V[e].tolist()))) for e in boundary_edges(F)}
+
+    assert border(lod) <= border(full)  # every boundary of the output was one of the input
