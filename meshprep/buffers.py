@@ -226,6 +226,7 @@ def make_buffers(mesh, max_triangles=20000, max_vertices=65535, normals=None):
         "largest_buffer_vertices": max((b.mesh.n_verts for b in buffers), default=0),
         "input_vertices_used": int(used), "output_vertices": int(total_v),
         "vertex_duplication": round((total_v - used) / used, 6) if used else 0.0,
+        "textured_buffers": sum(1 for b in buffers if b.mesh.textured),
         "seconds": round(time.perf_counter() - t0, 3),
     }
     return buffers, report

@@ -220,7 +220,10 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
         fh.write(text)
         fh.write(struct.pack("<I4s", len(blob), b"BIN\x00"))
         fh.write(bytes(blob))
-    return read_glb(path)
+    stored = read_glb(path, textures=False)
+    for m, given in zip(stored, meshes):  # the atlases as given: written in their own bytes, not decoded again
+        m["texture"] = given.get("texture")
+    return stored
 
 
 _DTYPE = {v: k for k, v in _COMPONENT.items()}
@@ -261,7 +264,7 @@ def _mesh_transforms(doc):
     return out
 
 
-def read_glb(path):
+def read_glb(path, textures=True):
     """Read a GLB written by :func:`write_glb` (or any glTF 2.0 binary whose meshes are
     indexed triangle lists in its one BIN buffer, unstrided).
 
@@ -269,7 +272,8 @@ def read_glb(path):
     {glTF name: (n_verts, k) array}, with POSITION (float64) and NORMAL turned into meshprep's
     frame (ENU): the node transforms applied, then glTF's y-up turned to z-up (for a file
     meshprep wrote: its origin added back). Raises :class:`InputError` on a file that is not
-    one.
+    one. ``textures``: decode each material's base-colour atlas (a mesh's ``texture``; None
+    without, or where the caller needs only the geometry).
     """
     from .errors import InputError
 
@@ -344,7 +348,7 @@ def read_glb(path):
     def texture(prim):
         """The primitive's base-colour atlas (decoded once per image), or None."""
         mat = prim.get("material")
-        if mat is None:
+        if mat is None or not textures:
             return None
         pbr = doc["materials"][mat].get("pbrMetallicRoughness", {})
         ref = pbr.get("baseColorTexture")

@@ -55,6 +55,16 @@ class Mesh:
         """Whether any face is textured."""
         return self.uv is not None and bool(self.textures) and bool((self.material >= 0).any())
 
+    def texture_summary(self):
+        """For a stage's report: the atlases its faces use and the textured triangles (None
+        where the mesh is untextured)."""
+        if not self.textured:
+            return None
+        fm = self.face_material()
+        used = np.unique(fm[fm >= 0])
+        return {"atlases": int(len(used)), "textured_triangles": int((fm >= 0).sum()),
+                "atlas_texels": int(sum(self.textures[k].size[0] * self.textures[k].size[1] for k in used))}
+
     def face_material(self):
         """(n_faces,) int32: each face's atlas (its first corner's), -1 where untextured."""
         if self.material is None:

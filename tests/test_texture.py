@@ -323,3 +323,51 @@ def test_the_albedo_error_of_lod_and_cull_through_the_window(mask_run):
         return {tuple(sorted(map(tuple, V[e].tolist()))) for e in boundary_edges(F)}
 
     assert border(lod) <= border(full)  # every boundary of the output was one of the input
+
+
+# -- synthetic atlases ------------------------------------------------------------------------
+
+def test_synth_textures_the_facades_per_chunk_and_the_ground(tmp_path):
+    """``synth --textures``: every chunk holding facade faces has one marble atlas (its texels
+    the marble function on the facade plane, recomputed here), planar UVs in [0, 1], its
+    facade faces on their own vertex copies at the very same positions (no crack); other
+    faces keep their vertex colour; the ground has one atlas."""
+    from meshprep.mesh import weld_arrays
+    from meshprep.synthetic.temple import DEFAULT_ALBEDO, facade_mask, marble_colour
+
+    r = cli("synth", tmp_path / "s", "--scale", "small", "--minutes", "180", "--textures", "--texel-mm", "40")
+    assert r.returncode == 0, r.stderr
+    facts = json.loads((tmp_path / "s" / "truth" / "scene.json").read_text())
+    assert facts["textures"]["facade_texel_m"] == 0.04 and facts["textures"]["chunk_atlases"] > 0
+    plain = tmp_path / "p"
+    assert cli("synth", plain, "--scale", "small", "--minutes", "180").returncode == 0
+    seen = 0
+    for path in sorted((tmp_path / "s" / "temple").glob("chunk_*.ply")):
+        mesh = load_mesh(path)
+        ref = load_mesh(plain / "temple" / path.name)
+        assert mesh.n_faces == ref.n_faces
+        # the same surface: every position of the textured chunk is one of the plain chunk's
+        assert len(weld_arrays(mesh.vertices, mesh.faces)[0]) == len(weld_arrays(ref.vertices, ref.faces)[0])
+        on = facade_mask(ref.vertices)[ref.faces].all(axis=1)
+        fm = mesh.face_material()
+        assert np.array_equal(fm >= 0, on)
+        if not on.any():
+            assert not mesh.textured
+            continue
+        seen += 1
+        assert len(mesh.textures) == 1
+        tv = np.unique(mesh.faces[on])
+        uv = mesh.uv[tv]
+        assert uv.min() >= 0 and uv.max() <= 1
+        P = mesh.vertices[tv].copy()
+        P[:, 0] = mesh.vertices[tv, 0].mean()
+        want = marble_colour(P)
+        got = sample(mesh.textures[0], uv)
+        assert np.median(np.abs(got - want)) < 0.03  # the 3 % texel noise, bilinear
+        off = np.setdiff1d(np.unique(mesh.faces[~on]), tv) if (~on).any() else []
+        if len(off):
+            plain_colour = np.all(np.isclose(mesh.albedo[off], DEFAULT_ALBEDO, atol=1 / 255), axis=1)
+            assert plain_colour.mean() > 0.5  # vertex colour kept off the facades (plain sides)
+    assert seen == facts["textures"]["chunk_atlases"]
+    ground = load_mesh(tmp_path / "s" / "ground.ply")
+    assert ground.textured and len(ground.textures) == 1 and (tmp_path / "s" / "ground_atlas0.png").is_file()

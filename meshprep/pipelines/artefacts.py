@@ -225,7 +225,11 @@ def _save_buffers(buffers, folder):
         attrs = {"POSITION": b.mesh.vertices, "NORMAL": b.normals}  # float64: stored relative to the origin
         if b.mesh.albedo is not None:
             attrs["COLOR_0"] = b.mesh.albedo.astype(np.float32)
-        gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs})
+        texture = None
+        if b.mesh.textured:  # one atlas per buffer
+            attrs["TEXCOORD_0"] = np.stack([b.mesh.uv[:, 0], 1.0 - b.mesh.uv[:, 1]], axis=1).astype(np.float32)
+            texture = b.mesh.textures[int(b.mesh.material[b.mesh.faces[0, 0]])]
+        gl.append({"name": f"buffer_{k:04d}", "indices": b.mesh.faces, "attributes": attrs, "texture": texture})
     write_glb(folder / "buffers.glb", gl, compress=getattr(buffers, "compress", False))
     write_npz(folder / "index_maps.npz", {**{f"face_src_{k:04d}": b.face_src for k, b in enumerate(buffers)},
                                           **{f"vert_src_{k:04d}": b.vert_src for k, b in enumerate(buffers)}})
@@ -245,7 +249,7 @@ def _load_buffers(folder):
     except (OSError, ValueError) as exc:
         raise InputError(f"{maps}: not readable ({exc})") from None
     out = []
-    for m in read_glb(glb):
+    for m in read_glb(glb, textures=False):
         name = m["name"]
         if f"face_src_{name[-4:]}" not in index.files:
             raise InputError(f"{maps}: no index maps for {name!r}; the folder's files do not belong together")

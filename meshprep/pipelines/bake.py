@@ -170,6 +170,11 @@ def bake_stage(inputs, params, progress):
                       "entries": len(lapse["entries"])},
               "picture_time": entry["time_local"], "seconds": round(seconds, 3)}
     report["compressed"] = bool(params.get("compress", False))
+    if mesh.textured:  # embedded in baked.glb: one image per atlas a buffer uses
+        used = {id(m["texture"]): m["texture"] for m in gl if m.get("texture") is not None}
+        report["textures"] = {"atlases_embedded": len(used), "textured_buffers": sum(
+            1 for m in gl if m.get("texture") is not None),
+            "image_bytes": int(sum(len(t.image_bytes()[0]) for t in used.values()))}
     return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)),
                                   reference_system(scene, inputs["chunks"]))}, report
 

@@ -29,6 +29,8 @@ def cull_stage(inputs, params, progress):
     report = result.report
     report["input"] = mesh.name
     report["occluders"] = [o.name for o in occluders]
+    if mesh.textured:
+        report["textures"] = {"in": mesh.texture_summary(), "out": out_mesh.texture_summary()}
     report["seconds"] = round(time.perf_counter() - t0, 3)
     from .pictures import cull_picture
 

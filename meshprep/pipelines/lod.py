@@ -42,6 +42,8 @@ def lod_stage(inputs, params, progress):
     report["new_boundary_edges"] = int(len(new_boundary_edges(mesh, out_mesh)))
     report["parts"] = {n: int((labels == k).sum()) for k, n in enumerate(names)}
     report["parts_out"] = {n: int((labels[face_src] == k).sum()) for k, n in enumerate(names)}
+    if mesh.textured:
+        report["textures"] = {"in": mesh.texture_summary(), "out": out_mesh.texture_summary()}
     report["seconds"] = round(time.perf_counter() - t0, 3)
     from .pictures import lod_picture
 

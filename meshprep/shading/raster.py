@@ -65,11 +65,14 @@ def render_package(package, c, window, eye, size):
     is textured, its atlas read per pixel bilinearly (texels decoded from sRGB first) and
     multiplied in, then clamped and encoded: the same equation as the GLSL runtime's
     fragment shader, evaluated by other code."""
+    from .evaluate import srgb
+
     parts = []
     for b in package.buffers:
         lit = vertex_light(b, c)
-        if b.get("texture") is None:
-            parts.append((b["position"], b["indices"], lit * np.asarray(b["albedo"], np.float64), None, None))
+        if b.get("texture") is None:  # the seed's vertex shader: the display colour per vertex, interpolated
+            colour = srgb(np.clip(lit * np.asarray(b["albedo"], np.float64), 0.0, 1.0))
+            parts.append((b["position"], b["indices"], colour, None, None, True))
         else:
             parts.append((b["position"], b["indices"], lit, b["texture"], b["texcoord"]))
     return render_parts(parts, window, eye, size)
@@ -99,8 +102,9 @@ def render_albedo(mesh, window, eye, size, mip=True):
 
 def render_parts(parts, window, eye, size, mip=False):
     """uint8 (H, W, 3) sRGB and (H, W) coverage of ``parts``, each ``(positions, faces,
-    light (n, 3) linear, texture or None, texcoord (n, 2) v-down or None)``: the light
-    interpolated, times the atlas read bilinearly per pixel, clamped, sRGB. Back faces are
+    light (n, 3) linear, texture or None, texcoord (n, 2) v-down or None[, encoded])``: the
+    light interpolated, times the atlas read bilinearly per pixel, clamped, sRGB — or, where
+    ``encoded``, the values are display colours already, interpolated as they are. Back faces are
     not drawn; depth is resolved across parts by one float raster of every part's light
     and one of its texture coordinates and part index. ``mip``: trilinear filtering, the
     level from the pixel's footprint (the larger screen-space step of the texel coordinates
@@ -110,7 +114,7 @@ def render_parts(parts, window, eye, size, mip=False):
     from .evaluate import srgb
 
     verts, faces, light, extra, off = [], [], [], [], 0
-    for k, (pos, idx, lit, tex, tc) in enumerate(parts):
+    for k, (pos, idx, lit, tex, tc, *_) in enumerate(parts):
         n = len(pos)
         tc = np.zeros((n, 2)) if tc is None else np.asarray(tc, np.float64)
         verts.append(np.asarray(pos, np.float64))
@@ -125,7 +129,11 @@ def render_parts(parts, window, eye, size, mip=False):
     X, _ = render_vertex_values(V, F, np.concatenate(extra), window, eye, size, **kw)
     out = np.maximum(L.astype(np.float64), 0.0)
     which = np.floor(X[..., 2]).astype(int)
-    for k, (_, _, _, tex, _) in enumerate(parts):
+    encoded = np.zeros(L.shape[:2], bool)
+    for k, part in enumerate(parts):
+        if len(part) > 5 and part[5]:
+            encoded |= cover & (which == k)
+    for k, (_, _, _, tex, _, *_) in enumerate(parts):
         sel = cover & (which == k)
         if tex is None or not sel.any():
             continue
@@ -136,7 +144,9 @@ def render_parts(parts, window, eye, size, mip=False):
         else:
             albedo = bilinear(tex.image, vup, SRGB_TO_LINEAR) * tex.factor
         out[sel] = out[sel] * albedo
-    colour = (srgb(np.clip(out, 0.0, 1.0)) * 255 + 0.5).astype(np.uint8)
+    shown = srgb(np.clip(out, 0.0, 1.0))
+    shown[encoded] = np.clip(out[encoded], 0.0, 1.0)
+    colour = (shown * 255 + 0.5).astype(np.uint8)
     colour[~cover] = 0
     return colour, cover
 

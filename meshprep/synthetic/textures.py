@@ -91,12 +91,19 @@ def texture_facades(chunk, texel_m, seed, name):
 def texture_ground(ground, texel_m, seed, name="ground atlas"):
     """The ground with one planar (x-y) atlas over its extent: its vertex colour's pattern
     (limestone, ochre rock, scrub) interpolated to the texels, with finer variation added."""
-    from scipy.interpolate import LinearNDInterpolator
+    from scipy.interpolate import LinearNDInterpolator, RegularGridInterpolator
 
     V = ground.vertices
     uv, lo, texel, size = _planar(V, [0, 1], texel_m)
     xy = _texel_points(lo, texel, size).reshape(-1, 2)
-    base = LinearNDInterpolator(V[:, :2], ground.albedo if ground.albedo is not None else np.full((len(V), 3), 0.4))
+    albedo = ground.albedo if ground.albedo is not None else np.full((len(V), 3), 0.4)
+    xs, ys = np.unique(V[:, 0]), np.unique(V[:, 1])
+    if len(xs) * len(ys) == len(V):  # the synthetic ground: a (graded) grid, x-major
+        order = np.lexsort((V[:, 1], V[:, 0]))
+        grid = albedo[order].reshape(len(xs), len(ys), 3)
+        base = RegularGridInterpolator((xs, ys), grid, bounds_error=False, fill_value=None)
+    else:
+        base = LinearNDInterpolator(V[:, :2], albedo)
     colour = np.nan_to_num(base(xy), nan=0.4)
     detail = fbm(xy / 1.5, seed=seed + 31, octaves=3)[:, None]
     colour = colour * (1 + 0.15 * detail)
