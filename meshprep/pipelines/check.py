@@ -29,7 +29,9 @@ def check_stage(inputs, params, progress):
         f"{scene.site.date.isoformat()} {scene.site.timezone}",
         f"  chunks    {len(scene.model.chunks)} files, {chunks.n_faces:,} triangles, {degenerate} degenerate; "
         f"extent {np.round(hi - lo, 2).tolist()} m",
-        f"  ground    {ground.n_faces:,} triangles" if ground else "  ground    none",
+        *_textures_line(chunks),
+        f"  ground    {ground.n_faces:,} triangles" + (", textured" if ground.textured else "") if ground
+        else "  ground    none",
         f"  filler    {filler.n_faces:,} triangles" if filler else "  filler    none",
         f"  room      {np.round(scene.room.size, 2).tolist()} m, {len(scene.windows)} window(s): "
         + ", ".join(f"{w.name} {w.width:.2f}x{w.height:.2f} m @ {w.pixels[0]}x{w.pixels[1]}" for w in scene.windows),
@@ -41,6 +43,14 @@ def check_stage(inputs, params, progress):
     return {}, {"stage": "check", "input_triangles": n_in, "output_triangles": n_in,
                 "chunk_triangles": chunks.n_faces, "degenerate_faces": degenerate,
                 "sky_probes": len(probes), "seconds": round(time.perf_counter() - t0, 3), "summary": summary}
+
+
+def _textures_line(mesh):
+    t = mesh.texture_summary()
+    if t is None:
+        return []
+    return [f"  textures  {t['atlases']} atlas(es), {t['atlas_texels'] / 1e6:.1f} M texels, on "
+            f"{t['textured_triangles']:,} of the chunks' triangles"]
 
 
 def check_summary(r):

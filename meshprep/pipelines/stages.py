@@ -40,6 +40,7 @@ from .render import (need_display, normal_eye, normal_size, normal_times, parse_
 from .sky import probe_stage, probe_summary, sky_stage, sky_summary
 from .split import split_stage, split_summary
 from .synth import synth_stage, synth_summary
+from .web import serve_stage, web_stage, web_summary
 
 
 def _parse_date(text):
@@ -300,6 +301,30 @@ VIEW = Stage(
     takes=(PACKAGE, SCENE),
 )
 
+WEB = Stage(
+    name="web",
+    help="Write a static web site that shows a baked package through the windows in a browser (WebGL 2).",
+    doc="""The virtual window in a browser: index.html, the viewer's JavaScript (plain WebGL 2, the
+    same shading equation as render), the package's baked.glb, lapse.json and the scene's room
+    and windows. Nothing is fetched from the internet; open it with `meshprep serve SITE`.""",
+    function=web_stage, summary=web_summary, in_run=False,
+    params=(Param("period", float, 30.0, "Seconds the whole day takes to play", unit="s", above=0),),
+    takes=(PACKAGE, SCENE),
+    writes=(Port("site", "folder", "The site's folder", cli="-o"),),
+)
+
+SERVE = Stage(
+    name="serve",
+    help="Serve a site `meshprep web` wrote on localhost (and a head tracker's positions with --heads).",
+    doc="""Serves SITE on http://127.0.0.1:PORT/ until Ctrl-C. With --heads FILE (or - for standard
+    input, one `x y z` line per frame) the page opened with ?heads=1 takes its eye from them.""",
+    function=serve_stage, in_run=False,
+    params=(Param("port", int, 8000, "Port on 127.0.0.1", low=1, high=65535, cache=False),
+            Param("heads", str, None, "Head positions: a file of `x y z` lines, or - for standard input",
+                  metavar="FILE", cache=False)),
+    takes=(Port("site", "path", "The site's folder (`meshprep web` wrote it)", cli="SITE"),),
+)
+
 SYNTH = Stage(
     name="synth",
     help="Write a synthetic Parthenon-like scene with a day of HDR skies and its scene.toml.",
@@ -332,7 +357,8 @@ CHECK = Stage(
 
 #: every stage, in pipeline order (the order of ``meshprep --help`` and ``meshprep run``): the sky
 #: stage first, as it needs no geometry, so that a run that would fail there fails before lod
-REGISTRY = {s.name: s for s in (SYNTH, CHECK, SKY, PROBE, SPLIT, LOD, CULL, BUFFERS, BAKE, RENDER, TIMELAPSE, VIEW)}
+REGISTRY = {s.name: s for s in (SYNTH, CHECK, SKY, PROBE, SPLIT, LOD, CULL, BUFFERS, BAKE, RENDER, TIMELAPSE, VIEW,
+                                WEB, SERVE)}
 
 #: commands made of several records: the first whose required inputs are given runs
 VARIANTS = {"sky": ("probe", "sky")}

@@ -1,0 +1,172 @@
+"""``meshprep web`` and ``serve``: the baked package as a static site that a browser opens —
+the virtual window in WebGL 2 (meshprep/web/viewer.js) — and a localhost server for it that
+can push head-tracker positions."""
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+from meshprep.errors import InputError
+
+from .artefacts import FolderContent
+
+#: the viewer's own files, shipped with the package
+ASSETS = Path(__file__).resolve().parents[1] / "web"
+
+
+#: the eye is kept this far inside the room box's faces [m] (a window in a face needs the eye
+#: in front of it)
+EYE_MARGIN_M = 0.01
+
+
+def site_scene(scene, period_s=30.0):
+    """scene.json: what the viewer needs of the manifest — the room box, the windows (origin,
+    u, v, their normal into the room, pixels) and the navigator's configuration."""
+    return {
+        "name": scene.site.name, "date": scene.day.isoformat(),
+        "room": {"min": [float(x) for x in scene.room.min], "max": [float(x) for x in scene.room.max],
+                 "center": [float(x) for x in scene.room.center], "margin": EYE_MARGIN_M},
+        "windows": [{"name": w.name, "origin": [float(x) for x in w.origin], "u": [float(x) for x in w.u],
+                     "v": [float(x) for x in w.v], "normal": [float(x) for x in w.normal],
+                     "pixels": [int(p) for p in w.pixels]} for w in scene.windows],
+        "navigator": {"period_s": float(period_s), "loop": True},
+    }
+
+
+def web_stage(inputs, params, progress):
+    """inputs: ``package`` (checked: it must load), ``scene``; outputs: ``site`` — index.html,
+    viewer.js, baked.glb (the package's, byte for byte), lapse.json and scene.json."""
+    t0 = time.perf_counter()
+    package, scene = inputs["package"], inputs["scene"]
+    glb = Path(package.folder) / "baked.glb"
+    doc = _glb_json(glb)
+    if doc.get("extensionsRequired"):
+        raise InputError(f"{glb}: needs {', '.join(doc['extensionsRequired'])}, which the web viewer does not decode "
+                         "yet; bake again without --compress for the web")
+    scene_doc = site_scene(scene, params["period"])
+
+    def write(folder):
+        from meshprep.atomic import write_bytes, write_text
+
+        for name in ("index.html", "viewer.js"):
+            write_bytes(folder / name, (ASSETS / name).read_bytes())
+        shutil.copyfile(glb, folder / "baked.glb")
+        write_text(folder / "lapse.json", json.dumps(package.lapse, indent=1) + "\n")
+        write_text(folder / "scene.json", json.dumps(scene_doc, indent=1) + "\n")
+
+    report = {"stage": "web", "input_triangles": package.triangles, "output_triangles": package.triangles,
+              "buffers": len(package.buffers), "entries": len(package.lapse["entries"]),
+              "textured_buffers": sum(1 for b in package.buffers if b.get("texture") is not None),
+              "glb_bytes": glb.stat().st_size, "windows": [w.name for w in scene.windows],
+              "period_s": float(params["period"]), "seconds": round(time.perf_counter() - t0, 3)}
+    return {"site": FolderContent(write)}, report
+
+
+def web_summary(r):
+    return (f"{r['input_triangles']:,} triangles in {r['buffers']} buffers, {r['entries']} lapse entries, "
+            f"{len(r['windows'])} window(s); open it with `meshprep serve SITE`")
+
+
+def _glb_json(path):
+    import struct
+
+    data = Path(path).read_bytes()
+    if len(data) < 20 or data[:4] != b"glTF":
+        raise InputError(f"{path}: not a glTF binary (GLB) file")
+    (n,) = struct.unpack_from("<I", data, 12)
+    try:
+        return json.loads(data[20:20 + n])
+    except ValueError:
+        raise InputError(f"{path}: its JSON chunk does not parse") from None
+
+
+def check_site(site):
+    """Refuse a folder that is not a site ``meshprep web`` wrote."""
+    site = Path(site)
+    if not site.is_dir():
+        raise InputError(f"{site}: no such folder; write the site with `meshprep web PACKAGE --scene SCENE -o {site}`")
+    missing = [n for n in ("index.html", "viewer.js", "baked.glb", "lapse.json", "scene.json") if not (site / n).is_file()]
+    if missing:
+        raise InputError(f"{site}: not a site meshprep web wrote (it lacks {', '.join(missing)})")
+    return site
+
+
+def heads_lines(source):
+    """The ``x y z`` lines of a head-tracker file or stream (``-``: standard input), checked
+    as :func:`meshprep.shading.runtime.read_head_positions` checks them."""
+    import sys
+
+    from meshprep.shading.runtime import read_head_positions
+
+    if source == "-":
+        yield from read_head_positions(sys.stdin)
+        return
+    path = Path(source)
+    if not path.is_file():
+        raise InputError(f"--heads {source}: no such file (one 'x y z' line per frame, or - for standard input)")
+    with open(path, encoding="utf-8") as fh:
+        yield from read_head_positions(fh)
+
+
+def make_server(site, port=8000, heads=None, interval=1 / 30):
+    """A ThreadingHTTPServer on 127.0.0.1:``port`` serving ``site``; ``/heads`` is a
+    server-sent event stream of the ``heads`` positions (one event per line, ``interval``
+    seconds apart) where given. Returns the server (``serve_forever`` it)."""
+    import functools
+    import http.server
+
+    site = check_site(site)
+    track = None
+    if heads is not None:
+        track = [p for p in heads_lines(heads)] if heads != "-" else None
+
+    class Handler(http.server.SimpleHTTPRequestHandler):
+        extensions_map = {**http.server.SimpleHTTPRequestHandler.extensions_map, ".js": "text/javascript",
+                          ".glb": "model/gltf-binary", ".json": "application/json"}
+
+        def log_message(self, *args):  # quiet: the command prints where it serves
+            pass
+
+        def do_GET(self):
+            if self.path.split("?")[0] == "/heads":
+                return self._heads()
+            return super().do_GET()
+
+        def _heads(self):
+            if heads is None:
+                self.send_error(404, "no head tracker: start meshprep serve with --heads FILE|-")
+                return
+            self.send_response(200)
+            self.send_header("Content-Type", "text/event-stream")
+            self.send_header("Cache-Control", "no-cache")
+            self.end_headers()
+            source = track if track is not None else heads_lines("-")
+            try:
+                for p in source:
+                    self.wfile.write(f"data: {p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n\n".encode())
+                    self.wfile.flush()
+                    time.sleep(interval)
+            except (BrokenPipeError, ConnectionResetError):
+                pass
+
+    handler = functools.partial(Handler, directory=str(site))
+    try:
+        return http.server.ThreadingHTTPServer(("127.0.0.1", int(port)), handler)
+    except OSError as exc:
+        raise InputError(f"--port {port}: cannot listen on 127.0.0.1:{port} ({exc.strerror}); choose another port") \
+            from None
+
+
+def serve_stage(inputs, params, progress):
+    """Serve the site on localhost until interrupted (Ctrl-C). No outputs."""
+    server = make_server(inputs["site"], params["port"], params["heads"])
+    host, port = server.server_address[:2]
+    print(f"meshprep serve: http://{host}:{port}/ (Ctrl-C to stop)", flush=True)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+    return {}, {"stage": "serve", "input_triangles": 0, "output_triangles": 0, "port": port, "seconds": 0.0}

@@ -1,0 +1,526 @@
+// meshprep's web viewer: a baked package (baked.glb + lapse.json) drawn through the room's
+// windows with the seed system's shading equation, in plain WebGL 2. Nothing is fetched from
+// outside the site's folder.
+//
+// The shader is the GLSL runtime's (meshprep/shading/runtime.py): the step's shadow bit from
+// its float word (floor(word / 2**bit) mod 2), Lambert toward the sun, the SH dot product of
+// transfer and sky, times albedo/pi, 2**stops, clamped, sRGB; single-sided. A textured buffer
+// gets the light per vertex and its atlas (an sRGB8 texture) per fragment.
+//
+// The navigator is shading/navigator.py's state machine: the day in `period` seconds, two sky
+// entries per shadow step, pause/resume, step, jump, automatic or manual exposure.
+//
+// URL parameters: time=HH:MM (start there, paused), eye=X,Y,Z [m], exposure=STOPS (manual),
+// offset=STOPS, window=NAME, size=WxH (per view), stereo=1, separation=M, period=S, play=1,
+// heads=1 (eye positions from the server's /heads stream).
+
+const BITS_PER_FLOAT = 23;
+
+// -- the navigator -----------------------------------------------------------------------------
+
+export function minutesOf(iso) {
+  const t = iso.split("T")[1];
+  return parseInt(t.slice(0, 2), 10) * 60 + parseInt(t.slice(3, 5), 10) + parseInt(t.slice(6, 8), 10) / 60;
+}
+
+export function parseHHMM(text) {
+  const m = /^(\d{1,2}):(\d{2})$/.exec(String(text).trim());
+  if (!m) throw new Error(`time ${JSON.stringify(text)}: give local time as HH:MM`);
+  const h = parseInt(m[1], 10), mi = parseInt(m[2], 10);
+  if (h > 23 || mi > 59) throw new Error(`time ${JSON.stringify(text)}: give local time as HH:MM (00:00 to 23:59)`);
+  return 60 * h + mi;
+}
+
+export class Navigator {
+  constructor(entries, { period = 30, loop = true, clock = () => performance.now() / 1000 } = {}) {
+    if (!entries.length) throw new Error("the lapse table has no entries");
+    this.entries = entries;
+    this.n = entries.length;
+    this.period = period;
+    this.loop = loop;
+    this.clock = clock;
+    this.minutes = entries.map((e) => minutesOf(e.time_local));
+    this.position = 0;
+    this.playing = false;
+    this.t0 = null;
+    this.manualStops = null;
+    this.offsetStops = 0;
+  }
+  sync() {
+    if (!this.playing) return;
+    const now = this.clock();
+    this.position += (now - this.t0) * (this.n / this.period);
+    this.t0 = now;
+    if (this.position >= this.n) {
+      if (this.loop) this.position %= this.n;
+      else { this.position = this.n - 1; this.playing = false; }
+    }
+  }
+  play() { this.sync(); if (!this.playing) { this.playing = true; this.t0 = this.clock(); } }
+  pause() { this.sync(); this.playing = false; }
+  toggle() { this.sync(); if (this.playing) this.pause(); else this.play(); }
+  get index() { this.sync(); return Math.min(Math.floor(this.position), this.n - 1); }
+  step(k = 1) {
+    this.sync();
+    let i = Math.floor(this.position) + k;
+    i = this.loop ? ((i % this.n) + this.n) % this.n : Math.max(0, Math.min(this.n - 1, i));
+    this.position = i;
+    if (this.playing) this.t0 = this.clock();
+  }
+  indexOf(hhmm) {
+    const target = parseHHMM(hhmm);
+    let best = 0;
+    for (let i = 1; i < this.n; i++) if (Math.abs(this.minutes[i] - target) < Math.abs(this.minutes[best] - target)) best = i;
+    return best;
+  }
+  jump(hhmm) { this.sync(); this.position = this.indexOf(hhmm); if (this.playing) this.t0 = this.clock(); }
+  jumpIndex(i) { this.sync(); this.position = Math.max(0, Math.min(this.n - 1, i)); if (this.playing) this.t0 = this.clock(); }
+  nudgeExposure(d) { if (this.manualStops === null) this.offsetStops += d; else this.manualStops += d; }
+  get entry() { return this.entries[this.index]; }
+  get stops() { return this.manualStops !== null ? this.manualStops : this.entry.exposure_stops + this.offsetStops; }
+}
+
+// -- the off-axis projection (Kooima 2008), as meshprep.room.Window.off_axis_projection ------
+
+function sub(a, b) { return [a[0] - b[0], a[1] - b[1], a[2] - b[2]]; }
+function dot(a, b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+function scale(a, s) { return [a[0] * s, a[1] * s, a[2] * s]; }
+function norm(a) { return Math.sqrt(dot(a, a)); }
+
+export function offAxis(win, eye, near = 0.05, far = 20000.0, origin = [0, 0, 0]) {
+  // column-major 4x4 (WebGL's order) of projection * view * translate(origin)
+  const o = win.origin, u = win.u, v = win.v;
+  const pa = o, pb = [o[0] + u[0], o[1] + u[1], o[2] + u[2]], pc = [o[0] + v[0], o[1] + v[1], o[2] + v[2]];
+  const vr = scale(u, 1 / norm(u)), vu = scale(v, 1 / norm(v)), vn = win.normal;
+  const va = sub(pa, eye), vb = sub(pb, eye), vc = sub(pc, eye);
+  const d = -dot(va, vn);
+  if (!(d > 0)) throw new Error(`eye ${eye} is not on the room side of window ${win.name}`);
+  const l = dot(vr, va) * near / d, r = dot(vr, vb) * near / d, b = dot(vu, va) * near / d, t = dot(vu, vc) * near / d;
+  const P = [[2 * near / (r - l), 0, (r + l) / (r - l), 0], [0, 2 * near / (t - b), (t + b) / (t - b), 0],
+    [0, 0, -(far + near) / (far - near), -2 * far * near / (far - near)], [0, 0, -1, 0]];
+  const M = [[vr[0], vr[1], vr[2], 0], [vu[0], vu[1], vu[2], 0], [vn[0], vn[1], vn[2], 0], [0, 0, 0, 1]];
+  const shift = sub(origin, eye);  // view: translate by -eye, then the model's origin back in
+  const MV = M.map((row) => [row[0], row[1], row[2], row[0] * shift[0] + row[1] * shift[1] + row[2] * shift[2] + row[3]]);
+  const out = new Float32Array(16);
+  for (let i = 0; i < 4; i++) for (let j = 0; j < 4; j++) {
+    let s = 0;
+    for (let k = 0; k < 4; k++) s += P[i][k] * MV[k][j];
+    out[j * 4 + i] = s;
+  }
+  return out;
+}
+
+export function stereoEyes(win, eye, separation) {
+  const right = scale(win.u, 1 / norm(win.u));
+  return [sub(eye, scale(right, separation / 2)), [eye[0] + right[0] * separation / 2,
+    eye[1] + right[1] * separation / 2, eye[2] + right[2] * separation / 2]];
+}
+
+// the eye stays inside the room box, a margin (scene.json's room.margin, 1 cm) from its faces:
+// a window in a face of the box needs the eye in front of it
+export function clampToRoom(eye, room) {
+  const m = room.margin || 0;
+  return eye.map((x, i) => Math.min(room.max[i] - m, Math.max(room.min[i] + m, x)));
+}
+
+// -- the GLB ------------------------------------------------------------------------------------
+
+const COMPONENTS = { 5126: Float32Array, 5125: Uint32Array, 5123: Uint16Array, 5121: Uint8Array };
+const WIDTH = { SCALAR: 1, VEC2: 2, VEC3: 3, VEC4: 4 };
+
+export function parseGLB(buffer, name = "baked.glb") {
+  const dv = new DataView(buffer);
+  if (buffer.byteLength < 20 || dv.getUint32(0, true) !== 0x46546c67) throw new Error(`${name}: not a glTF binary (GLB) file`);
+  const total = dv.getUint32(8, true);
+  if (total > buffer.byteLength) throw new Error(`${name}: truncated (${buffer.byteLength} of ${total} bytes)`);
+  let offset = 12, doc = null, bin = null;
+  while (offset + 8 <= total) {
+    const length = dv.getUint32(offset, true), kind = dv.getUint32(offset + 4, true);
+    if (kind === 0x4e4f534a) doc = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, offset + 8, length)));
+    else if (kind === 0x004e4942) bin = new Uint8Array(buffer, offset + 8, length);
+    offset += 8 + length;
+  }
+  if (!doc || !bin) throw new Error(`${name}: no JSON or no BIN chunk`);
+  if ((doc.extensionsRequired || []).length) {
+    throw new Error(`${name}: needs ${doc.extensionsRequired.join(", ")}, which this viewer does not decode yet; ` +
+      "bake without --compress for the web");
+  }
+  const accessor = (i) => {
+    const a = doc.accessors[i], view = doc.bufferViews[a.bufferView];
+    const T = COMPONENTS[a.componentType], k = WIDTH[a.type];
+    const stride = view.byteStride || T.BYTES_PER_ELEMENT * k;
+    const start = bin.byteOffset + (view.byteOffset || 0) + (a.byteOffset || 0);
+    const out = new T(a.count * k);
+    if (stride === T.BYTES_PER_ELEMENT * k && start % T.BYTES_PER_ELEMENT === 0) {
+      out.set(new T(bin.buffer, start, a.count * k));
+    } else {
+      const src = new DataView(bin.buffer);
+      for (let r = 0; r < a.count; r++) for (let c = 0; c < k; c++) {
+        const at = start + r * stride + c * T.BYTES_PER_ELEMENT;
+        out[r * k + c] = T === Float32Array ? src.getFloat32(at, true) : T === Uint32Array ? src.getUint32(at, true)
+          : T === Uint16Array ? src.getUint16(at, true) : src.getUint8(at);
+      }
+    }
+    return { data: out, k, count: a.count };
+  };
+  const originNode = (doc.nodes || []).find((n) => n.name === "origin_enu");
+  const origin = originNode && originNode.translation ? originNode.translation : [0, 0, 0];
+  const buffers = [];
+  for (const m of doc.meshes || []) {
+    for (const prim of m.primitives) {
+      const a = prim.attributes;
+      for (const key of ["POSITION", "NORMAL", "COLOR_0", "_SHADOWMASK", "_SHTRANSFER"]) {
+        if (!(key in a)) throw new Error(`${name}: mesh ${m.name} lacks ${key}: not a baked package`);
+      }
+      const get = (key) => accessor(a[key]);
+      const n = doc.accessors[a.POSITION].count;
+      const transfer = new Float32Array(n * 12);
+      ["_SHTRANSFER", "_SHTRANSFER1", "_SHTRANSFER2"].forEach((key, b) => {
+        if (!(key in a)) return;
+        const t = get(key);
+        for (let r = 0; r < n; r++) for (let c = 0; c < t.k; c++) transfer[r * 12 + 4 * b + c] = t.data[r * t.k + c];
+      });
+      const mask = new Float32Array(n * 4);
+      const m4 = get("_SHADOWMASK");
+      for (let r = 0; r < n; r++) for (let c = 0; c < Math.min(4, m4.k); c++) mask[r * 4 + c] = m4.data[r * m4.k + c];
+      const albedo = get("COLOR_0");
+      const rgb = new Float32Array(n * 3);
+      for (let r = 0; r < n; r++) for (let c = 0; c < 3; c++) rgb[r * 3 + c] = albedo.data[r * albedo.k + c];
+      let image = null;
+      if (prim.material !== undefined && "TEXCOORD_0" in a) {
+        const pbr = doc.materials[prim.material].pbrMetallicRoughness || {};
+        if (pbr.baseColorTexture) {
+          const img = doc.images[doc.textures[pbr.baseColorTexture.index].source];
+          const view = doc.bufferViews[img.bufferView];
+          image = { bytes: new Uint8Array(bin.buffer, bin.byteOffset + (view.byteOffset || 0), view.byteLength),
+            mime: img.mimeType, key: doc.textures[pbr.baseColorTexture.index].source,
+            factor: (pbr.baseColorFactor || [1, 1, 1, 1]).slice(0, 3) };
+        }
+      }
+      buffers.push({ name: m.name, indices: accessor(prim.indices).data, position: get("POSITION").data,
+        normal: get("NORMAL").data, albedo: rgb, mask, transfer,
+        texcoord: image ? get("TEXCOORD_0").data : null, image });
+    }
+  }
+  if (!buffers.length) throw new Error(`${name}: no meshes`);
+  return { buffers, origin };
+}
+
+// -- shaders ------------------------------------------------------------------------------------
+
+const LIGHT = `
+uniform mat4 mvp;
+uniform int word;
+uniform float divisor;
+uniform vec3 sun_dir;
+uniform vec3 sun_rgb;
+uniform vec3 sky_sh[9];
+uniform int n_sh;
+uniform float scale;
+in vec3 in_pos;
+in vec3 in_normal;
+in vec3 in_albedo;
+in vec4 in_mask;
+in vec4 in_t0;
+in vec4 in_t1;
+in vec4 in_t2;
+vec3 srgb(vec3 x) {
+  vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
+  return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
+}
+vec3 irradiance() {
+  float w = in_mask[word];
+  float q = floor(w / divisor);
+  float bit = q - 2.0 * floor(q / 2.0);
+  float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
+  vec3 e = bit * max(dot(in_normal, sun_dir), 0.0) * sun_rgb;
+  for (int i = 0; i < 9; ++i) { if (i < n_sh) e += t[i] * sky_sh[i]; }
+  return e;
+}
+`;
+
+const VERTEX = `#version 300 es
+precision highp float;
+precision highp int;
+${LIGHT}
+out vec3 v_colour;
+void main() {
+  gl_Position = mvp * vec4(in_pos, 1.0);
+  v_colour = srgb(clamp(scale * in_albedo * irradiance(), 0.0, 1.0));
+}`;
+
+const FRAGMENT = `#version 300 es
+precision highp float;
+in vec3 v_colour;
+out vec4 colour;
+void main() { colour = vec4(v_colour, 1.0); }`;
+
+const TEXTURED_VERTEX = `#version 300 es
+precision highp float;
+precision highp int;
+${LIGHT}
+in vec2 in_uv;
+out vec3 v_light;
+out vec2 v_uv;
+void main() {
+  gl_Position = mvp * vec4(in_pos, 1.0);
+  v_light = scale * irradiance();
+  v_uv = in_uv;
+}`;
+
+const TEXTURED_FRAGMENT = `#version 300 es
+precision highp float;
+uniform sampler2D atlas;
+uniform vec3 factor;
+in vec3 v_light;
+in vec2 v_uv;
+out vec4 colour;
+vec3 srgb(vec3 x) {
+  vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
+  return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
+}
+void main() {
+  vec3 x = clamp(v_light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
+  colour = vec4(srgb(x), 1.0);
+}`;
+
+function program(gl, vs, fs) {
+  const p = gl.createProgram();
+  for (const [type, src] of [[gl.VERTEX_SHADER, vs], [gl.FRAGMENT_SHADER, fs]]) {
+    const s = gl.createShader(type);
+    gl.shaderSource(s, src);
+    gl.compileShader(s);
+    if (!gl.getShaderParameter(s, gl.COMPILE_STATUS)) throw new Error("shader: " + gl.getShaderInfoLog(s));
+    gl.attachShader(p, s);
+  }
+  gl.linkProgram(p);
+  if (!gl.getProgramParameter(p, gl.LINK_STATUS)) throw new Error("program: " + gl.getProgramInfoLog(p));
+  return p;
+}
+
+// -- the renderer -------------------------------------------------------------------------------
+
+export class Viewer {
+  constructor(canvas, pkg, scene, lapse) {
+    const gl = canvas.getContext("webgl2", { antialias: false, preserveDrawingBuffer: true });
+    if (!gl) throw new Error("this browser has no WebGL 2");
+    this.gl = gl;
+    this.canvas = canvas;
+    this.scene = scene;
+    this.lapse = lapse;
+    this.origin = pkg.origin;
+    this.plain = program(gl, VERTEX, FRAGMENT);
+    this.textured = program(gl, TEXTURED_VERTEX, TEXTURED_FRAGMENT);
+    this.draws = [];
+    this.atlases = new Map();
+    for (const b of pkg.buffers) this.draws.push(this.upload(b));
+  }
+
+  upload(b) {
+    const gl = this.gl, prog = b.image ? this.textured : this.plain;
+    const vao = gl.createVertexArray();
+    gl.bindVertexArray(vao);
+    const attr = (name, data, k) => {
+      const loc = gl.getAttribLocation(prog, name);
+      if (loc < 0) return;
+      const buf = gl.createBuffer();
+      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+      gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
+      gl.enableVertexAttribArray(loc);
+      gl.vertexAttribPointer(loc, k, gl.FLOAT, false, 0, 0);
+    };
+    const n = b.position.length / 3;
+    const t = (k) => { const out = new Float32Array(n * 4); for (let r = 0; r < n; r++) for (let c = 0; c < 4; c++) out[r * 4 + c] = b.transfer[r * 12 + 4 * k + c]; return out; };
+    attr("in_pos", b.position, 3);
+    attr("in_normal", b.normal, 3);
+    attr("in_albedo", b.albedo, 3);
+    attr("in_mask", b.mask, 4);
+    attr("in_t0", t(0), 4);
+    attr("in_t1", t(1), 4);
+    attr("in_t2", t(2), 4);
+    if (b.image) attr("in_uv", b.texcoord, 2);
+    const ibo = gl.createBuffer();
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibo);
+    const idx = b.indices instanceof Uint32Array ? b.indices : new Uint32Array(b.indices);
+    gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, idx, gl.STATIC_DRAW);
+    gl.bindVertexArray(null);
+    return { vao, count: idx.length, prog, image: b.image };
+  }
+
+  async loadAtlases() {
+    const gl = this.gl;
+    for (const d of this.draws) {
+      if (!d.image || this.atlases.has(d.image.key)) continue;
+      const blob = new Blob([d.image.bytes], { type: d.image.mime });
+      const bitmap = await createImageBitmap(blob, { colorSpaceConversion: "none", premultiplyAlpha: "none" });
+      const tex = gl.createTexture();
+      gl.bindTexture(gl.TEXTURE_2D, tex);
+      gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
+      gl.pixelStorei(gl.UNPACK_COLORSPACE_CONVERSION_WEBGL, gl.NONE);
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.SRGB8_ALPHA8, gl.RGBA, gl.UNSIGNED_BYTE, bitmap);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.LINEAR);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.LINEAR);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.REPEAT);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.REPEAT);
+      this.atlases.set(d.image.key, tex);
+    }
+  }
+
+  uniforms(prog, entry, stops) {
+    const gl = this.gl, step = entry.shadow_step;
+    gl.uniform1i(gl.getUniformLocation(prog, "word"), Math.floor(step / BITS_PER_FLOAT));
+    gl.uniform1f(gl.getUniformLocation(prog, "divisor"), Math.pow(2, step % BITS_PER_FLOAT));
+    gl.uniform3fv(gl.getUniformLocation(prog, "sun_dir"), entry.sun_direction_enu);
+    gl.uniform3fv(gl.getUniformLocation(prog, "sun_rgb"), entry.sun_irradiance_rgb);
+    const sh = new Float32Array(27);
+    entry.sky_sh_rgb.forEach((c, i) => sh.set(c, 3 * i));
+    gl.uniform3fv(gl.getUniformLocation(prog, "sky_sh"), sh);
+    gl.uniform1i(gl.getUniformLocation(prog, "n_sh"), entry.sky_sh_rgb.length);
+    gl.uniform1f(gl.getUniformLocation(prog, "scale"), Math.pow(2, stops) / Math.PI);
+  }
+
+  // views: [{window, eye}] side by side, each `size` [w, h], 4 px white gaps (as meshprep render)
+  draw(views, size, entry, stops) {
+    const gl = this.gl, [w, h] = size, gap = 4;
+    const width = views.length * w + (views.length - 1) * gap;
+    if (this.canvas.width !== width || this.canvas.height !== h) { this.canvas.width = width; this.canvas.height = h; }
+    gl.disable(gl.SCISSOR_TEST);
+    gl.clearColor(1, 1, 1, 1);
+    gl.clear(gl.COLOR_BUFFER_BIT);
+    gl.enable(gl.SCISSOR_TEST);
+    views.forEach((view, k) => {
+      const x = k * (w + gap);
+      gl.viewport(x, 0, w, h);
+      gl.scissor(x, 0, w, h);
+      gl.clearColor(0, 0, 0, 1);
+      gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+      gl.enable(gl.DEPTH_TEST);
+      gl.enable(gl.CULL_FACE);
+      gl.frontFace(gl.CCW);
+      const mvp = offAxis(view.window, view.eye, 0.05, 20000.0, this.origin);
+      for (const prog of [this.plain, this.textured]) {
+        gl.useProgram(prog);
+        this.uniforms(prog, entry, stops);
+        gl.uniformMatrix4fv(gl.getUniformLocation(prog, "mvp"), false, mvp);
+      }
+      for (const d of this.draws) {
+        gl.useProgram(d.prog);
+        if (d.image) {
+          gl.activeTexture(gl.TEXTURE0);
+          gl.bindTexture(gl.TEXTURE_2D, this.atlases.get(d.image.key));
+          gl.uniform1i(gl.getUniformLocation(d.prog, "atlas"), 0);
+          gl.uniform3fv(gl.getUniformLocation(d.prog, "factor"), d.image.factor);
+        }
+        gl.bindVertexArray(d.vao);
+        gl.drawElements(gl.TRIANGLES, d.count, gl.UNSIGNED_INT, 0);
+      }
+    });
+    gl.bindVertexArray(null);
+  }
+}
+
+// -- the page -----------------------------------------------------------------------------------
+
+function fail(message) {
+  const box = document.getElementById("error");
+  if (box) { box.textContent = message; box.hidden = false; }
+  window.meshprepError = message;
+  document.body.dataset.state = "error";
+}
+
+async function fetchOk(name, kind) {
+  let r;
+  try { r = await fetch(name); } catch (e) { throw new Error(`${name}: could not be fetched (${e.message})`); }
+  if (!r.ok) throw new Error(`${name}: ${r.status} ${r.statusText} — the site lacks it; write the site again with meshprep web`);
+  return kind === "json" ? r.json().catch(() => { throw new Error(`${name}: not valid JSON`); }) : r.arrayBuffer();
+}
+
+function vec(text, n, what) {
+  const v = String(text).split(",").map(Number);
+  if (v.length !== n || v.some((x) => !Number.isFinite(x))) throw new Error(`${what} ${JSON.stringify(text)}: give ${n} numbers, comma-separated`);
+  return v;
+}
+
+export async function start() {
+  try {
+    const q = new URLSearchParams(location.search);
+    const [scene, lapse, glb] = await Promise.all([fetchOk("scene.json", "json"), fetchOk("lapse.json", "json"),
+      fetchOk("baked.glb", "bin")]);
+    if (!lapse.entries || !lapse.entries.length) throw new Error("lapse.json: no entries");
+    const pkg = parseGLB(glb);
+    const canvas = document.getElementById("view");
+    const viewer = new Viewer(canvas, pkg, scene, lapse);
+    await viewer.loadAtlases();
+    const cfg = scene.navigator || {};
+    const nav = new Navigator(lapse.entries, { period: parseFloat(q.get("period") || cfg.period_s || 30),
+      loop: cfg.loop !== false });
+    const room = scene.room;
+    let eye = q.has("eye") ? vec(q.get("eye"), 3, "eye") : room.center.slice();
+    eye = clampToRoom(eye, room);
+    let windows = scene.windows;
+    if (q.has("window")) {
+      windows = windows.filter((w) => w.name === q.get("window"));
+      if (!windows.length) throw new Error(`window ${JSON.stringify(q.get("window"))}: the scene has ${scene.windows.map((w) => w.name).join(", ")}`);
+    }
+    const size = q.has("size") ? q.get("size").toLowerCase().split("x").map(Number) : windows[0].pixels;
+    const stereo = q.get("stereo") === "1";
+    const separation = parseFloat(q.get("separation") || "0.064");
+    if (q.has("exposure")) nav.manualStops = parseFloat(q.get("exposure"));
+    if (q.has("offset")) nav.offsetStops = parseFloat(q.get("offset"));
+    if (q.has("time")) nav.jump(q.get("time"));
+    else if (cfg.start) nav.jump(cfg.start);
+    if (!q.has("time") || q.get("play") === "1") nav.play();
+    const slider = document.getElementById("slider"), clock = document.getElementById("clock");
+    slider.max = String(nav.n - 1);
+    slider.addEventListener("input", () => nav.jumpIndex(parseInt(slider.value, 10)));
+    const state = () => ({ index: nav.index, time: nav.entry.time_local.split("T")[1].slice(0, 5), playing: nav.playing,
+      stops: nav.stops, eye: eye.slice(), manual: nav.manualStops !== null });
+    const views = () => {
+      const out = [];
+      for (const w of windows) {
+        if (stereo) for (const e of stereoEyes(w, eye, separation)) out.push({ window: w, eye: e });
+        else out.push({ window: w, eye });
+      }
+      return out;
+    };
+    let frames = 0;
+    const frame = () => {
+      viewer.draw(views(), size, nav.entry, nav.stops);
+      const s = state();
+      clock.textContent = `${s.time}  ${s.playing ? "playing" : "paused"}  exposure ${s.stops >= 0 ? "+" : ""}${s.stops.toFixed(2)} stops${s.manual ? "" : " (auto)"}`;
+      slider.value = String(s.index);
+      frames++;
+    };
+    const move = (axis, d) => { eye[axis] += d; eye = clampToRoom(eye, room); };
+    window.addEventListener("keydown", (ev) => {
+      const k = ev.key;
+      if (k === " ") nav.toggle();
+      else if (k === "ArrowRight") nav.step(1);
+      else if (k === "ArrowLeft") nav.step(-1);
+      else if (k === "+" || k === "=") nav.nudgeExposure(0.5);
+      else if (k === "-") nav.nudgeExposure(-0.5);
+      else if (k === "a") { nav.manualStops = null; nav.offsetStops = 0; }
+      else if (k === "w") move(1, 0.1); else if (k === "s") move(1, -0.1);
+      else if (k === "d") move(0, 0.1); else if (k === "q") move(0, -0.1);
+      else if (k === "e") move(2, 0.1); else if (k === "c") move(2, -0.1);
+      else return;
+      ev.preventDefault();
+      frame();
+    });
+    if (q.get("heads") === "1") {
+      const source = new EventSource("heads");
+      source.onmessage = (ev) => {
+        const v = ev.data.trim().split(/[\s,]+/).map(Number);
+        if (v.length === 3 && v.every(Number.isFinite)) { eye = clampToRoom(v, room); frame(); }
+      };
+    }
+    const loop = () => { if (nav.playing) frame(); requestAnimationFrame(loop); };
+    frame();
+    requestAnimationFrame(loop);
+    window.meshprep = { nav, state, frame, setEye: (v) => { eye = clampToRoom(v, room); frame(); },
+      frames: () => frames, views: () => views().map((v) => v.eye) };
+    document.body.dataset.state = "ready";
+  } catch (e) {
+    fail(e.message || String(e));
+  }
+}

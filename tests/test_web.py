@@ -1,0 +1,278 @@
+"""The web viewer (meshprep web / serve, meshprep/web/viewer.js) in a real browser: Debian's
+Chromium, headless (WebGL 2 through SwiftShader), driven by Playwright pointed at the system
+browser. The page against `meshprep render`'s renderer, the navigator against the Python
+one on a fake clock, keys, the room box, stereo, head positions, bad packages."""
+
+import base64
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-gpu-driver-bug-workarounds"]
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "meshprep", *map(str, args)], capture_output=True, text=True,
+                          timeout=600)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if CHROMIUM is None:
+        pytest.skip("no Chromium on this machine (.ci/run installs Debian's chromium)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.skip("playwright is not installed (pip install -e .[test])")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def site(small_scene, tmp_path_factory):
+    """The small scene baked by `meshprep run`, then `meshprep web`; served on localhost."""
+    from meshprep.pipelines.web import make_server
+
+    folder, _ = small_scene
+    work = tmp_path_factory.mktemp("web")
+    r = cli("run", folder / "scene.toml", "-o", work / "run", "--frames", "13:00", "--no-timelapse")
+    assert r.returncode == 0, r.stderr
+    r = cli("web", work / "run" / "bake", "--scene", folder / "scene.toml", "-o", work / "site")
+    assert r.returncode == 0, r.stderr
+    heads = work / "heads.txt"
+    heads.write_text("-55.0 52.0 1.6\n-54.5 51.5 1.7\n-100 0 50\n")  # the last one outside the room
+    server = make_server(work / "site", 0, heads=str(heads), interval=0.05)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    yield {"url": f"http://127.0.0.1:{server.server_address[1]}/index.html", "package": work / "run" / "bake",
+           "scene": folder / "scene.toml", "site": work / "site", "work": work}
+    server.shutdown()
+    server.server_close()
+
+
+def open_page(browser, url):
+    page = browser.new_page()
+    page.goto(url)
+    page.wait_for_function("document.body.dataset.state !== 'loading'", timeout=120_000)
+    return page
+
+
+def canvas(page):
+    import imagecodecs
+
+    data = page.evaluate("document.getElementById('view').toDataURL('image/png')")
+    return imagecodecs.png_decode(base64.b64decode(data.split(",", 1)[1]))[..., :3]
+
+
+def test_the_page_equals_meshprep_render(browser, site):
+    """Two implementations of one equation (WebGL 2 in Chromium, GLSL through moderngl) at the
+    same time, eye and exposure: over the model's pixels, mean <= 2/255, p99 <= 8/255 per channel."""
+    from meshprep.manifest import load_scene
+    from meshprep.shading.evaluate import step_constants
+    from meshprep.shading.raster import render_package
+    from meshprep.shading.runtime import BakedPackage, Renderer
+
+    scene = load_scene(site["scene"])
+    pkg = BakedPackage.load(site["package"])
+    r = Renderer(pkg, (320, 240))
+    try:
+        for hhmm, stops, eye in (("13:00", None, None), ("07:40", -6.5, (-55.5, 51.0, 1.2))):
+            query = f"?time={hhmm}&size=320x240" + (f"&exposure={stops}" if stops is not None else "")
+            query += f"&eye={','.join(map(str, eye))}" if eye else ""
+            page = open_page(browser, site["url"] + query)
+            assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
+            web = canvas(page).astype(int)
+            page.close()
+            c = step_constants(pkg.lapse["entries"][pkg.entry_at(hhmm)], stops=stops)
+            e = scene.room.center if eye is None else np.asarray(eye, float)
+            gap = np.full((240, 4, 3), 255, np.uint8)
+            views, covers = [], []
+            for k, w in enumerate(scene.windows):
+                views += ([gap] if k else []) + [r.frame(w, e, c)]
+                cover = render_package(pkg, c, w, e, (320, 240))[1]
+                covers += ([np.zeros((240, 4), bool)] if k else []) + [cover]
+            ours, cover = np.concatenate(views, axis=1).astype(int), np.concatenate(covers, axis=1)
+            assert web.shape == ours.shape
+            d = np.abs(web - ours)[cover]
+            assert cover.sum() > 0.2 * cover.size
+            assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8, \
+                (hhmm, d.mean(axis=0), np.percentile(d, 99, axis=0))
+            if os.environ.get("MESHPREP_WEB_SCREENSHOT") and eye is None:
+                page = open_page(browser, site["url"] + "?time=13:00&size=512x384")
+                page.screenshot(path=os.environ["MESHPREP_WEB_SCREENSHOT"], full_page=True)
+                page.close()
+    finally:
+        r.release()
+
+
+def test_the_navigator_is_the_python_one_on_a_fake_clock(browser, site):
+    """viewer.js's Navigator and meshprep.shading.navigator's, driven by the same fake clock
+    and moves, give the same entry and exposure at every step."""
+    from meshprep.shading.navigator import NavigatorConfig, TimeLapseNavigator
+
+    lapse = json.loads((site["site"] / "lapse.json").read_text())
+    moves = [("play", None), ("advance", 7.3), ("index", None), ("step", 1), ("advance", 2.0), ("pause", None),
+             ("step", -3), ("jump", "12:10"), ("nudge", 0.5), ("advance", 100.0), ("play", None),
+             ("advance", 29.0), ("step", 5), ("nudge", -1.0)]
+    t = [0.0]
+    py = TimeLapseNavigator(lapse, NavigatorConfig(period_s=30.0), clock=lambda: t[0])
+    want = []
+    for op, arg in moves:
+        if op == "advance":
+            t[0] += arg
+        elif op == "play":
+            py.play()
+        elif op == "pause":
+            py.pause()
+        elif op == "step":
+            py.step(arg)
+        elif op == "jump":
+            py.jump(arg)
+        elif op == "nudge":
+            py.nudge_exposure(arg)
+        want.append((py.index, round(py.stops, 9), py.playing))
+    page = open_page(browser, site["url"] + "?time=06:00")
+    got = page.evaluate("""async ([entries, moves]) => {
+        const { Navigator } = await import('./viewer.js');
+        let t = 0;
+        const nav = new Navigator(entries, { period: 30, clock: () => t });
+        const out = [];
+        for (const [op, arg] of moves) {
+            if (op === 'advance') t += arg; else if (op === 'play') nav.play(); else if (op === 'pause') nav.pause();
+            else if (op === 'step') nav.step(arg); else if (op === 'jump') nav.jump(arg);
+            else if (op === 'nudge') nav.nudgeExposure(arg);
+            out.push([nav.index, Math.round(nav.stops * 1e9) / 1e9, nav.playing]);
+        }
+        return out;
+    }""", [lapse["entries"], [list(m) for m in moves]])
+    page.close()
+    assert [tuple(g) for g in got] == want
+
+
+def test_keys_pause_step_and_change_exposure(browser, site):
+    page = open_page(browser, site["url"] + "?time=10:00&size=160x120")
+    s0 = page.evaluate("window.meshprep.state()")
+    assert not s0["playing"] and s0["time"][:2] == "10"
+    before = canvas(page)
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press("ArrowRight")
+    s1 = page.evaluate("window.meshprep.state()")
+    assert s1["index"] == s0["index"] + 2 and not s1["playing"]
+    assert np.abs(canvas(page).astype(int) - before).mean() > 0.1  # another sky (and shadows): another picture
+    assert page.inner_text("#clock").startswith(s1["time"])
+    page.keyboard.press("ArrowLeft")
+    assert page.evaluate("window.meshprep.state().index") == s0["index"] + 1
+    page.keyboard.press("+")
+    s2 = page.evaluate("window.meshprep.state()")
+    assert s2["stops"] == pytest.approx(s1["stops"] + 0.5 + (page.evaluate(
+        f"window.meshprep.nav.entries[{s2['index']}].exposure_stops") - s1["stops"]), abs=1e-9)
+    bright = canvas(page).astype(int).mean()
+    page.keyboard.press("-")
+    page.keyboard.press("-")
+    assert canvas(page).astype(int).mean() < bright
+    page.keyboard.press("a")
+    s3 = page.evaluate("window.meshprep.state()")
+    assert not s3["manual"] and s3["stops"] == pytest.approx(
+        page.evaluate(f"window.meshprep.nav.entries[{s3['index']}].exposure_stops"))
+    page.keyboard.press(" ")
+    assert page.evaluate("window.meshprep.state().playing")
+    page.wait_for_timeout(1500)  # 30 s a day: 1.5 s moves about 5 % of the entries
+    assert page.evaluate("window.meshprep.state().index") != s3["index"]
+    page.keyboard.press(" ")
+    assert not page.evaluate("window.meshprep.state().playing")
+    page.close()
+
+
+def test_the_eye_stays_in_the_room_and_stereo_is_the_separation_apart(browser, site):
+    from meshprep.manifest import load_scene
+
+    from meshprep.pipelines.web import EYE_MARGIN_M
+
+    scene = load_scene(site["scene"])
+    lo, hi = np.asarray(scene.room.min) + EYE_MARGIN_M, np.asarray(scene.room.max) - EYE_MARGIN_M
+    page = open_page(browser, site["url"] + "?time=13:00&size=160x120&eye=100,-100,50")
+    eye = np.array(page.evaluate("window.meshprep.state().eye"))
+    assert np.allclose(eye, np.clip([100, -100, 50], lo, hi))
+    for key in ["w"] * 80 + ["q"] * 80 + ["c"] * 40:
+        page.keyboard.press(key)
+        e = np.array(page.evaluate("window.meshprep.state().eye"))
+        assert (e >= lo - 1e-9).all() and (e <= hi + 1e-9).all()
+    page.close()
+    page = open_page(browser, site["url"] + "?time=13:00&size=160x120&stereo=1&separation=0.08")
+    eyes = np.array(page.evaluate("window.meshprep.views()"))
+    assert len(eyes) == 2 * len(scene.windows)
+    for k, w in enumerate(scene.windows):
+        left, right = eyes[2 * k], eyes[2 * k + 1]
+        assert np.linalg.norm(right - left) == pytest.approx(0.08)
+        assert np.allclose((right - left) / 0.08, np.asarray(w.u) / np.linalg.norm(w.u))  # along the window
+    assert canvas(page).shape[1] == 2 * len(scene.windows) * 160 + (2 * len(scene.windows) - 1) * 4
+    page.close()
+
+
+def test_head_positions_move_the_eye_within_the_room(browser, site):
+    from meshprep.manifest import load_scene
+    from meshprep.pipelines.web import EYE_MARGIN_M
+
+    scene = load_scene(site["scene"])
+    page = open_page(browser, site["url"] + "?time=13:00&size=160x120&heads=1")
+    page.wait_for_function("window.meshprep.state().eye[2] > 1.65", timeout=30_000)  # the stream's 2nd/3rd line
+    page.wait_for_timeout(500)
+    eye = np.array(page.evaluate("window.meshprep.state().eye"))
+    lo, hi = np.asarray(scene.room.min) + EYE_MARGIN_M, np.asarray(scene.room.max) - EYE_MARGIN_M
+    assert np.allclose(eye, np.clip([-100, 0, 50], lo, hi))  # the last line, clamped
+    page.close()
+
+
+def test_a_missing_or_corrupt_package_says_so(browser, site, tmp_path):
+    from meshprep.pipelines.web import make_server
+
+    broken = tmp_path / "site"
+    shutil.copytree(site["site"], broken)
+    (broken / "baked.glb").write_bytes(b"not a glb at all")
+    server = make_server(broken, 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html")
+        assert page.evaluate("document.body.dataset.state") == "error"
+        assert "baked.glb" in page.inner_text("#error") and "not a glTF" in page.inner_text("#error")
+        page.close()
+        (broken / "baked.glb").unlink()
+        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html")
+        assert "baked.glb" in page.inner_text("#error") and "404" in page.inner_text("#error")
+        page.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_meshprep_web_refuses_bad_packages_with_exit_2(site, tmp_path):
+    r = cli("web", tmp_path / "nothing", "--scene", site["scene"], "-o", tmp_path / "s1")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "nothing" in r.stderr, r.stderr
+    bad = tmp_path / "bad"
+    shutil.copytree(site["package"], bad)
+    (bad / "baked.glb").write_bytes(b"glTF" + b"\x00" * 4)
+    r = cli("web", bad, "--scene", site["scene"], "-o", tmp_path / "s2")
+    assert r.returncode == 2 and "baked.glb" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "s1").exists() and not (tmp_path / "s2").exists()
+    r = cli("serve", tmp_path / "nowhere")
+    assert r.returncode == 2 and "nowhere" in r.stderr, r.stderr
+
+
+def test_the_site_is_self_contained():
+    """Nothing in the viewer's files names another host: it works offline."""
+    import re
+
+    assets = Path(__file__).resolve().parents[1] / "meshprep" / "web"
+    for name in ("index.html", "viewer.js"):
+        text = (assets / name).read_text()
+        assert not re.search(r"https?://", text), name
