@@ -76,8 +76,10 @@ def canvas(page):
 
 def test_the_page_equals_meshprep_render(browser, site):
     """Two implementations of one equation (WebGL 2 in Chromium, GLSL through moderngl) at the
-    same time, eye and exposure: over the model's pixels, mean <= 2/255, p99 <= 8/255 per channel."""
+    same time, eye and exposure: over the model's pixels, mean <= 2/255, p99 <= 8/255 per
+    channel; the sky dome's pixels too."""
     from meshprep.manifest import load_scene
+    from meshprep.pipelines.render import SkyImages
     from meshprep.shading.evaluate import step_constants
     from meshprep.shading.raster import render_package
     from meshprep.shading.runtime import BakedPackage, Renderer
@@ -97,8 +99,9 @@ def test_the_page_equals_meshprep_render(browser, site):
             e = scene.room.center if eye is None else np.asarray(eye, float)
             gap = np.full((240, 4, 3), 255, np.uint8)
             views, covers = [], []
+            sky = SkyImages(scene)(pkg.lapse["entries"][pkg.entry_at(hhmm)])
             for k, w in enumerate(scene.windows):
-                views += ([gap] if k else []) + [r.frame(w, e, c)]
+                views += ([gap] if k else []) + [r.frame(w, e, c, sky)]
                 cover = render_package(pkg, c, w, e, (320, 240))[1]
                 covers += ([np.zeros((240, 4), bool)] if k else []) + [cover]
             ours, cover = np.concatenate(views, axis=1).astype(int), np.concatenate(covers, axis=1)
@@ -107,6 +110,9 @@ def test_the_page_equals_meshprep_render(browser, site):
             assert cover.sum() > 0.2 * cover.size
             assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8, \
                 (hhmm, d.mean(axis=0), np.percentile(d, 99, axis=0))
+            d = np.abs(web - ours)[~cover]  # the sky dome: the entry's probe, RGBE in the site
+            assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8, \
+                ("sky", hhmm, d.mean(axis=0), np.percentile(d, 99, axis=0))
             if os.environ.get("MESHPREP_WEB_SCREENSHOT") and eye is None:
                 page = open_page(browser, site["url"] + "?time=13:00&size=512x384")
                 page.screenshot(path=os.environ["MESHPREP_WEB_SCREENSHOT"], full_page=True)
@@ -121,9 +127,10 @@ def test_the_navigator_is_the_python_one_on_a_fake_clock(browser, site):
     from meshprep.shading.navigator import NavigatorConfig, TimeLapseNavigator
 
     lapse = json.loads((site["site"] / "lapse.json").read_text())
-    moves = [("play", None), ("advance", 7.3), ("index", None), ("step", 1), ("advance", 2.0), ("pause", None),
+    moves = [("step", -1), ("step", 2), ("play", None), ("advance", 7.3), ("index", None), ("step", 1), ("advance", 2.0), ("pause", None),
              ("step", -3), ("jump", "12:10"), ("nudge", 0.5), ("advance", 100.0), ("play", None),
-             ("advance", 29.0), ("step", 5), ("nudge", -1.0)]
+             ("advance", 29.0), ("step", 5), ("nudge", -1.0), ("advance", 45.5), ("pause", None), ("jump", "23:59"),
+             ("step", 3)]
     t = [0.0]
     py = TimeLapseNavigator(lapse, NavigatorConfig(period_s=30.0), clock=lambda: t[0])
     want = []

@@ -7,6 +7,8 @@ import shutil
 import time
 from pathlib import Path
 
+import numpy as np
+
 from meshprep.errors import InputError
 
 from .artefacts import FolderContent
@@ -45,12 +47,19 @@ def web_stage(inputs, params, progress):
         raise InputError(f"{glb}: needs {', '.join(doc['extensionsRequired'])}, which the web viewer does not decode "
                          "yet; bake again without --compress for the web")
     scene_doc = site_scene(scene, params["period"])
+    with progress.task("sky images", total=len(package.lapse["entries"])) as advance:
+        skies, names = sky_images(scene, package.lapse, advance)
+    scene_doc["sky"] = names
 
     def write(folder):
         from meshprep.atomic import write_bytes, write_text
 
         for name in ("index.html", "viewer.js"):
             write_bytes(folder / name, (ASSETS / name).read_bytes())
+        if skies:
+            (folder / "sky").mkdir()
+        for name, data in skies.items():
+            write_bytes(folder / name, data)
         shutil.copyfile(glb, folder / "baked.glb")
         write_text(folder / "lapse.json", json.dumps(package.lapse, indent=1) + "\n")
         write_text(folder / "scene.json", json.dumps(scene_doc, indent=1) + "\n")
@@ -59,6 +68,7 @@ def web_stage(inputs, params, progress):
               "buffers": len(package.buffers), "entries": len(package.lapse["entries"]),
               "textured_buffers": sum(1 for b in package.buffers if b.get("texture") is not None),
               "glb_bytes": glb.stat().st_size, "windows": [w.name for w in scene.windows],
+              "sky_images": len(skies), "sky_bytes": int(sum(len(d) for d in skies.values())),
               "period_s": float(params["period"]), "seconds": round(time.perf_counter() - t0, 3)}
     return {"site": FolderContent(write)}, report
 
@@ -66,6 +76,53 @@ def web_stage(inputs, params, progress):
 def web_summary(r):
     return (f"{r['input_triangles']:,} triangles in {r['buffers']} buffers, {r['entries']} lapse entries, "
             f"{len(r['windows'])} window(s); open it with `meshprep serve SITE`")
+
+
+#: the sky dome's images in a site: equirect, at most this wide (the model's are drawn at it)
+SKY_WIDTH = 256
+
+
+def rgbe(image):
+    """(H, W, 4) uint8: Radiance's shared-exponent encoding of linear RGB (H, W, 3) — the
+    mantissas of value / 2**(e - 128) in 1/256 steps, and e; black where the brightest
+    channel is below 1e-32."""
+    img = np.maximum(np.asarray(image, np.float64), 0.0)
+    top = img.max(axis=2)
+    m, e = np.frexp(top)  # top = m * 2**e, m in [0.5, 1)
+    scale = np.where(top > 1e-32, m * 256.0 / np.maximum(top, 1e-300), 0.0)
+    out = np.zeros(img.shape[:2] + (4,), np.uint8)
+    out[..., :3] = np.clip(np.floor(img * scale[..., None]), 0, 255)
+    out[..., 3] = np.where(top > 1e-32, np.clip(e + 128, 0, 255), 0)
+    return out
+
+
+def sky_images(scene, lapse, advance=None):
+    """The dome's image per lapse entry, as the renderer draws it (:class:`SkyImages`):
+    ({file name: RGBE PNG bytes}, [file name or None per entry]); entries that share a probe
+    share its file; images wider than :data:`SKY_WIDTH` are box-filtered down to it."""
+    import imagecodecs
+
+    from .render import SkyImages
+
+    skies = SkyImages(scene)
+    files, names, done = {}, [], {}
+    for e in lapse["entries"]:
+        key = ("probe", int(e.get("sky_image_index", -1))) if scene.sky is not None else ("model", e["index"])
+        if key not in done:
+            image = skies(e)
+            if image is None:
+                done[key] = None
+            else:
+                image = np.asarray(image, np.float32)
+                while image.shape[1] > SKY_WIDTH and image.shape[0] % 2 == 0 and image.shape[1] % 2 == 0:
+                    image = 0.25 * (image[0::2, 0::2] + image[1::2, 0::2] + image[0::2, 1::2] + image[1::2, 1::2])
+                name = f"sky/sky_{len(files):03d}.png"
+                files[name] = imagecodecs.png_encode(rgbe(image))
+                done[key] = name
+        names.append(done[key])
+        if advance:
+            advance()
+    return files, names
 
 
 def _glb_json(path):

@@ -12,7 +12,10 @@
 //
 // URL parameters: time=HH:MM (start there, paused), eye=X,Y,Z [m], exposure=STOPS (manual),
 // offset=STOPS, window=NAME, size=WxH (per view), stereo=1, separation=M, period=S, play=1,
-// heads=1 (eye positions from the server's /heads stream).
+// heads=1 (eye positions from the server's /heads stream), sky=0 (no sky dome).
+//
+// The sky dome is each entry's image (sky/*.png, written by meshprep web: the probe or the
+// clear-sky model as the renderer draws it), stored as RGBE texels and decoded in the shader.
 
 const BITS_PER_FLOAT = 23;
 
@@ -87,8 +90,8 @@ function dot(a, b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 function scale(a, s) { return [a[0] * s, a[1] * s, a[2] * s]; }
 function norm(a) { return Math.sqrt(dot(a, a)); }
 
-export function offAxis(win, eye, near = 0.05, far = 20000.0, origin = [0, 0, 0]) {
-  // column-major 4x4 (WebGL's order) of projection * view * translate(origin)
+function offAxisParts(win, eye, near, far) {
+  // row-major projection P and rotation M (rows: the window's right, up and normal)
   const o = win.origin, u = win.u, v = win.v;
   const pa = o, pb = [o[0] + u[0], o[1] + u[1], o[2] + u[2]], pc = [o[0] + v[0], o[1] + v[1], o[2] + v[2]];
   const vr = scale(u, 1 / norm(u)), vu = scale(v, 1 / norm(v)), vn = win.normal;
@@ -99,6 +102,41 @@ export function offAxis(win, eye, near = 0.05, far = 20000.0, origin = [0, 0, 0]
   const P = [[2 * near / (r - l), 0, (r + l) / (r - l), 0], [0, 2 * near / (t - b), (t + b) / (t - b), 0],
     [0, 0, -(far + near) / (far - near), -2 * far * near / (far - near)], [0, 0, -1, 0]];
   const M = [[vr[0], vr[1], vr[2], 0], [vu[0], vu[1], vu[2], 0], [vn[0], vn[1], vn[2], 0], [0, 0, 0, 1]];
+  return { P, M };
+}
+
+function matmul(A, B) {
+  return A.map((row) => [0, 1, 2, 3].map((j) => row[0] * B[0][j] + row[1] * B[1][j] + row[2] * B[2][j] + row[3] * B[3][j]));
+}
+
+function columnMajor(A) {
+  const out = new Float32Array(16);
+  for (let i = 0; i < 4; i++) for (let j = 0; j < 4; j++) out[j * 4 + i] = A[i][j];
+  return out;
+}
+
+function inverse(A) {  // 4x4, Gauss-Jordan with partial pivoting
+  const m = A.map((row, i) => [...row, ...[0, 1, 2, 3].map((j) => (i === j ? 1 : 0))]);
+  for (let c = 0; c < 4; c++) {
+    let p = c;
+    for (let r = c + 1; r < 4; r++) if (Math.abs(m[r][c]) > Math.abs(m[p][c])) p = r;
+    [m[c], m[p]] = [m[p], m[c]];
+    const d = m[c][c];
+    for (let j = 0; j < 8; j++) m[c][j] /= d;
+    for (let r = 0; r < 4; r++) if (r !== c) { const f = m[r][c]; for (let j = 0; j < 8; j++) m[r][j] -= f * m[c][j]; }
+  }
+  return m.map((row) => row.slice(4));
+}
+
+// the sky's NDC -> world direction matrix (eye at the origin), column-major
+export function skyMatrix(win, eye, near = 0.05, far = 20000.0) {
+  const { P, M } = offAxisParts(win, eye, near, far);
+  return columnMajor(inverse(matmul(P, M)));
+}
+
+export function offAxis(win, eye, near = 0.05, far = 20000.0, origin = [0, 0, 0]) {
+  // column-major 4x4 (WebGL's order) of projection * view * translate(origin)
+  const { P, M } = offAxisParts(win, eye, near, far);
   const shift = sub(origin, eye);  // view: translate by -eye, then the model's origin back in
   const MV = M.map((row) => [row[0], row[1], row[2], row[0] * shift[0] + row[1] * shift[1] + row[2] * shift[2] + row[3]]);
   const out = new Float32Array(16);
@@ -284,6 +322,44 @@ void main() {
   colour = vec4(srgb(x), 1.0);
 }`;
 
+const SKY_VERTEX = `#version 300 es
+in vec2 in_xy;
+out vec2 ndc;
+void main() { ndc = in_xy; gl_Position = vec4(in_xy, 0.99999, 1.0); }`;
+
+// the probe as RGBE texels (RGBA8, read exactly), decoded and filtered bilinearly here as the
+// renderer's float texture is: x repeats (azimuth), y clamps (zenith to nadir)
+const SKY_FRAGMENT = `#version 300 es
+precision highp float;
+uniform mat4 inv_rot_proj;
+uniform highp sampler2D probe;
+uniform float exposure;
+in vec2 ndc;
+out vec4 colour;
+const float PI = 3.14159265358979;
+vec3 texel(ivec2 p, ivec2 size) {
+  p.x = (p.x % size.x + size.x) % size.x;
+  p.y = clamp(p.y, 0, size.y - 1);
+  vec4 c = texelFetch(probe, p, 0) * 255.0;
+  return c.a > 0.0 ? (c.rgb + 0.5) / 256.0 * exp2(c.a - 128.0) : vec3(0.0);
+}
+void main() {
+  vec4 p = inv_rot_proj * vec4(ndc, 1.0, 1.0);
+  vec3 d = normalize(p.xyz / p.w);
+  float az = atan(d.x, d.y);
+  float el = asin(clamp(d.z, -1.0, 1.0));
+  ivec2 size = textureSize(probe, 0);
+  vec2 st = vec2(az / (2.0 * PI) + 0.5, 0.5 - el / PI) * vec2(size) - 0.5;
+  vec2 f = fract(st);
+  ivec2 i = ivec2(floor(st));
+  vec3 L = mix(mix(texel(i, size), texel(i + ivec2(1, 0), size), f.x),
+               mix(texel(i + ivec2(0, 1), size), texel(i + ivec2(1, 1), size), f.x), f.y);
+  vec3 x = clamp(exposure * L, 0.0, 1.0);
+  vec3 lo = 12.92 * x;
+  vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
+  colour = vec4(mix(lo, hi, step(vec3(0.0031308), x)), 1.0);
+}`;
+
 function program(gl, vs, fs) {
   const p = gl.createProgram();
   for (const [type, src] of [[gl.VERTEX_SHADER, vs], [gl.FRAGMENT_SHADER, fs]]) {
@@ -314,6 +390,35 @@ export class Viewer {
     this.draws = [];
     this.atlases = new Map();
     for (const b of pkg.buffers) this.draws.push(this.upload(b));
+    this.skyProgram = program(gl, SKY_VERTEX, SKY_FRAGMENT);
+    this.skyVao = gl.createVertexArray();
+    gl.bindVertexArray(this.skyVao);
+    const quad = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, quad);
+    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 3, -1, -1, 3]), gl.STATIC_DRAW);
+    const loc = gl.getAttribLocation(this.skyProgram, "in_xy");
+    gl.enableVertexAttribArray(loc);
+    gl.vertexAttribPointer(loc, 2, gl.FLOAT, false, 0, 0);
+    gl.bindVertexArray(null);
+    this.skies = new Map();  // file name -> texture (loaded on demand)
+  }
+
+  async sky(name) {
+    if (!name) return null;
+    if (!this.skies.has(name)) {
+      const r = await fetch(name);
+      if (!r.ok) throw new Error(`${name}: ${r.status} ${r.statusText}`);
+      const bitmap = await createImageBitmap(await r.blob(), { colorSpaceConversion: "none", premultiplyAlpha: "none" });
+      const gl = this.gl, tex = gl.createTexture();
+      gl.bindTexture(gl.TEXTURE_2D, tex);
+      gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
+      gl.pixelStorei(gl.UNPACK_COLORSPACE_CONVERSION_WEBGL, gl.NONE);
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA8, gl.RGBA, gl.UNSIGNED_BYTE, bitmap);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+      this.skies.set(name, tex);
+    }
+    return this.skies.get(name);
   }
 
   upload(b) {
@@ -380,7 +485,7 @@ export class Viewer {
   }
 
   // views: [{window, eye}] side by side, each `size` [w, h], 4 px white gaps (as meshprep render)
-  draw(views, size, entry, stops) {
+  draw(views, size, entry, stops, sky = null) {
     const gl = this.gl, [w, h] = size, gap = 4;
     const width = views.length * w + (views.length - 1) * gap;
     if (this.canvas.width !== width || this.canvas.height !== h) { this.canvas.width = width; this.canvas.height = h; }
@@ -394,6 +499,18 @@ export class Viewer {
       gl.scissor(x, 0, w, h);
       gl.clearColor(0, 0, 0, 1);
       gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+      if (sky) {
+        gl.disable(gl.DEPTH_TEST);
+        gl.disable(gl.CULL_FACE);
+        gl.useProgram(this.skyProgram);
+        gl.uniformMatrix4fv(gl.getUniformLocation(this.skyProgram, "inv_rot_proj"), false, skyMatrix(view.window, view.eye));
+        gl.uniform1f(gl.getUniformLocation(this.skyProgram, "exposure"), Math.pow(2, stops));
+        gl.activeTexture(gl.TEXTURE1);
+        gl.bindTexture(gl.TEXTURE_2D, sky);
+        gl.uniform1i(gl.getUniformLocation(this.skyProgram, "probe"), 1);
+        gl.bindVertexArray(this.skyVao);
+        gl.drawArrays(gl.TRIANGLES, 0, 3);
+      }
       gl.enable(gl.DEPTH_TEST);
       gl.enable(gl.CULL_FACE);
       gl.frontFace(gl.CCW);
@@ -442,6 +559,7 @@ function vec(text, n, what) {
 }
 
 export async function start() {
+  const t0 = performance.now();
   try {
     const q = new URLSearchParams(location.search);
     const [scene, lapse, glb] = await Promise.all([fetchOk("scene.json", "json"), fetchOk("lapse.json", "json"),
@@ -484,8 +602,21 @@ export async function start() {
       return out;
     };
     let frames = 0;
+    const skyNames = scene.sky || [];
+    const noSky = q.get("sky") === "0";
+    const skyOf = (i) => (noSky ? null : viewer.skies.get(skyNames[i]) || null);
+    const want = new Set();
+    const prefetch = (i) => {  // the sky of entry i, loaded in the background; drawn once it is there
+      const name = skyNames[i];
+      if (noSky || !name || viewer.skies.has(name) || want.has(name)) return;
+      want.add(name);
+      viewer.sky(name).then(() => frame()).catch((e) => fail(e.message));
+    };
+    await Promise.all([...new Set([nav.index].map((i) => skyNames[i]).filter(Boolean))].map((n) => noSky ? null : viewer.sky(n)));
     const frame = () => {
-      viewer.draw(views(), size, nav.entry, nav.stops);
+      prefetch(nav.index);
+      prefetch((nav.index + 1) % nav.n);
+      viewer.draw(views(), size, nav.entry, nav.stops, skyOf(nav.index));
       const s = state();
       clock.textContent = `${s.time}  ${s.playing ? "playing" : "paused"}  exposure ${s.stops >= 0 ? "+" : ""}${s.stops.toFixed(2)} stops${s.manual ? "" : " (auto)"}`;
       slider.value = String(s.index);
@@ -517,8 +648,20 @@ export async function start() {
     const loop = () => { if (nav.playing) frame(); requestAnimationFrame(loop); };
     frame();
     requestAnimationFrame(loop);
+    const timing = (n) => {  // ms per frame over n frames, each finished by the GPU
+      const px = new Uint8Array(4);
+      const t = performance.now();
+      for (let i = 0; i < n; i++) {
+        const j = (nav.index + i) % nav.n;
+        viewer.draw(views(), size, nav.entries[j], nav.stops, skyOf(j));
+        viewer.gl.readPixels(0, 0, 1, 1, viewer.gl.RGBA, viewer.gl.UNSIGNED_BYTE, px);
+      }
+      frame();
+      return (performance.now() - t) / n;
+    };
     window.meshprep = { nav, state, frame, setEye: (v) => { eye = clampToRoom(v, room); frame(); },
-      frames: () => frames, views: () => views().map((v) => v.eye) };
+      frames: () => frames, views: () => views().map((v) => v.eye), timing,
+      loadSeconds: (performance.now() - t0) / 1000, triangles: pkg.buffers.reduce((s, b) => s + b.indices.length / 3, 0) };
     document.body.dataset.state = "ready";
   } catch (e) {
     fail(e.message || String(e));

@@ -1,0 +1,78 @@
+"""The web viewer in headless Chromium (Debian's, driven by Playwright; WebGL 2 on SwiftShader,
+the CPU: software rendering, as in CI): load time and frames per second per package.
+
+    python bench/bench_web.py --package RUN/bake --scene scene.toml [--package ... --scene ...]
+        [--size 1024x768] [--frames 30] [--out bench_web.json]
+
+Each package is written as a site (`meshprep web`), served on localhost and opened; the page
+reports its load time (fetch, parse, upload, first frame) and the time per frame over
+``--frames`` frames, each finished by the GPU (a pixel read back), both windows side by side.
+"""
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--package", action="append", required=True)
+    ap.add_argument("--scene", action="append", required=True)
+    ap.add_argument("--size", default="1024x768")
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--out", default="bench_web.json")
+    args = ap.parse_args(argv)
+    if len(args.package) != len(args.scene):
+        sys.exit("give one --scene per --package")
+    from playwright.sync_api import sync_playwright
+
+    from meshprep.pipelines.web import make_server
+
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        sys.exit("no chromium: apt-get install chromium")
+    work = Path(tempfile.mkdtemp(prefix="meshprep-bench-web-"))
+    rows = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=ARGS)
+        for k, (package, scene) in enumerate(zip(args.package, args.scene)):
+            site = work / f"site{k}"
+            subprocess.run([sys.executable, "-m", "meshprep", "-q", "web", package, "--scene", scene, "-o", str(site)],
+                           check=True)
+            server = make_server(site, 0)
+            threading.Thread(target=server.serve_forever, daemon=True).start()
+            page = browser.new_page()
+            page.goto(f"http://127.0.0.1:{server.server_address[1]}/index.html?time=13:00&size={args.size}")
+            page.wait_for_function("document.body.dataset.state !== 'loading'", timeout=600_000)
+            if page.evaluate("document.body.dataset.state") != "ready":
+                sys.exit(f"{package}: {page.evaluate('window.meshprepError')}")
+            load = page.evaluate("window.meshprep.loadSeconds")
+            ms = page.evaluate(f"window.meshprep.timing({args.frames})")
+            tris = page.evaluate("window.meshprep.triangles")
+            views = len(page.evaluate("window.meshprep.views()"))
+            rows.append({"package": str(package), "triangles": int(tris), "glb_bytes": (site / "baked.glb").stat().st_size,
+                         "load_seconds": round(load, 3), "ms_per_frame": round(ms, 2),
+                         "frames_per_second": round(1000.0 / ms, 2), "views": views, "size": args.size,
+                         "renderer": "headless Chromium, WebGL 2 on SwiftShader (software, the CPU)"})
+            page.close()
+            server.shutdown()
+            server.server_close()
+        browser.close()
+    shutil.rmtree(work, ignore_errors=True)
+    Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
+    print(f"{'package':40s} {'triangles':>10s} {'GLB MB':>7s} {'load s':>7s} {'fps':>6s}")
+    for r in rows:
+        print(f"{r['package'][-40:]:40s} {r['triangles']:10,d} {r['glb_bytes'] / 1e6:7.1f} {r['load_seconds']:7.2f} "
+              f"{r['frames_per_second']:6.2f}  ({r['views']} views of {r['size']})")
+
+
+if __name__ == "__main__":
+    main()
