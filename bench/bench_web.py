@@ -5,7 +5,8 @@ the CPU: software rendering, as in CI): load time and frames per second per pack
         [--size 1024x768] [--frames 30] [--out bench_web.json]
 
 Each package is written as a site (`meshprep web`), served on localhost and opened; the page
-reports its load time (fetch, parse, upload, first frame) and the time per frame over
+reports its load time (fetch, parse, upload, first frame; in a fresh browser context, after
+the browser's GPU process started) and the time per frame over
 ``--frames`` frames, each finished by the GPU (a pixel read back), both windows side by side.
 """
 
@@ -43,13 +44,17 @@ def main(argv=None):
     rows = []
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=chromium, args=ARGS)
+        warm = browser.new_page()  # start the browser's GPU process (SwiftShader) before any timing
+        warm.set_content("<canvas id=c></canvas><script>document.getElementById('c').getContext('webgl2')</script>")
+        warm.close()
         for k, (package, scene) in enumerate(zip(args.package, args.scene)):
             site = work / f"site{k}"
             subprocess.run([sys.executable, "-m", "meshprep", "-q", "web", package, "--scene", scene, "-o", str(site)],
                            check=True)
             server = make_server(site, 0)
             threading.Thread(target=server.serve_forever, daemon=True).start()
-            page = browser.new_page()
+            context = browser.new_context()  # a fresh cache: the package is fetched, not reused
+            page = context.new_page()
             page.goto(f"http://127.0.0.1:{server.server_address[1]}/index.html?time=13:00&size={args.size}")
             page.wait_for_function("document.body.dataset.state !== 'loading'", timeout=600_000)
             if page.evaluate("document.body.dataset.state") != "ready":
@@ -62,7 +67,7 @@ def main(argv=None):
                          "load_seconds": round(load, 3), "ms_per_frame": round(ms, 2),
                          "frames_per_second": round(1000.0 / ms, 2), "views": views, "size": args.size,
                          "renderer": "headless Chromium, WebGL 2 on SwiftShader (software, the CPU)"})
-            page.close()
+            context.close()
             server.shutdown()
             server.server_close()
         browser.close()

@@ -172,6 +172,14 @@ def material_groups(mesh, max_triangles=20000, max_vertices=65535):
     return out
 
 
+def _rotation_key(F):
+    """(n, 3): each triangle's corners rotated to start at its smallest index (cyclic order kept)."""
+    F = np.asarray(F)
+    r = np.argmin(F, axis=1)
+    j = (np.arange(3)[None, :] + r[:, None]) % 3
+    return np.take_along_axis(F, j, axis=1)
+
+
 def _optimise(sub):
     """Vertex-cache then vertex-fetch order for one buffer; returns (face_order, vert_order)."""
     import meshoptimizer
@@ -180,9 +188,11 @@ def _optimise(sub):
     opt = np.empty_like(idx)
     meshoptimizer.optimize_vertex_cache(opt, idx, len(idx), sub.n_verts)
     tri = opt.reshape(-1, 3).astype(np.int64)
-    # which input face each output triangle is (meshoptimizer reorders, it may rotate)
-    key_in = np.sort(sub.faces, axis=1)
-    key_out = np.sort(tri, axis=1)
+    # which input face each output triangle is (meshoptimizer reorders, it may rotate a
+    # triangle, never flip it): keyed by the rotation that starts at the smallest index, so a
+    # face and its flipped twin (the same corners, the other winding) are told apart
+    key_in = _rotation_key(sub.faces)
+    key_out = _rotation_key(tri)
     order_in = np.lexsort(key_in.T[::-1])
     order_out = np.lexsort(key_out.T[::-1])
     face_order = np.empty(len(tri), np.int64)

@@ -114,3 +114,16 @@ def test_a_layout_matches_its_mesh_whatever_corner_its_triangles_start_at(rng):
     real = load_mesh(shared("meshes", "fandisk.obj"))
     buffers, _ = make_buffers(real, max_triangles=2000)
     assert all(b.matches(real) for b in KINDS["buffers"].as_stored(buffers))
+
+
+def test_a_face_and_its_flipped_twin_keep_their_windings():
+    """Two faces on the same three vertices with opposite windings (a two-sided patch in a
+    scan): each buffer face is traced back to the face with its own winding."""
+    rng = np.random.default_rng(5)
+    V = rng.uniform(0, 10, (400, 3))
+    F = rng.integers(0, 400, (600, 3))
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+    F = np.vstack([F, F[:50, ::-1], F[50:60]])  # 50 flipped twins, 10 plain duplicates
+    mesh = Mesh(V, F)
+    buffers, _ = make_buffers(mesh, max_triangles=200)
+    _check_exact(mesh, buffers, 200)
