@@ -283,3 +283,34 @@ def test_the_site_is_self_contained():
     for name in ("index.html", "viewer.js"):
         text = (assets / name).read_text()
         assert not re.search(r"https?://", text), name
+
+
+def test_a_compressed_package_is_decoded_into_the_site(browser, site, small_scene, tmp_path):
+    """`bake --compress` (EXT_meshopt_compression, KHR_mesh_quantization): meshprep web decodes
+    it (the viewer reads plain GLB) and the page draws what the uncompressed package's does
+    (the normals quantised within 0.4 deg: within 1/255 on average)."""
+    from meshprep.pipelines.web import _glb_json, make_server
+
+    folder, _ = small_scene
+    run = site["work"] / "run"
+    r = cli("bake", run / "cull" / "cull.ply", "--scene", folder / "scene.toml", "--lapse", run / "sky" / "lapse.json",
+            "--buffers", run / "buffers", "--filler", run / "split" / "filler_split.ply", "--compress",
+            "-o", tmp_path / "packed")
+    assert r.returncode == 0, r.stderr
+    assert "EXT_meshopt_compression" in _glb_json(tmp_path / "packed" / "baked.glb")["extensionsRequired"]
+    r = cli("web", tmp_path / "packed", "--scene", folder / "scene.toml", "-o", tmp_path / "site")
+    assert r.returncode == 0, r.stderr
+    assert not _glb_json(tmp_path / "site" / "baked.glb").get("extensionsRequired")
+    server = make_server(tmp_path / "site", 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html?time=13:00&size=160x120")
+        packed = canvas(page).astype(int)
+        page.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+    page = open_page(browser, site["url"] + "?time=13:00&size=160x120")
+    plain = canvas(page).astype(int)
+    page.close()
+    assert np.abs(packed - plain).mean() <= 1.0

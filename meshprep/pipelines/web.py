@@ -38,14 +38,17 @@ def site_scene(scene, period_s=30.0):
 
 def web_stage(inputs, params, progress):
     """inputs: ``package`` (checked: it must load), ``scene``; outputs: ``site`` — index.html,
-    viewer.js, baked.glb (the package's, byte for byte), lapse.json and scene.json."""
+    viewer.js, baked.glb (the package's, byte for byte; a compressed one decoded: the
+    viewer reads plain GLB), lapse.json, scene.json and the sky images."""
     t0 = time.perf_counter()
     package, scene = inputs["package"], inputs["scene"]
     glb = Path(package.folder) / "baked.glb"
     doc = _glb_json(glb)
-    if doc.get("extensionsRequired"):
-        raise InputError(f"{glb}: needs {', '.join(doc['extensionsRequired'])}, which the web viewer does not decode "
-                         "yet; bake again without --compress for the web")
+    required = doc.get("extensionsRequired") or []
+    unknown = sorted(set(required) - {"EXT_meshopt_compression", "KHR_mesh_quantization"})
+    if unknown:
+        raise InputError(f"{glb}: needs {', '.join(unknown)}, which meshprep does not read")
+    decoded = bool(required)  # the viewer reads plain GLB: a compressed package is decoded here
     scene_doc = site_scene(scene, params["period"])
     with progress.task("sky images", total=len(package.lapse["entries"])) as advance:
         skies, names = sky_images(scene, package.lapse, advance)
@@ -60,14 +63,22 @@ def web_stage(inputs, params, progress):
             (folder / "sky").mkdir()
         for name, data in skies.items():
             write_bytes(folder / name, data)
-        shutil.copyfile(glb, folder / "baked.glb")
+        if decoded:
+            from meshprep.gltf import read_glb, write_glb
+
+            meshes = read_glb(glb)
+            extras = doc.get("asset", {}).get("extras", {}).get("meshprep", {})
+            write_glb(folder / "baked.glb", meshes, origin=extras.get("origin_enu"),
+                      extras={k: v for k, v in extras.items() if k not in ("frame", "origin_enu")} or None)
+        else:
+            shutil.copyfile(glb, folder / "baked.glb")
         write_text(folder / "lapse.json", json.dumps(package.lapse, indent=1) + "\n")
         write_text(folder / "scene.json", json.dumps(scene_doc, indent=1) + "\n")
 
     report = {"stage": "web", "input_triangles": package.triangles, "output_triangles": package.triangles,
               "buffers": len(package.buffers), "entries": len(package.lapse["entries"]),
               "textured_buffers": sum(1 for b in package.buffers if b.get("texture") is not None),
-              "glb_bytes": glb.stat().st_size, "windows": [w.name for w in scene.windows],
+              "glb_bytes": glb.stat().st_size, "glb_decoded": decoded, "windows": [w.name for w in scene.windows],
               "sky_images": len(skies), "sky_bytes": int(sum(len(d) for d in skies.values())),
               "period_s": float(params["period"]), "seconds": round(time.perf_counter() - t0, 3)}
     return {"site": FolderContent(write)}, report
