@@ -314,3 +314,39 @@ def test_a_compressed_package_is_decoded_into_the_site(browser, site, small_scen
     plain = canvas(page).astype(int)
     page.close()
     assert np.abs(packed - plain).mean() <= 1.0
+
+
+def test_meshprep_serve_serves_the_site_and_the_head_stream(site, tmp_path):
+    import socket
+    import time
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    heads = tmp_path / "heads.txt"
+    heads.write_text("-55 52 1.6\n# a comment\n-54 51 1.5\n")
+    proc = subprocess.Popen([sys.executable, "-m", "meshprep", "serve", str(site["site"]), "--port", str(port),
+                             "--heads", str(heads)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert f"http://127.0.0.1:{port}/" in line, line
+        for _ in range(50):
+            try:
+                page = urllib.request.urlopen(f"http://127.0.0.1:{port}/index.html", timeout=5).read().decode()
+                break
+            except OSError:
+                time.sleep(0.1)
+        assert "viewer.js" in page
+        glb = urllib.request.urlopen(f"http://127.0.0.1:{port}/baked.glb", timeout=5).read()
+        assert glb == (site["site"] / "baked.glb").read_bytes()
+        events = urllib.request.urlopen(f"http://127.0.0.1:{port}/heads", timeout=10).read().decode()
+        assert [e for e in events.split("\n\n") if e.strip()] == ["data: -55.000000 52.000000 1.600000",
+                                                                 "data: -54.000000 51.000000 1.500000"]
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    bad = tmp_path / "bad_heads.txt"
+    bad.write_text("1 2\n")
+    r = cli("serve", site["site"], "--port", str(port), "--heads", bad)
+    assert r.returncode == 2 and "bad_heads.txt" in r.stderr and "line 1" in r.stderr, r.stderr

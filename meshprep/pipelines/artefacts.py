@@ -12,7 +12,8 @@ coordinates), ``meshes`` (several), ``lapse``
 (lapse.json), ``path`` (a file the stage reads itself: one probe), ``probes`` (a scene's probe
 files), ``sh`` (one probe's SH, JSON), ``buffers`` (a
 folder of buffer OBJs, buffers.glb and index_maps.npz; read back as the buffer layout),
-``package`` (baked.glb, lapse.json, shadow_uint32.npz and baked_view.png), ``picture``
+``package`` (baked.glb, lapse.json, shadow_uint32.npz and baked_view.png), ``site`` (the
+folder `meshprep web` wrote, checked and read by its server), ``picture``
 (a PNG drawn on request), ``frames`` (PNG frames), ``video`` (.mp4 or .gif), and
 ``folder`` (a folder a stage fills itself: the synthetic scene).
 """
@@ -266,6 +267,12 @@ def _save_package(result, folder):
     return result.write(Path(folder))
 
 
+def _load_site(folder):
+    from .web import check_site
+
+    return check_site(folder)
+
+
 def _load_package(folder):
     from meshprep.shading.runtime import BakedPackage
 
@@ -320,6 +327,7 @@ KINDS = {k.name: k for k in [
     Kind("meshes", load=_load_mesh),
     Kind("lapse", load=_load_lapse, save=_save_lapse, stored=_stored_lapse, suffixes=(".json",)),
     Kind("path", load=Path),
+    Kind("site", load=_load_site, folder=True),
     Kind("probes"),
     Kind("sh", save=_save_json, suffixes=(".json",)),
     Kind("buffers", load=_load_buffers, save=_save_buffers, stored=_stored_buffers, folder=True),

@@ -322,7 +322,7 @@ SERVE = Stage(
     params=(Param("port", int, 8000, "Port on 127.0.0.1", low=1, high=65535, cache=False),
             Param("heads", str, None, "Head positions: a file of `x y z` lines, or - for standard input",
                   metavar="FILE", cache=False)),
-    takes=(Port("site", "path", "The site's folder (`meshprep web` wrote it)", cli="SITE"),),
+    takes=(Port("site", "site", "The site's folder (`meshprep web` wrote it)", cli="SITE"),),
 )
 
 SYNTH = Stage(

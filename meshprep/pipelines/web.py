@@ -173,8 +173,13 @@ def heads_lines(source):
     path = Path(source)
     if not path.is_file():
         raise InputError(f"--heads {source}: no such file (one 'x y z' line per frame, or - for standard input)")
-    with open(path, encoding="utf-8") as fh:
-        yield from read_head_positions(fh)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            yield from read_head_positions(fh)
+    except InputError as exc:
+        raise InputError(f"--heads {source}: {exc}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"--heads {source}: not UTF-8 text (one 'x y z' line per frame)") from None
 
 
 def make_server(site, port=8000, heads=None, interval=1 / 30):
