@@ -92,6 +92,7 @@ def _load_trimesh(path, fmt):
     except Exception as exc:  # trimesh raises many types for corrupt files
         raise MeshError(f"{path}: cannot read as {fmt}: {_reason(exc)}") from None
     if isinstance(loaded, trimesh.Scene):
+        _warn_tinted_textures(path, loaded.geometry.values())
         with quiet_reader():
             parts = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
         if not parts:
@@ -157,6 +158,23 @@ def _part(path, fmt, g, textures):
         raise MeshError(f"{path}: {len(uv)} texture coordinates for {len(vertices)} vertices; the file is corrupt")
     return Mesh(vertices, faces, None, str(path), uv=np.asarray(uv, np.float64),
                 material=np.zeros(len(vertices), np.int32), textures=[texture])
+
+
+def _warn_tinted_textures(path, geometries):
+    """Say so where vertex colours multiply a texture (glTF's COLOR_0 with a base-colour
+    texture): meshprep keeps the texture and drops them."""
+    for g in geometries:
+        visual = getattr(g, "visual", None)
+        if getattr(visual, "kind", None) != "texture":
+            continue
+        colours = getattr(visual, "vertex_attributes", {}).get("color")
+        if colours is not None and np.asarray(colours).size and np.asarray(colours)[:, :3].min() < 255:
+            import logging
+
+            logging.getLogger("meshprep.meshio").warning(
+                "%s: its vertex colours multiply its texture (glTF's COLOR_0); meshprep keeps the texture and drops "
+                "the vertex colours", path)
+            return
 
 
 def _base_factor(material):
@@ -236,7 +254,27 @@ def texture_references(path, fmt):
             found.append(image)
     elif fmt == "glTF" and path.suffix.lower() == ".gltf":
         found = _gltf_images(path)
+    elif fmt == "glTF":
+        doc = _glb_doc(path)
+        if isinstance(doc, dict):
+            check_texture_transform(path, doc)
     return list(dict.fromkeys(found))
+
+
+def _glb_doc(path):
+    """A GLB's JSON chunk, or None where it has none that parses (the reader says why)."""
+    import json
+    import struct
+
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(20)
+            if len(head) < 20 or head[:4] != b"glTF":
+                return None
+            (n,) = struct.unpack_from("<I", head, 12)
+            return json.loads(fh.read(min(n, 64 << 20)))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
 
 
 def _gltf_images(path):
@@ -249,6 +287,7 @@ def _gltf_images(path):
         return []  # the reader says what is wrong with it
     if not isinstance(doc, dict):
         return []
+    check_texture_transform(path, doc)
     images, textures = doc.get("images") or [], doc.get("textures") or []
     wanted = set()
     for m in doc.get("materials") or []:
@@ -266,6 +305,16 @@ def _gltf_images(path):
                 raise MeshError(f"{path}: its base-colour image {uri} does not exist beside it")
             found.append(image)
     return found
+
+
+def check_texture_transform(path, doc):
+    """Refuse a glTF whose base-colour textures use ``KHR_texture_transform``: meshprep does not
+    apply it yet, and the atlas would be misplaced."""
+    for m in doc.get("materials") or []:
+        t = ((m or {}).get("pbrMetallicRoughness") or {}).get("baseColorTexture") or {}
+        if isinstance(t, dict) and "KHR_texture_transform" in (t.get("extensions") or {}):
+            raise MeshError(f"{path}: material {m.get('name', '?')!r} uses KHR_texture_transform, which meshprep does "
+                            "not apply yet; export the glTF with the transform baked into the texture coordinates")
 
 
 def _lines_starting(path, keyword):

@@ -371,3 +371,28 @@ def test_synth_textures_the_facades_per_chunk_and_the_ground(tmp_path):
     assert seen == facts["textures"]["chunk_atlases"]
     ground = load_mesh(tmp_path / "s" / "ground.ply")
     assert ground.textured and len(ground.textures) == 1 and (tmp_path / "s" / "ground_atlas0.png").is_file()
+
+
+def test_what_meshprep_does_not_apply_is_said(tmp_path, caplog):
+    """A glTF base-colour texture with KHR_texture_transform is refused (the atlas would be
+    misplaced); vertex colours that multiply a texture are dropped with a warning."""
+    folder = shared(*MASK).parent
+    doc = json.loads((folder / MASK[-1]).read_text())
+    for name in (MASK[-1].replace(".gltf", ".bin"), "Image_0.jpg"):
+        (tmp_path / name).write_bytes((folder / name).read_bytes())
+    moved = json.loads(json.dumps(doc))
+    moved["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["extensions"] = {
+        "KHR_texture_transform": {"offset": [0.5, 0.0]}}
+    moved["extensionsUsed"] = moved.get("extensionsUsed", []) + ["KHR_texture_transform"]
+    (tmp_path / "moved.gltf").write_text(json.dumps(moved))
+    with pytest.raises(MeshError, match="KHR_texture_transform"):
+        load_mesh(tmp_path / "moved.gltf")
+    import trimesh
+
+    mesh = trimesh.load(str(folder / MASK[-1]), force="mesh", process=False)
+    mesh.visual.vertex_attributes["color"] = np.tile([255, 0, 0, 255], (len(mesh.vertices), 1)).astype(np.uint8)
+    mesh.export(str(tmp_path / "tinted.glb"))
+    with caplog.at_level("WARNING", logger="meshprep"):
+        tinted = load_mesh(tmp_path / "tinted.glb")
+    assert tinted.textured
+    assert any("drops the vertex colours" in r.getMessage() for r in caplog.records), [r.getMessage() for r in caplog.records]
