@@ -115,19 +115,29 @@ def bake_stage(inputs, params, progress):
     steps = np.array([e["sun_direction_enu"] for e in lapse["entries"][::per]], np.float64)
     threads = params["threads"]
     chunks = concatenate(inputs["chunks"], name="chunks")
-    occluders = EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
+    scheduler = params.get("scheduler")
+    occluders = None if scheduler else EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
     normals = vertex_normals(mesh.vertices, mesh.faces)
     if mesh.textured:  # the interreflections see each vertex's mean albedo over its own footprint
         from meshprep.texture import vertex_albedo
 
         mesh = Mesh(mesh.vertices, mesh.faces, vertex_albedo(mesh), mesh.name, dict(mesh.meta),
                     **mesh.texture_fields(slice(None)))
-    try:
-        with progress.task("shadow rays", total=1) as advance:
-            bits, shadow_report = shadow_bits(mesh.vertices, normals, steps, occluders)
-            advance()
-    finally:
-        occluders.close()
+    if scheduler:  # the shadow rays as tasks on a Dask cluster: the same bits
+        from meshprep import cluster
+
+        with cluster.Cluster(scheduler) as c:
+            blocks = -(-mesh.n_verts // cluster.SHADOW_BLOCK)
+            with progress.task(f"shadow rays on {c.workers} workers", total=blocks) as advance:
+                bits, shadow_report = cluster.shadow_bits(c, mesh.vertices, normals, steps,
+                                                          [chunks, inputs["ground"], inputs["filler"]], advance)
+    else:
+        try:
+            with progress.task("shadow rays", total=1) as advance:
+                bits, shadow_report = shadow_bits(mesh.vertices, normals, steps, occluders)
+                advance()
+        finally:
+            occluders.close()
     receivers = EmbreeRays([mesh], threads)
     try:
         with progress.task("SH transfer", total=1) as advance:
@@ -164,7 +174,7 @@ def bake_stage(inputs, params, progress):
     report = {"stage": "bake", "input_triangles": int(mesh.n_faces), "output_triangles": int(mesh.n_faces),
               "vertices": int(mesh.n_verts), "shadow_steps": len(steps), "sh_order": order,
               "sh_coefficients": list(sh.NAMES[: sh.n_coefficients(order)]), **shadow_report, **transfer_report,
-              "rays_cast": int(rays), "rays_per_second": round(rays / seconds, 1), "threads": occluders.threads,
+              "rays_cast": int(rays), "rays_per_second": round(rays / seconds, 1), "threads": receivers.threads,
               "buffers": len(layout), "lit_share": round(float(bits.mean()), 6),
               "sky": {"probes": len(probes), "probes_with_sun": sum(1 for p in probes if p.get("sun_found")),
                       "entries": len(lapse["entries"])},
