@@ -9,8 +9,13 @@ block's shadow bits packed 8 to a byte. A worker builds its Embree scene once pe
 scene (cached on the worker, not per task); every worker builds it from the same arrays, so
 the rays and their answers are those of the single-process run, bit for bit.
 
-Done so far: bake's shadow bits. Not yet: lod's tiles, cull's ray batches, the transfer rays
-and the sky's per-probe work.
+bake's transfer rays go the same way: the runtime mesh, its albedo's luminance and the
+stratified directions scattered once, a block of vertices and their random turns (drawn on the
+client, in block order) in, the block's first-pass transfer and its rows of the bounce matrix
+out; the bounces run on the client.
+
+Done so far: bake's shadow bits and transfer. Not yet: lod's tiles, cull's ray batches and the
+sky's per-probe work.
 """
 
 import time
@@ -137,10 +142,71 @@ def shadow_bits(cluster, vertices, normals, sun_dirs, occluders, progress=None, 
               "skipped_facing_away": int(len(V) * up - cast), "shadow_seconds": round(seconds, 3),
               "shadow_rays_per_second": round(cast / seconds, 1) if seconds > 0 else None,
               "ray_offset_m": float(offset),
-              "cluster": {"scheduler": cluster.spec, "workers": cluster.workers, "tasks": len(starts),
+              "shadow_cluster": {"scheduler": cluster.spec, "workers": cluster.workers, "tasks": len(starts),
                           "bytes_scattered": int(scene_bytes), "bytes_sent": int(sent), "bytes_received": int(received),
                           "task_seconds_median": round(float(np.median(task_seconds)), 4) if task_seconds else 0.0,
                           "task_seconds_max": round(float(np.max(task_seconds)), 4) if task_seconds else 0.0,
                           "seconds_outside_tasks": round(max(seconds - sum(task_seconds) / max(cluster.workers, 1), 0.0),
                                                          3)}}
     return bits, report
+
+
+def _worker_transfer(key, ctx):
+    """The worker's transfer context (face normals, tangent frames) and Embree scene of the
+    runtime mesh, built once per scattered context ``key``."""
+    from distributed import get_worker
+
+    from .mesh import Mesh
+    from .rays import EmbreeRays
+    from .shading.transfer import _face_normals, tangent_frames
+
+    cache = get_worker().__dict__.setdefault("_meshprep_transfer", {})
+    if key not in cache:
+        cache.clear()
+        full = dict(ctx, face_n=_face_normals(ctx["V"], ctx["F"]), frames=tangent_frames(ctx["N"]))
+        cache[key] = (full, EmbreeRays([Mesh(ctx["V"], ctx["F"])], threads=1))
+    return cache[key]
+
+
+def _transfer_task(ctx, key, start, stop, angles):
+    from .shading.transfer import transfer_block
+
+    t = time.perf_counter()
+    full, rays = _worker_transfer(key, ctx)
+    T0, M, n_sky, n_back = transfer_block(full, rays, start, stop, angles)
+    return T0, M, n_sky, n_back, time.perf_counter() - t
+
+
+def transfer_blocks(cluster, progress=None):
+    """A ``map_blocks`` for :func:`meshprep.shading.transfer.sh_transfer` on ``cluster``; its
+    figures (tasks, bytes, seconds per task) are left in ``map_blocks.report``."""
+
+    def map_blocks(context, jobs):
+        t0 = time.perf_counter()
+        client = cluster.client
+        [scattered] = client.scatter([context], broadcast=True)
+        futures = [client.submit(_transfer_task, scattered, scattered.key, a, b, ang, pure=False) for a, b, ang in jobs]
+        from distributed import as_completed
+
+        where = {f.key: k for k, f in enumerate(futures)}
+        results = {}
+        for fut in as_completed(futures):
+            results[where[fut.key]] = fut.result()
+            if progress is not None:
+                progress()
+        scattered.release()
+        out = [results[k][:4] for k in range(len(jobs))]
+        seconds = [results[k][4] for k in range(len(jobs))]
+        ctx_bytes = sum(v.nbytes for v in context.values() if isinstance(v, np.ndarray)) * cluster.workers
+        received = sum(r[0].nbytes + r[1].data.nbytes + r[1].indices.nbytes + r[1].indptr.nbytes for r in out)
+        wall = time.perf_counter() - t0
+        map_blocks.report = {
+            "scheduler": cluster.spec, "workers": cluster.workers, "tasks": len(jobs), "bytes_scattered": int(ctx_bytes),
+            "bytes_sent": int(sum(ang.nbytes + 16 for _, _, ang in jobs)), "bytes_received": int(received),
+            "task_seconds_median": round(float(np.median(seconds)), 4) if seconds else 0.0,
+            "task_seconds_max": round(float(np.max(seconds)), 4) if seconds else 0.0,
+            "seconds_outside_tasks": round(max(wall - sum(seconds) / max(cluster.workers, 1), 0.0), 3)}
+        return out
+
+    map_blocks.report = {}
+    return map_blocks

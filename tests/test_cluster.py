@@ -58,7 +58,7 @@ def test_a_local_cluster_gives_the_single_process_bits(occluders):
     assert np.array_equal(got, want)
     assert 0.05 < want.mean() < 0.95  # some lit, some shadowed: the comparison means something
     assert crep["shadow_rays"] == rep["shadow_rays"] and crep["ray_offset_m"] == rep["ray_offset_m"]
-    info = crep["cluster"]
+    info = crep["shadow_cluster"]
     assert info["workers"] == 2 and info["tasks"] == -(-len(V) // 4000)
     assert info["bytes_sent"] >= V.nbytes + N.nbytes and info["bytes_received"] >= want.size // 8
 
@@ -100,3 +100,58 @@ def test_an_unreachable_scheduler_is_one_line_naming_it():
     assert time.perf_counter() - t < 30
     with pytest.raises(InputError, match="local:N"):
         cluster.Cluster("local:0")
+
+
+def test_the_transfer_on_a_cluster_is_the_single_process_one(occluders):
+    """sh_transfer's first pass as cluster tasks (the random turns drawn on the client in block
+    order): the same transfer, bit for bit, bounces included."""
+    from meshprep import cluster
+    from meshprep.normals import vertex_normals
+    from meshprep.rays import EmbreeRays
+    from meshprep.shading.transfer import sh_transfer
+
+    chunks = occluders[0]
+    sub = chunks.submesh(np.arange(chunks.n_faces) < 20_000)[0]
+    N = vertex_normals(sub.vertices, sub.faces)
+    rays = EmbreeRays([sub], threads=2)
+    try:
+        want, rep = sh_transfer(sub.vertices, N, sub.faces, sub.albedo, rays, 1, 16, 2, seed=5, block=1500)
+        with cluster.Cluster("local:2") as c:
+            runner = cluster.transfer_blocks(c)
+            got, crep = sh_transfer(sub.vertices, N, sub.faces, sub.albedo, rays, 1, 16, 2, seed=5, block=1500,
+                                    map_blocks=runner)
+    finally:
+        rays.close()
+    assert np.array_equal(got, want)
+    assert np.abs(want).max() > 0 and rep["bounce_matrix_nonzeros"] == crep["bounce_matrix_nonzeros"] > 0
+    assert runner.report["tasks"] == -(-sub.n_verts // 1500) and runner.report["workers"] == 2
+
+
+def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp_path):
+    """The command: `bake --scheduler local:2` writes baked.glb and shadow_uint32.npz byte for
+    byte as the single-process bake does; the report says what the cluster did."""
+    import json
+    import subprocess
+    import sys
+
+    folder, _ = small_scene
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "meshprep", *map(str, args)], capture_output=True, text=True,
+                              timeout=600)
+
+    mesh = tmp_path / "ground.ply"  # a runtime mesh of its own: the ground, cut to the room's side
+    from meshprep.meshio import load_mesh, write_ply
+
+    ground = load_mesh(folder / "ground.ply")
+    near = np.linalg.norm(ground.triangles().mean(axis=1)[:, :2] - [-55, 52], axis=1) < 60
+    write_ply(mesh, ground.submesh(near)[0])
+    assert cli("buffers", mesh, "-o", tmp_path / "buf").returncode == 0
+    common = ["bake", mesh, "--scene", folder / "scene.toml", "--buffers", tmp_path / "buf", "--transfer-rays", "16"]
+    r1 = cli(*common, "-o", tmp_path / "one", "--report", tmp_path / "one.json")
+    r2 = cli(*common, "-o", tmp_path / "two", "--scheduler", "local:2", "--report", tmp_path / "two.json")
+    assert r1.returncode == 0 and r2.returncode == 0, (r1.stderr, r2.stderr)
+    for name in ("baked.glb", "shadow_uint32.npz"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
+    rep = json.loads((tmp_path / "two.json").read_text())
+    assert rep["shadow_cluster"]["workers"] == 2 and rep["transfer_cluster"]["tasks"] >= 1

@@ -52,19 +52,68 @@ def tangent_frames(normals):
     return np.stack([T, B, N], axis=1)
 
 
+def _face_normals(V, F):
+    tri = V[F]
+    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
+def transfer_block(ctx, rays, start, stop, angles):
+    """One block of :func:`sh_transfer`'s first pass: vertices ``start:stop``, their random
+    turns ``angles``. Returns (T0 (B, n_coef) float64, the block's rows of the bounce matrix
+    (CSR), rays to the sky, rays meeting a back face). ``ctx`` holds the mesh (V, N, F), the
+    albedo's luminance, the stratified directions, the offset and the order — and, built once
+    by the caller, ``face_n`` and ``frames``."""
+    from scipy import sparse
+
+    V, N, F, rho, local = ctx["V"], ctx["N"], ctx["F"], ctx["rho"], ctx["local"]
+    face_n, frames, offset, order = ctx["face_n"], ctx["frames"], ctx["offset"], ctx["order"]
+    R = len(local)
+    sl = slice(start, stop)
+    B = stop - start
+    c, si = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    lx = local[None, :, 0] * c - local[None, :, 1] * si
+    ly = local[None, :, 0] * si + local[None, :, 1] * c
+    fr = frames[sl]
+    dirs = (lx[..., None] * fr[:, None, 0] + ly[..., None] * fr[:, None, 1]
+            + local[None, :, 2, None] * fr[:, None, 2])  # (B, R, 3)
+    origins = np.repeat(V[sl] + offset * N[sl], R, axis=0)
+    hit = rays.first_hits(origins, dirs.reshape(-1, 3))
+    sky = ~hit["hit"].reshape(B, R)
+    Y = sh.basis(dirs, order)  # (B, R, n_coef)
+    T0 = (math.pi / R) * np.einsum("br,brk->bk", sky, Y)
+    # rays that reach a front face of this mesh carry light back from it
+    ok = hit["hit"] & (hit["geom"] == 0)
+    prim = hit["prim"]
+    ok[ok] &= np.einsum("ij,ij->i", face_n[prim[ok]], dirs.reshape(-1, 3)[ok]) < 0
+    n_sky = int(sky.sum())
+    n_back = int((hit["hit"] & (hit["geom"] == 0)).sum() - ok.sum())
+    rows = np.repeat(np.arange(B), R)[ok]
+    u, v = hit["u"][ok], hit["v"][ok]
+    w = np.stack([1 - u - v, u, v], axis=1)  # (n_ok, 3)
+    corners = F[prim[ok]]  # (n_ok, 3)
+    rho_hit = (w * rho[corners]).sum(axis=1)
+    M = sparse.coo_matrix(((w * (rho_hit / R)[:, None]).reshape(-1), (np.repeat(rows, 3), corners.reshape(-1))),
+                          shape=(B, len(V))).tocsr()
+    return T0, M, n_sky, n_back
+
+
 def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=256, bounces=4, seed=0, offset=None,
-                block=4096):
+                block=4096, map_blocks=None):
     """Transfer coefficients (n_verts, n_coef) float32 and a report.
 
     ``rays`` is a facade over the mesh itself (geometry 0 = ``faces``): its hits are where
     interreflected light comes from. ``albedo`` (n_verts, 3) [0, 1] or None (:data:`~meshprep.colour.DEFAULT_ALBEDO`).
+    ``map_blocks(context, jobs)``, where given, runs :func:`transfer_block` for every job
+    elsewhere (a cluster: :func:`meshprep.cluster.transfer_blocks`) and returns the results in
+    job order; ``rays`` is then only asked for its ``extent``. The random numbers are drawn
+    here, once, in the order the blocks use them, so the result does not depend on where the
+    blocks run.
     """
     t0 = time.perf_counter()
     V = np.asarray(vertices, np.float64)
     N = np.asarray(normals, np.float64)
     F = np.asarray(faces, np.int64)
     rho = (np.full(len(V), float(REC709_Y @ DEFAULT_ALBEDO)) if albedo is None else np.asarray(albedo, np.float64) @ REC709_Y)
-    n_coef = sh.n_coefficients(order)
     rng = np.random.default_rng(seed)
     check_transfer_memory(len(V), transfer_rays)
     local = stratified_cosine(transfer_rays, rng)  # (R, 3): transfer_rays rounded to a square
@@ -73,42 +122,19 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
         offset = tolerance.transfer_offset(rays.extent if hasattr(rays, "extent") else float(np.ptp(V, axis=0).max()))
     from scipy import sparse
 
-    tri = V[F]
-    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    T0 = np.zeros((len(V), n_coef))
-    frames = tangent_frames(N)
-    blocks = []
-    n_sky = n_back = 0
-    for s in range(0, len(V), block):
-        sl = slice(s, min(s + block, len(V)))
-        B = sl.stop - sl.start
-        # a random turn about the normal per vertex decorrelates neighbours' strata
-        ang = rng.random(B) * 2 * math.pi
-        c, si = np.cos(ang)[:, None], np.sin(ang)[:, None]
-        lx = local[None, :, 0] * c - local[None, :, 1] * si
-        ly = local[None, :, 0] * si + local[None, :, 1] * c
-        fr = frames[sl]
-        dirs = (lx[..., None] * fr[:, None, 0] + ly[..., None] * fr[:, None, 1]
-                + local[None, :, 2, None] * fr[:, None, 2])  # (B, R, 3)
-        origins = np.repeat(V[sl] + offset * N[sl], R, axis=0)
-        hit = rays.first_hits(origins, dirs.reshape(-1, 3))
-        sky = ~hit["hit"].reshape(B, R)
-        Y = sh.basis(dirs, order)  # (B, R, n_coef)
-        T0[sl] = (math.pi / R) * np.einsum("br,brk->bk", sky, Y)
-        # rays that reach a front face of this mesh carry light back from it
-        ok = hit["hit"] & (hit["geom"] == 0)
-        prim = hit["prim"]
-        ok[ok] &= np.einsum("ij,ij->i", face_n[prim[ok]], dirs.reshape(-1, 3)[ok]) < 0
-        n_sky += int(sky.sum())
-        n_back += int((hit["hit"] & (hit["geom"] == 0)).sum() - ok.sum())
-        rows = np.repeat(np.arange(B), R)[ok]
-        u, v = hit["u"][ok], hit["v"][ok]
-        w = np.stack([1 - u - v, u, v], axis=1)  # (n_ok, 3)
-        corners = F[prim[ok]]  # (n_ok, 3)
-        rho_hit = (w * rho[corners]).sum(axis=1)
-        M = sparse.coo_matrix(((w * (rho_hit / R)[:, None]).reshape(-1), (np.repeat(rows, 3), corners.reshape(-1))),
-                              shape=(B, len(V))).tocsr()
-        blocks.append(M)
+    # a random turn about the normal per vertex decorrelates neighbours' strata (drawn in block order)
+    angles = rng.random(len(V)) * 2 * math.pi
+    context = {"V": V, "N": N, "F": F, "rho": rho, "local": local, "offset": float(offset), "order": order}
+    jobs = [(s, min(s + block, len(V)), angles[s:min(s + block, len(V))]) for s in range(0, len(V), block)]
+    if map_blocks is None:
+        context["face_n"], context["frames"] = _face_normals(V, F), tangent_frames(N)
+        results = [transfer_block(context, rays, *job) for job in jobs]
+    else:
+        results = map_blocks(context, jobs)
+    T0 = np.concatenate([r[0] for r in results]) if results else np.zeros((0, sh.n_coefficients(order)))
+    blocks = [r[1] for r in results]
+    n_sky = sum(r[2] for r in results)
+    n_back = sum(r[3] for r in results)
     M = sparse.vstack(blocks, format="csr") if blocks else sparse.csr_matrix((len(V), len(V)))
     first = time.perf_counter() - t0
     total = T0.copy()
