@@ -3,7 +3,6 @@ process, a worker killed mid-stage changes nothing, an unreachable scheduler is 
 
 import os
 import signal
-import threading
 import time
 
 import numpy as np
@@ -75,17 +74,14 @@ def test_a_worker_killed_mid_stage_changes_nothing(occluders):
         victim = sorted(pids.values())[0]
         killed = []
 
-        def kill():
-            time.sleep(1.5)  # the scene scattered, tasks running
-            os.kill(victim, signal.SIGKILL)
-            killed.append(time.perf_counter())
+        def kill_at_the_first_result():  # the stage's progress callback: the other tasks still to come
+            if not killed:
+                os.kill(victim, signal.SIGKILL)
+                killed.append(time.perf_counter())
 
-        t = threading.Thread(target=kill)
-        t.start()
-        got, _ = cluster.shadow_bits(c, V, N, L, list(occluders), block=1000)
+        got, _ = cluster.shadow_bits(c, V, N, L, list(occluders), progress=kill_at_the_first_result, block=1000)
         done = time.perf_counter()
-        t.join()
-        after = c.client.run(os.getpid)
+        after = c.client.run(os.getpid, on_error="ignore")  # the live workers (the dead one may still be listed)
     assert killed and killed[0] < done  # killed before the stage finished
     assert victim not in after.values()  # that process is gone (its tasks ran elsewhere or again)
     assert np.array_equal(got, want)
