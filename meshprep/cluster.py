@@ -33,7 +33,7 @@ class Cluster:
     a context manager that closes what it started. Raises :class:`InputError` naming the
     address where the scheduler cannot be reached."""
 
-    def __init__(self, spec, timeout=10.0):
+    def __init__(self, spec, timeout=10.0, worker_timeout=60.0):
         try:
             from distributed import Client, LocalCluster
         except ImportError:
@@ -48,28 +48,53 @@ class Cluster:
 
             logging.getLogger("distributed").setLevel(logging.ERROR)
             self.local = LocalCluster(n_workers=int(n), threads_per_worker=1, processes=True, dashboard_address=None)
-            self.client = Client(self.local)
+            try:
+                self.client = Client(self.local)
+            except Exception:
+                self.local.close()
+                raise
         else:
             try:
                 self.client = Client(self.spec, timeout=timeout)
             except (OSError, TimeoutError, ValueError) as exc:
                 raise InputError(f"--scheduler {spec}: cannot reach the scheduler ({exc.__class__.__name__}: "
                                  f"{str(exc).splitlines()[0] if str(exc) else 'no answer'})") from None
+            try:  # a scheduler without workers would take the tasks and never run them
+                self.client.wait_for_workers(1, timeout=worker_timeout)
+            except (TimeoutError, OSError):
+                self.client.close()
+                raise InputError(f"--scheduler {spec}: the scheduler has no workers (none joined within "
+                                 f"{worker_timeout:.0f} s); start some with `dask worker {spec}`") from None
 
     @property
     def workers(self):
         return len(self.client.scheduler_info()["workers"])
 
     def close(self):
-        self.client.close()
-        if self.local is not None:
-            self.local.close()
+        """Close the client (and a LocalCluster it started); a remote worker drops the scenes it
+        keeps for meshprep (a full-resolution scene each) first."""
+        try:
+            if self.local is None:
+                self.client.run(_forget, on_error="ignore")
+        finally:
+            self.client.close()
+            if self.local is not None:
+                self.local.close()
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _forget():
+    """On a worker: drop the scenes meshprep's tasks keep there."""
+    from distributed import get_worker
+
+    w = get_worker()
+    for name in ("_meshprep_rays", "_meshprep_transfer"):
+        w.__dict__.pop(name, None)
 
 
 def _worker_rays(key, parts):

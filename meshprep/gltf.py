@@ -355,7 +355,8 @@ def read_glb(path, textures=True):
         if ref is None:
             return None
         src = doc["textures"][ref["index"]]["source"]
-        if src not in atlases:
+        factor = tuple(float(x) for x in pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])[:3])
+        if src not in atlases:  # each image decoded once
             from .texture import texture_from_bytes
 
             image = doc["images"][src]
@@ -363,9 +364,13 @@ def read_glb(path, textures=True):
                 raise InputError(f"{path}: image {src} is not embedded (meshprep reads embedded atlases)")
             v = doc["bufferViews"][image["bufferView"]]
             data = bytes(blob[v.get("byteOffset", 0):v.get("byteOffset", 0) + v["byteLength"]])
-            factor = pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])[:3]
-            atlases[src] = texture_from_bytes(data, f"{path}", f"{path}: image {src}", factor)
-        return atlases[src]
+            atlases[src] = {None: texture_from_bytes(data, f"{path}", f"{path}: image {src}")}
+        if factor not in atlases[src]:  # one Texture per image and factor (materials may share an image)
+            from .texture import Texture
+
+            base = atlases[src][None]
+            atlases[src][factor] = Texture(base.name, base.image, factor, base.encoded, base.mime)
+        return atlases[src][factor]
 
     legacy = doc.get("asset", {}).get("generator") == "meshprep" and "extras" not in doc.get("asset", {})
     transforms = _mesh_transforms(doc)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path, write_bytes
+from .atomic import atomic_path, write_bytes, write_text
 from .errors import MeshError
 from .mesh import Mesh, check_mesh, concatenate
 
@@ -277,6 +277,36 @@ def _glb_doc(path):
         return None
 
 
+def companion_files(path):
+    """The files a mesh file names and that exist — an OBJ's MTL libraries and their atlases,
+    a PLY's ``TextureFile``, a .gltf's buffers and images —, in the file's order: what a cache
+    key and the overlap check must see besides the mesh file itself."""
+    import json
+    from urllib.parse import unquote
+
+    path = Path(path)
+    fmt = mesh_format(path)
+    out = []
+    try:
+        if fmt == "OBJ":
+            for lib in _lines_starting(path, "mtllib"):
+                mtl = path.parent / lib
+                if mtl.is_file():
+                    out.append(mtl)
+                    out += [mtl.parent / _map_name(mtl.parent, r) for r in _lines_starting(mtl, "map_Kd")]
+        elif fmt == "PLY":
+            out = [path.parent / n for n in _ply_texture_files(path)]
+        elif fmt == "glTF" and path.suffix.lower() == ".gltf":
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            for item in (doc.get("buffers") or []) + (doc.get("images") or []):
+                uri = (item or {}).get("uri")
+                if isinstance(uri, str) and not uri.startswith("data:"):
+                    out.append(path.parent / unquote(uri))
+    except (OSError, ValueError, UnicodeDecodeError, MeshError, AttributeError, TypeError):
+        return []  # the reader says what is wrong with the file
+    return [p for p in dict.fromkeys(out) if p.is_file()]
+
+
 def _gltf_images(path):
     import json
     from urllib.parse import unquote
@@ -393,6 +423,14 @@ def _read_textured_ply(path, atlases):
     material = np.full(len(V), -1, np.int32)
     material[F.reshape(-1)] = np.repeat(face["texnumber"], 3)
     textures = [read_atlas(p, path) for p in atlases]
+    for line in data[:max(end, 0)].decode("latin-1").splitlines():  # a base-colour factor per atlas
+        parts = line.split()
+        if parts[:2] == ["comment", "TextureFactor"] and len(parts) == 6:
+            try:
+                k = int(parts[2])
+                textures[k].factor = np.array([float(x) for x in parts[3:6]], np.float32)
+            except (ValueError, IndexError):
+                raise MeshError(f"{path}: a bad TextureFactor comment: {line!r}") from None
     return Mesh(V, F, albedo, str(path), uv=uv, material=material, textures=textures)
 
 
@@ -511,6 +549,8 @@ def write_ply(path, mesh, double=None):
         vert["texture_u"], vert["texture_v"] = stored["uv"][:, 0], stored["uv"][:, 1]
         face["texnumber"] = stored["material"][mesh.faces[:, 0]] if len(mesh.faces) else []
         header += [f"comment TextureFile {n}" for n in names]
+        header += [f"comment TextureFactor {k} " + " ".join(f"{float(x):.9g}" for x in t.factor)
+                   for k, t in enumerate(stored["textures"]) if not np.all(t.factor == 1.0)]
     header += [f"element vertex {len(V)}", f"property {ptype} x", f"property {ptype} y", f"property {ptype} z"]
     if mesh.albedo is not None:
         header += ["property uchar red", "property uchar green", "property uchar blue"]
@@ -527,10 +567,51 @@ def write_ply(path, mesh, double=None):
         fh.write(face.tobytes())
 
 
+def _write_textured_obj(path, mesh, normals=None):
+    """A textured mesh as OBJ + MTL: ``vt`` per vertex, one material per atlas (``map_Kd``, the
+    atlases beside it in their own bytes, ``Kd`` the factor), faces grouped by ``usemtl``;
+    untextured faces under a material of their own (no map). Written atomically, each file."""
+    path = Path(path)
+    stored = _stored_texture(mesh)
+    names = atlas_names(path, stored["textures"])
+    mtl = path.with_suffix(".mtl")
+    if any(not np.all(t.factor == 1.0) for t in stored["textures"]):
+        import logging
+
+        logging.getLogger("meshprep.meshio").warning(
+            "%s: an atlas's base-colour factor is written as the material's Kd, which meshprep (and most readers) "
+            "ignore beside a map_Kd; write .ply to keep it", path)
+    lines = []
+    for k, (name, tex) in enumerate(zip(names, stored["textures"])):
+        lines += [f"newmtl atlas{k}", "Kd " + " ".join(f"{float(x):.6g}" for x in tex.factor), f"map_Kd {name}", ""]
+    lines += ["newmtl untextured", "Kd 0.5 0.5 0.5", ""]
+    for name, tex in zip(names, stored["textures"]):
+        write_bytes(path.parent / name, tex.image_bytes()[0])
+    write_text(mtl, "\n".join(lines))
+    V = np.asarray(mesh.vertices)
+    out = [f"# meshprep: {mesh.n_verts} vertices, {mesh.n_faces} triangles, {len(names)} atlas(es)",
+           f"mtllib {mtl.name}"]
+    out += ["v %.9g %.9g %.9g" % tuple(r) for r in V]
+    out += ["vt %.9g %.9g" % tuple(t) for t in stored["uv"]]
+    if normals is not None:
+        out += ["vn %.6f %.6f %.6f" % tuple(n) for n in np.asarray(normals)]
+    fm = stored["material"][mesh.faces[:, 0]] if mesh.n_faces else np.zeros(0, np.int32)
+    F = np.asarray(mesh.faces) + 1
+    for k in np.unique(fm):
+        out.append(f"usemtl {'untextured' if k < 0 else f'atlas{k}'}")
+        if normals is not None:
+            out += ["f %d/%d/%d %d/%d/%d %d/%d/%d" % (a, a, a, b, b, b, c, c, c) for a, b, c in F[fm == k]]
+        else:
+            out += ["f %d/%d %d/%d %d/%d" % (a, a, b, b, c, c) for a, b, c in F[fm == k]]
+    write_text(path, "\n".join(out) + "\n")
+
+
 def write_obj(path, mesh, normals=None):
     """Write ``mesh`` as Wavefront OBJ, atomically: ``v x y z [r g b]`` (linear albedo in
     [0, 1], the common vertex-colour extension), ``vn`` if ``normals`` (n_verts, 3), faces
     1-based."""
+    if mesh.textured:
+        return _write_textured_obj(path, mesh, normals)
     V = np.asarray(mesh.vertices)
     cols = [V]
     fmt = "v %.9g %.9g %.9g"

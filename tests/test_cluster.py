@@ -151,3 +151,16 @@ def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
     rep = json.loads((tmp_path / "two.json").read_text())
     assert rep["shadow_cluster"]["workers"] == 2 and rep["transfer_cluster"]["tasks"] >= 1
+
+
+def test_a_scheduler_without_workers_is_refused():
+    from distributed import LocalCluster
+
+    from meshprep import cluster
+
+    empty = LocalCluster(n_workers=0, dashboard_address=None)
+    try:
+        with pytest.raises(InputError, match="has no workers"):
+            cluster.Cluster(empty.scheduler_address, worker_timeout=2)
+    finally:
+        empty.close()

@@ -396,3 +396,35 @@ def test_what_meshprep_does_not_apply_is_said(tmp_path, caplog):
         tinted = load_mesh(tmp_path / "tinted.glb")
     assert tinted.textured
     assert any("drops the vertex colours" in r.getMessage() for r in caplog.records), [r.getMessage() for r in caplog.records]
+
+
+def test_factor_and_obj_output_survive_the_round_trip(tmp_path):
+    """A textured mesh written as PLY keeps its atlases' base-colour factors (what the next
+    stage reads is what it would get in memory); written as OBJ it is OBJ + MTL + atlases,
+    read back textured with the same texture coordinates."""
+    from meshprep.meshio import ply_stored, write_mesh
+
+    mesh = load_mesh(two_material_obj(tmp_path))
+    mesh.textures[0].factor = np.array([0.5, 0.25, 1.0], np.float32)
+    (tmp_path / "out").mkdir()
+    write_mesh(tmp_path / "out" / "m.ply", mesh)
+    back = load_mesh(tmp_path / "out" / "m.ply")
+    assert [t.factor.tolist() for t in back.textures] == [t.factor.tolist() for t in ply_stored(mesh).textures]
+    mesh.textures[0].factor = np.ones(3, np.float32)
+    write_mesh(tmp_path / "out" / "m.obj", mesh)
+    obj = load_mesh(tmp_path / "out" / "m.obj")
+    assert obj.textured and len(obj.textures) == 2 and obj.n_faces == mesh.n_faces
+    key = lambda m: sorted(map(tuple, np.round(np.hstack([m.vertices, m.uv]), 6).tolist()))  # noqa: E731
+    assert key(obj) == key(mesh)
+    assert {t.image.tobytes() for t in obj.textures} == {t.image.tobytes() for t in mesh.textures}
+
+
+def test_the_run_cache_and_the_overlap_check_see_the_atlases():
+    """A scene's files include what its meshes name (atlases, MTL libraries, glTF buffers):
+    an edited atlas is a new input to the run's cache."""
+    from meshprep.manifest import load_scene
+    from meshprep.pipelines.artefacts import scene_files
+
+    shared(*MASK)
+    files = {p.name for p in scene_files(load_scene(SCENE), "chunks")}
+    assert {MASK[-1], MASK[-1].replace(".gltf", ".bin"), "Image_0.jpg"} <= files

@@ -357,8 +357,8 @@ def save(kind, obj, path, force=True):
 SCENE_PARTS = ("chunks", "ground", "filler", "probes")
 
 
-def scene_files(scene, part):
-    """The files behind ``scene.<part>`` (a list of paths; empty when the scene has none)."""
+def part_files(scene, part):
+    """The files ``scene.<part>`` names (a list of paths; empty when the scene has none)."""
     if part == "chunks":
         return list(scene.model.chunks)
     if part in ("ground", "filler"):
@@ -369,6 +369,18 @@ def scene_files(scene, part):
     raise KeyError(f"a scene has no part {part!r}; it has {', '.join(SCENE_PARTS)}")
 
 
+def scene_files(scene, part):
+    """Every file behind ``scene.<part>``: :func:`part_files` and, for meshes, the files each
+    names (MTL libraries, atlases, glTF buffers) — what the run's cache key hashes and what no
+    output may overwrite."""
+    from meshprep.meshio import companion_files
+
+    files = part_files(scene, part)
+    if part == "probes":
+        return files
+    return [f for p in files for f in [p, *companion_files(p)]]
+
+
 def scene_part(scene, part, progress=None):
     """``scene.<part>`` loaded: ``chunks`` a list of Mesh (one per chunk file), ``ground``
     and ``filler`` a Mesh or None, ``probes`` the list of probe paths (the sky stage reads
@@ -377,7 +389,7 @@ def scene_part(scene, part, progress=None):
 
     from ..progress import Silent
 
-    files = scene_files(scene, part)
+    files = part_files(scene, part)
     if part == "probes":
         return files
     units = scene.model.units

@@ -37,7 +37,7 @@ from .registry import run_params, stage_key
 log = logging.getLogger("meshprep.run")
 
 #: bump when a stage's code changes what it writes, so that old caches are not reused
-CODE_VERSION = "3"
+CODE_VERSION = "4"
 
 
 class FileHashes:

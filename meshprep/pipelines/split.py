@@ -17,6 +17,12 @@ def split_stage(inputs, params, progress):
     if filler is None:
         return {"filler": None, "picture": None}, {"stage": "split", "input_triangles": 0, "output_triangles": 0,
                                                    "seconds": 0.0, "note": "the scene has no filler"}
+    if filler.textured:  # the seed's CAD filler was untextured; its vertex colour stays
+        import logging
+
+        logging.getLogger("meshprep.split").warning(
+            "%s: the filler's texture atlases are dropped (the filler is repaired untextured; its vertex colour, "
+            "the mean of its texels, is kept)", filler.name)
     scan = concatenate(inputs["scan"], name="scan") if inputs.get("scan") else None
     max_edge = params["max_edge"]
     if max_edge is None:

@@ -338,7 +338,7 @@ in vec2 ndc;
 out vec4 colour;
 const float PI = 3.14159265358979;
 vec3 texel(ivec2 p, ivec2 size) {
-  p.x = (p.x % size.x + size.x) % size.x;
+  p.x = p.x - size.x * int(floor(float(p.x) / float(size.x)));  // wraps negative x too (% is undefined there)
   p.y = clamp(p.y, 0, size.y - 1);
   vec4 c = texelFetch(probe, p, 0) * 255.0;
   return c.a > 0.0 ? (c.rgb + 0.5) / 256.0 * exp2(c.a - 128.0) : vec3(0.0);
@@ -458,6 +458,11 @@ export class Viewer {
       if (!d.image || this.atlases.has(d.image.key)) continue;
       const blob = new Blob([d.image.bytes], { type: d.image.mime });
       const bitmap = await createImageBitmap(blob, { colorSpaceConversion: "none", premultiplyAlpha: "none" });
+      const most = gl.getParameter(gl.MAX_TEXTURE_SIZE);
+      if (bitmap.width > most || bitmap.height > most) {
+        throw new Error(`baked.glb: an atlas of ${bitmap.width} x ${bitmap.height} texels is larger than this ` +
+          `browser's WebGL allows (${most}); cut or scale the atlas`);
+      }
       const tex = gl.createTexture();
       gl.bindTexture(gl.TEXTURE_2D, tex);
       gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
