@@ -246,6 +246,12 @@ export function parseGLB(buffer, name = "baked.glb") {
 
 // -- shaders ------------------------------------------------------------------------------------
 
+// the sRGB curve (linear below 0.0031308), as the runtime's shaders have it
+const SRGB = `vec3 srgb(vec3 x) {
+  vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
+  return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
+}`;
+
 const LIGHT = `
 uniform mat4 mvp;
 uniform int word;
@@ -262,10 +268,7 @@ in vec4 in_mask;
 in vec4 in_t0;
 in vec4 in_t1;
 in vec4 in_t2;
-vec3 srgb(vec3 x) {
-  vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
-  return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
-}
+${SRGB}
 vec3 irradiance() {
   float w = in_mask[word];
   float q = floor(w / divisor);
@@ -313,10 +316,7 @@ uniform vec3 factor;
 in vec3 v_light;
 in vec2 v_uv;
 out vec4 colour;
-vec3 srgb(vec3 x) {
-  vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
-  return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
-}
+${SRGB}
 void main() {
   vec3 x = clamp(v_light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
   colour = vec4(srgb(x), 1.0);
@@ -337,6 +337,7 @@ uniform float exposure;
 in vec2 ndc;
 out vec4 colour;
 const float PI = 3.14159265358979;
+${SRGB}
 vec3 texel(ivec2 p, ivec2 size) {
   p.x = p.x - size.x * int(floor(float(p.x) / float(size.x)));  // wraps negative x too (% is undefined there)
   p.y = clamp(p.y, 0, size.y - 1);
@@ -354,10 +355,7 @@ void main() {
   ivec2 i = ivec2(floor(st));
   vec3 L = mix(mix(texel(i, size), texel(i + ivec2(1, 0), size), f.x),
                mix(texel(i + ivec2(0, 1), size), texel(i + ivec2(1, 1), size), f.x), f.y);
-  vec3 x = clamp(exposure * L, 0.0, 1.0);
-  vec3 lo = 12.92 * x;
-  vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
-  colour = vec4(mix(lo, hi, step(vec3(0.0031308), x)), 1.0);
+  colour = vec4(srgb(clamp(exposure * L, 0.0, 1.0)), 1.0);
 }`;
 
 function program(gl, vs, fs) {
@@ -372,6 +370,22 @@ function program(gl, vs, fs) {
   gl.linkProgram(p);
   if (!gl.getProgramParameter(p, gl.LINK_STATUS)) throw new Error("program: " + gl.getProgramInfoLog(p));
   return p;
+}
+
+// an image as a texture, its bytes as they are (no flip, no colour conversion, no premultiplying),
+// repeating; `internal` its format (SRGB8_ALPHA8: decoded from sRGB per texel), `filter` both filters
+function upload(gl, bitmap, internal, filter) {
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
+  gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
+  gl.pixelStorei(gl.UNPACK_COLORSPACE_CONVERSION_WEBGL, gl.NONE);
+  gl.texImage2D(gl.TEXTURE_2D, 0, internal, gl.RGBA, gl.UNSIGNED_BYTE, bitmap);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, filter);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, filter);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.REPEAT);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.REPEAT);
+  return tex;
 }
 
 // -- the renderer -------------------------------------------------------------------------------
@@ -409,14 +423,7 @@ export class Viewer {
       const r = await fetch(name);
       if (!r.ok) throw new Error(`${name}: ${r.status} ${r.statusText}`);
       const bitmap = await createImageBitmap(await r.blob(), { colorSpaceConversion: "none", premultiplyAlpha: "none" });
-      const gl = this.gl, tex = gl.createTexture();
-      gl.bindTexture(gl.TEXTURE_2D, tex);
-      gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
-      gl.pixelStorei(gl.UNPACK_COLORSPACE_CONVERSION_WEBGL, gl.NONE);
-      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA8, gl.RGBA, gl.UNSIGNED_BYTE, bitmap);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-      this.skies.set(name, tex);
+      this.skies.set(name, upload(this.gl, bitmap, this.gl.RGBA8, this.gl.NEAREST));  // RGBE: read exactly
     }
     return this.skies.get(name);
   }
@@ -463,16 +470,7 @@ export class Viewer {
         throw new Error(`baked.glb: an atlas of ${bitmap.width} x ${bitmap.height} texels is larger than this ` +
           `browser's WebGL allows (${most}); cut or scale the atlas`);
       }
-      const tex = gl.createTexture();
-      gl.bindTexture(gl.TEXTURE_2D, tex);
-      gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
-      gl.pixelStorei(gl.UNPACK_COLORSPACE_CONVERSION_WEBGL, gl.NONE);
-      gl.texImage2D(gl.TEXTURE_2D, 0, gl.SRGB8_ALPHA8, gl.RGBA, gl.UNSIGNED_BYTE, bitmap);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.LINEAR);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.LINEAR);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.REPEAT);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.REPEAT);
-      this.atlases.set(d.image.key, tex);
+      this.atlases.set(d.image.key, upload(gl, bitmap, gl.SRGB8_ALPHA8, gl.LINEAR));  // decoded per texel, then filtered
     }
   }
 
