@@ -215,6 +215,28 @@ def test_the_eye_stays_in_the_room_and_stereo_is_the_separation_apart(browser, s
         e = np.array(page.evaluate("window.meshprep.state().eye"))
         assert (e >= lo - 1e-9).all() and (e <= hi + 1e-9).all()
     page.close()
+    # the mouse: a drag across the view moves the eye along the first window, the wheel toward
+    # it or away; within the box
+    page = open_page(browser, site["url"] + "?time=13:00&size=160x120")
+    w = scene.windows[0]
+    across, up = np.asarray(w.u) / np.linalg.norm(w.u), np.asarray(w.v) / np.linalg.norm(w.v)
+    start = np.array(page.evaluate("window.meshprep.state().eye"))
+    page.mouse.move(80, 60)
+    page.mouse.down()
+    page.mouse.move(40, 40, steps=4)  # 40 px left, 20 px up
+    page.mouse.up()
+    moved = np.array(page.evaluate("window.meshprep.state().eye")) - start
+    assert moved @ across < -0.1 and moved @ up > 0.05, moved
+    before = np.array(page.evaluate("window.meshprep.state().eye"))
+    page.mouse.wheel(0, -200)
+    page.wait_for_timeout(200)
+    assert (np.array(page.evaluate("window.meshprep.state().eye")) - before) @ np.asarray(w.normal) > 0.1
+    for _ in range(10):
+        page.mouse.wheel(0, -5000)
+    page.wait_for_timeout(200)
+    e = np.array(page.evaluate("window.meshprep.state().eye"))
+    assert (e >= lo - 1e-9).all() and (e <= hi + 1e-9).all()
+    page.close()
     page = open_page(browser, site["url"] + "?time=13:00&size=160x120&stereo=1&separation=0.08")
     eyes = np.array(page.evaluate("window.meshprep.views()"))
     assert len(eyes) == 2 * len(scene.windows)
@@ -350,3 +372,43 @@ def test_meshprep_serve_serves_the_site_and_the_head_stream(site, tmp_path):
     bad.write_text("1 2\n")
     r = cli("serve", site["site"], "--port", str(port), "--heads", bad)
     assert r.returncode == 2 and "bad_heads.txt" in r.stderr and "line 1" in r.stderr, r.stderr
+
+
+def test_a_textured_package_in_the_browser(browser, tmp_path):
+    """The real textured scan baked, in the page: its atlas per fragment, as the GLSL runtime
+    draws it (mean <= 2/255, p99 <= 8/255 over the model's pixels)."""
+    from conftest import ROOT, shared
+    from meshprep.manifest import load_scene
+    from meshprep.pipelines.web import make_server
+    from meshprep.shading.evaluate import step_constants
+    from meshprep.shading.raster import render_package
+    from meshprep.shading.runtime import BakedPackage, Renderer
+
+    shared("meshes", "textured", "bali_mask")
+    scene_path = ROOT / "tests" / "data" / "textured_scan.toml"
+    r = cli("run", scene_path, "-o", tmp_path / "run", "--no-timelapse", "--frames", "13:00")
+    assert r.returncode == 0, r.stderr
+    assert cli("web", tmp_path / "run" / "bake", "--scene", scene_path, "-o", tmp_path / "site").returncode == 0
+    server = make_server(tmp_path / "site", 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html?time=13:00&size=320x240")
+        assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
+        web = canvas(page).astype(int)
+        page.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+    scene = load_scene(scene_path)
+    pkg = BakedPackage.load(tmp_path / "run" / "bake")
+    assert all(b["texture"] is not None for b in pkg.buffers)
+    c = step_constants(pkg.lapse["entries"][pkg.entry_at("13:00")])
+    renderer = Renderer(pkg, (320, 240))
+    try:
+        ours = renderer.frame(scene.windows[0], scene.room.center, c).astype(int)
+    finally:
+        renderer.release()
+    cover = render_package(pkg, c, scene.windows[0], scene.room.center, (320, 240))[1]
+    d = np.abs(web - ours)[cover]
+    assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8, (d.mean(axis=0), d.max())
+    assert (web[cover].max(axis=1) - web[cover].min(axis=1)).mean() > 15  # in colour

@@ -641,6 +641,25 @@ export async function start() {
       ev.preventDefault();
       frame();
     });
+    // the mouse: drag to move the eye across the first window (right/left, up/down), the wheel
+    // toward or away from it; clamped to the room box like the keys
+    const w0 = windows[0], unit = (a) => scale(a, 1 / norm(a));
+    const across = unit(w0.u), up = unit(w0.v), toward = w0.normal;
+    let drag = null;
+    canvas.addEventListener("pointerdown", (ev) => { drag = [ev.clientX, ev.clientY]; });
+    window.addEventListener("pointerup", () => { drag = null; });
+    canvas.addEventListener("pointermove", (ev) => {
+      if (!drag) return;
+      const dx = (ev.clientX - drag[0]) * 0.005, dy = (ev.clientY - drag[1]) * 0.005;  // metres a pixel
+      drag = [ev.clientX, ev.clientY];
+      eye = clampToRoom(eye.map((x, i) => x + dx * across[i] - dy * up[i]), room);
+      frame();
+    });
+    canvas.addEventListener("wheel", (ev) => {
+      ev.preventDefault();
+      eye = clampToRoom(eye.map((x, i) => x - ev.deltaY * 0.002 * toward[i]), room);
+      frame();
+    }, { passive: false });
     if (q.get("heads") === "1") {
       const source = new EventSource("heads");
       source.onmessage = (ev) => {
