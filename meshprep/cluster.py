@@ -97,18 +97,46 @@ def _forget():
         w.__dict__.pop(name, None)
 
 
-def _worker_rays(key, parts):
-    """The worker's Embree scene of ``parts`` (cached per scattered scene ``key``)."""
+def _kept(name, key, build):
+    """What ``build()`` makes, kept on this worker under ``name`` for the scattered data
+    ``key`` — one at a time: a worker holds one full-resolution scene."""
     from distributed import get_worker
 
+    cache = get_worker().__dict__.setdefault(name, {})
+    if key not in cache:
+        cache.clear()
+        cache[key] = build()
+    return cache[key]
+
+
+def _gather(futures, progress=None):
+    """The futures' results in their order, ``progress()`` after each one that completes."""
+    from distributed import as_completed
+
+    where = {f.key: k for k, f in enumerate(futures)}
+    results = [None] * len(futures)
+    for fut in as_completed(futures):
+        results[where[fut.key]] = fut.result()
+        if progress is not None:
+            progress()
+    return results
+
+
+def _task_report(cluster, tasks, scattered, sent, received, task_seconds, wall):
+    """The cluster's figures for a report: workers, tasks, bytes, seconds per task and outside."""
+    return {"scheduler": cluster.spec, "workers": cluster.workers, "tasks": int(tasks),
+            "bytes_scattered": int(scattered), "bytes_sent": int(sent), "bytes_received": int(received),
+            "task_seconds_median": round(float(np.median(task_seconds)), 4) if len(task_seconds) else 0.0,
+            "task_seconds_max": round(float(np.max(task_seconds)), 4) if len(task_seconds) else 0.0,
+            "seconds_outside_tasks": round(max(wall - sum(task_seconds) / max(cluster.workers, 1), 0.0), 3)}
+
+
+def _worker_rays(key, parts):
+    """The worker's Embree scene of ``parts`` (kept per scattered scene ``key``)."""
     from .mesh import Mesh
     from .rays import EmbreeRays
 
-    cache = get_worker().__dict__.setdefault("_meshprep_rays", {})
-    if key not in cache:
-        cache.clear()  # one scene at a time: a worker holds one full-resolution scene
-        cache[key] = EmbreeRays([Mesh(v, f) for v, f in parts], threads=1)
-    return cache[key]
+    return _kept("_meshprep_rays", key, lambda: EmbreeRays([Mesh(v, f) for v, f in parts], threads=1))
 
 
 def _shadow_task(parts, key, V, N, L, offset):
@@ -144,14 +172,7 @@ def shadow_bits(cluster, vertices, normals, sun_dirs, occluders, progress=None, 
                              pure=False) for s in starts]
     sent = sum(V[s:s + block].nbytes + N[s:s + block].nbytes + L.nbytes for s in starts)
     scene_bytes = sum(v.nbytes + f.nbytes for v, f in parts) * cluster.workers
-    from distributed import as_completed
-
-    results = {}
-    where = {f.key: k for k, f in enumerate(futures)}
-    for fut in as_completed(futures):
-        results[where[fut.key]] = fut.result()
-        if progress is not None:
-            progress()
+    results = _gather(futures, progress)
     bits = np.zeros((len(V), len(L)), bool)
     cast, task_seconds, received = 0, [], 0
     for k, s in enumerate(starts):
@@ -167,30 +188,21 @@ def shadow_bits(cluster, vertices, normals, sun_dirs, occluders, progress=None, 
               "skipped_facing_away": int(len(V) * up - cast), "shadow_seconds": round(seconds, 3),
               "shadow_rays_per_second": round(cast / seconds, 1) if seconds > 0 else None,
               "ray_offset_m": float(offset),
-              "shadow_cluster": {"scheduler": cluster.spec, "workers": cluster.workers, "tasks": len(starts),
-                          "bytes_scattered": int(scene_bytes), "bytes_sent": int(sent), "bytes_received": int(received),
-                          "task_seconds_median": round(float(np.median(task_seconds)), 4) if task_seconds else 0.0,
-                          "task_seconds_max": round(float(np.max(task_seconds)), 4) if task_seconds else 0.0,
-                          "seconds_outside_tasks": round(max(seconds - sum(task_seconds) / max(cluster.workers, 1), 0.0),
-                                                         3)}}
+              "shadow_cluster": _task_report(cluster, len(starts), scene_bytes, sent, received, task_seconds,
+                                             seconds)}
     return bits, report
 
 
 def _worker_transfer(key, ctx):
     """The worker's transfer context (face normals, tangent frames) and Embree scene of the
     runtime mesh, built once per scattered context ``key``."""
-    from distributed import get_worker
-
     from .mesh import Mesh
     from .rays import EmbreeRays
     from .shading.transfer import _face_normals, tangent_frames
 
-    cache = get_worker().__dict__.setdefault("_meshprep_transfer", {})
-    if key not in cache:
-        cache.clear()
-        full = dict(ctx, face_n=_face_normals(ctx["V"], ctx["F"]), frames=tangent_frames(ctx["N"]))
-        cache[key] = (full, EmbreeRays([Mesh(ctx["V"], ctx["F"])], threads=1))
-    return cache[key]
+    return _kept("_meshprep_transfer", key, lambda: (
+        dict(ctx, face_n=_face_normals(ctx["V"], ctx["F"]), frames=tangent_frames(ctx["N"])),
+        EmbreeRays([Mesh(ctx["V"], ctx["F"])], threads=1)))
 
 
 def _transfer_task(ctx, key, start, stop, angles):
@@ -211,26 +223,13 @@ def transfer_blocks(cluster, progress=None):
         client = cluster.client
         [scattered] = client.scatter([context], broadcast=True)
         futures = [client.submit(_transfer_task, scattered, scattered.key, a, b, ang, pure=False) for a, b, ang in jobs]
-        from distributed import as_completed
-
-        where = {f.key: k for k, f in enumerate(futures)}
-        results = {}
-        for fut in as_completed(futures):
-            results[where[fut.key]] = fut.result()
-            if progress is not None:
-                progress()
+        results = _gather(futures, progress)
         scattered.release()
-        out = [results[k][:4] for k in range(len(jobs))]
-        seconds = [results[k][4] for k in range(len(jobs))]
+        out = [r[:4] for r in results]
         ctx_bytes = sum(v.nbytes for v in context.values() if isinstance(v, np.ndarray)) * cluster.workers
         received = sum(r[0].nbytes + r[1].data.nbytes + r[1].indices.nbytes + r[1].indptr.nbytes for r in out)
-        wall = time.perf_counter() - t0
-        map_blocks.report = {
-            "scheduler": cluster.spec, "workers": cluster.workers, "tasks": len(jobs), "bytes_scattered": int(ctx_bytes),
-            "bytes_sent": int(sum(ang.nbytes + 16 for _, _, ang in jobs)), "bytes_received": int(received),
-            "task_seconds_median": round(float(np.median(seconds)), 4) if seconds else 0.0,
-            "task_seconds_max": round(float(np.max(seconds)), 4) if seconds else 0.0,
-            "seconds_outside_tasks": round(max(wall - sum(seconds) / max(cluster.workers, 1), 0.0), 3)}
+        map_blocks.report = _task_report(cluster, len(jobs), ctx_bytes, sum(ang.nbytes + 16 for _, _, ang in jobs),
+                                         received, [r[4] for r in results], time.perf_counter() - t0)
         return out
 
     map_blocks.report = {}

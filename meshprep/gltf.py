@@ -264,6 +264,23 @@ def _mesh_transforms(doc):
     return out
 
 
+def glb_json(path):
+    """The JSON chunk of the GLB ``path`` (read alone: the header and that chunk); raises
+    :class:`InputError` on a file that is not a GLB or whose JSON does not parse."""
+    from .errors import InputError
+
+    with open(path, "rb") as fh:
+        head = fh.read(20)
+        if len(head) < 20 or head[:4] != b"glTF":
+            raise InputError(f"{path}: not a glTF binary (GLB) file")
+        (n,) = struct.unpack_from("<I", head, 12)
+        text = fh.read(min(n, 64 << 20))
+    try:
+        return json.loads(text)
+    except (ValueError, UnicodeDecodeError):
+        raise InputError(f"{path}: its JSON chunk does not parse") from None
+
+
 def read_glb(path, textures=True):
     """Read a GLB written by :func:`write_glb` (or any glTF 2.0 binary whose meshes are
     indexed triangle lists in its one BIN buffer, unstrided).

@@ -263,17 +263,12 @@ def texture_references(path, fmt):
 
 def _glb_doc(path):
     """A GLB's JSON chunk, or None where it has none that parses (the reader says why)."""
-    import json
-    import struct
+    from .errors import InputError
+    from .gltf import glb_json
 
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(20)
-            if len(head) < 20 or head[:4] != b"glTF":
-                return None
-            (n,) = struct.unpack_from("<I", head, 12)
-            return json.loads(fh.read(min(n, 64 << 20)))
-    except (OSError, ValueError, UnicodeDecodeError):
+        return glb_json(path)
+    except (OSError, InputError):
         return None
 
 

@@ -123,39 +123,41 @@ def bake_stage(inputs, params, progress):
 
         mesh = Mesh(mesh.vertices, mesh.faces, vertex_albedo(mesh), mesh.name, dict(mesh.meta),
                     **mesh.texture_fields(slice(None)))
-    if scheduler:  # the rays as tasks on a Dask cluster: the same bits and transfer
-        from meshprep import cluster
+    import contextlib
 
-        with cluster.Cluster(scheduler) as c:
-            blocks = -(-mesh.n_verts // cluster.SHADOW_BLOCK)
-            with progress.task(f"shadow rays on {c.workers} workers", total=blocks) as advance:
+    with contextlib.ExitStack() as stack:  # the rays as tasks on a Dask cluster where asked: the same results
+        runner = None
+        if scheduler:
+            from meshprep import cluster
+
+            c = stack.enter_context(cluster.Cluster(scheduler))
+            with progress.task(f"shadow rays on {c.workers} workers", total=-(-mesh.n_verts // cluster.SHADOW_BLOCK)) \
+                    as advance:
                 bits, shadow_report = cluster.shadow_bits(c, mesh.vertices, normals, steps,
                                                           [chunks, inputs["ground"], inputs["filler"]], advance)
-            receivers = EmbreeRays([mesh], 1)  # its extent only: the rays are cast on the workers
-            with progress.task(f"SH transfer on {c.workers} workers", total=-(-mesh.n_verts // 4096)) as advance:
-                runner = cluster.transfer_blocks(c, advance)
-                transfer, transfer_report = sh_transfer(
-                    mesh.vertices, normals, mesh.faces, mesh.albedo, receivers, order,
-                    transfer_rays=params["transfer_rays"], bounces=params["bounces"], seed=params["seed"],
-                    map_blocks=runner)
-            receivers.close()
-            transfer_report["transfer_cluster"] = runner.report
-    else:
+        else:
+            try:
+                with progress.task("shadow rays", total=1) as advance:
+                    bits, shadow_report = shadow_bits(mesh.vertices, normals, steps, occluders)
+                    advance()
+            finally:
+                occluders.close()
+        receivers = EmbreeRays([mesh], 1 if scheduler else threads)  # on a cluster: its extent only
         try:
-            with progress.task("shadow rays", total=1) as advance:
-                bits, shadow_report = shadow_bits(mesh.vertices, normals, steps, occluders)
-                advance()
-        finally:
-            occluders.close()
-        receivers = EmbreeRays([mesh], threads)
-        try:
-            with progress.task("SH transfer", total=1) as advance:
+            label = f"SH transfer on {c.workers} workers" if scheduler else "SH transfer"
+            with progress.task(label, total=-(-mesh.n_verts // 4096) if scheduler else 1) as advance:
+                if scheduler:
+                    runner = cluster.transfer_blocks(c, advance)
                 transfer, transfer_report = sh_transfer(mesh.vertices, normals, mesh.faces, mesh.albedo, receivers,
                                                         order, transfer_rays=params["transfer_rays"],
-                                                        bounces=params["bounces"], seed=params["seed"])
-                advance()
+                                                        bounces=params["bounces"], seed=params["seed"],
+                                                        map_blocks=runner)
+                if runner is None:
+                    advance()
         finally:
             receivers.close()
+        if runner is not None:
+            transfer_report["transfer_cluster"] = runner.report
     masks = pack_float23(bits)
     words = pack_uint32(bits)
     albedo = mesh.albedo if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)
@@ -184,7 +186,7 @@ def bake_stage(inputs, params, progress):
               "vertices": int(mesh.n_verts), "shadow_steps": len(steps), "sh_order": order,
               "sh_coefficients": list(sh.NAMES[: sh.n_coefficients(order)]), **shadow_report, **transfer_report,
               "rays_cast": int(rays), "rays_per_second": round(rays / seconds, 1),
-              "threads": 1 if scheduler else receivers.threads,
+              "threads": receivers.threads,
               "buffers": len(layout), "lit_share": round(float(bits.mean()), 6),
               "sky": {"probes": len(probes), "probes_with_sun": sum(1 for p in probes if p.get("sun_found")),
                       "entries": len(lapse["entries"])},

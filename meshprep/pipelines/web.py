@@ -11,6 +11,8 @@ import numpy as np
 
 from meshprep.errors import InputError
 
+from meshprep.gltf import glb_json as _glb_json
+
 from .artefacts import FolderContent
 
 #: the viewer's own files, shipped with the package
@@ -134,19 +136,6 @@ def sky_images(scene, lapse, advance=None):
         if advance:
             advance()
     return files, names
-
-
-def _glb_json(path):
-    import struct
-
-    data = Path(path).read_bytes()
-    if len(data) < 20 or data[:4] != b"glTF":
-        raise InputError(f"{path}: not a glTF binary (GLB) file")
-    (n,) = struct.unpack_from("<I", data, 12)
-    try:
-        return json.loads(data[20:20 + n])
-    except ValueError:
-        raise InputError(f"{path}: its JSON chunk does not parse") from None
 
 
 def check_site(site):
