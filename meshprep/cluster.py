@@ -18,6 +18,7 @@ Done so far: bake's shadow bits and transfer. Not yet: lod's tiles, cull's ray b
 sky's per-probe work.
 """
 
+import contextlib
 import time
 
 import numpy as np
@@ -88,12 +89,46 @@ class Cluster:
         self.close()
 
 
+#: clusters held open for several stages (:func:`session`): spec -> Cluster or None (not started yet)
+_sessions = {}
+
+
+@contextlib.contextmanager
+def session(spec):
+    """Keep one cluster for ``spec`` while the block runs (``meshprep run``): every stage that
+    :func:`connect` asks for it gets the same one, started at the first stage that needs it (a
+    cached run starts none) and closed at the end. ``spec`` None: nothing."""
+    if not spec or spec in _sessions:
+        yield
+        return
+    _sessions[spec] = None
+    try:
+        yield
+    finally:
+        c = _sessions.pop(spec, None)
+        if c is not None:
+            c.close()
+
+
+@contextlib.contextmanager
+def connect(spec):
+    """The cluster for ``spec``: the :func:`session`'s where one holds it, else one of its own,
+    closed after the block."""
+    if spec in _sessions:
+        if _sessions[spec] is None:
+            _sessions[spec] = Cluster(spec)
+        yield _sessions[spec]
+        return
+    with Cluster(spec) as c:
+        yield c
+
+
 def _forget():
     """On a worker: drop the scenes meshprep's tasks keep there."""
     from distributed import get_worker
 
     w = get_worker()
-    for name in ("_meshprep_rays", "_meshprep_transfer"):
+    for name in ("_meshprep_rays", "_meshprep_transfer", "_meshprep_cull"):
         w.__dict__.pop(name, None)
 
 
@@ -122,9 +157,25 @@ def _gather(futures, progress=None):
     return results
 
 
+def _peak_rss_mb():
+    """On a worker: its process's peak resident memory [MB] so far."""
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return round(peak / (2**20 if sys.platform == "darwin" else 2**10), 1)
+
+
 def _task_report(cluster, tasks, scattered, sent, received, task_seconds, wall):
-    """The cluster's figures for a report: workers, tasks, bytes, seconds per task and outside."""
+    """The cluster's figures for a report: workers, tasks, bytes, seconds per task and outside,
+    and the workers' largest peak resident memory so far."""
+    try:
+        peaks = list(cluster.client.run(_peak_rss_mb, on_error="ignore").values())
+    except Exception:  # a figure for the report only: never fail the stage over it
+        peaks = []
+    peaks = [p for p in peaks if isinstance(p, (int, float))]
     return {"scheduler": cluster.spec, "workers": cluster.workers, "tasks": int(tasks),
+            "worker_peak_memory_mb": max(peaks) if peaks else None,
             "bytes_scattered": int(scattered), "bytes_sent": int(sent), "bytes_received": int(received),
             "task_seconds_median": round(float(np.median(task_seconds)), 4) if len(task_seconds) else 0.0,
             "task_seconds_max": round(float(np.max(task_seconds)), 4) if len(task_seconds) else 0.0,
@@ -234,3 +285,209 @@ def transfer_blocks(cluster, progress=None):
 
     map_blocks.report = {}
     return map_blocks
+
+
+# -- cull: the sampler's ray batches ----------------------------------------------------------
+
+def _worker_sampler(key, static):
+    """The worker's visibility sampler (its Embree scene, faces' planes and facing classes,
+    one thread), built once per scattered scene ``key`` from the client's arrays."""
+    from .cull.caster import VisibilityCaster
+    from .cull.sampler import VisibilitySampler
+
+    def build():
+        s = static
+        caster = VisibilityCaster(s["V_all"], s["F_all"], s["n_model"], s["extent"], s["double_sided"], threads=1,
+                                  box=s["box"])
+        n_v = s["n_model_vertices"]
+        return VisibilitySampler(caster, s["box"], s["windows"], s["V_all"][:n_v], s["F_all"][:s["n_model"]],
+                                 s["neighbours"], s["seed"])
+
+    return _kept("_meshprep_cull", key, build)
+
+
+def _cull_task(static, key, kind, args, task, visible, visible_key, eyes):
+    """One batch of the sampler on a worker: its rays cast against the worker's scene with
+    every face's met-before bit cleared (so what the task lists depends on the task alone, not
+    on which tasks the worker ran before); returns the task's (new faces, their eyes, rays),
+    its front-hit counts per face (sparse), the rays sent on through back faces, Embree's
+    seconds and the task's."""
+    t = time.perf_counter()
+    sampler = _worker_sampler(key, static)
+    caster = sampler.caster
+    if visible is not None:  # an adaptive phase: the faces visible as it began and the eyes of the task's faces
+        if getattr(sampler, "_visible_key", None) != visible_key:
+            sampler.phase_visible = np.unpackbits(visible, count=caster.n_model).astype(bool)
+            sampler._visible_key = visible_key
+        sampler.state.visible = sampler.phase_visible
+        sampler.state.eye[task[1]] = eyes
+    else:
+        sampler.state.visible = np.zeros(caster.n_model, bool)
+    sc = caster._buffers(0)
+    sc["word"][:] = caster.facing
+    continued, embree = caster.continued, sc["embree_s"]
+    faces, found_eyes, n = sampler._job(kind, args)[1](task)
+    counts = sc["word"] >> 3
+    hit = np.flatnonzero(counts).astype(np.int32)  # faces < 2^31 (Embree's own limit)
+    return (faces.astype(np.int32), found_eyes, n, hit, counts[hit], caster.continued - continued,
+            sc["embree_s"] - embree, time.perf_counter() - t)
+
+
+class SamplerTasks:
+    """cull's sampling batches as tasks on ``cluster``: the model, occluders, planes' inputs,
+    neighbours, room and windows scattered to every worker once; a task sends its kind and
+    arguments (a few numbers; for an adaptive phase its faces and their finders' eyes, and once
+    a phase the visible faces packed 8 to a byte) and receives the faces it found with their
+    eyes and its hit counts. The sampler merges the results in task order, as on one machine,
+    so the kept faces are the same. Counts and timings are summed here for the report."""
+
+    def __init__(self, cluster, V_all, F_all, n_model, n_model_vertices, extent, double_sided, box, windows,
+                 neighbours, seed, progress=None):
+        self.cluster = cluster
+        self.progress = progress
+        static = {"V_all": np.ascontiguousarray(V_all), "F_all": np.ascontiguousarray(F_all), "n_model": int(n_model),
+                  "n_model_vertices": int(n_model_vertices), "extent": float(extent),
+                  "double_sided": bool(double_sided), "box": box, "windows": list(windows),
+                  "neighbours": np.ascontiguousarray(neighbours), "seed": int(seed)}
+        self.n_model = int(n_model)
+        [self.static] = cluster.client.scatter([static], broadcast=True)
+        self.scattered = sum(v.nbytes for v in static.values() if isinstance(v, np.ndarray)) * cluster.workers
+        self.hits = np.zeros(self.n_model, np.int64)
+        self.continued = 0
+        self.embree_seconds = 0.0
+        self.task_seconds = []
+        self.sent = 0
+        self.received = 0
+        self.t0 = time.perf_counter()
+        self._visible = (None, None)
+
+    def map(self, sampler, items):
+        """The results of ``items`` ((kind, args, task) of :meth:`VisibilitySampler._map`), in
+        their order, each as it is done (the merge runs while later tasks still do)."""
+        client = self.cluster.client
+        visible = None
+        if any(kind == "adaptive" for kind, _, _ in items):
+            packed = np.packbits(sampler.phase_visible)
+            [visible] = client.scatter([packed], broadcast=True)
+            self.sent += packed.nbytes * self.cluster.workers
+        futures = []
+        for kind, args, task in items:
+            eyes = np.ascontiguousarray(sampler.state.eye[task[1]]) if kind == "adaptive" else None
+            futures.append(client.submit(_cull_task, self.static, self.static.key, kind, args, task,
+                                         visible if eyes is not None else None,
+                                         visible.key if eyes is not None else None, eyes, pure=False))
+            self.sent += 64 + (eyes.nbytes + task[1].nbytes if eyes is not None else 0)
+        try:
+            for fut in futures:
+                faces, eyes, n, hit, counts, continued, embree, seconds = fut.result()
+                self.hits[hit] += counts
+                self.continued += continued
+                self.embree_seconds += embree
+                self.task_seconds.append(seconds)
+                self.received += faces.nbytes + eyes.nbytes + hit.nbytes + counts.nbytes + 32
+                faces = faces.astype(np.int64)
+                if self.progress is not None:
+                    self.progress(1)
+                yield faces, eyes, n
+        finally:
+            if visible is not None:
+                visible.release()
+
+    def report(self):
+        return _task_report(self.cluster, len(self.task_seconds), self.scattered, self.sent, self.received,
+                            self.task_seconds, time.perf_counter() - self.t0)
+
+    def close(self):
+        self.static.release()
+
+
+# -- lod: the band tiles ------------------------------------------------------------------------
+
+def _piece_task(*args):
+    from .lod import simplify_piece
+
+    t = time.perf_counter()
+    faces = simplify_piece(*args)
+    return faces.astype(np.int32), time.perf_counter() - t
+
+
+class PieceTasks:
+    """lod's tiles (and its second pass over their seams) as tasks on ``cluster``: a task sends
+    one piece — its faces in its own vertex indices, its vertices' float32 positions and
+    attributes, their locks, the weights and the error — and receives the simplified faces
+    (meshoptimizer is deterministic: the faces a thread would give). The measure that enforces
+    the bound runs on the client. Called with a list of
+    :func:`meshprep.lod.simplify_piece` argument tuples; figures summed for the report."""
+
+    def __init__(self, cluster):
+        self.cluster = cluster
+        self.task_seconds = []
+        self.sent = 0
+        self.received = 0
+        self.wall = 0.0
+
+    def __call__(self, pieces):
+        t0 = time.perf_counter()
+        client = self.cluster.client
+        futures = [client.submit(_piece_task, *a, pure=False) for a in pieces]
+        self.sent += sum(x.nbytes for a in pieces for x in a if isinstance(x, np.ndarray))
+        out = []
+        for faces, seconds in _gather(futures):
+            out.append(faces.astype(np.int64))
+            self.task_seconds.append(seconds)
+            self.received += faces.nbytes
+        self.wall += time.perf_counter() - t0
+        return out
+
+    def report(self):
+        return _task_report(self.cluster, len(self.task_seconds), 0, self.sent, self.received, self.task_seconds,
+                            self.wall)
+
+
+# -- sky: the probes ---------------------------------------------------------------------------
+
+def _probe_task(name, data, mapping, order):
+    """One probe on a worker: its file's bytes written to the worker's own temporary file (the
+    workers need not see the client's paths), read and encoded; an error names the client's
+    file. Returns (image shape, encoding, seconds)."""
+    import os
+    import tempfile
+
+    from .shading.sky import encode_probe
+    from .shading.probes import read_probe
+
+    t = time.perf_counter()
+    suffix = os.path.splitext(name)[1]
+    fd, tmp = tempfile.mkstemp(suffix=suffix, prefix="meshprep-probe-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        try:
+            image = read_probe(tmp)
+        except InputError as exc:
+            raise InputError(str(exc).replace(tmp, name)) from None
+        shape = image.shape
+        enc = encode_probe(image, mapping, order)
+    finally:
+        os.unlink(tmp)
+    return shape, enc, time.perf_counter() - t
+
+
+def probe_encodings(cluster, paths, mapping, order, progress=None):
+    """:func:`meshprep.shading.sky.encode_probe` of each probe file on ``cluster``, a task a
+    probe (its bytes in, its SH and sun out): [(image shape, encoding)] in the files' order,
+    and the cluster's figures."""
+    t0 = time.perf_counter()
+    client = cluster.client
+    futures, sent = [], 0
+    for path in paths:
+        try:
+            data = open(path, "rb").read()
+        except OSError as exc:
+            raise InputError(f"{path}: cannot read the probe ({exc.strerror or exc})") from None
+        sent += len(data)
+        futures.append(client.submit(_probe_task, str(path), data, mapping, order, pure=False))
+    results = _gather(futures, progress)
+    received = sum(enc["sh"].nbytes + 256 for _, enc, _ in results)
+    return [(shape, enc) for shape, enc, _ in results], _task_report(
+        cluster, len(paths), 0, sent, received, [s for _, _, s in results], time.perf_counter() - t0)

@@ -83,19 +83,28 @@ UV_TEXELS = 2.0
 MAX_ROUNDS = 32
 
 
-def _simplify(V32, F, attrs, weights, target_error, lock):
-    """One piece of a band through meshoptimizer, on the piece's own vertices only (its cost
-    then scales with the piece, not with the whole mesh), its border locked; returns faces in
-    the original indices."""
+def simplify_piece(faces, positions, attrs, weights, target_error, lock):
+    """One piece of a band through meshoptimizer (its faces index its own vertices:
+    ``positions`` float32, ``attrs``, ``lock`` bool or None), its border locked; returns its
+    faces. A task of its own: on a thread or a cluster's worker, the same faces."""
     import meshoptimizer
 
     from .meshopt import simplify
 
-    keep, local = np.unique(F, return_inverse=True)
     options = meshoptimizer.SIMPLIFY_ERROR_ABSOLUTE | meshoptimizer.SIMPLIFY_LOCK_BORDER
-    faces, _ = simplify(local.reshape(F.shape), V32[keep], target_error, attrs[keep], weights,
-                        None if lock is None else lock[keep], options)
-    return keep[faces]
+    out, _ = simplify(faces, positions, target_error, attrs, weights, lock, options)
+    return out
+
+
+def _on_threads(pool):
+    """A runner of ``simplify_piece`` argument tuples on ``pool`` (None: here), results in order."""
+
+    def run(pieces):
+        if pool is None or len(pieces) < 2:
+            return [simplify_piece(*a) for a in pieces]
+        return list(pool.map(lambda a: simplify_piece(*a), pieces))
+
+    return run
 
 
 def tiles(vertices, faces, max_faces=TILE_FACES):
@@ -136,7 +145,7 @@ def vertex_rings(faces, seeds, k, n_verts):
 
 class BandSimplifier:
     """Simplifies one band in spatial tiles on a thread pool (meshoptimizer runs outside
-    Python's lock), tile borders locked; then a second pass over the faces within
+    Python's lock) or a cluster's workers (``run``), tile borders locked; then a second pass over the faces within
     :data:`SEAM_RINGS` rings of the tile borders, cut into tiles of their own, lets the
     borders simplify too with the seams' outer edges locked — no cracks, as between bands.
     The vertices of non-manifold edges (three faces or more) are locked too: a tile holding
@@ -144,10 +153,11 @@ class BandSimplifier:
     in another tile, would be left on a new border. A tile whose locked vertices did not
     change since the last call is not simplified again."""
 
-    def __init__(self, V, V32, F, attrs, weights, error, pool, max_faces=TILE_FACES, pieces=None):
+    def __init__(self, V, V32, F, attrs, weights, error, run, max_faces=TILE_FACES, pieces=None):
         self.V, self.V32, self.F = V, V32, F
         self.attrs, self.weights, self.error = attrs, weights, error
-        self.pool = pool
+        # simplify_piece argument tuples -> their faces, in order (_on_threads, a cluster's PieceTasks)
+        self.run = _on_threads(None) if run is None else run
         self.max_faces = max_faces
         self.tiles = tiles(V, F, max_faces) if pieces is None else list(pieces)  # face index arrays
         owner = np.full(len(V), -1, np.int64)
@@ -168,25 +178,25 @@ class BandSimplifier:
         self.cache = {}
         self.simplified = 0  # pieces simplified, for the report
 
-    def _map(self, job, items):
-        if self.pool is None or len(items) < 2:
-            return [job(x) for x in items]
-        return list(self.pool.map(job, items))
+    def _simplify(self, pieces, lock):
+        """Each of ``pieces`` (face arrays in the band's vertex indices) simplified on its own
+        vertices only (the cost scales with the piece, not with the mesh); faces in the band's
+        indices."""
+        args, keeps = [], []
+        for F in pieces:
+            keep, local = np.unique(F, return_inverse=True)
+            args.append((local.reshape(F.shape), self.V32[keep], self.attrs[keep], self.weights, self.error, lock[keep]))
+            keeps.append(keep)
+        return [keep[G] for keep, G in zip(keeps, self.run(args))]
 
     def __call__(self, lock):
         lock = lock | self.fixed
-
-        def tile_job(k):
-            key = np.packbits(lock[self.tile_verts[k]]).tobytes()
-            hit = self.cache.get(k)
-            if hit is not None and hit[0] == key:
-                return hit[1]
-            G = _simplify(self.V32, self.F[self.tiles[k]], self.attrs, self.weights, self.error, lock)
-            self.cache[k] = (key, G)
-            self.simplified += 1
-            return G
-
-        parts = self._map(tile_job, list(range(len(self.tiles))))
+        keys = [np.packbits(lock[v]).tobytes() for v in self.tile_verts]
+        todo = [k for k in range(len(self.tiles)) if self.cache.get(k, (None,))[0] != keys[k]]
+        for k, G in zip(todo, self._simplify([self.F[self.tiles[k]] for k in todo], lock)):
+            self.cache[k] = (keys[k], G)
+        self.simplified += len(todo)
+        parts = [self.cache[k][1] for k in range(len(self.tiles))]
         G = np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)
         if len(self.tiles) < 2 or not len(G):
             return G
@@ -195,8 +205,7 @@ class BandSimplifier:
         Z = G[zone]
         pieces = [Z[idx] for idx in tiles(self.V, Z, self.max_faces)]
         self.simplified += len(pieces)
-        again = self._map(lambda f: _simplify(self.V32, f, self.attrs, self.weights, self.error, lock), pieces)
-        return np.concatenate([G[~zone]] + again)
+        return np.concatenate([G[~zone]] + self._simplify(pieces, lock))
 
 
 def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS):
@@ -230,7 +239,7 @@ def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS):
 
 
 def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals=None, enforce=False,
-                   measure=False, threads=None, max_faces=TILE_FACES):
+                   measure=False, threads=None, max_faces=TILE_FACES, runner=None):
     """Simplify every band of ``mesh``; returns ``(faces, band_of_face, bands, face_band,
     theta)``.
 
@@ -238,7 +247,10 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     the band's distance range, target error, triangle counts and, with ``enforce`` or
     ``measure``, its measured two-sided distance (:class:`~meshprep.distance.BandDistance`).
     With ``enforce`` the input vertices next to samples beyond the bound are locked and the
-    band simplified again until every sample fits (:func:`_enforce`).
+    band simplified again until every sample fits (:func:`_enforce`). ``runner``: what
+    simplifies the tiles (a list of :func:`simplify_piece` argument tuples -> their faces), e.g.
+    a cluster's :class:`meshprep.cluster.PieceTasks` (the same faces); default this
+    process's threads. The measure runs here.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -261,7 +273,8 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     # a texture coordinate shift of UV_TEXELS texels of the largest atlas weighs as much as the budget
     uv_step = UV_TEXELS / max((max(t.size) for t in mesh.textures), default=1) if mesh.textured else 1.0
     threads = resolve_threads(threads)
-    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    pool = ThreadPoolExecutor(threads) if threads > 1 and runner is None else None
+    run = _on_threads(pool) if runner is None else runner
     out, out_band, bands = [], [], []
     try:
         for b in range(len(limits) - 1):
@@ -277,7 +290,7 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
                      "target_error_m": float(error), "triangles_in": int(len(F))}
             t = time.perf_counter()
             if error > 0:
-                simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, pool, max_faces)
+                simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
                 entry["tiles"] = len(simplifier.tiles)
                 if enforce:
                     measured = BandDistance(VL, F, error)
@@ -335,7 +348,7 @@ def hausdorff(a, b, samples=200_000):
 
 
 def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measure=True, enforce=True,
-        threads=None):
+        threads=None, cluster=None):
     """Banded simplification of ``mesh``; returns ``(mesh_out, face_src, vert_map, report)``.
 
     ``budget`` : int or None — fit this many triangles in all by one pixel error shared by all
@@ -345,16 +358,22 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
     is the budget's pixel error and the count is fitted without it.
     ``measure`` : bool — measure each band's two-sided distance (it is measured anyway when
     enforced). ``threads`` : simplify tiles on this many threads (default: every core; the
-    result does not depend on it).
+    result does not depend on it). ``cluster`` : a :class:`meshprep.cluster.Cluster` — the
+    tiles are simplified as its tasks instead (the same result; the measure runs here).
     ``face_src`` maps each output face to the input face of its band with the nearest
     centroid; ``vert_map`` maps input vertices to output ones (-1 where dropped).
     """
     t0 = time.perf_counter()
     normals = vertex_normals(mesh.vertices, mesh.faces)
+    runner = None
+    if cluster is not None:
+        from .cluster import PieceTasks
+
+        runner = PieceTasks(cluster)
 
     def run(px, strict=False, measured=False):
         return simplify_bands(mesh, box, windows, px, first_band, normals, enforce=strict, measure=measured,
-                              threads=threads)
+                              threads=threads, runner=runner)
 
     fitted = None
     t_simplify = time.perf_counter()
@@ -412,6 +431,8 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
               "pixel_error": float(pixel_error), "budget": budget, "pixel_angle_rad": float(theta),
               "threads": resolve_threads(threads), "bands": bands, "simplify_seconds": round(t_simplify, 3),
               "seconds": round(time.perf_counter() - t0, 3)}
+    if runner is not None:
+        report["cluster"] = runner.report()
     return out, face_src, vert_map, report
 
 

@@ -164,3 +164,128 @@ def test_a_scheduler_without_workers_is_refused():
             cluster.Cluster(empty.scheduler_address, worker_timeout=2)
     finally:
         empty.close()
+
+
+# -- cull, lod and the sky on a cluster ------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def cull_case(occluders, small_scene):
+    """The small scene's scan culled on one process (cheap settings): the reference."""
+    from meshprep.cull import cull
+    from meshprep.manifest import load_scene
+
+    folder, _ = small_scene
+    scene = load_scene(folder / "scene.toml")
+    chunks, ground, filler = occluders
+    kw = dict(random_rays=300_000, seed=3, threads=2)
+    return scene, chunks, [ground, filler], kw, cull(chunks, scene.room, scene.windows, [ground, filler], **kw)
+
+
+def test_cull_on_a_cluster_keeps_the_single_process_faces(cull_case):
+    """The sampler's batches as tasks on two worker processes: the same kept faces, the same
+    hit count on every face, the same phases (rays and new faces each); the report says what
+    the cluster did."""
+    from meshprep import cluster
+    from meshprep.cull import cull
+
+    scene, mesh, occ, kw, want = cull_case
+    with cluster.Cluster("local:2") as c:
+        got = cull(mesh, scene.room, scene.windows, occ, cluster=c, **kw)
+    assert 0.05 < want.kept.mean() < 0.95  # some kept, some removed: the comparison means something
+    assert np.array_equal(got.kept, want.kept) and np.array_equal(got.removed_by, want.removed_by)
+    assert np.array_equal(got.hits, want.hits) and want.hits.sum() > 0
+    strip = [{k: v for k, v in h.items() if k != "seconds"} for h in want.report["sampling"]["phases"]]
+    assert [{k: v for k, v in h.items() if k != "seconds"} for h in got.report["sampling"]["phases"]] == strip
+    assert len(strip) >= 3 and any(h["kind"] == "adaptive" and h["new_faces"] > 0 for h in strip)
+    s = got.report["sampling"]
+    assert s["rays"] == want.report["sampling"]["rays"]
+    assert s["rays_through_back_faces"] == want.report["sampling"]["rays_through_back_faces"]
+    info = s["cluster"]
+    assert info["workers"] == 2 and info["tasks"] >= len(strip) and info["bytes_received"] > 0
+
+
+def test_a_worker_killed_mid_cull_changes_nothing(cull_case):
+    """A worker process killed at the first task result of the first phases: its tasks run
+    again, and the kept faces and hit counts are those of the single process."""
+    from meshprep import cluster
+    from meshprep.cull import cull
+
+    scene, mesh, occ, kw, want = cull_case
+    with cluster.Cluster("local:2") as c:
+        victim = sorted(c.client.run(os.getpid).values())[0]
+        killed = []
+
+        def kill_at_the_first_result(n=1):
+            if not killed:
+                os.kill(victim, signal.SIGKILL)
+                killed.append(True)
+
+        got = cull(mesh, scene.room, scene.windows, occ, cluster=c, progress=kill_at_the_first_result, **kw)
+        after = c.client.run(os.getpid, on_error="ignore")
+    assert killed and victim not in after.values()
+    assert np.array_equal(got.kept, want.kept) and np.array_equal(got.hits, want.hits)
+
+
+def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
+    """A band cut into many tiles, simplified as cluster tasks (the tiles and the second pass
+    over their seams, enforced): the faces the threads give."""
+    from meshprep import cluster
+    from meshprep.lod import simplify_bands
+
+    from test_lod import BOX, WINDOW, grid
+
+    wall = grid(60, 40.0, 300.0, noise=0.002, rng=rng)
+    want, _, bands, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=2, max_faces=600)
+    assert bands[-1]["tiles"] >= 8 and len(want) < 0.5 * wall.n_faces
+    with cluster.Cluster("local:2") as c:
+        runner = cluster.PieceTasks(c)
+        got, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600, runner=runner)
+        assert runner.report()["tasks"] >= bands[-1]["tiles"]
+    assert np.array_equal(got, want)
+
+
+def test_the_sky_probes_on_a_cluster(small_scene, tmp_path):
+    """A task a probe: the same probes' SH and suns; a corrupt probe is the one-line error naming
+    the client's file, not the worker's copy."""
+    import shutil
+
+    from meshprep import cluster
+    from meshprep.manifest import load_scene
+    from meshprep.pipelines.sky import analyse_probes
+
+    folder, _ = small_scene
+    scene = load_scene(folder / "scene.toml")
+    want = analyse_probes(scene, 1)
+    figures = {}
+    with cluster.Cluster("local:2") as c:
+        got = analyse_probes(scene, 1, cluster=c, figures=figures)
+        assert figures["tasks"] == len(want) > 3
+        for a, b in zip(got, want):
+            assert a["file"] == b["file"] and a["sun_found"] == b["sun_found"]
+            assert np.array_equal(a["sh"], b["sh"]) and np.array_equal(a["irradiance"], b["irradiance"])
+        copy = tmp_path / "scene"
+        shutil.copytree(folder, copy)
+        bad = sorted((copy / "sky").glob("sky_*.hdr"))[2]
+        bad.write_bytes(bad.read_bytes()[:200])
+        with pytest.raises(InputError, match=str(bad).replace(".", r"\.")):
+            analyse_probes(load_scene(copy / "scene.toml"), 1, cluster=c)
+
+
+def test_meshprep_run_on_a_local_cluster_writes_the_same_files(small_scene, tmp_path):
+    """`meshprep run --scheduler local:2` (one cluster for every stage): every output file byte
+    for byte as the single-process run's — kept faces, shadow bits, transfer, pictures."""
+    from meshprep.pipelines.run import run_pipeline
+
+    from test_run import CHEAP, outputs
+
+    folder, _ = small_scene
+    one = run_pipeline(folder / "scene.toml", tmp_path / "one", **CHEAP)
+    two = run_pipeline(folder / "scene.toml", tmp_path / "two", scheduler="local:2", **CHEAP)
+    a, b = outputs(tmp_path / "one"), outputs(tmp_path / "two")
+    assert a.keys() == b.keys() and len(a) > 10
+    assert [k for k in a if a[k] != b[k]] == []
+    stages = {s["stage"]: s["report"] for s in two["stages"]}
+    assert stages["cull"]["sampling"]["cluster"]["workers"] == 2
+    assert stages["lod"]["cluster"]["tasks"] > 0 and stages["bake"]["shadow_cluster"]["tasks"] > 0
+    assert stages["sky"]["probe_cluster"]["tasks"] > 0
+    assert one["stages"][0]["report"].get("probe_cluster") is None

@@ -59,7 +59,7 @@ class CullResult:
 
 def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None, min_new=None, ring=1,
          seed=0, validate=0, pixel_stride=1, max_phases=64, threads=None, progress=None,
-         curve=False, record=None):
+         curve=False, record=None, cluster=None):
     """Cull ``mesh`` (a Mesh) for eyes in ``box`` (RoomBox) looking through ``windows``.
 
     Parameters
@@ -76,6 +76,9 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
     curve : also validate the result as it stood after each phase (rays vs missing pixels)
     record : a list to receive every sampling batch as (origins, directions) float32 in the
         local frame (benchmarks re-cast them with raw Embree)
+    cluster : a :class:`meshprep.cluster.Cluster`: the sampling batches run as its tasks
+        (:class:`meshprep.cluster.SamplerTasks`), with the same kept faces; the exact passes,
+        the ring and the validation stay here
 
     Returns
     -------
@@ -122,14 +125,23 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
     timings["setup"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    remote = None
     try:
-        sampler = VisibilitySampler(caster, box_l, frames, V, F, neighbours, seed, record)
+        if cluster is not None:
+            from ..cluster import SamplerTasks
+
+            remote = SamplerTasks(cluster, all_V, all_F, n, len(V), extent, double_sided, box_l, frames, neighbours,
+                                  seed, progress)
+        sampler = VisibilitySampler(caster, box_l, frames, V, F, neighbours, seed, record, remote)
         if min_new is None:
             min_new = 1
-        state = sampler.run(random_rays, min_new, max_phases, progress=progress)
+        state = sampler.run(random_rays, min_new, max_phases, progress=progress if remote is None else None)
         timings["sampling"] = time.perf_counter() - t0
         sampling_rays = caster.rays_cast
-        embree_s = caster.embree_seconds()
+        embree_s = caster.embree_seconds() if remote is None else remote.embree_seconds
+        if remote is not None:
+            caster.continued = remote.continued
+        workers = caster.threads if remote is None else cluster.workers
         found = state.visible & candidates
         if (state.visible & ~candidates).any():  # cannot happen for an exact pass: say so
             raise AssertionError(f"{int((state.visible & ~candidates).sum())} faces hit by rays were removed by "
@@ -152,11 +164,11 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
                 "rays": int(sampling_rays), "rays_through_back_faces": int(caster.continued),
                 "seconds": round(timings["sampling"], 3),
                 "rays_per_second": float(sampling_rays / max(timings["sampling"], 1e-9)),
-                "threads": caster.threads,
+                "threads": int(workers),
                 # Embree's share of the workers' time; the rest is building rays, counting hits
                 # and phase bookkeeping (and a thread waiting for the other at a phase's end)
                 "embree_thread_seconds": round(embree_s, 3),
-                "embree_share": float(embree_s / max(caster.threads * timings["sampling"], 1e-9)),
+                "embree_share": float(embree_s / max(workers * timings["sampling"], 1e-9)),
                 "phases": state.history,
                 "faces_found": int(found.sum()),
             },
@@ -188,8 +200,12 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
                                                   "kept_faces": int(masks[k].sum()),
                                                   "mean_missing_px": s["mean_missing_px"],
                                                   "max_missing_px": s["max_missing_px"]})
+        if remote is not None:
+            report["sampling"]["cluster"] = remote.report()
     finally:
         caster.close()
+        if remote is not None:
+            remote.close()
     report["seconds"] = round(time.perf_counter() - t_start, 3)
     return CullResult(kept, removed_by, state.hits, ring_added, report, measured)
 

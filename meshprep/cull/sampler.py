@@ -68,8 +68,11 @@ class VisibilitySampler:
         (origins, directions) float32 (for benchmarks against raw Embree)
     """
 
-    def __init__(self, caster, box_local, windows, vertices, faces, neighbours, seed=0, record=None):
+    def __init__(self, caster, box_local, windows, vertices, faces, neighbours, seed=0, record=None, remote=None):
+        if remote is not None and record is not None:
+            raise ValueError("record: the rays of a cluster's tasks are cast on its workers, not recorded here")
         self.caster = caster
+        self.remote = remote  # a cluster's tasks (meshprep.cluster.SamplerTasks) instead of the caster's pool
         self.box = box_local
         self.windows = windows
         self.W = rk.window_table(windows)
@@ -82,6 +85,8 @@ class VisibilitySampler:
         self.state = SamplingState(np.zeros(n, bool), np.zeros((n, 3), np.float32), np.full(n, -1, np.int16))
         self.n_visible = 0
         self.last_found = np.zeros(0, np.int64)  # the faces the last phase found, sorted
+        self.phase_visible = self.state.visible  # the faces visible as an adaptive phase began
+        self._jobs = {}
         self.eps = tolerance.EXACT * caster.extent
         self.tol = tolerance.PLANE * caster.extent
 
@@ -149,10 +154,10 @@ class VisibilitySampler:
         between them. Each is merged (in task order: deterministic) and recorded as its own
         phase."""
         t0 = time.perf_counter()
-        corner_tasks, corner_job = self._corner_work(stride)
-        random_tasks, random_job = self._random_work(random_rays, len(self.state.history) + 1)
-        tasks = [(corner_job, t) for t in corner_tasks] + [(random_job, t) for t in random_tasks]
-        results = self.caster.map(lambda jt: jt[0](jt[1]), tasks)
+        corners = ("corners", (stride,))
+        random = ("random", (random_rays, len(self.state.history) + 1))
+        corner_tasks, random_tasks = self._job(*corners)[0], self._job(*random)[0]
+        results = self._map([corners + (t,) for t in corner_tasks] + [random + (t,) for t in random_tasks])
         self._merge(itertools.islice(results, len(corner_tasks)), "corners", t0)
         if progress:
             progress(1)
@@ -217,7 +222,6 @@ class VisibilitySampler:
         t0 = time.perf_counter()
         faces = np.asarray(faces, np.int64)
         phase_id = len(self.state.history)
-        corners = self.box.corners()
         per_face = abs_rays + 3 * edge_points * (9 + edge_random_eyes)
         # at most one batch per task, and at least MIN_TASKS tasks (when there are as many
         # faces), so that a small phase still keeps every thread busy, but none of fewer than
@@ -229,20 +233,48 @@ class VisibilitySampler:
         cut = [(a + s, a + e2) for t, (a, e) in enumerate(spans)
                for s, e2 in _tail_cuts(t, len(spans), e - a, MIN_TASK_FACES)]
         tasks = [(b, faces[a:e]) for b, (a, e) in enumerate(cut)]
-        st = self.state
-        visible = st.visible.copy()  # as the phase began: the merge updates st.visible meanwhile
+        self.phase_visible = self.state.visible.copy()  # as the phase began: the merge updates it meanwhile
+        kind = ("adaptive", (phase_id, abs_rays, abs_finder, edge_points, edge_random_eyes))
+        return self._merge(self._map([kind + (t,) for t in tasks]), "adaptive", t0)
+
+    def _adaptive_job(self, phase_id, abs_rays, abs_finder, edge_points, edge_random_eyes):
+        """The job of an adaptive phase (:meth:`adaptive_phase`): a task (b, faces) gives the
+        rays around those faces, seeded by (seed, phase, b), seen against the faces visible as
+        the phase began (:attr:`phase_visible`) and the eyes that found them."""
+        corners = self.box.corners()
+        per_face = abs_rays + 3 * edge_points * (9 + edge_random_eyes)
         lo = np.asarray(self.box.min, np.float64)
         size = np.asarray(self.box.size, np.float64)
 
         def job(task):
             b, f = task
             flat, O, D, L = self._rows(len(f) * per_face + 8)  # + 8: the kernel's whole vectors
-            m = rk.adaptive_rays(_seed(self.seed, phase_id, b), f, self.V, self.F, st.eye, self.neighbours,
-                                 self.caster.normals, visible, lo, size, corners, self.W, abs_rays, abs_finder,
-                                 edge_points, edge_random_eyes, self.eps, flat)
+            m = rk.adaptive_rays(_seed(self.seed, phase_id, b), f, self.V, self.F, self.state.eye, self.neighbours,
+                                 self.caster.normals, self.phase_visible, lo, size, corners, self.W, abs_rays,
+                                 abs_finder, edge_points, edge_random_eyes, self.eps, flat)
             return self._cast(O, D, self._eyes(O, D, L), m)
 
-        return self._merge(self.caster.map(job, tasks), "adaptive", t0)
+        return job
+
+    def _job(self, kind, args):
+        """(tasks, job) of a phase's kind ("corners", "random", "adaptive") and arguments, made
+        once: the job casts one task's rays and returns (new faces, their eyes, rays cast). A
+        cluster's workers make the same jobs from the same arguments."""
+        key = (kind, args)
+        if key not in self._jobs:
+            if kind == "adaptive":
+                self._jobs = {k: v for k, v in self._jobs.items() if k[0] != "adaptive"}  # one phase at a time
+                self._jobs[key] = (None, self._adaptive_job(*args))
+            else:
+                self._jobs[key] = (self._corner_work if kind == "corners" else self._random_work)(*args)
+        return self._jobs[key]
+
+    def _map(self, items):
+        """(kind, args, task) items through their jobs, on the caster's threads or the
+        cluster's workers: an iterator of the results in item order."""
+        if self.remote is not None:
+            return self.remote.map(self, items)
+        return self.caster.map(lambda it: self._job(it[0], it[1])[1](it[2]), items)
 
     def run(self, random_rays, min_new=1, max_phases=64, max_rays=None, progress=None):
         """Corner phase, random phase, then adaptive phases (the first around everything
@@ -257,5 +289,5 @@ class VisibilitySampler:
             if new < min_new or (max_rays is not None and self.caster.rays_cast >= max_rays):
                 break
             around = self.last_found
-        self.state.hits = self.caster.hit_counts()
+        self.state.hits = self.caster.hit_counts() if self.remote is None else self.remote.hits
         return self.state

@@ -130,7 +130,7 @@ def bake_stage(inputs, params, progress):
         if scheduler:
             from meshprep import cluster
 
-            c = stack.enter_context(cluster.Cluster(scheduler))
+            c = stack.enter_context(cluster.connect(scheduler))
             with progress.task(f"shadow rays on {c.workers} workers", total=-(-mesh.n_verts // cluster.SHADOW_BLOCK)) \
                     as advance:
                 bits, shadow_report = cluster.shadow_bits(c, mesh.vertices, normals, steps,

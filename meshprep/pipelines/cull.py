@@ -21,8 +21,17 @@ def cull_stage(inputs, params, progress):
         raise InputError(f"{mesh.name}: the room box's centre {scene.room.center.tolist()} lies inside the model "
                          f"(rays from it meet faces from behind in nearly every direction); move [room] in "
                          f"{scene.path} into open space")
-    with progress.task("culling (passes, phases)", total=None) as advance:
-        result = cull(mesh, scene.room, scene.windows, occluders, progress=advance,
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        label, c = "culling (passes, phases)", None
+        if params.get("scheduler"):
+            from meshprep import cluster
+
+            c = stack.enter_context(cluster.connect(params["scheduler"]))
+            label = f"culling on {c.workers} workers (tasks)"
+        advance = stack.enter_context(progress.task(label, total=None))
+        result = cull(mesh, scene.room, scene.windows, occluders, progress=advance, cluster=c,
                       **{k: params[k] for k in ("double_sided", "random_rays", "min_new", "ring", "seed", "validate",
                                                 "pixel_stride", "threads", "curve")})
     out_mesh, _, _ = mesh.submesh(result.kept, name=f"{mesh.name} (culled)")

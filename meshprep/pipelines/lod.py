@@ -36,8 +36,18 @@ def lod_stage(inputs, params, progress):
     t0 = time.perf_counter()
     scene = inputs["scene"]
     mesh, names, labels = scene_model(scene, inputs["chunks"], inputs["ground"], inputs["filler"])
-    with progress.task("simplifying bands", total=1) as advance:
-        out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, **params)
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        label, params, c = "simplifying bands", dict(params), None
+        scheduler = params.pop("scheduler", None)
+        if scheduler:
+            from meshprep import cluster
+
+            c = stack.enter_context(cluster.connect(scheduler))
+            label = f"simplifying bands on {c.workers} workers"
+        advance = stack.enter_context(progress.task(label, total=1))
+        out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, cluster=c, **params)
         advance()
     report["new_boundary_edges"] = int(len(new_boundary_edges(mesh, out_mesh)))
     report["parts"] = {n: int((labels == k).sum()) for k, n in enumerate(names)}

@@ -220,7 +220,9 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
     writes, reads = run_paths(scene, out, [s for s in registry.values() if s.in_run])
     check_overlap(writes + [(label, p, False) for label, p in extra_outputs if p], reads)
     out.mkdir(parents=True, exist_ok=True)
-    with RunLock(out) as lock:
+    from meshprep.cluster import session
+
+    with RunLock(out) as lock, session(options.get("scheduler")):  # one cluster for every stage that asks
         write_marker(out, run=True)
         hashes = FileHashes(out / ".meshprep-hashes.json")
         store = Store(scene, out, hashes, registry, progress)

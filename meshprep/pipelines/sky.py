@@ -31,29 +31,43 @@ def _pressure_hpa(elevation_m):
     return float(pvlib.atmosphere.alt2pres(elevation_m)) / 100.0
 
 
-def analyse_probes(scene, order=1, progress=None):
-    """Per probe: time, sun found (direction, irradiance) or why not, sky SH."""
+def analyse_probes(scene, order=1, progress=None, cluster=None, figures=None):
+    """Per probe: time, sun found (direction, irradiance) or why not, sky SH. ``cluster``
+    (a :class:`meshprep.cluster.Cluster`): a task a probe, the same results, its figures
+    (workers, tasks, bytes, seconds) put in the dict ``figures`` where one is given."""
     if scene.sky is None:
         return []
     progress = progress or Silent()
     out = []
     shape = None
-    with progress.task("sky probes", total=len(scene.sky.probes)) as advance:
-        for path, t in zip(scene.sky.probes, scene.sky.times):
-            image = read_probe(path)
+    with progress.task("sky probes" + (f" on {cluster.workers} workers" if cluster else ""),
+                       total=len(scene.sky.probes)) as advance:
+        if cluster is not None:
+            from meshprep.cluster import probe_encodings
+
+            encoded, tasks = probe_encodings(cluster, scene.sky.probes, scene.sky.mapping, order, advance)
+            if figures is not None:
+                figures.update(tasks)
+        else:
+            def encoded_here():
+                for path in scene.sky.probes:
+                    image = read_probe(path)
+                    yield image.shape, encode_probe(image, scene.sky.mapping, order)
+                    advance()
+
+            encoded = encoded_here()
+        for path, t, (image_shape, enc) in zip(scene.sky.probes, scene.sky.times, encoded):
             if shape is None:
-                shape = image.shape
-            elif image.shape != shape:
-                raise InputError(f"{path}: probe is {image.shape[1]}x{image.shape[0]}, the first probe "
+                shape = image_shape
+            elif image_shape != shape:
+                raise InputError(f"{path}: probe is {image_shape[1]}x{image_shape[0]}, the first probe "
                                  f"{shape[1]}x{shape[0]}: all probes of a day must have one size")
-            enc = encode_probe(image, scene.sky.mapping, order)
             sun = enc["sun"]
             out.append({"file": Path(path).name, "time": t, "hours": _hours(t), "sun_found": sun["found"],
                         "reason": sun.get("reason", ""),
                         "direction": sun["direction"] if sun["found"] else None,
                         "irradiance": sun["irradiance"] if sun["found"] else np.zeros(3),
                         "peak_ratio": sun.get("peak_ratio"), "sh": enc["sh"]})
-            advance()
     return out
 
 
@@ -247,7 +261,16 @@ def sky_stage(inputs, params, progress):
     scene = inputs["scene"]
     order = params["order"]
     site = scene.site
-    probes = analyse_probes(scene, order, progress) if scene.sky is not None else []
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        c = None
+        if params.get("scheduler") and scene.sky is not None:
+            from meshprep import cluster
+
+            c = stack.enter_context(cluster.connect(params["scheduler"]))
+        probe_cluster = {}
+        probes = analyse_probes(scene, order, progress, c, probe_cluster)
     other_day = scene.day != site.date
     direction, direction_source, direction_reason, path = _sun_path(scene, probes, other_day)
     light = DayLight(site, scene.day, probes, order, scene.clear_sky.turbidity,
@@ -319,6 +342,8 @@ def sky_stage(inputs, params, progress):
               "day": scene.day.isoformat(), "sun_direction_source": direction_source,
               "sun_direction_reason": direction_reason,
               "entries_by_source": {kind: _count_sources(entries, kind) for kind in ("sun_irradiance", "sky")}}
+    if probe_cluster:
+        report["probe_cluster"] = probe_cluster
     if path is not None:
         doc["sun_path"] = {"pole_elevation_deg": path.pole_elevation_deg, "declination_deg": path.declination_deg,
                            "solar_noon_local_hours": path.solar_noon_hours,

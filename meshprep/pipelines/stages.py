@@ -72,8 +72,9 @@ SEED = Param("seed", int, 0, "Random seed: the same seed gives the same result")
 COMPRESS = Param("compress", bool, False, "Write the GLB with EXT_meshopt_compression (meshoptimizer's codecs) and "
                  "KHR_mesh_quantization where within bounds (positions within 1 mm, normals within 0.4 deg); the "
                  "bake's attributes and the albedo decode bit for bit")
-SCHEDULER = Param("scheduler", str, None, "Run the shadow rays as tasks on a Dask cluster: local, local:N (N worker "
-                  "processes here) or a scheduler's address (tcp://host:8786); the result does not depend on it",
+SCHEDULER = Param("scheduler", str, None, "Run the heavy loops (the sky's probes, lod's tiles, cull's ray batches, "
+                  "bake's shadow and transfer rays) as tasks on a Dask cluster: local, local:N (N worker processes here) or a "
+                  "scheduler's address (tcp://host:8786); the result does not depend on it",
                   metavar="ADDRESS", cache=False)
 ORDER = Param("order", int, 1, "SH order of the sky and the transfer: 1 (4 coefficients, the seed system's) or "
               "2 (9)", choices=(1, 2))
@@ -136,6 +137,7 @@ LOD = Stage(
         Param("enforce", bool, True, "Keep every band's measured two-sided distance within its bound: lock the "
               "input vertices where it is exceeded and simplify again", run=False),
         THREADS,
+        SCHEDULER,
     ),
     takes=(SCENE_ARG, CHUNKS, GROUND, REPAIRED_FILLER),
     writes=(
@@ -171,6 +173,7 @@ CULL = Stage(
         Param("curve", bool, False, "With --validate: also measure the result after each sampling phase",
               run=False),
         THREADS,
+        SCHEDULER,
     ),
     takes=(
         Port("mesh", "mesh", "The mesh to cull (lod's output)", cli="MESH", upstream="lod.mesh"),
@@ -208,7 +211,7 @@ SKY = Stage(
     clear-sky model (Preetham, [sky] turbidity) between, beyond or instead of them; or one
     probe's SH coefficients and sun (--probe FILE -o sh.json).""",
     function=sky_stage, summary=sky_summary,
-    params=(ORDER,),
+    params=(ORDER, SCHEDULER),
     takes=(Port("scene", "scene", "The scene manifest (its probes, if any)", cli="SCENE", upstream="scene"),
            Port("probes", "probes", "The day's probes", upstream="scene.probes")),
     writes=(Port("lapse", "lapse", "The lapse table (lapse.json)", cli="-o", file="lapse.json"),),
