@@ -2,20 +2,37 @@
 core.
 
 ``--scheduler local[:N]`` starts a LocalCluster of N worker processes (one thread each) on this
-machine; ``--scheduler ADDRESS`` (``tcp://host:8786``) joins a running scheduler. Data moves by
-scatter: the full-resolution occluders go to every worker once (broadcast); each task sends a
-block of vertices (positions and normals, float64) and the step directions, and receives the
-block's shadow bits packed 8 to a byte. A worker builds its Embree scene once per scattered
-scene (cached on the worker, not per task); every worker builds it from the same arrays, so
-the rays and their answers are those of the single-process run, bit for bit.
+machine; ``--scheduler ADDRESS`` (``tcp://host:8786``) joins a running scheduler; ``meshprep
+run`` keeps one cluster for all its stages (:func:`session`). Data moves by scatter and task
+arguments, never by shared files: what a stage's tasks all need goes to every worker once
+(broadcast), and a worker builds what it derives from it (an Embree scene) once per scattered
+object, not per task (:func:`_kept`). Every worker builds from the client's arrays, so its rays
+and their answers are those of the single process, bit for bit. What each stage sends:
 
-bake's transfer rays go the same way: the runtime mesh, its albedo's luminance and the
-stratified directions scattered once, a block of vertices and their random turns (drawn on the
-client, in block order) in, the block's first-pass transfer and its rows of the bounce matrix
-out; the bounces run on the client.
+- **sky** (:func:`probe_encodings`): a task a probe — the file's bytes in (a worker writes them
+  to a temporary file of its own and reads it as the client would), its SH and sun out;
+- **lod** (:class:`PieceTasks`): a task a tile (and a piece of the second pass over the tile
+  seams) — the piece's faces in its own vertex indices, its vertices' float32 positions,
+  attributes and locks in, the simplified faces out; the measure that enforces the bound, and
+  the choice of what to lock, run on the client between rounds;
+- **cull** (:class:`SamplerTasks`): the model and occluders, neighbours, room and windows
+  scattered once; a task is one batch of a phase (its kind and a few numbers; for an adaptive
+  phase its faces and their finders' eyes, and once a phase the visible faces packed 8 to a
+  byte), its rays cast with every face's met-before bit cleared, so what it lists depends on the
+  task alone; out: the faces it found with their eyes and its front-hit counts per face. The
+  client merges the results in task order, as the threads' are merged: the same kept faces;
+- **bake's shadow rays** (:func:`shadow_bits`): the full-resolution occluders scattered once; a
+  block of vertices (positions and normals, float64) and the step directions in, the block's
+  bits packed 8 to a byte out;
+- **bake's transfer rays** (:func:`transfer_blocks`): the runtime mesh, its albedo's luminance
+  and the stratified directions scattered once; a block of vertices and their random turns
+  (drawn on the client, in block order) in, the block's first-pass transfer and its rows of the
+  bounce matrix out; the bounces run on the client.
 
-Done so far: bake's shadow bits and transfer. Not yet: lod's tiles, cull's ray batches and the
-sky's per-probe work.
+A killed worker's tasks run again elsewhere (Dask's own recovery); a task's answer depends on
+its arguments only, so the result is unchanged. Each stage's report gives workers, tasks, bytes
+scattered / sent / received, seconds per task (median, max), the seconds outside tasks and the
+workers' largest peak memory.
 """
 
 import contextlib
@@ -411,13 +428,29 @@ def _piece_task(*args):
     return faces.astype(np.int32), time.perf_counter() - t
 
 
+def _hold(static):
+    """A tile's unchanging arguments, held on a worker as a task's result (a worker lost: the
+    scheduler runs it again elsewhere, as it cannot for scattered data)."""
+    return static
+
+
+def _kept_piece_task(static, packed_lock):
+    """A tile whose faces, positions, attributes, weights and error the worker holds (a
+    future): only its locks, packed 8 to a byte, come with the task."""
+    lock = np.unpackbits(packed_lock, count=len(static[1])).astype(bool)
+    return _piece_task(*static, lock)
+
+
 class PieceTasks:
-    """lod's tiles (and its second pass over their seams) as tasks on ``cluster``: a task sends
-    one piece — its faces in its own vertex indices, its vertices' float32 positions and
-    attributes, their locks, the weights and the error — and receives the simplified faces
-    (meshoptimizer is deterministic: the faces a thread would give). The measure that enforces
-    the bound runs on the client. Called with a list of
-    :func:`meshprep.lod.simplify_piece` argument tuples; figures summed for the report."""
+    """lod's tiles (and its second pass over their seams) as tasks on ``cluster``. A tile's
+    faces in its own vertex indices, its vertices' float32 positions and attributes, the
+    weights and the error go to the cluster once (a task that holds them, rerun elsewhere if
+    its worker is lost; the tile's next rounds run where they are) and each round sends only its locks, packed; a piece
+    of the seam pass, new each round, sends all of it. Out: the simplified faces
+    (meshoptimizer is deterministic: the faces a thread would give). The measure that
+    enforces the bound runs on the client. Called with a list of
+    :func:`meshprep.lod.simplify_piece` argument tuples (and keys naming the tiles); figures
+    summed for the report."""
 
     def __init__(self, cluster):
         self.cluster = cluster
@@ -425,12 +458,30 @@ class PieceTasks:
         self.sent = 0
         self.received = 0
         self.wall = 0.0
+        self.kept = {}  # tile key -> its future
+        self.band = None
 
-    def __call__(self, pieces):
+    def __call__(self, pieces, keys=None):
         t0 = time.perf_counter()
         client = self.cluster.client
-        futures = [client.submit(_piece_task, *a, pure=False) for a in pieces]
-        self.sent += sum(x.nbytes for a in pieces for x in a if isinstance(x, np.ndarray))
+        keys = keys or [None] * len(pieces)
+        bands = {k[0] for k in keys if k is not None}
+        if bands and bands != {self.band}:  # a new band: the last band's tiles are done with
+            self.release()
+            self.band = bands.pop()
+        for a, k in zip(pieces, keys):
+            if k is not None and k not in self.kept:  # a task that holds the tile: rerun where its worker is lost
+                self.kept[k] = client.submit(_hold, a[:5], pure=False)
+                self.sent += sum(x.nbytes for x in a[:5] if isinstance(x, np.ndarray))
+        futures = []
+        for a, key in zip(pieces, keys):
+            if key is None:
+                futures.append(client.submit(_piece_task, *a, pure=False))
+                self.sent += sum(x.nbytes for x in a if isinstance(x, np.ndarray))
+            else:
+                packed = np.packbits(np.asarray(a[5], bool))
+                futures.append(client.submit(_kept_piece_task, self.kept[key], packed, pure=False))
+                self.sent += packed.nbytes
         out = []
         for faces, seconds in _gather(futures):
             out.append(faces.astype(np.int64))
@@ -439,7 +490,13 @@ class PieceTasks:
         self.wall += time.perf_counter() - t0
         return out
 
+    def release(self):
+        for f in self.kept.values():
+            f.release()
+        self.kept = {}
+
     def report(self):
+        self.release()
         return _task_report(self.cluster, len(self.task_seconds), 0, self.sent, self.received, self.task_seconds,
                             self.wall)
 

@@ -97,9 +97,10 @@ def simplify_piece(faces, positions, attrs, weights, target_error, lock):
 
 
 def _on_threads(pool):
-    """A runner of ``simplify_piece`` argument tuples on ``pool`` (None: here), results in order."""
+    """A runner of ``simplify_piece`` argument tuples on ``pool`` (None: here), results in
+    order. (``keys``: a runner elsewhere may keep the pieces' unchanging arguments by them.)"""
 
-    def run(pieces):
+    def run(pieces, keys=None):
         if pool is None or len(pieces) < 2:
             return [simplify_piece(*a) for a in pieces]
         return list(pool.map(lambda a: simplify_piece(*a), pieces))
@@ -177,23 +178,29 @@ class BandSimplifier:
         self.fixed[many % n] = True
         self.cache = {}
         self.simplified = 0  # pieces simplified, for the report
+        BandSimplifier._count += 1
+        self.uid = BandSimplifier._count  # names this band's tiles for a runner that keeps them (keys)
 
-    def _simplify(self, pieces, lock):
+    _count = 0
+
+    def _simplify(self, pieces, lock, keys=None):
         """Each of ``pieces`` (face arrays in the band's vertex indices) simplified on its own
         vertices only (the cost scales with the piece, not with the mesh); faces in the band's
-        indices."""
+        indices. ``keys``: one per piece, naming its faces (the same key, the same faces:
+        a runner may keep all but the locks)."""
         args, keeps = [], []
         for F in pieces:
             keep, local = np.unique(F, return_inverse=True)
             args.append((local.reshape(F.shape), self.V32[keep], self.attrs[keep], self.weights, self.error, lock[keep]))
             keeps.append(keep)
-        return [keep[G] for keep, G in zip(keeps, self.run(args))]
+        return [keep[G] for keep, G in zip(keeps, self.run(args, keys))]
 
     def __call__(self, lock):
         lock = lock | self.fixed
         keys = [np.packbits(lock[v]).tobytes() for v in self.tile_verts]
         todo = [k for k in range(len(self.tiles)) if self.cache.get(k, (None,))[0] != keys[k]]
-        for k, G in zip(todo, self._simplify([self.F[self.tiles[k]] for k in todo], lock)):
+        for k, G in zip(todo, self._simplify([self.F[self.tiles[k]] for k in todo], lock,
+                                             [(self.uid, k) for k in todo])):
             self.cache[k] = (keys[k], G)
         self.simplified += len(todo)
         parts = [self.cache[k][1] for k in range(len(self.tiles))]

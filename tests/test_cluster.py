@@ -234,14 +234,33 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
 
     from test_lod import BOX, WINDOW, grid
 
-    wall = grid(60, 40.0, 300.0, noise=0.002, rng=rng)
+    wall = grid(60, 40.0, 100.0, noise=0.01, rng=rng)  # rough enough to need several rounds
     want, _, bands, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=2, max_faces=600)
     assert bands[-1]["tiles"] >= 8 and len(want) < 0.5 * wall.n_faces
+    assert bands[-1]["rounds"] >= 2  # the later rounds send only the tiles' locks
     with cluster.Cluster("local:2") as c:
         runner = cluster.PieceTasks(c)
         got, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600, runner=runner)
-        assert runner.report()["tasks"] >= bands[-1]["tiles"]
-    assert np.array_equal(got, want)
+        report = runner.report()
+        assert report["tasks"] >= bands[-1]["tiles"]
+        # a worker killed after the first round: the tiles it held are made again elsewhere
+        victim = sorted(c.client.run(os.getpid).values())[0]
+        inner = cluster.PieceTasks(c)
+        calls = []
+
+        def killing(pieces, keys=None):
+            out = inner(pieces, keys)
+            if not calls:
+                os.kill(victim, signal.SIGKILL)
+            calls.append(len(pieces))
+            return out
+
+        again, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600,
+                                           runner=killing)
+        assert len(calls) >= 3 and victim not in c.client.run(os.getpid, on_error="ignore").values()
+    assert np.array_equal(got, want) and np.array_equal(again, want)
+    sent_once = sum(a.nbytes for a in (wall.vertices, wall.faces))  # every tile once, then locks
+    assert report["bytes_sent"] < 3 * sent_once
 
 
 def test_the_sky_probes_on_a_cluster(small_scene, tmp_path):
