@@ -452,8 +452,9 @@ class PieceTasks:
     :func:`meshprep.lod.simplify_piece` argument tuples (and keys naming the tiles); figures
     summed for the report."""
 
-    def __init__(self, cluster):
+    def __init__(self, cluster, progress=None):
         self.cluster = cluster
+        self.progress = progress  # called as each task is done
         self.task_seconds = []
         self.sent = 0
         self.received = 0
@@ -483,7 +484,7 @@ class PieceTasks:
                 futures.append(client.submit(_kept_piece_task, self.kept[key], packed, pure=False))
                 self.sent += packed.nbytes
         out = []
-        for faces, seconds in _gather(futures):
+        for faces, seconds in _gather(futures, self.progress):
             out.append(faces.astype(np.int64))
             self.task_seconds.append(seconds)
             self.received += faces.nbytes

@@ -355,7 +355,7 @@ def hausdorff(a, b, samples=200_000):
 
 
 def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measure=True, enforce=True,
-        threads=None, cluster=None):
+        threads=None, cluster=None, progress=None):
     """Banded simplification of ``mesh``; returns ``(mesh_out, face_src, vert_map, report)``.
 
     ``budget`` : int or None — fit this many triangles in all by one pixel error shared by all
@@ -366,7 +366,8 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
     ``measure`` : bool — measure each band's two-sided distance (it is measured anyway when
     enforced). ``threads`` : simplify tiles on this many threads (default: every core; the
     result does not depend on it). ``cluster`` : a :class:`meshprep.cluster.Cluster` — the
-    tiles are simplified as its tasks instead (the same result; the measure runs here).
+    tiles are simplified as its tasks instead (the same result; the measure runs here), and
+    ``progress()`` is called as each task is done.
     ``face_src`` maps each output face to the input face of its band with the nearest
     centroid; ``vert_map`` maps input vertices to output ones (-1 where dropped).
     """
@@ -376,7 +377,7 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
     if cluster is not None:
         from .cluster import PieceTasks
 
-        runner = PieceTasks(cluster)
+        runner = PieceTasks(cluster, progress)
 
     def run(px, strict=False, measured=False):
         return simplify_bands(mesh, box, windows, px, first_band, normals, enforce=strict, measure=measured,

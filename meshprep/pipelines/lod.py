@@ -45,10 +45,12 @@ def lod_stage(inputs, params, progress):
             from meshprep import cluster
 
             c = stack.enter_context(cluster.connect(scheduler))
-            label = f"simplifying bands on {c.workers} workers"
-        advance = stack.enter_context(progress.task(label, total=1))
-        out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, cluster=c, **params)
-        advance()
+            label = f"simplifying bands on {c.workers} workers (tasks)"
+        advance = stack.enter_context(progress.task(label, total=None if c else 1))
+        out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, cluster=c,
+                                            progress=advance if c else None, **params)
+        if c is None:
+            advance()
     report["new_boundary_edges"] = int(len(new_boundary_edges(mesh, out_mesh)))
     report["parts"] = {n: int((labels == k).sum()) for k, n in enumerate(names)}
     report["parts_out"] = {n: int((labels[face_src] == k).sum()) for k, n in enumerate(names)}
