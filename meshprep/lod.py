@@ -8,8 +8,11 @@ border locked, so seams between bands (and the input's own boundaries) stay exac
 were: no cracks. Albedo and normals weigh in the error (``simplify_with_attributes``).
 Meshoptimizer only removes vertices, so kept vertices keep their position and attributes.
 
-A band is cut into spatial tiles (:data:`TILE_FACES` faces at most), simplified in parallel
-with their borders locked, and the faces near the tile borders are simplified again in a
+Where the bands are measured and ``threads`` > 1, the bands run at the same time in worker
+processes (:func:`simplify_band`, the largest first: a band's measure is Python and libigl
+calls that hold the interpreter's lock, so threads could not share it); each band is the
+same task, with the same result, wherever it runs. A band is cut into spatial tiles
+(:data:`TILE_FACES` faces at most), simplified in parallel with their borders locked, and the faces near the tile borders are simplified again in a
 second pass (:class:`BandSimplifier`). Meshoptimizer's error is an area-weighted quadric, not
 a bound on the distance; with ``enforce`` each band's two-sided distance to its input is
 measured at dense samples (:class:`~meshprep.distance.BandDistance`), the input vertices next
@@ -245,8 +248,58 @@ def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS):
                "measure_seconds": round(t_measure, 3)}
 
 
+def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=False, max_faces=TILE_FACES,
+                  run=None):
+    """One band: its vertices (float64 in the mesh's centred frame, and float32), its faces, the
+    attributes and weights, its target error; returns (faces, the band's report figures). A
+    task of its own (a band's result depends on the band alone): in this process or another."""
+    from .distance import BandDistance
+
+    entry = {}
+    t = time.perf_counter()
+    if error > 0:
+        simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
+        entry["tiles"] = len(simplifier.tiles)
+        if enforce:
+            measured = BandDistance(VL, F, error)
+            G, figures = _enforce(simplifier, measured, len(VL))
+            entry.update(figures)
+        else:
+            G = simplifier(np.zeros(len(VL), bool))
+            entry["triangles_at_target"] = int(len(G))
+            if measure:
+                measured = BandDistance(VL, F, error)
+                m = measured.measure(G)
+                entry.update({"in_to_out_m": m.in_to_out, "out_to_in_m": m.out_to_in,
+                              "bound_met": bool(m.violations == 0)})
+        if enforce or measure:
+            entry.update({"certified_area_share": round(measured.certified_share(), 6),
+                          "samples": int(measured.samples), "input_spacing_m": measured.spacing,
+                          "pieces_simplified": int(simplifier.simplified)})
+    else:  # the first band is kept as it is (no error allowed)
+        G = F
+        entry.update({"triangles_at_target": int(len(F))})
+        if enforce or measure:
+            entry.update({"in_to_out_m": 0.0, "out_to_in_m": 0.0, "bound_met": True,
+                          "certified_area_share": 1.0})
+    entry.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - t, 3)})
+    return G, entry
+
+
+def _band_process(VL, V32, F, attrs, weights, error, enforce, measure, max_faces, threads):
+    """:func:`simplify_band` in a worker process, its tiles on ``threads`` threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    try:
+        return simplify_band(VL, V32, F, attrs, weights, error, enforce, measure, max_faces, _on_threads(pool))
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
 def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals=None, enforce=False,
-                   measure=False, threads=None, max_faces=TILE_FACES, runner=None):
+                   measure=False, threads=None, max_faces=TILE_FACES, runner=None, processes=True):
     """Simplify every band of ``mesh``; returns ``(faces, band_of_face, bands, face_band,
     theta)``.
 
@@ -257,11 +310,11 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     band simplified again until every sample fits (:func:`_enforce`). ``runner``: what
     simplifies the tiles (a list of :func:`simplify_piece` argument tuples -> their faces), e.g.
     a cluster's :class:`meshprep.cluster.PieceTasks` (the same faces); default this
-    process's threads. The measure runs here.
+    process's threads. The measure runs here. With ``threads`` > 1 and no runner, the bands
+    run at the same time in that many worker processes (``processes``; the same faces).
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    from .distance import BandDistance
     from .rays import resolve_threads
 
     theta = pixel_angle(box, windows)
@@ -282,7 +335,13 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     threads = resolve_threads(threads)
     pool = ThreadPoolExecutor(threads) if threads > 1 and runner is None else None
     run = _on_threads(pool) if runner is None else runner
-    out, out_band, bands = [], [], []
+    out, out_band, bands, jobs = [], [], [], []
+    procs = None
+
+    def band_args(F, weights, error):
+        keep, local = np.unique(F, return_inverse=True)  # the band on its own vertices
+        return keep, (VL[keep], V32[keep], local.reshape(F.shape), attrs[keep], weights, float(error))
+
     try:
         for b in range(len(limits) - 1):
             sel = face_band == b
@@ -295,39 +354,38 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
             weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3 + [error / uv_step] * uv.shape[1], np.float32)
             entry = {"band": b, "distance_m": [float(limits[b]), float(limits[b + 1])],
                      "target_error_m": float(error), "triangles_in": int(len(F))}
-            t = time.perf_counter()
-            if error > 0:
-                simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
-                entry["tiles"] = len(simplifier.tiles)
-                if enforce:
-                    measured = BandDistance(VL, F, error)
-                    G, figures = _enforce(simplifier, measured, len(V))
-                    entry.update(figures)
-                else:
-                    G = simplifier(np.zeros(len(V), bool))
-                    entry["triangles_at_target"] = int(len(G))
-                    if measure:
-                        measured = BandDistance(VL, F, error)
-                        m = measured.measure(G)
-                        entry.update({"in_to_out_m": m.in_to_out, "out_to_in_m": m.out_to_in,
-                                      "bound_met": bool(m.violations == 0)})
-                if enforce or measure:
-                    entry.update({"certified_area_share": round(measured.certified_share(), 6),
-                                  "samples": int(measured.samples), "input_spacing_m": measured.spacing,
-                                  "pieces_simplified": int(simplifier.simplified)})
-            else:  # the first band is kept as it is (no error allowed)
-                G = F
-                entry.update({"triangles_at_target": int(len(F))})
-                if enforce or measure:
-                    entry.update({"in_to_out_m": 0.0, "out_to_in_m": 0.0, "bound_met": True,
-                                  "certified_area_share": 1.0})
-            entry.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - t, 3)})
+            jobs.append((b, F, entry, weights, error))
+        # the bands: one after the other here (their tiles on the threads or the runner), or,
+        # where they are measured, at the same time in worker processes, the largest first (a
+        # band's measure is mostly single-threaded Python and libigl calls that hold the
+        # interpreter's lock: threads cannot share it); the same faces either way
+        work = sorted([j for j in jobs if j[4] > 0], key=lambda j: -len(j[1]))
+        futs = {}
+        if threads > 1 and runner is None and processes and (enforce or measure) and len(work) > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            procs = ProcessPoolExecutor(min(threads, len(work)), mp_context=multiprocessing.get_context("spawn"))
+            for b, F, _, weights, error in work:
+                keep, args = band_args(F, weights, error)
+                futs[b] = (keep, procs.submit(_band_process, *args, enforce, measure, max_faces, threads))
+        for b, F, entry, weights, error in jobs:
+            if b in futs:
+                keep, fut = futs.pop(b)
+                G, figures = fut.result()
+            else:
+                keep, args = band_args(F, weights, error)
+                G, figures = simplify_band(*args, enforce, measure, max_faces, run)
+            entry.update(figures)
+            G = keep[G]
             out.append(G)
             out_band.append(np.full(len(G), b))
             bands.append(entry)
     finally:
         if pool is not None:
             pool.shutdown()
+        if procs is not None:
+            procs.shutdown(cancel_futures=True)
     faces = np.concatenate(out) if out else np.zeros((0, 3), np.int64)
     return faces, np.concatenate(out_band) if out_band else np.zeros(0, int), bands, face_band, theta
 

@@ -115,6 +115,20 @@ def test_tiles_simplify_alike_on_any_thread_count_without_cracks(rng):
     assert one_sided_distance(wall.vertices, tiled, wall.vertices, wall.faces) <= bound
 
 
+def test_bands_in_worker_processes_give_the_one_process_faces(rng):
+    """A wall across four bands: enforced on two threads the bands run at the same time in
+    two worker processes, and give the faces and figures of one thread, band by band."""
+    wall = grid(90, 80.0, 20.0, noise=0.002, rng=rng)
+    wall.vertices = wall.vertices[:, [1, 0, 2]] * [1.0, 1.0, 0.3] + [0.0, 4.0, 0.0]  # from 4 to 84 m away
+    runs = [simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=t, max_faces=2000) for t in (1, 2)]
+    (one, fb1, bands1, _, _), (two, fb2, bands2, _, _) = runs
+    assert len([b for b in bands1 if b["target_error_m"] > 0]) >= 3  # several bands to run at once
+    assert np.array_equal(one, two) and np.array_equal(fb1, fb2)
+    strip = [{k: v for k, v in b.items() if not k.endswith("seconds")} for b in bands1]
+    assert strip == [{k: v for k, v in b.items() if not k.endswith("seconds")} for b in bands2]
+    assert len(one) < 0.8 * wall.n_faces  # simplified: the comparison means something
+
+
 def test_a_non_manifold_edge_cut_by_tiles_opens_no_crack(rng):
     """Three noisy pages sharing their spine (each spine edge has three faces), far from the
     room, two pages in one tile and the third in another: the spine stays closed."""
