@@ -441,6 +441,33 @@ def _kept_piece_task(static, packed_lock):
     return _piece_task(*static, lock)
 
 
+def _band_task(args, enforce, measure, max_faces):
+    """A whole measured band on a worker: its simplification and its enforcement, the measure
+    included (:func:`meshprep.lod.simplify_band`, its tiles on one thread)."""
+    from .lod import _band_process
+
+    t = time.perf_counter()
+    G, entry = _band_process(*args, enforce, measure, max_faces, 1)
+    return G.astype(np.int32), entry, time.perf_counter() - t
+
+
+class _BandResult:
+    """A band task's result as :func:`meshprep.lod.simplify_bands` waits for it."""
+
+    def __init__(self, tasks, future):
+        self.tasks, self.future = tasks, future
+
+    def result(self):
+        t = time.perf_counter()
+        G, entry, seconds = self.future.result()
+        self.tasks.wall += time.perf_counter() - t
+        self.tasks.task_seconds.append(seconds)
+        self.tasks.received += G.nbytes
+        if self.tasks.progress is not None:
+            self.tasks.progress()
+        return G.astype(np.int64), entry
+
+
 class PieceTasks:
     """lod's tiles (and its second pass over their seams) as tasks on ``cluster``. A tile's
     faces in its own vertex indices, its vertices' float32 positions and attributes, the
@@ -448,7 +475,9 @@ class PieceTasks:
     its worker is lost; the tile's next rounds run where they are) and each round sends only its locks, packed; a piece
     of the seam pass, new each round, sends all of it. Out: the simplified faces
     (meshoptimizer is deterministic: the faces a thread would give). The measure that
-    enforces the bound runs on the client. Called with a list of
+    enforces the bound runs on the client — except where :meth:`submit_band` sends whole bands
+    (lod does where there are several measured bands: each band's enforcement, its measure
+    included, is then one task). Called with a list of
     :func:`meshprep.lod.simplify_piece` argument tuples (and keys naming the tiles); figures
     summed for the report."""
 
@@ -490,6 +519,15 @@ class PieceTasks:
             self.received += faces.nbytes
         self.wall += time.perf_counter() - t0
         return out
+
+    def submit_band(self, args, enforce, measure, max_faces):
+        """A measured band as one task (its measure then runs on the worker, not here): its
+        vertices, faces, attributes, weights and error in, its faces and report figures out."""
+        t0 = time.perf_counter()
+        fut = self.cluster.client.submit(_band_task, args, enforce, measure, max_faces, pure=False)
+        self.sent += sum(x.nbytes for x in args if isinstance(x, np.ndarray))
+        self.wall += time.perf_counter() - t0
+        return _BandResult(self, fut)
 
     def release(self):
         for f in self.kept.values():

@@ -310,8 +310,10 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     band simplified again until every sample fits (:func:`_enforce`). ``runner``: what
     simplifies the tiles (a list of :func:`simplify_piece` argument tuples -> their faces), e.g.
     a cluster's :class:`meshprep.cluster.PieceTasks` (the same faces); default this
-    process's threads. The measure runs here. With ``threads`` > 1 and no runner, the bands
-    run at the same time in that many worker processes (``processes``; the same faces).
+    process's threads. The measure runs here — unless several bands are measured and the
+    runner can take whole bands (``submit_band``, a cluster's): then each band is one task.
+    With ``threads`` > 1 and no runner, the measured bands run at the same time in that many
+    worker processes (``processes``). The same faces in every case.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -361,7 +363,12 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
         # interpreter's lock: threads cannot share it); the same faces either way
         work = sorted([j for j in jobs if j[4] > 0], key=lambda j: -len(j[1]))
         futs = {}
-        if threads > 1 and runner is None and processes and (enforce or measure) and len(work) > 1:
+        many = (enforce or measure) and len(work) > 1
+        if many and runner is not None and hasattr(runner, "submit_band"):  # a cluster: a task a band
+            for b, F, _, weights, error in work:
+                keep, args = band_args(F, weights, error)
+                futs[b] = (keep, runner.submit_band(args, enforce, measure, max_faces))
+        elif many and threads > 1 and runner is None and processes:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
 
