@@ -332,12 +332,13 @@ def _cull_task(static, key, kind, args, task, visible, visible_key, eyes):
     t = time.perf_counter()
     sampler = _worker_sampler(key, static)
     caster = sampler.caster
-    if visible is not None:  # an adaptive phase: the faces visible as it began and the eyes of the task's faces
+    if visible is not None:  # the faces visible as the phase began (and an adaptive task's faces' eyes)
         if getattr(sampler, "_visible_key", None) != visible_key:
             sampler.phase_visible = np.unpackbits(visible, count=caster.n_model).astype(bool)
             sampler._visible_key = visible_key
         sampler.state.visible = sampler.phase_visible
-        sampler.state.eye[task[1]] = eyes
+        if eyes is not None:
+            sampler.state.eye[task[1]] = eyes
     else:
         sampler.state.visible = np.zeros(caster.n_model, bool)
     sc = caster._buffers(0)
@@ -383,16 +384,16 @@ class SamplerTasks:
         their order, each as it is done (the merge runs while later tasks still do)."""
         client = self.cluster.client
         visible = None
-        if any(kind == "adaptive" for kind, _, _ in items):
+        if any(kind != "corners" for kind, _, _ in items):  # the faces known as the phase began
             packed = np.packbits(sampler.phase_visible)
             [visible] = client.scatter([packed], broadcast=True)
             self.sent += packed.nbytes * self.cluster.workers
         futures = []
         for kind, args, task in items:
             eyes = np.ascontiguousarray(sampler.state.eye[task[1]]) if kind == "adaptive" else None
-            futures.append(client.submit(_cull_task, self.static, self.static.key, kind, args, task,
-                                         visible if eyes is not None else None,
-                                         visible.key if eyes is not None else None, eyes, pure=False))
+            known = visible if kind != "corners" else None
+            futures.append(client.submit(_cull_task, self.static, self.static.key, kind, args, task, known,
+                                         known.key if known is not None else None, eyes, pure=False))
             self.sent += 64 + (eyes.nbytes + task[1].nbytes if eyes is not None else 0)
         try:
             for fut in futures:
@@ -443,11 +444,13 @@ def _kept_piece_task(static, packed_lock):
 
 def _band_task(args, enforce, measure, max_faces):
     """A whole measured band on a worker: its simplification and its enforcement, the measure
-    included (:func:`meshprep.lod.simplify_band`, its tiles on one thread)."""
+    included (:func:`meshprep.lod.simplify_band`, its tiles on the machine's cores)."""
     from .lod import _band_process
 
     t = time.perf_counter()
-    G, entry = _band_process(*args, enforce, measure, max_faces, 1)
+    import os
+
+    G, entry = _band_process(*args, enforce, measure, max_faces, os.cpu_count() or 1)  # its tiles on every core
     return G.astype(np.int32), entry, time.perf_counter() - t
 
 

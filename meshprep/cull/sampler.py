@@ -157,6 +157,18 @@ class VisibilitySampler:
         corners = ("corners", (stride,))
         random = ("random", (random_rays, len(self.state.history) + 1))
         corner_tasks, random_tasks = self._job(*corners)[0], self._job(*random)[0]
+        if self.remote is not None:
+            # a cluster's tasks list every face they hit that is not known when they start, and
+            # send it back: the random phase waits for the corners' faces (most of what it hits),
+            # so it lists and sends only what they missed (the merge is the same either way)
+            self._merge(self._map([corners + (t,) for t in corner_tasks]), "corners", t0)
+            if progress:
+                progress(1)
+            self.phase_visible = self.state.visible.copy()
+            self._merge(self._map([random + (t,) for t in random_tasks]), "random", time.perf_counter())
+            if progress:
+                progress(1)
+            return
         results = self._map([corners + (t,) for t in corner_tasks] + [random + (t,) for t in random_tasks])
         self._merge(itertools.islice(results, len(corner_tasks)), "corners", t0)
         if progress:
