@@ -429,6 +429,18 @@ def _piece_task(*args):
     return faces.astype(np.int32), time.perf_counter() - t
 
 
+@contextlib.contextmanager
+def _large_tasks():
+    """Tasks that carry their data on purpose (so that the scheduler can run them again where a
+    worker is lost, as it cannot for scattered data): Dask's advice against large graphs kept
+    off the user's terminal."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sending large graph", category=UserWarning)
+        yield
+
+
 def _hold(static):
     """A tile's unchanging arguments, held on a worker as a task's result (a worker lost: the
     scheduler runs it again elsewhere, as it cannot for scattered data)."""
@@ -504,7 +516,8 @@ class PieceTasks:
             self.band = bands.pop()
         for a, k in zip(pieces, keys):
             if k is not None and k not in self.kept:  # a task that holds the tile: rerun where its worker is lost
-                self.kept[k] = client.submit(_hold, a[:5], pure=False)
+                with _large_tasks():
+                    self.kept[k] = client.submit(_hold, a[:5], pure=False)
                 self.sent += sum(x.nbytes for x in a[:5] if isinstance(x, np.ndarray))
         futures = []
         for a, key in zip(pieces, keys):
@@ -527,7 +540,8 @@ class PieceTasks:
         """A measured band as one task (its measure then runs on the worker, not here): its
         vertices, faces, attributes, weights and error in, its faces and report figures out."""
         t0 = time.perf_counter()
-        fut = self.cluster.client.submit(_band_task, args, enforce, measure, max_faces, pure=False)
+        with _large_tasks():
+            fut = self.cluster.client.submit(_band_task, args, enforce, measure, max_faces, pure=False)
         self.sent += sum(x.nbytes for x in args if isinstance(x, np.ndarray))
         self.wall += time.perf_counter() - t0
         return _BandResult(self, fut)
