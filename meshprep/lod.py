@@ -12,13 +12,14 @@ Where the bands are measured and ``threads`` > 1, the bands run at the same time
 processes (:func:`simplify_band`, the largest first: a band's measure is Python and libigl
 calls that hold the interpreter's lock, so threads could not share it); each band is the
 same task, with the same result, wherever it runs. A band is cut into spatial tiles
-(:data:`TILE_FACES` faces at most), simplified in parallel with their borders locked, and the faces near the tile borders are simplified again in a
-second pass (:class:`BandSimplifier`). Meshoptimizer's error is an area-weighted quadric, not
-a bound on the distance; with ``enforce`` each band's two-sided distance to its input is
-measured at dense samples (:class:`~meshprep.distance.BandDistance`), the input vertices next
-to every sample beyond the bound are locked and the band simplified again, until every
-sample fits (:func:`_enforce`): the bound is enforced where it is broken, and the rest of the
-band keeps the reduction meshoptimizer reaches at the target.
+(:data:`TILE_FACES` faces at most), simplified in parallel with their borders locked, and the
+faces near the tile borders are simplified again in a second pass (:class:`BandSimplifier`).
+Meshoptimizer's error is an area-weighted quadric, not a bound on the distance; with
+``enforce`` each band's two-sided distance to its input is measured at dense samples
+(:class:`~meshprep.distance.BandDistance`), the input vertices next to every sample beyond the
+bound are locked and the band simplified again, until every sample fits (:func:`_enforce`): the
+bound is enforced where it is broken, and the rest of the band keeps the reduction
+meshoptimizer reaches at the target.
 """
 
 import time
@@ -149,8 +150,8 @@ def vertex_rings(faces, seeds, k, n_verts):
 
 class BandSimplifier:
     """Simplifies one band in spatial tiles on a thread pool (meshoptimizer runs outside
-    Python's lock) or a cluster's workers (``run``), tile borders locked; then a second pass over the faces within
-    :data:`SEAM_RINGS` rings of the tile borders, cut into tiles of their own, lets the
+    Python's lock) or a cluster's workers (``run``), tile borders locked; then a second pass
+    over the faces within :data:`SEAM_RINGS` rings of the tile borders, cut into tiles of their own, lets the
     borders simplify too with the seams' outer edges locked — no cracks, as between bands.
     The vertices of non-manifold edges (three faces or more) are locked too: a tile holding
     two of an edge's faces would see it as an inner edge and collapse it, and the third face,
@@ -194,7 +195,8 @@ class BandSimplifier:
         args, keeps = [], []
         for F in pieces:
             keep, local = np.unique(F, return_inverse=True)
-            args.append((local.reshape(F.shape), self.V32[keep], self.attrs[keep], self.weights, self.error, lock[keep]))
+            args.append((local.reshape(F.shape), self.V32[keep], self.attrs[keep], self.weights, self.error,
+                         lock[keep]))
             keeps.append(keep)
         return [keep[G] for keep, G in zip(keeps, self.run(args, keys))]
 

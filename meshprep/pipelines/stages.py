@@ -72,9 +72,9 @@ SEED = Param("seed", int, 0, "Random seed: the same seed gives the same result")
 COMPRESS = Param("compress", bool, False, "Write the GLB with EXT_meshopt_compression (meshoptimizer's codecs) and "
                  "KHR_mesh_quantization where within bounds (positions within 1 mm, normals within 0.4 deg); the "
                  "bake's attributes and the albedo decode bit for bit")
-SCHEDULER = Param("scheduler", str, None, "Run the heavy loops (the sky's probes, lod's tiles, cull's ray batches, "
-                  "bake's shadow and transfer rays) as tasks on a Dask cluster: local, local:N (N worker processes here) or a "
-                  "scheduler's address (tcp://host:8786); the result does not depend on it",
+SCHEDULER = Param("scheduler", str, None, "Run the heavy loops (the sky's probes, lod's bands or tiles, cull's ray "
+                  "batches, bake's shadow and transfer rays) as tasks on a Dask cluster: local, local:N (N worker "
+                  "processes here) or a scheduler's address (tcp://host:8786); the result does not depend on it",
                   metavar="ADDRESS", cache=False)
 ORDER = Param("order", int, 1, "SH order of the sky and the transfer: 1 (4 coefficients, the seed system's) or "
               "2 (9)", choices=(1, 2))
