@@ -11,10 +11,11 @@ and their answers are those of the single process, bit for bit. What each stage 
 
 - **sky** (:func:`probe_encodings`): a task a probe — the file's bytes in (a worker writes them
   to a temporary file of its own and reads it as the client would), its SH and sun out;
-- **lod** (:class:`PieceTasks`): a task a tile (and a piece of the second pass over the tile
-  seams) — the piece's faces in its own vertex indices, its vertices' float32 positions,
-  attributes and locks in, the simplified faces out; the measure that enforces the bound, and
-  the choice of what to lock, run on the client between rounds;
+- **lod** (:class:`PieceTasks`): where several bands are measured (the default), a task a band —
+  its vertices, faces and attributes in, its faces and figures out, its enforcement and measure
+  run on the worker; otherwise a task a tile (and a piece of the second pass over the tile
+  seams): a tile's faces, positions and attributes sent once, then its locks each round, the
+  simplified faces out, the measure on the client;
 - **cull** (:class:`SamplerTasks`): the model and occluders, neighbours, room and windows
   scattered once; a task is one batch of a phase (its kind and a few numbers; for an adaptive
   phase its faces and their finders' eyes, and once a phase the visible faces packed 8 to a
@@ -377,7 +378,6 @@ class SamplerTasks:
         self.sent = 0
         self.received = 0
         self.t0 = time.perf_counter()
-        self._visible = (None, None)
 
     def map(self, sampler, items):
         """The results of ``items`` ((kind, args, task) of :meth:`VisibilitySampler._map`), in
@@ -457,12 +457,12 @@ def _kept_piece_task(static, packed_lock):
 def _band_task(args, enforce, measure, max_faces):
     """A whole measured band on a worker: its simplification and its enforcement, the measure
     included (:func:`meshprep.lod.simplify_band`, its tiles on the machine's cores)."""
+    import os
+
     from .lod import _band_process
 
     t = time.perf_counter()
-    import os
-
-    G, entry = _band_process(*args, enforce, measure, max_faces, os.cpu_count() or 1)  # its tiles on every core
+    G, entry = _band_process(*args, enforce, measure, max_faces, os.cpu_count() or 1)
     return G.astype(np.int32), entry, time.perf_counter() - t
 
 
@@ -487,8 +487,8 @@ class PieceTasks:
     """lod's tiles (and its second pass over their seams) as tasks on ``cluster``. A tile's
     faces in its own vertex indices, its vertices' float32 positions and attributes, the
     weights and the error go to the cluster once (a task that holds them, rerun elsewhere if
-    its worker is lost; the tile's next rounds run where they are) and each round sends only its locks, packed; a piece
-    of the seam pass, new each round, sends all of it. Out: the simplified faces
+    its worker is lost; the tile's next rounds run where they are) and each round sends only
+    its locks, packed; a piece of the seam pass, new each round, sends all of it. Out: the simplified faces
     (meshoptimizer is deterministic: the faces a thread would give). The measure that
     enforces the bound runs on the client — except where :meth:`submit_band` sends whole bands
     (lod does where there are several measured bands: each band's enforcement, its measure
