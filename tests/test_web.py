@@ -4,6 +4,7 @@ browser. The page against `meshprep render`'s renderer, the navigator against th
 one on a fake clock, keys, the room box, stereo, head positions, bad packages."""
 
 import base64
+import dataclasses
 import json
 import os
 import shutil
@@ -412,3 +413,113 @@ def test_a_textured_package_in_the_browser(browser, tmp_path):
     d = np.abs(web - ours)[cover]
     assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8, (d.mean(axis=0), d.max())
     assert (web[cover].max(axis=1) - web[cover].min(axis=1)).mean() > 15  # in colour
+
+
+@pytest.fixture(scope="module")
+def continuous(site, small_scene, tmp_path_factory):
+    """The small scene's run baked again with --continuous-shadows; its site, served."""
+    from meshprep.pipelines.web import make_server
+
+    folder, _ = small_scene
+    run, work = site["work"] / "run", tmp_path_factory.mktemp("continuous")
+    r = cli("bake", run / "cull" / "cull.ply", "--scene", folder / "scene.toml", "--lapse", run / "sky" / "lapse.json",
+            "--buffers", run / "buffers", "--filler", run / "split" / "filler_split.ply", "--continuous-shadows",
+            "-o", work / "bake", "--report", work / "bake.json")
+    assert r.returncode == 0, r.stderr
+    r = cli("web", work / "bake", "--scene", folder / "scene.toml", "-o", work / "site")
+    assert r.returncode == 0, r.stderr
+    server = make_server(work / "site", 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    yield {"url": f"http://127.0.0.1:{server.server_address[1]}/index.html", "package": work / "bake",
+           "report": json.loads((work / "bake.json").read_text()), "plain": site["package"]}
+    server.shutdown()
+    server.server_close()
+
+
+def test_continuous_shadows_bake_and_render_between_steps(continuous, site):
+    """`bake --continuous-shadows`: the same mask as the plain bake, the changes it reports
+    recounted from the mask itself (shadow_uint32.npz), and `render` at a time between two
+    steps differs from the plain package's (shadows moved) but not at a step's own entry."""
+    from meshprep.manifest import load_scene
+    from meshprep.shading.runtime import BakedPackage, Renderer
+
+    rep = continuous["report"]["continuous_shadows"]
+    steps = continuous["report"]["shadow_steps"]
+    plain_words = np.load(continuous["plain"] / "shadow_uint32.npz")
+    words = np.load(continuous["package"] / "shadow_uint32.npz")
+    pkg = BakedPackage.load(continuous["package"])
+    assert pkg.continuous and rep["subdivisions"] == 32 and rep["changes"] > 1000
+    total = 0
+    for b in pkg.buffers:  # per buffer vertex, from the mask's uint32 words alone
+        assert np.array_equal(words[b["name"]], plain_words[b["name"]])
+        w = words[b["name"]].astype(np.uint64)
+        bits = np.concatenate([(w[:, k:k + 1] >> np.arange(32, dtype=np.uint64)) & 1 for k in range(w.shape[1])],
+                              axis=1)[:, :steps]
+        differ = bits[:, 1:] != bits[:, :-1]
+        hi = np.floor(b["times"] / 4096.0)
+        codes = np.stack([hi, b["times"] - hi * 4096.0], axis=2).reshape(-1, 8).astype(int)
+        used = codes != 4095
+        assert np.array_equal(used.sum(axis=1), np.minimum(differ.sum(axis=1), 8))
+        r, c = np.nonzero(used)
+        assert differ[r, codes[r, c] // 32].all()  # every code names a step after which the bit changes
+        total += int(differ.sum())
+    assert total >= rep["changes"]  # a vertex in two buffers counts twice here
+    assert rep["tolerance_minutes"] < 0.5 and rep["bytes_per_vertex"] == rep["mask_bytes_per_vertex"] == 16
+    scene = load_scene(site["scene"])
+    plain = BakedPackage.load(continuous["plain"])
+    ra, rb = Renderer(pkg, (320, 240)), Renderer(plain, (320, 240))
+    try:
+        w = scene.windows[0]
+        e = pkg.lapse["entries"]
+        k = 2 * 40  # a step's own entry: the same picture
+        same = [r.frame(w, scene.room.center, p.constants(k)) for r, p in ((ra, pkg), (rb, plain))]
+        assert np.abs(same[0].astype(int) - same[1].astype(int)).max() <= 1
+        moved = [r.frame(w, scene.room.center, p.constants(k + 0.99)) for r, p in ((ra, pkg), (rb, plain))]
+        assert (np.abs(moved[0].astype(int) - moved[1].astype(int)).max(axis=2) > 8).sum() > 20
+        assert e[k]["shadow_step"] == e[k + 1]["shadow_step"] == 40
+    finally:
+        ra.release()
+        rb.release()
+
+
+def test_continuous_shadows_in_the_browser(browser, continuous, site):
+    """The page of a package with continuous shadows, at a time between two steps, against
+    the GLSL runtime at the same position (the same bounds as the plain page)."""
+    from meshprep.manifest import load_scene
+    from meshprep.shading.raster import render_package
+    from meshprep.shading.runtime import BakedPackage, Renderer
+
+    scene = load_scene(site["scene"])
+    pkg = BakedPackage.load(continuous["package"])
+    minutes = [int(x["time_local"][11:13]) * 60 + int(x["time_local"][14:16]) for x in pkg.lapse["entries"]]
+    k = 81  # between steps 40 and 41, away from the entries' own times
+    m = (minutes[k] + minutes[k + 1]) // 2
+    hhmm = f"{m // 60:02d}:{m % 60:02d}"
+    page = open_page(browser, continuous["url"] + f"?time={hhmm}&size=320x240&sky=0")
+    assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
+    web = canvas(page).astype(int)
+    page.close()
+    p = pkg.position_at(hhmm)
+    assert k < p < k + 1
+    c = pkg.constants(p)
+    r = Renderer(pkg, (320, 240))
+    try:
+        gap = np.full((240, 4, 3), 255, np.uint8)
+        views, covers, steps = [], [], []
+        for j, w in enumerate(scene.windows):
+            views += ([gap] if j else []) + [r.frame(w, scene.room.center, c)]
+            # the step's own mask at the same sun: what the page would show without the change times
+            steps += ([gap] if j else []) + [r.frame(w, scene.room.center, dataclasses.replace(c, subdivisions=0))]
+            covers += ([np.zeros((240, 4), bool)] if j else []) + [render_package(pkg, c, w, scene.room.center,
+                                                                                   (320, 240))[1]]
+    finally:
+        r.release()
+    ours, cover = np.concatenate(views, axis=1).astype(int), np.concatenate(covers, axis=1)
+    d = np.abs(web - ours)[cover]
+    assert cover.sum() > 0.2 * cover.size
+    assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8, (d.mean(axis=0),
+                                                                                    np.percentile(d, 99, axis=0))
+    # where the shadows have moved since the step, the page shows them moved
+    moved = cover & (np.abs(ours - np.concatenate(steps, axis=1).astype(int)).max(axis=2) > 16)
+    assert moved.sum() >= 20, moved.sum()
+    assert (np.abs(web - ours).max(axis=2)[moved] <= 8).mean() >= 0.9

@@ -83,6 +83,20 @@ class BakeResult:
         return BakedPackage.from_gltf_meshes(stored, self.lapse, folder)
 
 
+def _change_times(mesh, normals, bits, lapse, rays, shadow_report, progress):
+    """The ``_SHADOWTIME`` words (:mod:`meshprep.shading.shadowtimes`) and their figures."""
+    from meshprep.shading import shadowtimes as st
+
+    with progress.task("shadow change times", total=1) as advance:
+        path = st.SunPath(lapse)
+        v, t, part, figures = st.change_times(mesh.vertices, normals, bits, path, rays,
+                                              shadow_report["ray_offset_m"])
+        times, dropped = st.pack(mesh.n_verts, v, t, part, figures["subdivisions"])
+        advance()
+    return times, st.figures(mesh.n_verts, figures, dropped, len(np.unique(v)), bits.shape[1], lapse,
+                             path.interpolation_error_deg())
+
+
 def reference_system(scene, chunks):
     """The model's reference system: the manifest's ``[site] crs``, else the one its CityJSON
     chunks name (``metadata.referenceSystem``), else ""."""
@@ -135,11 +149,21 @@ def bake_stage(inputs, params, progress):
                     as advance:
                 bits, shadow_report = cluster.shadow_bits(c, mesh.vertices, normals, steps,
                                                           [chunks, inputs["ground"], inputs["filler"]], advance)
+            if params.get("continuous_shadows"):  # a few rays a change: on this machine
+                local = EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
+                try:
+                    times, shadow_report["continuous_shadows"] = _change_times(mesh, normals, bits, lapse, local,
+                                                                               shadow_report, progress)
+                finally:
+                    local.close()
         else:
             try:
                 with progress.task("shadow rays", total=1) as advance:
                     bits, shadow_report = shadow_bits(mesh.vertices, normals, steps, occluders)
                     advance()
+                if params.get("continuous_shadows"):
+                    times, shadow_report["continuous_shadows"] = _change_times(mesh, normals, bits, lapse, occluders,
+                                                                               shadow_report, progress)
             finally:
                 occluders.close()
         receivers = EmbreeRays([mesh], 1 if scheduler else threads)  # on a cluster: its extent only
@@ -169,6 +193,8 @@ def bake_stage(inputs, params, progress):
                  "COLOR_0": albedo[v].astype(np.float32)}
         attrs.update(vec4_attributes("_SHADOWMASK", masks[v]))
         attrs.update(vec4_attributes("_SHTRANSFER", transfer[v]))
+        if params.get("continuous_shadows"):
+            attrs["_SHADOWTIME"] = times[v]
         atlas = int(mesh.material[v[0]]) if mesh.textured and len(v) else -1
         if atlas >= 0:  # one atlas per buffer (the buffers stage cut them so)
             attrs["TEXCOORD_0"] = np.stack([mesh.uv[v, 0], 1.0 - mesh.uv[v, 1]], axis=1).astype(np.float32)

@@ -8,7 +8,6 @@ import numpy as np
 
 from meshprep.atomic import atomic_path
 from meshprep.errors import InputError
-from meshprep.shading.evaluate import step_constants
 from meshprep.shading.navigator import parse_hhmm
 from meshprep.shading.runtime import Renderer, stereo_eyes
 
@@ -144,9 +143,10 @@ def render_frames(package, scene, times, size, windows, eye, exposure=None, ster
     images, rows = {}, []
     try:
         for hhmm in times:
-            k = package.entry_at(hhmm)
+            position = package.position_at(hhmm)  # the nearest entry; with continuous shadows the time itself
+            k = int(round(position)) if not package.continuous else int(position)
             entry = package.lapse["entries"][k]
-            c = step_constants(entry, stops=exposure, index=k)
+            c = package.constants(position, stops=exposure)
             sky = skies(entry)
             t = time.perf_counter()
             image = compose(renderer, windows, eye, c, sky, stereo, separation)
@@ -154,6 +154,7 @@ def render_frames(package, scene, times, size, windows, eye, exposure=None, ster
             images[label] = image
             rows.append({"time": hhmm, "file": f"frame_{label}.png", "entry": k, "time_local": entry["time_local"],
                          "shadow_step": entry["shadow_step"], "exposure_stops": c.stops,
+                         **({"step_position": round(c.step + c.fraction, 4)} if package.continuous else {}),
                          "image": list(image.shape[:2][::-1]), "sky_dome": sky is not None,
                          "frame_seconds": round(time.perf_counter() - t, 4)})
     finally:
@@ -245,7 +246,7 @@ def day_frames(package, scene, size, windows, eye, exposure=None, every=1, heads
         with progress.task("time-lapse frames", total=len(indices)) as advance:
             for n, k in enumerate(indices):
                 entry = package.lapse["entries"][k]
-                c = step_constants(entry, stops=exposure, index=k)
+                c = package.constants(k, stops=exposure)
                 e = heads[n % len(heads)] if heads else eye
                 _check_eye(scene, windows, e)
                 sky = skies(entry)
@@ -334,8 +335,9 @@ def view_stage(inputs, params, progress):
     from meshprep.shading.navigator import TimeLapseNavigator
 
     scene, package = inputs["scene"], inputs["package"]
-    nav = TimeLapseNavigator(package.lapse)
+    nav = TimeLapseNavigator(package.lapse, continuous=package.continuous)
     A = package.concatenated()
+    times = package.times()
     T = A["transfer"]
     offsets = np.cumsum([0] + [len(b["position"]) for b in package.buffers[:-1]])
     faces = np.concatenate([b["indices"] + o for b, o in zip(package.buffers, offsets)])
@@ -343,7 +345,7 @@ def view_stage(inputs, params, progress):
     colours = np.empty((len(A["position"]), 3), np.float32)
 
     def shade():
-        evaluate(A["albedo"], A["normal"], A["mask"], T, nav.constants(), colours)
+        evaluate(A["albedo"], A["normal"], A["mask"], T, nav.constants(), colours, times=times)
         poly.point_data["rgb"] = (colours * 255 + 0.5).astype(np.uint8)
 
     shade()

@@ -238,6 +238,9 @@ BAKE = Stage(
         Param("transfer_rays", int, 256, "Transfer rays per vertex (stratified, cosine-weighted)", unit="rays",
               low=1, aliases=("--rays",), run_aliases=("--bake-rays",)),
         Param("bounces", int, 4, "Interreflection bounces", low=0),
+        Param("continuous_shadows", bool, False, "Shadows that sweep between steps: the time of every change of a "
+              "vertex's shadow state, found by bisection with extra rays, as one more VEC4 attribute (_SHADOWTIME); "
+              "the seed's mask alone by default"),
         SEED,
         THREADS,
         COMPRESS,
@@ -264,8 +267,8 @@ RENDER = Stage(
     exposure, sRGB) in OpenGL, headless, with the sky probe on a dome.""",
     function=render_stage, summary=render_summary,
     params=(
-        Param("times", tuple, None, "Local time HH:MM (the nearest lapse entry is drawn; meshprep run takes "
-              "several, comma-separated)",
+        Param("times", tuple, None, "Local time HH:MM (the nearest lapse entry is drawn; with continuous "
+              "shadows the time itself; meshprep run takes several, comma-separated)",
               metavar="HH:MM", parse=parse_times,
               normalise=normal_times, required=True, flag="--time", run_flag="--frames",
               run_default=("07:30", "13:15", "19:00")),

@@ -11,6 +11,7 @@ its vertex shader as constants; then every vertex costs one pass over its attrib
     colour = srgb( clamp(2**stops · ρ/π · E, 0, 1) )
 """
 
+import dataclasses
 import os
 from dataclasses import dataclass
 
@@ -37,6 +38,13 @@ class StepConstants:
     sky_sh: np.ndarray  # (k, 3) float32, k = 4 or 9
     stops: float  # exposure [stops]; the multiplier is 2**stops
     time_local: str = ""
+    # continuous shadows (:mod:`meshprep.shading.shadowtimes`): the position between ``step``
+    # and the next step, that step's word and divisor, and the parts of a step; 0 parts:
+    # the mask's bit alone, the seed's shadows
+    fraction: float = 0.0
+    word_next: int = 0
+    divisor_next: float = 1.0
+    subdivisions: int = 0
 
     @property
     def exposure(self):
@@ -60,6 +68,55 @@ def step_constants(entry, stops=None, offset_stops=0.0, index=None):
         time_local=entry.get("time_local", ""))
 
 
+def constants_at(lapse, position, stops=None, offset_stops=0.0, continuous=True):
+    """:class:`StepConstants` at a continuous entry position ``position`` (a float in
+    [0, entries - 1]): the sun's direction on the great circle between the two entries, its
+    irradiance, the sky's SH and the automatic exposure blended linearly, and — where
+    ``continuous`` — the shadow state between steps (a step position ``position /
+    sky_per_step``). At a whole position the entry's own values, exactly."""
+    from .shadowtimes import slerp, subdivisions
+
+    entries = lapse["entries"]
+    p = min(max(float(position), 0.0), len(entries) - 1.0)
+    k = min(int(np.floor(p)), len(entries) - 1)
+    u = p - k
+    c = step_constants(entries[k], stops=stops, offset_stops=offset_stops, index=k)
+    if u > 0 and k + 1 < len(entries):
+        a, b = entries[k], entries[k + 1]
+        d = slerp(np.array([a["sun_direction_enu"]]), np.array([b["sun_direction_enu"]]), np.array([u]))[0]
+
+        def blend(key):
+            return (1 - u) * np.asarray(a[key], np.float64) + u * np.asarray(b[key], np.float64)
+
+        e = blend("exposure_stops") + offset_stops if stops is None else float(stops)
+        c = dataclasses.replace(c, sun_direction=d.astype(np.float32),
+                                sun_rgb=blend("sun_irradiance_rgb").astype(np.float32),
+                                sky_sh=blend("sky_sh_rgb").astype(np.float32), stops=float(e))
+    if not continuous:
+        return c
+    n_steps = int(lapse["shadow_steps"])
+    s = p / int(lapse["sky_per_step"])
+    t = min(int(np.floor(s)), n_steps - 1)
+    nxt = min(t + 1, n_steps - 1)
+    return dataclasses.replace(c, step=t, word=t // BITS_PER_FLOAT, divisor=float(2.0 ** (t % BITS_PER_FLOAT)),
+                               fraction=float(s - t) if nxt > t else 0.0, word_next=nxt // BITS_PER_FLOAT,
+                               divisor_next=float(2.0 ** (nxt % BITS_PER_FLOAT)),
+                               subdivisions=subdivisions(n_steps))
+
+
+def shadow_state(words, times, c):
+    """(n,) float32 0/1: every vertex's shadow bit at constants ``c``, decoded as the shaders
+    decode it — the mask's bit, or with continuous shadows the state between two steps."""
+    if c.subdivisions:
+        from .shadowtimes import continuous_bits
+
+        return continuous_bits(words, times, c.step, c.fraction, c.word, c.divisor, c.word_next, c.divisor_next,
+                               c.subdivisions)
+    w = np.asarray(words, np.float32)[:, c.word]
+    q = np.floor(w / np.float32(c.divisor))
+    return q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+
+
 def srgb(x):
     """sRGB encoding of linear values in [0, 1] (the shader's last step)."""
     x = np.asarray(x)
@@ -81,11 +138,10 @@ def display(linear, stops):
     return srgb(np.clip(np.asarray(linear, np.float64) * 2.0**stops, 0.0, 1.0))
 
 
-def evaluate_reference(albedo, normals, words, transfer, c):
-    """float64 numpy reference: (n_verts, 3) display colour in [0, 1] (sRGB-encoded)."""
-    w = np.asarray(words, np.float32)[:, c.word]
-    q = np.floor(w / np.float32(c.divisor))
-    bit = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+def evaluate_reference(albedo, normals, words, transfer, c, times=None):
+    """float64 numpy reference: (n_verts, 3) display colour in [0, 1] (sRGB-encoded);
+    ``times`` the ``_SHADOWTIME`` words where ``c`` has continuous shadows."""
+    bit = shadow_state(words, times, c)
     return display(radiance(albedo, normals, bit, transfer, c.sun_direction, c.sun_rgb, c.sky_sh), c.stops)
 
 
@@ -96,13 +152,26 @@ SRGB_LUT = srgb(np.linspace(0.0, 1.0, LUT_SIZE + 1)).astype(np.float32)
 
 
 @nb.njit(parallel=True, fastmath=False, cache=True)
-def _evaluate(albedo, normals, words, transfer, word, divisor, l, sun, sh, scale, lut, out):
+def _evaluate(albedo, normals, words, times, transfer, word, divisor, word_next, divisor_next, step, fraction,
+              parts, l, sun, sh, scale, lut, out):
     n = albedo.shape[0]
     k = sh.shape[0]
     for v in nb.prange(n):
         w = words[v, word]
         q = np.floor(w / divisor)
         bit = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+        if parts > 0:  # continuous shadows: the state between two steps
+            q = np.floor(words[v, word_next] / divisor_next)
+            b1 = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+            if b1 != bit:
+                change = np.float32(0.5)
+                for i in range(4):
+                    hi = np.floor(times[v, i] / np.float32(4096.0))
+                    for code in (hi, times[v, i] - hi * np.float32(4096.0)):
+                        if np.floor(code / parts) == step:
+                            change = (code - step * parts + np.float32(0.5)) / parts
+                if fraction >= change:
+                    bit = b1
         nl = normals[v, 0] * l[0] + normals[v, 1] * l[1] + normals[v, 2] * l[2]
         if nl < 0:
             nl = np.float32(0.0)
@@ -123,15 +192,21 @@ def _evaluate(albedo, normals, words, transfer, word, divisor, l, sun, sh, scale
     return out
 
 
-def evaluate(albedo, normals, words, transfer, c, out=None):
+def evaluate(albedo, normals, words, transfer, c, out=None, times=None):
     """Display colour (n_verts, 3) float32 in [0, 1] for every vertex at step constants
     ``c`` — compiled, both cores, float32 like the shader. Inputs float32, contiguous:
     albedo (n, 3) linear, normals (n, 3), words (n, n_words) float23 masks, transfer
-    (n, >= k) SH transfer."""
+    (n, >= k) SH transfer; ``times`` (n, 4) the ``_SHADOWTIME`` words where ``c`` has
+    continuous shadows."""
     if out is None:
         out = np.empty((len(albedo), 3), np.float32)
     k = c.sky_sh.shape[0]
     if transfer.shape[1] < k:
         raise ValueError(f"transfer has {transfer.shape[1]} coefficients, the sky {k}")
-    return _evaluate(albedo, normals, words, transfer, np.int64(c.word), np.float32(c.divisor), c.sun_direction,
-                     c.sun_rgb, c.sky_sh, np.float32(c.exposure / np.pi), SRGB_LUT, out)
+    if c.subdivisions and times is None:
+        raise ValueError("continuous shadow constants need the _SHADOWTIME words (times=)")
+    times = np.zeros((1, 4), np.float32) if times is None else np.ascontiguousarray(times, np.float32)
+    return _evaluate(albedo, normals, words, times, transfer, np.int64(c.word), np.float32(c.divisor),
+                     np.int64(c.word_next), np.float32(c.divisor_next), np.float32(c.step), np.float32(c.fraction),
+                     np.float32(c.subdivisions), c.sun_direction, c.sun_rgb, c.sky_sh, np.float32(c.exposure / np.pi),
+                     SRGB_LUT, out)

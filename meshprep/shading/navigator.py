@@ -21,6 +21,8 @@ import time
 import tomllib
 from dataclasses import dataclass
 
+import numpy as np
+
 from meshprep.errors import InputError
 
 from .evaluate import step_constants
@@ -93,7 +95,9 @@ class TimeLapseNavigator:
     The position is a float entry index in [0, n); the current entry is its floor.
     """
 
-    def __init__(self, lapse, config=None, clock=None):
+    def __init__(self, lapse, config=None, clock=None, continuous=False):
+        self.lapse = lapse
+        self.continuous = bool(continuous)  # a package with continuous shadows: draw between entries
         self.entries = lapse["entries"]
         if not self.entries:
             raise InputError("lapse table has no entries")
@@ -172,9 +176,16 @@ class TimeLapseNavigator:
         target = parse_hhmm(hhmm)
         return min(range(self.n), key=lambda i: abs(self._minutes[i] - target))
 
+    def position_of(self, hhmm):
+        """The float entry position of local time "HH:MM", between the entries around it
+        (clamped to the table)."""
+        target = parse_hhmm(hhmm)
+        return float(np.interp(target, self._minutes, np.arange(self.n, dtype=np.float64)))
+
     def jump(self, hhmm):
+        """To the entry nearest to "HH:MM"; with ``continuous``, to the time itself."""
         self._sync()
-        self._position = float(self.index_of(hhmm))
+        self._position = self.position_of(hhmm) if self.continuous else float(self.index_of(hhmm))
         if self._playing:
             self._t0 = self.clock()
 
@@ -203,7 +214,14 @@ class TimeLapseNavigator:
         return self.entries[self.index]
 
     def constants(self):
-        """The shader constants of the current entry at the current exposure."""
+        """The shader constants of the current entry at the current exposure; with
+        ``continuous``, of the current position between entries (sun, sky and exposure
+        blended, the shadows between steps)."""
+        if self.continuous:
+            from .evaluate import constants_at
+
+            return constants_at(self.lapse, min(self.position, self.n - 1.0), stops=self.manual_stops,
+                                offset_stops=self.offset_stops)
         return step_constants(self.entry, stops=self.stops, index=self.index)
 
     def transition(self, i, j):

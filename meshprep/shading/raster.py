@@ -50,12 +50,10 @@ def render_vertex_values(vertices, faces, values, window, eye, size, near=0.05, 
 def vertex_light(buffer, c):
     """(n, 3) float64: a package buffer's exposed linear light per vertex, before the albedo —
     2**stops/π · (bit · E_sun · max(0, n·l) + Σ T_i S_i), the numpy evaluator's equation."""
-    from .evaluate import radiance
+    from .evaluate import radiance, shadow_state
 
-    w = np.asarray(buffer["mask"], np.float32)[:, c.word]
-    q = np.floor(w / np.float32(c.divisor))
-    bit = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
-    ones = np.ones((len(w), 3))
+    bit = shadow_state(buffer["mask"], buffer.get("times"), c)  # the mask's bit, or between steps
+    ones = np.ones((len(bit), 3))
     return c.exposure * radiance(ones, buffer["normal"], bit, buffer["transfer"], c.sun_direction, c.sun_rgb, c.sky_sh)
 
 

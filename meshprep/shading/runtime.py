@@ -26,6 +26,11 @@ uniform vec3 sun_rgb;
 uniform vec3 sky_sh[9];
 uniform int n_sh;
 uniform float scale;       // 2**stops / pi
+uniform int word_next;     // continuous shadows: the next step's word and 2**bit,
+uniform float divisor_next;
+uniform float step_f;      // the step,
+uniform float fraction;    // the position between it and the next,
+uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
 in vec3 in_pos;
 in vec3 in_normal;
 in vec3 in_albedo;
@@ -33,6 +38,7 @@ in vec4 in_mask;
 in vec4 in_t0;
 in vec4 in_t1;
 in vec4 in_t2;
+in vec4 in_times;          // continuous shadows: eight 12-bit change codes, two a float
 out vec3 v_colour;
 
 vec3 srgb(vec3 x) {  // x in [0, 1]; the piecewise sRGB curve (linear below 0.0031308)
@@ -40,11 +46,27 @@ vec3 srgb(vec3 x) {  // x in [0, 1]; the piecewise sRGB curve (linear below 0.00
     return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
 }
 
+float mask_bit(int k, float d) {  // floor(word / 2**bit) mod 2, exact in float32
+    float q = floor(in_mask[k] / d);
+    return q - 2.0 * floor(q / 2.0);
+}
+
 void main() {
     gl_Position = mvp * vec4(in_pos, 1.0);
-    float w = in_mask[word];
-    float q = floor(w / divisor);
-    float bit = q - 2.0 * floor(q / 2.0);
+    float bit = mask_bit(word, divisor);
+    if (parts > 0.0) {  // between two steps: the first's bit before the change, the next's after
+        float b1 = mask_bit(word_next, divisor_next);
+        if (b1 != bit) {
+            float change = 0.5;  // a change not stored: the middle of the step
+            for (int i = 0; i < 4; ++i) {
+                float hi = floor(in_times[i] / 4096.0);
+                float lo = in_times[i] - hi * 4096.0;
+                if (floor(hi / parts) == step_f) change = (hi - step_f * parts + 0.5) / parts;
+                if (floor(lo / parts) == step_f) change = (lo - step_f * parts + 0.5) / parts;
+            }
+            if (fraction >= change) bit = b1;
+        }
+    }
     float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
     vec3 e = bit * max(dot(in_normal, sun_dir), 0.0) * sun_rgb;
     for (int i = 0; i < n_sh; ++i) e += t[i] * sky_sh[i];
@@ -167,11 +189,13 @@ class BakedPackage:
             mask = np.zeros((n, 4), np.float32)
             m4 = np.asarray(a["_SHADOWMASK"], np.float32).reshape(n, -1)[:, :4]
             mask[:, :m4.shape[1]] = m4
+            times = (np.asarray(a["_SHADOWTIME"], np.float32).reshape(n, 4) if "_SHADOWTIME" in a
+                     else None)
             buffers.append({"name": m["name"], "indices": np.asarray(m["indices"], np.int64).reshape(-1, 3),
                             "position": np.asarray(a["POSITION"], np.float64),  # float64: georeferenced positions stay exact
                             "normal": np.asarray(a["NORMAL"], np.float32),
                             "albedo": np.asarray(a["COLOR_0"], np.float32)[:, :3],
-                            "mask": mask, "transfer": t, "texture": None})
+                            "mask": mask, "transfer": t, "texture": None, "times": times})
             if m.get("texture") is not None and "TEXCOORD_0" in a:
                 buffers[-1].update({"texture": m["texture"], "texcoord": np.asarray(a["TEXCOORD_0"], np.float32)})
         if not buffers:
@@ -196,6 +220,42 @@ class BakedPackage:
                for k in ("position", "normal", "albedo", "mask", "transfer")}
         out["transfer"] = np.ascontiguousarray(out["transfer"][:, :self.sh_coefficients])
         return out
+
+    @property
+    def continuous(self):
+        """bool: the package has continuous shadows (every buffer a ``_SHADOWTIME``
+        attribute: ``meshprep bake --continuous-shadows``)."""
+        return all(b.get("times") is not None for b in self.buffers)
+
+    def times(self):
+        """(n_total, 4) float32: every buffer's ``_SHADOWTIME`` words stacked (zeros where
+        the package has none)."""
+        return np.ascontiguousarray(np.concatenate(
+            [b["times"] if b.get("times") is not None else np.zeros((len(b["position"]), 4), np.float32)
+             for b in self.buffers]), np.float32)
+
+    def constants(self, index, stops=None, offset_stops=0.0):
+        """Step constants at lapse entry ``index`` — a float entry position where the package
+        has continuous shadows (the sun, sky and exposure blended between entries, the
+        shadows between steps), else the nearest entry below."""
+        from .evaluate import constants_at, step_constants
+
+        if self.continuous:
+            return constants_at(self.lapse, index, stops=stops, offset_stops=offset_stops)
+        k = min(int(index), len(self.lapse["entries"]) - 1)
+        return step_constants(self.lapse["entries"][k], stops=stops, offset_stops=offset_stops, index=k)
+
+    def position_at(self, hhmm):
+        """The float entry position of local time ``hhmm`` ("HH:MM") with continuous shadows
+        (between the two entries around it, clamped to the sunlit day), else the nearest
+        entry's index."""
+        if not self.continuous:
+            return self.entry_at(hhmm)
+        from .navigator import minutes_of, parse_hhmm
+
+        target = parse_hhmm(hhmm, "--time")
+        minutes = np.array([minutes_of(e["time_local"]) for e in self.lapse["entries"]], np.float64)
+        return float(np.interp(target, minutes, np.arange(len(minutes), dtype=np.float64)))
 
     @property
     def vertices(self):
@@ -238,12 +298,13 @@ class Renderer:
         hi = np.max([b["position"].max(axis=0) for b in package.buffers], axis=0).astype(np.float64)
         self.origin = 0.5 * (lo + hi)
         self.vaos, self.capture_vaos, self.counts = [], [], []
-        layout = "3f 3f 3f 4f 4f 4f 4f"
-        names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2")
+        layout = "3f 3f 3f 4f 4f 4f 4f 4f"
+        names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2", "in_times")
         self.atlases = []  # per buffer: (moderngl texture, factor) or None
         for b in package.buffers:
             pos = (b["position"].astype(np.float64) - self.origin).astype(np.float32)
-            data = np.hstack([pos, b["normal"], b["albedo"], b["mask"], b["transfer"]]).astype("f4")
+            times = b["times"] if b.get("times") is not None else np.zeros((len(pos), 4), np.float32)
+            data = np.hstack([pos, b["normal"], b["albedo"], b["mask"], b["transfer"], times]).astype("f4")
             vbo = self.ctx.buffer(data.tobytes())
             ibo = self.ctx.buffer(b["indices"].astype("i4").tobytes())
             tex = b.get("texture")
@@ -291,6 +352,11 @@ class Renderer:
         prog["sky_sh"].write(sh.tobytes())
         prog["n_sh"].value = len(c.sky_sh)
         prog["scale"].value = float(c.exposure / np.pi)
+        prog["word_next"].value = int(c.word_next)
+        prog["divisor_next"].value = float(c.divisor_next)
+        prog["step_f"].value = float(c.step)
+        prog["fraction"].value = float(c.fraction)
+        prog["parts"].value = float(c.subdivisions)
 
     def vertex_colours(self, c):
         """The vertex shader's output colour for every vertex (transform feedback), buffer

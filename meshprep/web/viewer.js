@@ -8,7 +8,11 @@
 // gets the light per vertex and its atlas (an sRGB8 texture) per fragment.
 //
 // The navigator is shading/navigator.py's state machine: the day in `period` seconds, two sky
-// entries per shadow step, pause/resume, step, jump, automatic or manual exposure.
+// entries per shadow step, pause/resume, step, jump, automatic or manual exposure. A package
+// with continuous shadows (_SHADOWTIME, bake --continuous-shadows) is drawn at the navigator's
+// position between entries (constantsAt, as shading/evaluate.py's constants_at): the sun on
+// the great circle, sky and exposure blended, each vertex's shadow switching at its stored
+// change time (shading/shadowtimes.py) — shadows sweep instead of jumping a step at a time.
 //
 // URL parameters: time=HH:MM (start there, paused), eye=X,Y,Z [m], exposure=STOPS (manual),
 // offset=STOPS, window=NAME, size=WxH (per view), stereo=1, separation=M, period=S, play=1,
@@ -18,6 +22,40 @@
 // clear-sky model as the renderer draws it), stored as RGBE texels and decoded in the shader.
 
 const BITS_PER_FLOAT = 23;
+const CODE_RANGE = 4096;  // continuous shadows: two 12-bit change codes a float
+
+// the parts of a step a change is placed in: the largest power of two S with steps * S < 4096
+export function subdivisions(steps) {
+  let s = 1;
+  while (steps * s * 2 < CODE_RANGE) s *= 2;
+  return s;
+}
+
+function slerp(a, b, u) {
+  const c = Math.max(-1, Math.min(1, a[0] * b[0] + a[1] * b[1] + a[2] * b[2]));
+  const om = Math.acos(c);
+  const [wa, wb] = om < 1e-9 ? [1 - u, u] : [Math.sin((1 - u) * om) / Math.sin(om), Math.sin(u * om) / Math.sin(om)];
+  const d = [0, 1, 2].map((i) => wa * a[i] + wb * b[i]);
+  const n = Math.hypot(d[0], d[1], d[2]);
+  return d.map((x) => x / n);
+}
+
+// the lapse at a float entry position: an entry-like object (the entry itself at a whole
+// position) with `shadow_position`, the step position the shadows are drawn at
+export function constantsAt(lapse, position) {
+  const entries = lapse.entries;
+  const p = Math.min(Math.max(position, 0), entries.length - 1);
+  const k = Math.min(Math.floor(p), entries.length - 1), u = p - k;
+  let e = entries[k];
+  if (u > 0 && k + 1 < entries.length) {
+    const a = entries[k], b = entries[k + 1];
+    const mix = (x, y) => (Array.isArray(x) ? x.map((xi, i) => mix(xi, y[i])) : (1 - u) * x + u * y);
+    e = { ...a, sun_direction_enu: slerp(a.sun_direction_enu, b.sun_direction_enu, u),
+      sun_irradiance_rgb: mix(a.sun_irradiance_rgb, b.sun_irradiance_rgb), sky_sh_rgb: mix(a.sky_sh_rgb, b.sky_sh_rgb),
+      exposure_stops: mix(a.exposure_stops, b.exposure_stops) };
+  }
+  return { ...e, shadow_position: p / lapse.sky_per_step };
+}
 
 // -- the navigator -----------------------------------------------------------------------------
 
@@ -35,7 +73,7 @@ export function parseHHMM(text) {
 }
 
 export class Navigator {
-  constructor(entries, { period = 30, loop = true, clock = () => performance.now() / 1000 } = {}) {
+  constructor(entries, { period = 30, loop = true, clock = () => performance.now() / 1000, continuous = false } = {}) {
     if (!entries.length) throw new Error("the lapse table has no entries");
     this.entries = entries;
     this.n = entries.length;
@@ -48,6 +86,7 @@ export class Navigator {
     this.t0 = null;
     this.manualStops = null;
     this.offsetStops = 0;
+    this.continuous = continuous;  // jump to a time itself, not the nearest entry
   }
   sync() {
     if (!this.playing) return;
@@ -76,7 +115,17 @@ export class Navigator {
     for (let i = 1; i < this.n; i++) if (Math.abs(this.minutes[i] - target) < Math.abs(this.minutes[best] - target)) best = i;
     return best;
   }
-  jump(hhmm) { this.sync(); this.position = this.indexOf(hhmm); if (this.playing) this.t0 = this.clock(); }
+  positionOf(hhmm) {  // the float entry position of a time (clamped to the table), as numpy.interp
+    const target = parseHHMM(hhmm), m = this.minutes;
+    if (target <= m[0]) return 0;
+    for (let i = 1; i < this.n; i++) if (target <= m[i]) return i - 1 + (target - m[i - 1]) / (m[i] - m[i - 1]);
+    return this.n - 1;
+  }
+  jump(hhmm) {
+    this.sync();
+    this.position = this.continuous ? this.positionOf(hhmm) : this.indexOf(hhmm);
+    if (this.playing) this.t0 = this.clock();
+  }
   jumpIndex(i) { this.sync(); this.position = Math.max(0, Math.min(this.n - 1, i)); if (this.playing) this.t0 = this.clock(); }
   nudgeExposure(d) { if (this.manualStops === null) this.offsetStops += d; else this.manualStops += d; }
   get entry() { return this.entries[this.index]; }
@@ -221,6 +270,12 @@ export function parseGLB(buffer, name = "baked.glb") {
       const mask = new Float32Array(n * 4);
       const m4 = get("_SHADOWMASK");
       for (let r = 0; r < n; r++) for (let c = 0; c < Math.min(4, m4.k); c++) mask[r * 4 + c] = m4.data[r * m4.k + c];
+      let times = null;
+      if ("_SHADOWTIME" in a) {
+        const t4 = get("_SHADOWTIME");
+        times = new Float32Array(n * 4);
+        for (let r = 0; r < n; r++) for (let c = 0; c < 4; c++) times[r * 4 + c] = t4.data[r * t4.k + c];
+      }
       const albedo = get("COLOR_0");
       const rgb = new Float32Array(n * 3);
       for (let r = 0; r < n; r++) for (let c = 0; c < 3; c++) rgb[r * 3 + c] = albedo.data[r * albedo.k + c];
@@ -236,7 +291,7 @@ export function parseGLB(buffer, name = "baked.glb") {
         }
       }
       buffers.push({ name: m.name, indices: accessor(prim.indices).data, position: get("POSITION").data,
-        normal: get("NORMAL").data, albedo: rgb, mask, transfer,
+        normal: get("NORMAL").data, albedo: rgb, mask, transfer, times,
         texcoord: image ? get("TEXCOORD_0").data : null, image });
     }
   }
@@ -261,6 +316,11 @@ uniform vec3 sun_rgb;
 uniform vec3 sky_sh[9];
 uniform int n_sh;
 uniform float scale;
+uniform int word_next;     // continuous shadows: the next step's word and 2**bit,
+uniform float divisor_next;
+uniform float step_f;      // the step, the position between it and the next,
+uniform float fraction;
+uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
 in vec3 in_pos;
 in vec3 in_normal;
 in vec3 in_albedo;
@@ -268,11 +328,27 @@ in vec4 in_mask;
 in vec4 in_t0;
 in vec4 in_t1;
 in vec4 in_t2;
+in vec4 in_times;
 ${SRGB}
+float mask_bit(int k, float d) {
+  float q = floor(in_mask[k] / d);
+  return q - 2.0 * floor(q / 2.0);
+}
 vec3 irradiance() {
-  float w = in_mask[word];
-  float q = floor(w / divisor);
-  float bit = q - 2.0 * floor(q / 2.0);
+  float bit = mask_bit(word, divisor);
+  if (parts > 0.0) {
+    float b1 = mask_bit(word_next, divisor_next);
+    if (b1 != bit) {
+      float change = 0.5;
+      for (int i = 0; i < 4; ++i) {
+        float hi = floor(in_times[i] / 4096.0);
+        float lo = in_times[i] - hi * 4096.0;
+        if (floor(hi / parts) == step_f) change = (hi - step_f * parts + 0.5) / parts;
+        if (floor(lo / parts) == step_f) change = (lo - step_f * parts + 0.5) / parts;
+      }
+      if (fraction >= change) bit = b1;
+    }
+  }
   float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
   vec3 e = bit * max(dot(in_normal, sun_dir), 0.0) * sun_rgb;
   for (int i = 0; i < 9; ++i) { if (i < n_sh) e += t[i] * sky_sh[i]; }
@@ -403,6 +479,7 @@ export class Viewer {
     this.textured = program(gl, TEXTURED_VERTEX, TEXTURED_FRAGMENT);
     this.draws = [];
     this.atlases = new Map();
+    this.continuous = pkg.buffers.every((b) => b.times !== null);
     for (const b of pkg.buffers) this.draws.push(this.upload(b));
     this.skyProgram = program(gl, SKY_VERTEX, SKY_FRAGMENT);
     this.skyVao = gl.createVertexArray();
@@ -450,6 +527,7 @@ export class Viewer {
     attr("in_t0", t(0), 4);
     attr("in_t1", t(1), 4);
     attr("in_t2", t(2), 4);
+    attr("in_times", b.times || new Float32Array(n * 4), 4);
     if (b.image) attr("in_uv", b.texcoord, 2);
     const ibo = gl.createBuffer();
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibo);
@@ -485,6 +563,21 @@ export class Viewer {
     gl.uniform3fv(gl.getUniformLocation(prog, "sky_sh"), sh);
     gl.uniform1i(gl.getUniformLocation(prog, "n_sh"), entry.sky_sh_rgb.length);
     gl.uniform1f(gl.getUniformLocation(prog, "scale"), Math.pow(2, stops) / Math.PI);
+    let parts = 0, t = step, nxt = step, f = 0;
+    if (this.continuous && entry.shadow_position !== undefined) {
+      const steps = this.lapse.shadow_steps, s = entry.shadow_position;
+      parts = subdivisions(steps);
+      t = Math.min(Math.floor(s), steps - 1);
+      nxt = Math.min(t + 1, steps - 1);
+      f = nxt > t ? s - t : 0;
+      gl.uniform1i(gl.getUniformLocation(prog, "word"), Math.floor(t / BITS_PER_FLOAT));
+      gl.uniform1f(gl.getUniformLocation(prog, "divisor"), Math.pow(2, t % BITS_PER_FLOAT));
+    }
+    gl.uniform1i(gl.getUniformLocation(prog, "word_next"), Math.floor(nxt / BITS_PER_FLOAT));
+    gl.uniform1f(gl.getUniformLocation(prog, "divisor_next"), Math.pow(2, nxt % BITS_PER_FLOAT));
+    gl.uniform1f(gl.getUniformLocation(prog, "step_f"), t);
+    gl.uniform1f(gl.getUniformLocation(prog, "fraction"), f);
+    gl.uniform1f(gl.getUniformLocation(prog, "parts"), parts);
   }
 
   // views: [{window, eye}] side by side, each `size` [w, h], 4 px white gaps (as meshprep render)
@@ -574,7 +667,10 @@ export async function start() {
     await viewer.loadAtlases();
     const cfg = scene.navigator || {};
     const nav = new Navigator(lapse.entries, { period: parseFloat(q.get("period") || cfg.period_s || 30),
-      loop: cfg.loop !== false });
+      loop: cfg.loop !== false, continuous: viewer.continuous });
+    // what is drawn: the current entry, or with continuous shadows the position between entries
+    const drawn = () => (viewer.continuous ? constantsAt(lapse, Math.min((nav.sync(), nav.position), nav.n - 1)) : nav.entry);
+    const drawnStops = (e) => (nav.manualStops !== null ? nav.manualStops : e.exposure_stops + nav.offsetStops);
     const room = scene.room;
     let eye = q.has("eye") ? vec(q.get("eye"), 3, "eye") : room.center.slice();
     eye = clampToRoom(eye, room);
@@ -619,7 +715,8 @@ export async function start() {
     const frame = () => {
       prefetch(nav.index);
       prefetch((nav.index + 1) % nav.n);
-      viewer.draw(views(), size, nav.entry, nav.stops, skyOf(nav.index));
+      const e = drawn();
+      viewer.draw(views(), size, e, drawnStops(e), skyOf(nav.index));
       const s = state();
       clock.textContent = `${s.time}  ${s.playing ? "playing" : "paused"}  exposure ${s.stops >= 0 ? "+" : ""}${s.stops.toFixed(2)} stops${s.manual ? "" : " (auto)"}`;
       slider.value = String(s.index);
