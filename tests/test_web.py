@@ -415,23 +415,39 @@ def test_a_textured_package_in_the_browser(browser, tmp_path):
     assert (web[cover].max(axis=1) - web[cover].min(axis=1)).mean() > 15  # in colour
 
 
-@pytest.fixture(scope="module")
-def continuous(site, small_scene, tmp_path_factory):
-    """The small scene's run baked again with --continuous-shadows; its site, served."""
+def baked_site(site, small_scene, work, *flags):
+    """The small scene's run baked again with ``flags``, its site served: (dict, server)."""
     from meshprep.pipelines.web import make_server
 
     folder, _ = small_scene
-    run, work = site["work"] / "run", tmp_path_factory.mktemp("continuous")
+    run = site["work"] / "run"
     r = cli("bake", run / "cull" / "cull.ply", "--scene", folder / "scene.toml", "--lapse", run / "sky" / "lapse.json",
-            "--buffers", run / "buffers", "--filler", run / "split" / "filler_split.ply", "--continuous-shadows",
+            "--buffers", run / "buffers", "--filler", run / "split" / "filler_split.ply", *flags,
             "-o", work / "bake", "--report", work / "bake.json")
     assert r.returncode == 0, r.stderr
     r = cli("web", work / "bake", "--scene", folder / "scene.toml", "-o", work / "site")
     assert r.returncode == 0, r.stderr
     server = make_server(work / "site", 0)
     threading.Thread(target=server.serve_forever, daemon=True).start()
-    yield {"url": f"http://127.0.0.1:{server.server_address[1]}/index.html", "package": work / "bake",
-           "report": json.loads((work / "bake.json").read_text()), "plain": site["package"]}
+    return {"url": f"http://127.0.0.1:{server.server_address[1]}/index.html", "package": work / "bake",
+            "report": json.loads((work / "bake.json").read_text()), "plain": site["package"]}, server
+
+
+@pytest.fixture(scope="module")
+def continuous(site, small_scene, tmp_path_factory):
+    """The small scene's run baked again with --continuous-shadows; its site, served."""
+    out, server = baked_site(site, small_scene, tmp_path_factory.mktemp("continuous"), "--continuous-shadows")
+    yield out
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.fixture(scope="module")
+def soft(site, small_scene, tmp_path_factory):
+    """Baked again with a soft sun (8 rays a vertex and step) and continuous shadows."""
+    out, server = baked_site(site, small_scene, tmp_path_factory.mktemp("soft"), "--sun-samples", "8",
+                             "--continuous-shadows")
+    yield out
     server.shutdown()
     server.server_close()
 
@@ -523,3 +539,42 @@ def test_continuous_shadows_in_the_browser(browser, continuous, site):
     moved = cover & (np.abs(ours - np.concatenate(steps, axis=1).astype(int)).max(axis=2) > 16)
     assert moved.sum() >= 20, moved.sum()
     assert (np.abs(web - ours).max(axis=2)[moved] <= 8).mean() >= 0.9
+
+
+def test_a_soft_sun_in_the_browser(browser, soft, site):
+    """A soft sun's package with continuous shadows, between two entries: the page against
+    the GLSL runtime; where the penumbra's shares change the picture (against the same
+    package drawn with the bits alone), the page shows the shares."""
+    from meshprep.manifest import load_scene
+    from meshprep.shading.runtime import BakedPackage, Renderer
+
+    scene = load_scene(site["scene"])
+    pkg = BakedPackage.load(soft["package"])
+    assert pkg.soft and pkg.continuous and soft["report"]["soft_sun"]["samples"] == 8
+    minutes = [int(x["time_local"][11:13]) * 60 + int(x["time_local"][14:16]) for x in pkg.lapse["entries"]]
+    k = 40
+    m = (minutes[k] + minutes[k + 1]) // 2
+    hhmm = f"{m // 60:02d}:{m % 60:02d}"
+    page = open_page(browser, soft["url"] + f"?time={hhmm}&size=320x240&sky=0")
+    assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
+    web = canvas(page).astype(int)
+    page.close()
+    c = pkg.constants(pkg.position_at(hhmm))
+    r = Renderer(pkg, (320, 240))
+    try:
+        gap = np.full((240, 4, 3), 255, np.uint8)
+        views, hard = [], []
+        for j, w in enumerate(scene.windows):
+            views += ([gap] if j else []) + [r.frame(w, scene.room.center, c)]
+        r.soft = False
+        for j, w in enumerate(scene.windows):
+            hard += ([gap] if j else []) + [r.frame(w, scene.room.center, c)]
+    finally:
+        r.release()
+    ours, hard = np.concatenate(views, axis=1).astype(int), np.concatenate(hard, axis=1).astype(int)
+    cover = ours.max(axis=2) > 0
+    d = np.abs(web - ours)[cover]
+    assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8
+    penumbra = cover & (np.abs(ours - hard).max(axis=2) > 16)
+    assert penumbra.sum() >= 20, penumbra.sum()
+    assert (np.abs(web - ours).max(axis=2)[penumbra] <= 8).mean() >= 0.9

@@ -83,6 +83,38 @@ class BakeResult:
         return BakedPackage.from_gltf_meshes(stored, self.lapse, folder)
 
 
+def _sun_shadows(cast, steps, samples):
+    """The shadow bits per vertex and step — ``cast(directions)`` gives (bits, report) for one
+    direction a step — and, with ``samples`` > 1, a soft sun's second bit-plane: the bits are
+    then whether at least half of the disc is visible (:mod:`meshprep.shading.softsun`).
+    Returns (bits, report, soft or None)."""
+    if samples <= 1:
+        bits, report = cast(steps)
+        return bits, report, None
+    from meshprep.shading import softsun
+
+    seen = None
+    totals = {}
+    for d in softsun.disc_directions(steps, samples):
+        b, rep = cast(d)
+        seen = b.astype(np.uint16) if seen is None else seen + b
+        for k in ("shadow_rays", "skipped_sun_down", "skipped_facing_away", "shadow_seconds"):
+            totals[k] = totals.get(k, 0) + rep[k]
+    level = softsun.levels(seen / samples)
+    bits, soft = softsun.planes(level)
+    rep.update(totals)
+    rep["shadow_seconds"] = round(rep["shadow_seconds"], 3)
+    rep["shadow_rays_per_second"] = round(rep["shadow_rays"] / rep["shadow_seconds"], 1) if rep["shadow_seconds"] else None
+    counts = np.bincount(level.ravel(), minlength=4)
+    rep["soft_sun"] = {"samples": int(samples), "sun_diameter_deg": softsun.SUN_DIAMETER_DEG,
+                       "levels": [0, 1 / 3, 2 / 3, 1], "attribute": "_SHADOWSOFT",
+                       "vertex_steps_per_level": counts.tolist(),
+                       "penumbra_share": round(float(counts[1:3].sum() / max(1, counts[1:].sum())), 6),
+                       "vertices_in_penumbra": int(((level == 1) | (level == 2)).any(axis=1).sum()),
+                       "hard_bit": "at least half of the disc visible"}
+    return bits, rep, soft
+
+
 def _change_times(mesh, normals, bits, lapse, rays, shadow_report, progress):
     """The ``_SHADOWTIME`` words (:mod:`meshprep.shading.shadowtimes`) and their figures."""
     from meshprep.shading import shadowtimes as st
@@ -145,10 +177,13 @@ def bake_stage(inputs, params, progress):
             from meshprep import cluster
 
             c = stack.enter_context(cluster.connect(scheduler))
-            with progress.task(f"shadow rays on {c.workers} workers", total=-(-mesh.n_verts // cluster.SHADOW_BLOCK)) \
+            occluding = [chunks, inputs["ground"], inputs["filler"]]
+            blocks = -(-mesh.n_verts // cluster.SHADOW_BLOCK)
+            with progress.task(f"shadow rays on {c.workers} workers", total=blocks * params["sun_samples"]) \
                     as advance:
-                bits, shadow_report = cluster.shadow_bits(c, mesh.vertices, normals, steps,
-                                                          [chunks, inputs["ground"], inputs["filler"]], advance)
+                bits, shadow_report, soft = _sun_shadows(
+                    lambda d: cluster.shadow_bits(c, mesh.vertices, normals, d, occluding, advance), steps,
+                    params["sun_samples"])
             if params.get("continuous_shadows"):  # a few rays a change: on this machine
                 local = EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
                 try:
@@ -158,9 +193,13 @@ def bake_stage(inputs, params, progress):
                     local.close()
         else:
             try:
-                with progress.task("shadow rays", total=1) as advance:
-                    bits, shadow_report = shadow_bits(mesh.vertices, normals, steps, occluders)
-                    advance()
+                with progress.task("shadow rays", total=params["sun_samples"]) as advance:
+                    def cast(d):
+                        out = shadow_bits(mesh.vertices, normals, d, occluders)
+                        advance()
+                        return out
+
+                    bits, shadow_report, soft = _sun_shadows(cast, steps, params["sun_samples"])
                 if params.get("continuous_shadows"):
                     times, shadow_report["continuous_shadows"] = _change_times(mesh, normals, bits, lapse, occluders,
                                                                                shadow_report, progress)
@@ -184,6 +223,7 @@ def bake_stage(inputs, params, progress):
             transfer_report["transfer_cluster"] = runner.report
     masks = pack_float23(bits)
     words = pack_uint32(bits)
+    soft_masks = pack_float23(soft) if soft is not None else None
     albedo = mesh.albedo if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)
     gl, shadow_words = [], {}
     for b in layout:
@@ -195,6 +235,8 @@ def bake_stage(inputs, params, progress):
         attrs.update(vec4_attributes("_SHTRANSFER", transfer[v]))
         if params.get("continuous_shadows"):
             attrs["_SHADOWTIME"] = times[v]
+        if soft is not None:
+            attrs.update(vec4_attributes("_SHADOWSOFT", soft_masks[v]))
         atlas = int(mesh.material[v[0]]) if mesh.textured and len(v) else -1
         if atlas >= 0:  # one atlas per buffer (the buffers stage cut them so)
             attrs["TEXCOORD_0"] = np.stack([mesh.uv[v, 0], 1.0 - mesh.uv[v, 1]], axis=1).astype(np.float32)

@@ -338,6 +338,7 @@ def view_stage(inputs, params, progress):
     nav = TimeLapseNavigator(package.lapse, continuous=package.continuous)
     A = package.concatenated()
     times = package.times()
+    soft = package.soft_words()
     T = A["transfer"]
     offsets = np.cumsum([0] + [len(b["position"]) for b in package.buffers[:-1]])
     faces = np.concatenate([b["indices"] + o for b, o in zip(package.buffers, offsets)])
@@ -345,7 +346,7 @@ def view_stage(inputs, params, progress):
     colours = np.empty((len(A["position"]), 3), np.float32)
 
     def shade():
-        evaluate(A["albedo"], A["normal"], A["mask"], T, nav.constants(), colours, times=times)
+        evaluate(A["albedo"], A["normal"], A["mask"], T, nav.constants(), colours, times=times, soft=soft)
         poly.point_data["rgb"] = (colours * 255 + 0.5).astype(np.uint8)
 
     shade()

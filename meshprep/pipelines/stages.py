@@ -241,6 +241,9 @@ BAKE = Stage(
         Param("continuous_shadows", bool, False, "Shadows that sweep between steps: the time of every change of a "
               "vertex's shadow state, found by bisection with extra rays, as one more VEC4 attribute (_SHADOWTIME); "
               "the seed's mask alone by default"),
+        Param("sun_samples", int, 1, "Shadow rays per vertex and step toward points of the sun's disc (0.53 deg): "
+              "above 1, a soft sun — the visible share in four levels (a second bit-plane, _SHADOWSOFT) instead of "
+              "the centre's one bit", unit="rays", low=1, high=256),
         SEED,
         THREADS,
         COMPRESS,

@@ -104,17 +104,33 @@ def constants_at(lapse, position, stops=None, offset_stops=0.0, continuous=True)
                                subdivisions=subdivisions(n_steps))
 
 
-def shadow_state(words, times, c):
-    """(n,) float32 0/1: every vertex's shadow bit at constants ``c``, decoded as the shaders
-    decode it — the mask's bit, or with continuous shadows the state between two steps."""
-    if c.subdivisions:
-        from .shadowtimes import continuous_bits
-
-        return continuous_bits(words, times, c.step, c.fraction, c.word, c.divisor, c.word_next, c.divisor_next,
-                               c.subdivisions)
-    w = np.asarray(words, np.float32)[:, c.word]
-    q = np.floor(w / np.float32(c.divisor))
+def _decode(words, word, divisor):
+    q = np.floor(np.asarray(words, np.float32)[:, word] / np.float32(divisor))
     return q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+
+
+def step_state(words, soft, word, divisor):
+    """(n,) float32: a step's shadow state — the mask's bit, or with a soft sun's second
+    bit-plane (``soft``, :mod:`meshprep.shading.softsun`) the visible share 0, 1/3, 2/3, 1."""
+    h = _decode(words, word, divisor)
+    if soft is None:
+        return h
+    e = _decode(soft, word, divisor)
+    third = np.float32(1.0) / np.float32(3.0)
+    return np.where(h > 0, np.float32(1.0) - e * third, e * third).astype(np.float32)
+
+
+def shadow_state(words, times, c, soft=None):
+    """(n,) float32: every vertex's shadow state at constants ``c``, decoded as the shaders
+    decode it — the mask's bit (a soft sun's share where ``soft`` is given), or with
+    continuous shadows the state between two steps."""
+    b0 = step_state(words, soft, c.word, c.divisor)
+    if not c.subdivisions:
+        return b0
+    from .shadowtimes import continuous_state
+
+    return continuous_state(b0, step_state(words, soft, c.word_next, c.divisor_next), times, c.step, c.fraction,
+                            c.subdivisions)
 
 
 def srgb(x):
@@ -138,10 +154,11 @@ def display(linear, stops):
     return srgb(np.clip(np.asarray(linear, np.float64) * 2.0**stops, 0.0, 1.0))
 
 
-def evaluate_reference(albedo, normals, words, transfer, c, times=None):
+def evaluate_reference(albedo, normals, words, transfer, c, times=None, soft=None):
     """float64 numpy reference: (n_verts, 3) display colour in [0, 1] (sRGB-encoded);
-    ``times`` the ``_SHADOWTIME`` words where ``c`` has continuous shadows."""
-    bit = shadow_state(words, times, c)
+    ``times`` the ``_SHADOWTIME`` words where ``c`` has continuous shadows, ``soft`` the
+    ``_SHADOWSOFT`` words of a soft sun."""
+    bit = shadow_state(words, times, c, soft)
     return display(radiance(albedo, normals, bit, transfer, c.sun_direction, c.sun_rgb, c.sky_sh), c.stops)
 
 
@@ -152,17 +169,25 @@ SRGB_LUT = srgb(np.linspace(0.0, 1.0, LUT_SIZE + 1)).astype(np.float32)
 
 
 @nb.njit(parallel=True, fastmath=False, cache=True)
-def _evaluate(albedo, normals, words, times, transfer, word, divisor, word_next, divisor_next, step, fraction,
-              parts, l, sun, sh, scale, lut, out):
+def _evaluate(albedo, normals, words, soft, has_soft, times, transfer, word, divisor, word_next, divisor_next, step,
+              fraction, parts, l, sun, sh, scale, lut, out):
     n = albedo.shape[0]
     k = sh.shape[0]
+    third = np.float32(1.0) / np.float32(3.0)
     for v in nb.prange(n):
-        w = words[v, word]
-        q = np.floor(w / divisor)
+        q = np.floor(words[v, word] / divisor)
         bit = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+        if has_soft:  # a soft sun: the visible share from the second bit-plane
+            q = np.floor(soft[v, word] / divisor)
+            e = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+            bit = np.float32(1.0) - e * third if bit > 0 else e * third
         if parts > 0:  # continuous shadows: the state between two steps
             q = np.floor(words[v, word_next] / divisor_next)
             b1 = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+            if has_soft:
+                q = np.floor(soft[v, word_next] / divisor_next)
+                e = q - np.float32(2.0) * np.floor(q / np.float32(2.0))
+                b1 = np.float32(1.0) - e * third if b1 > 0 else e * third
             if b1 != bit:
                 change = np.float32(0.5)
                 for i in range(4):
@@ -192,12 +217,12 @@ def _evaluate(albedo, normals, words, times, transfer, word, divisor, word_next,
     return out
 
 
-def evaluate(albedo, normals, words, transfer, c, out=None, times=None):
+def evaluate(albedo, normals, words, transfer, c, out=None, times=None, soft=None):
     """Display colour (n_verts, 3) float32 in [0, 1] for every vertex at step constants
     ``c`` — compiled, both cores, float32 like the shader. Inputs float32, contiguous:
     albedo (n, 3) linear, normals (n, 3), words (n, n_words) float23 masks, transfer
     (n, >= k) SH transfer; ``times`` (n, 4) the ``_SHADOWTIME`` words where ``c`` has
-    continuous shadows."""
+    continuous shadows; ``soft`` (n, n_words) a soft sun's ``_SHADOWSOFT`` words."""
     if out is None:
         out = np.empty((len(albedo), 3), np.float32)
     k = c.sky_sh.shape[0]
@@ -206,7 +231,9 @@ def evaluate(albedo, normals, words, transfer, c, out=None, times=None):
     if c.subdivisions and times is None:
         raise ValueError("continuous shadow constants need the _SHADOWTIME words (times=)")
     times = np.zeros((1, 4), np.float32) if times is None else np.ascontiguousarray(times, np.float32)
-    return _evaluate(albedo, normals, words, times, transfer, np.int64(c.word), np.float32(c.divisor),
+    has_soft = soft is not None
+    soft = np.ascontiguousarray(soft, np.float32) if has_soft else words
+    return _evaluate(albedo, normals, words, soft, has_soft, times, transfer, np.int64(c.word), np.float32(c.divisor),
                      np.int64(c.word_next), np.float32(c.divisor_next), np.float32(c.step), np.float32(c.fraction),
                      np.float32(c.subdivisions), c.sun_direction, c.sun_rgb, c.sky_sh, np.float32(c.exposure / np.pi),
                      SRGB_LUT, out)

@@ -52,7 +52,7 @@ def vertex_light(buffer, c):
     2**stops/π · (bit · E_sun · max(0, n·l) + Σ T_i S_i), the numpy evaluator's equation."""
     from .evaluate import radiance, shadow_state
 
-    bit = shadow_state(buffer["mask"], buffer.get("times"), c)  # the mask's bit, or between steps
+    bit = shadow_state(buffer["mask"], buffer.get("times"), c, buffer.get("soft"))  # the bit, a share, between steps
     ones = np.ones((len(bit), 3))
     return c.exposure * radiance(ones, buffer["normal"], bit, buffer["transfer"], c.sun_direction, c.sun_rgb, c.sky_sh)
 

@@ -31,6 +31,7 @@ uniform float divisor_next;
 uniform float step_f;      // the step,
 uniform float fraction;    // the position between it and the next,
 uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
+uniform float soft;        // 1: a soft sun's second bit-plane (in_soft) makes the bit a share
 in vec3 in_pos;
 in vec3 in_normal;
 in vec3 in_albedo;
@@ -39,6 +40,7 @@ in vec4 in_t0;
 in vec4 in_t1;
 in vec4 in_t2;
 in vec4 in_times;          // continuous shadows: eight 12-bit change codes, two a float
+in vec4 in_soft;           // a soft sun: the second bit-plane, the mask's layout
 out vec3 v_colour;
 
 vec3 srgb(vec3 x) {  // x in [0, 1]; the piecewise sRGB curve (linear below 0.0031308)
@@ -51,11 +53,21 @@ float mask_bit(int k, float d) {  // floor(word / 2**bit) mod 2, exact in float3
     return q - 2.0 * floor(q / 2.0);
 }
 
+float state(int k, float d) {  // the bit; with a soft sun the visible share 0, 1/3, 2/3, 1
+    float h = mask_bit(k, d);
+    if (soft > 0.0) {
+        float q = floor(in_soft[k] / d);
+        float e = q - 2.0 * floor(q / 2.0);
+        h = h > 0.0 ? 1.0 - e * (1.0 / 3.0) : e * (1.0 / 3.0);
+    }
+    return h;
+}
+
 void main() {
     gl_Position = mvp * vec4(in_pos, 1.0);
-    float bit = mask_bit(word, divisor);
-    if (parts > 0.0) {  // between two steps: the first's bit before the change, the next's after
-        float b1 = mask_bit(word_next, divisor_next);
+    float bit = state(word, divisor);
+    if (parts > 0.0) {  // between two steps: the first's state before the change, the next's after
+        float b1 = state(word_next, divisor_next);
         if (b1 != bit) {
             float change = 0.5;  // a change not stored: the middle of the step
             for (int i = 0; i < 4; ++i) {
@@ -191,11 +203,17 @@ class BakedPackage:
             mask[:, :m4.shape[1]] = m4
             times = (np.asarray(a["_SHADOWTIME"], np.float32).reshape(n, 4) if "_SHADOWTIME" in a
                      else None)
+            soft = None
+            if "_SHADOWSOFT" in a:
+                soft = np.zeros((n, 4), np.float32)
+                s4 = np.asarray(a["_SHADOWSOFT"], np.float32).reshape(n, -1)[:, :4]
+                soft[:, :s4.shape[1]] = s4
             buffers.append({"name": m["name"], "indices": np.asarray(m["indices"], np.int64).reshape(-1, 3),
                             "position": np.asarray(a["POSITION"], np.float64),  # float64: georeferenced positions stay exact
                             "normal": np.asarray(a["NORMAL"], np.float32),
                             "albedo": np.asarray(a["COLOR_0"], np.float32)[:, :3],
-                            "mask": mask, "transfer": t, "texture": None, "times": times})
+                            "mask": mask, "transfer": t, "texture": None, "times": times,
+                            "soft": soft})
             if m.get("texture") is not None and "TEXCOORD_0" in a:
                 buffers[-1].update({"texture": m["texture"], "texcoord": np.asarray(a["TEXCOORD_0"], np.float32)})
         if not buffers:
@@ -226,6 +244,18 @@ class BakedPackage:
         """bool: the package has continuous shadows (every buffer a ``_SHADOWTIME``
         attribute: ``meshprep bake --continuous-shadows``)."""
         return all(b.get("times") is not None for b in self.buffers)
+
+    @property
+    def soft(self):
+        """bool: the package has a soft sun (every buffer a ``_SHADOWSOFT`` attribute:
+        ``meshprep bake --sun-samples K``)."""
+        return all(b.get("soft") is not None for b in self.buffers)
+
+    def soft_words(self):
+        """(n_total, 4) float32: every buffer's ``_SHADOWSOFT`` words stacked, or None."""
+        if not self.soft:
+            return None
+        return np.ascontiguousarray(np.concatenate([b["soft"] for b in self.buffers]), np.float32)
 
     def times(self):
         """(n_total, 4) float32: every buffer's ``_SHADOWTIME`` words stacked (zeros where
@@ -298,13 +328,15 @@ class Renderer:
         hi = np.max([b["position"].max(axis=0) for b in package.buffers], axis=0).astype(np.float64)
         self.origin = 0.5 * (lo + hi)
         self.vaos, self.capture_vaos, self.counts = [], [], []
-        layout = "3f 3f 3f 4f 4f 4f 4f 4f"
-        names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2", "in_times")
+        layout = "3f 3f 3f 4f 4f 4f 4f 4f 4f"
+        names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2", "in_times", "in_soft")
+        self.soft = package.soft
         self.atlases = []  # per buffer: (moderngl texture, factor) or None
         for b in package.buffers:
             pos = (b["position"].astype(np.float64) - self.origin).astype(np.float32)
             times = b["times"] if b.get("times") is not None else np.zeros((len(pos), 4), np.float32)
-            data = np.hstack([pos, b["normal"], b["albedo"], b["mask"], b["transfer"], times]).astype("f4")
+            soft = b["soft"] if b.get("soft") is not None else np.zeros((len(pos), 4), np.float32)
+            data = np.hstack([pos, b["normal"], b["albedo"], b["mask"], b["transfer"], times, soft]).astype("f4")
             vbo = self.ctx.buffer(data.tobytes())
             ibo = self.ctx.buffer(b["indices"].astype("i4").tobytes())
             tex = b.get("texture")
@@ -357,6 +389,7 @@ class Renderer:
         prog["step_f"].value = float(c.step)
         prog["fraction"].value = float(c.fraction)
         prog["parts"].value = float(c.subdivisions)
+        prog["soft"].value = 1.0 if self.soft else 0.0
 
     def vertex_colours(self, c):
         """The vertex shader's output colour for every vertex (transform feedback), buffer

@@ -181,20 +181,16 @@ def unpack(words):
     return out
 
 
-def continuous_bits(words, times, step, fraction, word, divisor, word_next, divisor_next, S):
-    """(n,) float32 0/1: the shadow state at step position ``step + fraction``, in float32
-    arithmetic as the shaders compute it (the numpy reference of the GLSL and the web
+def continuous_state(b0, b1, times, step, fraction, S):
+    """(n,) float32: the shadow state at step position ``step + fraction`` from the states at
+    the two steps ``b0`` and ``b1`` (bits, or a soft sun's visible shares): ``b0`` before the
+    vertex's stored change, ``b1`` after it (the middle of the step where none is stored) —
+    float32 arithmetic as the shaders compute it (the numpy reference of the GLSL and the web
     viewer's shader)."""
-    w = np.asarray(words, np.float32)
     f32 = np.float32
-
-    def bit(word_, divisor_):
-        q = np.floor(w[:, word_] / f32(divisor_))
-        return q - f32(2.0) * np.floor(q / f32(2.0))
-
-    b0, b1 = bit(word, divisor), bit(word_next, divisor_next)
+    b0, b1 = np.asarray(b0, np.float32), np.asarray(b1, np.float32)
     codes = unpack(times).astype(np.float32)
-    change = np.full(len(w), f32(0.5), np.float32)
+    change = np.full(len(b0), f32(0.5), np.float32)
     for i in range(SLOTS):
         c = codes[:, i]
         own = np.floor(c / f32(S)) == f32(step)

@@ -13,6 +13,8 @@
 // position between entries (constantsAt, as shading/evaluate.py's constants_at): the sun on
 // the great circle, sky and exposure blended, each vertex's shadow switching at its stored
 // change time (shading/shadowtimes.py) — shadows sweep instead of jumping a step at a time.
+// A soft sun's second bit-plane (_SHADOWSOFT, bake --sun-samples) makes each step's bit a
+// visible share of the disc, 0, 1/3, 2/3 or 1 (shading/softsun.py).
 //
 // URL parameters: time=HH:MM (start there, paused), eye=X,Y,Z [m], exposure=STOPS (manual),
 // offset=STOPS, window=NAME, size=WxH (per view), stereo=1, separation=M, period=S, play=1,
@@ -270,6 +272,12 @@ export function parseGLB(buffer, name = "baked.glb") {
       const mask = new Float32Array(n * 4);
       const m4 = get("_SHADOWMASK");
       for (let r = 0; r < n; r++) for (let c = 0; c < Math.min(4, m4.k); c++) mask[r * 4 + c] = m4.data[r * m4.k + c];
+      let soft = null;  // a soft sun's second bit-plane (bake --sun-samples)
+      if ("_SHADOWSOFT" in a) {
+        const s4 = get("_SHADOWSOFT");
+        soft = new Float32Array(n * 4);
+        for (let r = 0; r < n; r++) for (let c = 0; c < Math.min(4, s4.k); c++) soft[r * 4 + c] = s4.data[r * s4.k + c];
+      }
       let times = null;
       if ("_SHADOWTIME" in a) {
         const t4 = get("_SHADOWTIME");
@@ -291,7 +299,7 @@ export function parseGLB(buffer, name = "baked.glb") {
         }
       }
       buffers.push({ name: m.name, indices: accessor(prim.indices).data, position: get("POSITION").data,
-        normal: get("NORMAL").data, albedo: rgb, mask, transfer, times,
+        normal: get("NORMAL").data, albedo: rgb, mask, transfer, times, soft,
         texcoord: image ? get("TEXCOORD_0").data : null, image });
     }
   }
@@ -321,6 +329,7 @@ uniform float divisor_next;
 uniform float step_f;      // the step, the position between it and the next,
 uniform float fraction;
 uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
+uniform float soft;        // 1: a soft sun's second bit-plane (in_soft) makes the bit a share
 in vec3 in_pos;
 in vec3 in_normal;
 in vec3 in_albedo;
@@ -329,15 +338,25 @@ in vec4 in_t0;
 in vec4 in_t1;
 in vec4 in_t2;
 in vec4 in_times;
+in vec4 in_soft;
 ${SRGB}
 float mask_bit(int k, float d) {
   float q = floor(in_mask[k] / d);
   return q - 2.0 * floor(q / 2.0);
 }
+float state(int k, float d) {  // the bit; with a soft sun the visible share 0, 1/3, 2/3, 1
+  float h = mask_bit(k, d);
+  if (soft > 0.0) {
+    float q = floor(in_soft[k] / d);
+    float e = q - 2.0 * floor(q / 2.0);
+    h = h > 0.0 ? 1.0 - e * (1.0 / 3.0) : e * (1.0 / 3.0);
+  }
+  return h;
+}
 vec3 irradiance() {
-  float bit = mask_bit(word, divisor);
+  float bit = state(word, divisor);
   if (parts > 0.0) {
-    float b1 = mask_bit(word_next, divisor_next);
+    float b1 = state(word_next, divisor_next);
     if (b1 != bit) {
       float change = 0.5;
       for (int i = 0; i < 4; ++i) {
@@ -480,6 +499,7 @@ export class Viewer {
     this.draws = [];
     this.atlases = new Map();
     this.continuous = pkg.buffers.every((b) => b.times !== null);
+    this.soft = pkg.buffers.every((b) => b.soft !== null);
     for (const b of pkg.buffers) this.draws.push(this.upload(b));
     this.skyProgram = program(gl, SKY_VERTEX, SKY_FRAGMENT);
     this.skyVao = gl.createVertexArray();
@@ -528,6 +548,7 @@ export class Viewer {
     attr("in_t1", t(1), 4);
     attr("in_t2", t(2), 4);
     attr("in_times", b.times || new Float32Array(n * 4), 4);
+    attr("in_soft", b.soft || new Float32Array(n * 4), 4);
     if (b.image) attr("in_uv", b.texcoord, 2);
     const ibo = gl.createBuffer();
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibo);
@@ -578,6 +599,7 @@ export class Viewer {
     gl.uniform1f(gl.getUniformLocation(prog, "step_f"), t);
     gl.uniform1f(gl.getUniformLocation(prog, "fraction"), f);
     gl.uniform1f(gl.getUniformLocation(prog, "parts"), parts);
+    gl.uniform1f(gl.getUniformLocation(prog, "soft"), this.soft ? 1 : 0);
   }
 
   // views: [{window, eye}] side by side, each `size` [w, h], 4 px white gaps (as meshprep render)
