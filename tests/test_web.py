@@ -444,9 +444,10 @@ def continuous(site, small_scene, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def soft(site, small_scene, tmp_path_factory):
-    """Baked again with a soft sun (8 rays a vertex and step) and continuous shadows."""
+    """Baked again with every lighting option: a soft sun (8 rays a vertex and step),
+    continuous shadows and bounced sunlight."""
     out, server = baked_site(site, small_scene, tmp_path_factory.mktemp("soft"), "--sun-samples", "8",
-                             "--continuous-shadows")
+                             "--continuous-shadows", "--bounced-sun")
     yield out
     server.shutdown()
     server.server_close()
@@ -541,16 +542,18 @@ def test_continuous_shadows_in_the_browser(browser, continuous, site):
     assert (np.abs(web - ours).max(axis=2)[moved] <= 8).mean() >= 0.9
 
 
-def test_a_soft_sun_in_the_browser(browser, soft, site):
-    """A soft sun's package with continuous shadows, between two entries: the page against
-    the GLSL runtime; where the penumbra's shares change the picture (against the same
-    package drawn with the bits alone), the page shows the shares."""
+def test_a_soft_sun_and_bounced_sunlight_in_the_browser(browser, soft, site):
+    """A package with a soft sun, continuous shadows and bounced sunlight, between two
+    entries: the page against the GLSL runtime; where the penumbra's shares change the
+    picture (against the same package drawn with the bits alone) and where the bounced
+    sunlight does (drawn without it), the page shows them."""
     from meshprep.manifest import load_scene
     from meshprep.shading.runtime import BakedPackage, Renderer
 
     scene = load_scene(site["scene"])
     pkg = BakedPackage.load(soft["package"])
-    assert pkg.soft and pkg.continuous and soft["report"]["soft_sun"]["samples"] == 8
+    assert pkg.soft and pkg.continuous and pkg.bounced_sun and soft["report"]["soft_sun"]["samples"] == 8
+    assert all(len(e["sun_bounce_weights"]) == 4 for e in pkg.lapse["entries"])
     minutes = [int(x["time_local"][11:13]) * 60 + int(x["time_local"][14:16]) for x in pkg.lapse["entries"]]
     k = 40
     m = (minutes[k] + minutes[k + 1]) // 2
@@ -563,18 +566,24 @@ def test_a_soft_sun_in_the_browser(browser, soft, site):
     r = Renderer(pkg, (320, 240))
     try:
         gap = np.full((240, 4, 3), 255, np.uint8)
-        views, hard = [], []
+        views, hard, unbounced = [], [], []
         for j, w in enumerate(scene.windows):
             views += ([gap] if j else []) + [r.frame(w, scene.room.center, c)]
+            unbounced += ([gap] if j else []) + [r.frame(w, scene.room.center,
+                                                         dataclasses.replace(c, bounce_weights=np.zeros(4)))]
         r.soft = False
         for j, w in enumerate(scene.windows):
             hard += ([gap] if j else []) + [r.frame(w, scene.room.center, c)]
     finally:
         r.release()
     ours, hard = np.concatenate(views, axis=1).astype(int), np.concatenate(hard, axis=1).astype(int)
+    unbounced = np.concatenate(unbounced, axis=1).astype(int)
     cover = ours.max(axis=2) > 0
     d = np.abs(web - ours)[cover]
     assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8
     penumbra = cover & (np.abs(ours - hard).max(axis=2) > 16)
     assert penumbra.sum() >= 20, penumbra.sum()
     assert (np.abs(web - ours).max(axis=2)[penumbra] <= 8).mean() >= 0.9
+    bounced = cover & (np.abs(ours - unbounced).max(axis=2) > 16)
+    assert bounced.sum() >= 0.05 * cover.sum(), bounced.sum()
+    assert (np.abs(web - ours).max(axis=2)[bounced] <= 8).mean() >= 0.9

@@ -178,6 +178,8 @@ def check_lapse(doc, path):
                   ("sun_elevation_deg", _finite(e.get("sun_elevation_deg"), ())),
                   ("exposure_stops", _finite(e.get("exposure_stops"), ())),
                   ("shadow_step", _whole(e.get("shadow_step")) and e.get("shadow_step") < doc["shadow_steps"])]
+        if "sun_bounce_weights" in e:  # bake --bounced-sun
+            checks.append(("sun_bounce_weights", _finite(e.get("sun_bounce_weights"), (4,))))
         for key, ok in checks:
             if not ok:
                 bad(f"{where}.{key}", "is missing, of the wrong shape or not finite")

@@ -211,16 +211,27 @@ def bake_stage(inputs, params, progress):
             with progress.task(label, total=-(-mesh.n_verts // 4096) if scheduler else 1) as advance:
                 if scheduler:
                     runner = cluster.transfer_blocks(c, advance)
-                transfer, transfer_report = sh_transfer(mesh.vertices, normals, mesh.faces, mesh.albedo, receivers,
-                                                        order, transfer_rays=params["transfer_rays"],
-                                                        bounces=params["bounces"], seed=params["seed"],
-                                                        map_blocks=runner)
+                transfer, transfer_report, *matrix = sh_transfer(
+                    mesh.vertices, normals, mesh.faces, mesh.albedo, receivers, order,
+                    transfer_rays=params["transfer_rays"], bounces=params["bounces"], seed=params["seed"],
+                    map_blocks=runner, keep_matrix=bool(params.get("bounced_sun")))
                 if runner is None:
                     advance()
         finally:
             receivers.close()
         if runner is not None:
             transfer_report["transfer_cluster"] = runner.report
+    bounce = None
+    if params.get("bounced_sun"):  # the sunlight after the bounces, per step, fitted by four functions of the day
+        from meshprep.shading import softsun, sunbounce
+
+        with progress.task("bounced sunlight", total=1) as advance:
+            state = softsun.visible_share(bits, soft) if soft is not None else bits
+            bounce, weights, transfer_report["bounced_sun"] = sunbounce.sun_bounce(
+                matrix[0], normals, steps, state, params["bounces"])
+            lapse = dict(lapse, entries=[dict(e, sun_bounce_weights=w)
+                                         for e, w in zip(lapse["entries"], sunbounce.entry_weights(weights, lapse))])
+            advance()
     masks = pack_float23(bits)
     words = pack_uint32(bits)
     soft_masks = pack_float23(soft) if soft is not None else None
@@ -237,6 +248,8 @@ def bake_stage(inputs, params, progress):
             attrs["_SHADOWTIME"] = times[v]
         if soft is not None:
             attrs.update(vec4_attributes("_SHADOWSOFT", soft_masks[v]))
+        if bounce is not None:
+            attrs["_SUNBOUNCE"] = bounce[v]
         atlas = int(mesh.material[v[0]]) if mesh.textured and len(v) else -1
         if atlas >= 0:  # one atlas per buffer (the buffers stage cut them so)
             attrs["TEXCOORD_0"] = np.stack([mesh.uv[v, 0], 1.0 - mesh.uv[v, 1]], axis=1).astype(np.float32)

@@ -339,6 +339,7 @@ def view_stage(inputs, params, progress):
     A = package.concatenated()
     times = package.times()
     soft = package.soft_words()
+    bounce = package.bounce_basis()
     T = A["transfer"]
     offsets = np.cumsum([0] + [len(b["position"]) for b in package.buffers[:-1]])
     faces = np.concatenate([b["indices"] + o for b, o in zip(package.buffers, offsets)])
@@ -346,7 +347,8 @@ def view_stage(inputs, params, progress):
     colours = np.empty((len(A["position"]), 3), np.float32)
 
     def shade():
-        evaluate(A["albedo"], A["normal"], A["mask"], T, nav.constants(), colours, times=times, soft=soft)
+        evaluate(A["albedo"], A["normal"], A["mask"], T, nav.constants(), colours, times=times, soft=soft,
+                 bounce=bounce)
         poly.point_data["rgb"] = (colours * 255 + 0.5).astype(np.uint8)
 
     shade()

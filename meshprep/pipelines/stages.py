@@ -241,6 +241,9 @@ BAKE = Stage(
         Param("continuous_shadows", bool, False, "Shadows that sweep between steps: the time of every change of a "
               "vertex's shadow state, found by bisection with extra rays, as one more VEC4 attribute (_SHADOWTIME); "
               "the seed's mask alone by default"),
+        Param("bounced_sun", bool, False, "Sunlight after the interreflection bounces, per shadow step, fitted by "
+              "four basis functions of the day per vertex (one more VEC4 attribute, _SUNBOUNCE; their weights per "
+              "lapse entry in lapse.json); the seed's equation has none"),
         Param("sun_samples", int, 1, "Shadow rays per vertex and step toward points of the sun's disc (0.53 deg): "
               "above 1, a soft sun — the visible share in four levels (a second bit-plane, _SHADOWSOFT) instead of "
               "the centre's one bit", unit="rays", low=1, high=256),

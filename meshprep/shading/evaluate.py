@@ -45,6 +45,9 @@ class StepConstants:
     word_next: int = 0
     divisor_next: float = 1.0
     subdivisions: int = 0
+    # bounced sunlight (:mod:`meshprep.shading.sunbounce`): the entry's weights of the four
+    # basis functions of the day; None: none
+    bounce_weights: np.ndarray = None
 
     @property
     def exposure(self):
@@ -65,7 +68,9 @@ def step_constants(entry, stops=None, offset_stops=0.0, index=None):
         sun_direction=np.asarray(entry["sun_direction_enu"], np.float32),
         sun_rgb=np.asarray(entry["sun_irradiance_rgb"], np.float32),
         sky_sh=np.asarray(entry["sky_sh_rgb"], np.float32), stops=float(e),
-        time_local=entry.get("time_local", ""))
+        time_local=entry.get("time_local", ""),
+        bounce_weights=(np.asarray(entry["sun_bounce_weights"], np.float32) if "sun_bounce_weights" in entry
+                        else None))
 
 
 def constants_at(lapse, position, stops=None, offset_stops=0.0, continuous=True):
@@ -92,6 +97,8 @@ def constants_at(lapse, position, stops=None, offset_stops=0.0, continuous=True)
         c = dataclasses.replace(c, sun_direction=d.astype(np.float32),
                                 sun_rgb=blend("sun_irradiance_rgb").astype(np.float32),
                                 sky_sh=blend("sky_sh_rgb").astype(np.float32), stops=float(e))
+        if "sun_bounce_weights" in a and "sun_bounce_weights" in b:
+            c = dataclasses.replace(c, bounce_weights=blend("sun_bounce_weights").astype(np.float32))
     if not continuous:
         return c
     n_steps = int(lapse["shadow_steps"])
@@ -139,12 +146,16 @@ def srgb(x):
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.maximum(x, 0.0031308), 1 / 2.4) - 0.055)
 
 
-def radiance(albedo, normals, bit, transfer, sun_direction, sun_rgb, sky_sh):
-    """Linear radiance (n_verts, 3), float64: albedo/π · (bit · E_sun · max(0, n·l) + Σ T_i S_i)
-    — the shading equation before exposure and display encoding."""
+def radiance(albedo, normals, bit, transfer, sun_direction, sun_rgb, sky_sh, bounce=None):
+    """Linear radiance (n_verts, 3), float64: albedo/π · (bit · E_sun · max(0, n·l) + Σ T_i S_i
+    [+ g · E_sun]) — the shading equation before exposure and display encoding; ``bounce``
+    (n_verts,) the bounced sunlight g per unit sun irradiance, where there is one."""
     sky_sh = np.asarray(sky_sh, np.float64)
     lambert = np.clip(np.asarray(normals, np.float64) @ np.asarray(sun_direction, np.float64), 0, None)
-    E = (np.asarray(bit, np.float64) * lambert)[:, None] * np.asarray(sun_rgb, np.float64)[None] \
+    direct = np.asarray(bit, np.float64) * lambert
+    if bounce is not None:
+        direct = direct + np.asarray(bounce, np.float64)
+    E = direct[:, None] * np.asarray(sun_rgb, np.float64)[None] \
         + np.asarray(transfer, np.float64)[:, :len(sky_sh)] @ sky_sh
     return np.asarray(albedo, np.float64) / np.pi * E
 
@@ -154,12 +165,24 @@ def display(linear, stops):
     return srgb(np.clip(np.asarray(linear, np.float64) * 2.0**stops, 0.0, 1.0))
 
 
-def evaluate_reference(albedo, normals, words, transfer, c, times=None, soft=None):
+def bounce_light(bounce, c):
+    """(n,) float32: the bounced sunlight per unit sun irradiance at constants ``c`` from the
+    ``_SUNBOUNCE`` basis (n, 4) — U · w in float32, as the shaders compute it; None where
+    there is none."""
+    if bounce is None or c.bounce_weights is None:
+        return None
+    U = np.asarray(bounce, np.float32)
+    w = np.asarray(c.bounce_weights, np.float32)
+    return ((U[:, 0] * w[0] + U[:, 1] * w[1]) + U[:, 2] * w[2]) + U[:, 3] * w[3]
+
+
+def evaluate_reference(albedo, normals, words, transfer, c, times=None, soft=None, bounce=None):
     """float64 numpy reference: (n_verts, 3) display colour in [0, 1] (sRGB-encoded);
     ``times`` the ``_SHADOWTIME`` words where ``c`` has continuous shadows, ``soft`` the
-    ``_SHADOWSOFT`` words of a soft sun."""
+    ``_SHADOWSOFT`` words of a soft sun, ``bounce`` the ``_SUNBOUNCE`` basis."""
     bit = shadow_state(words, times, c, soft)
-    return display(radiance(albedo, normals, bit, transfer, c.sun_direction, c.sun_rgb, c.sky_sh), c.stops)
+    return display(radiance(albedo, normals, bit, transfer, c.sun_direction, c.sun_rgb, c.sky_sh,
+                            bounce_light(bounce, c)), c.stops)
 
 
 #: sRGB curve sampled at LUT_SIZE + 1 points over [0, 1], read with linear interpolation by
@@ -169,8 +192,8 @@ SRGB_LUT = srgb(np.linspace(0.0, 1.0, LUT_SIZE + 1)).astype(np.float32)
 
 
 @nb.njit(parallel=True, fastmath=False, cache=True)
-def _evaluate(albedo, normals, words, soft, has_soft, times, transfer, word, divisor, word_next, divisor_next, step,
-              fraction, parts, l, sun, sh, scale, lut, out):
+def _evaluate(albedo, normals, words, soft, has_soft, times, bounce, bw, has_bounce, transfer, word, divisor,
+              word_next, divisor_next, step, fraction, parts, l, sun, sh, scale, lut, out):
     n = albedo.shape[0]
     k = sh.shape[0]
     third = np.float32(1.0) / np.float32(3.0)
@@ -201,6 +224,8 @@ def _evaluate(albedo, normals, words, soft, has_soft, times, transfer, word, div
         if nl < 0:
             nl = np.float32(0.0)
         direct = bit * nl
+        if has_bounce:
+            direct += ((bounce[v, 0] * bw[0] + bounce[v, 1] * bw[1]) + bounce[v, 2] * bw[2]) + bounce[v, 3] * bw[3]
         for ch in range(3):
             e = direct * sun[ch]
             for i in range(k):
@@ -217,12 +242,13 @@ def _evaluate(albedo, normals, words, soft, has_soft, times, transfer, word, div
     return out
 
 
-def evaluate(albedo, normals, words, transfer, c, out=None, times=None, soft=None):
+def evaluate(albedo, normals, words, transfer, c, out=None, times=None, soft=None, bounce=None):
     """Display colour (n_verts, 3) float32 in [0, 1] for every vertex at step constants
     ``c`` — compiled, both cores, float32 like the shader. Inputs float32, contiguous:
     albedo (n, 3) linear, normals (n, 3), words (n, n_words) float23 masks, transfer
     (n, >= k) SH transfer; ``times`` (n, 4) the ``_SHADOWTIME`` words where ``c`` has
-    continuous shadows; ``soft`` (n, n_words) a soft sun's ``_SHADOWSOFT`` words."""
+    continuous shadows; ``soft`` (n, n_words) a soft sun's ``_SHADOWSOFT`` words; ``bounce``
+    (n, 4) the ``_SUNBOUNCE`` basis of the bounced sunlight."""
     if out is None:
         out = np.empty((len(albedo), 3), np.float32)
     k = c.sky_sh.shape[0]
@@ -233,7 +259,10 @@ def evaluate(albedo, normals, words, transfer, c, out=None, times=None, soft=Non
     times = np.zeros((1, 4), np.float32) if times is None else np.ascontiguousarray(times, np.float32)
     has_soft = soft is not None
     soft = np.ascontiguousarray(soft, np.float32) if has_soft else words
-    return _evaluate(albedo, normals, words, soft, has_soft, times, transfer, np.int64(c.word), np.float32(c.divisor),
+    has_bounce = bounce is not None and c.bounce_weights is not None
+    bounce = np.ascontiguousarray(bounce, np.float32) if has_bounce else np.zeros((1, 4), np.float32)
+    bw = np.asarray(c.bounce_weights if has_bounce else np.zeros(4), np.float32)
+    return _evaluate(albedo, normals, words, soft, has_soft, times, bounce, bw, has_bounce, transfer, np.int64(c.word), np.float32(c.divisor),
                      np.int64(c.word_next), np.float32(c.divisor_next), np.float32(c.step), np.float32(c.fraction),
                      np.float32(c.subdivisions), c.sun_direction, c.sun_rgb, c.sky_sh, np.float32(c.exposure / np.pi),
                      SRGB_LUT, out)

@@ -50,11 +50,12 @@ def render_vertex_values(vertices, faces, values, window, eye, size, near=0.05, 
 def vertex_light(buffer, c):
     """(n, 3) float64: a package buffer's exposed linear light per vertex, before the albedo —
     2**stops/π · (bit · E_sun · max(0, n·l) + Σ T_i S_i), the numpy evaluator's equation."""
-    from .evaluate import radiance, shadow_state
+    from .evaluate import bounce_light, radiance, shadow_state
 
     bit = shadow_state(buffer["mask"], buffer.get("times"), c, buffer.get("soft"))  # the bit, a share, between steps
     ones = np.ones((len(bit), 3))
-    return c.exposure * radiance(ones, buffer["normal"], bit, buffer["transfer"], c.sun_direction, c.sun_rgb, c.sky_sh)
+    return c.exposure * radiance(ones, buffer["normal"], bit, buffer["transfer"], c.sun_direction, c.sun_rgb, c.sky_sh,
+                                 bounce_light(buffer.get("bounce"), c))
 
 
 def render_package(package, c, window, eye, size):

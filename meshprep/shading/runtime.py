@@ -32,6 +32,7 @@ uniform float step_f;      // the step,
 uniform float fraction;    // the position between it and the next,
 uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
 uniform float soft;        // 1: a soft sun's second bit-plane (in_soft) makes the bit a share
+uniform vec4 bounce_w;     // bounced sunlight: the entry's weights of the four functions of the day
 in vec3 in_pos;
 in vec3 in_normal;
 in vec3 in_albedo;
@@ -41,6 +42,7 @@ in vec4 in_t1;
 in vec4 in_t2;
 in vec4 in_times;          // continuous shadows: eight 12-bit change codes, two a float
 in vec4 in_soft;           // a soft sun: the second bit-plane, the mask's layout
+in vec4 in_bounce;         // bounced sunlight: the vertex's four basis values
 out vec3 v_colour;
 
 vec3 srgb(vec3 x) {  // x in [0, 1]; the piecewise sRGB curve (linear below 0.0031308)
@@ -80,7 +82,7 @@ void main() {
         }
     }
     float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
-    vec3 e = bit * max(dot(in_normal, sun_dir), 0.0) * sun_rgb;
+    vec3 e = (bit * max(dot(in_normal, sun_dir), 0.0) + dot(in_bounce, bounce_w)) * sun_rgb;
     for (int i = 0; i < n_sh; ++i) e += t[i] * sky_sh[i];
     vec3 x = clamp(scale * in_albedo * e, 0.0, 1.0);
     v_colour = srgb(x);
@@ -203,6 +205,7 @@ class BakedPackage:
             mask[:, :m4.shape[1]] = m4
             times = (np.asarray(a["_SHADOWTIME"], np.float32).reshape(n, 4) if "_SHADOWTIME" in a
                      else None)
+            bounce = (np.asarray(a["_SUNBOUNCE"], np.float32).reshape(n, 4) if "_SUNBOUNCE" in a else None)
             soft = None
             if "_SHADOWSOFT" in a:
                 soft = np.zeros((n, 4), np.float32)
@@ -213,7 +216,7 @@ class BakedPackage:
                             "normal": np.asarray(a["NORMAL"], np.float32),
                             "albedo": np.asarray(a["COLOR_0"], np.float32)[:, :3],
                             "mask": mask, "transfer": t, "texture": None, "times": times,
-                            "soft": soft})
+                            "soft": soft, "bounce": bounce})
             if m.get("texture") is not None and "TEXCOORD_0" in a:
                 buffers[-1].update({"texture": m["texture"], "texcoord": np.asarray(a["TEXCOORD_0"], np.float32)})
         if not buffers:
@@ -250,6 +253,18 @@ class BakedPackage:
         """bool: the package has a soft sun (every buffer a ``_SHADOWSOFT`` attribute:
         ``meshprep bake --sun-samples K``)."""
         return all(b.get("soft") is not None for b in self.buffers)
+
+    @property
+    def bounced_sun(self):
+        """bool: the package has bounced sunlight (every buffer a ``_SUNBOUNCE`` attribute:
+        ``meshprep bake --bounced-sun``)."""
+        return all(b.get("bounce") is not None for b in self.buffers)
+
+    def bounce_basis(self):
+        """(n_total, 4) float32: every buffer's ``_SUNBOUNCE`` stacked, or None."""
+        if not self.bounced_sun:
+            return None
+        return np.ascontiguousarray(np.concatenate([b["bounce"] for b in self.buffers]), np.float32)
 
     def soft_words(self):
         """(n_total, 4) float32: every buffer's ``_SHADOWSOFT`` words stacked, or None."""
@@ -328,15 +343,18 @@ class Renderer:
         hi = np.max([b["position"].max(axis=0) for b in package.buffers], axis=0).astype(np.float64)
         self.origin = 0.5 * (lo + hi)
         self.vaos, self.capture_vaos, self.counts = [], [], []
-        layout = "3f 3f 3f 4f 4f 4f 4f 4f 4f"
-        names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2", "in_times", "in_soft")
+        layout = "3f 3f 3f 4f 4f 4f 4f 4f 4f 4f"
+        names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2", "in_times", "in_soft",
+                 "in_bounce")
         self.soft = package.soft
         self.atlases = []  # per buffer: (moderngl texture, factor) or None
         for b in package.buffers:
             pos = (b["position"].astype(np.float64) - self.origin).astype(np.float32)
             times = b["times"] if b.get("times") is not None else np.zeros((len(pos), 4), np.float32)
             soft = b["soft"] if b.get("soft") is not None else np.zeros((len(pos), 4), np.float32)
-            data = np.hstack([pos, b["normal"], b["albedo"], b["mask"], b["transfer"], times, soft]).astype("f4")
+            bounce = b["bounce"] if b.get("bounce") is not None else np.zeros((len(pos), 4), np.float32)
+            data = np.hstack([pos, b["normal"], b["albedo"], b["mask"], b["transfer"], times, soft,
+                              bounce]).astype("f4")
             vbo = self.ctx.buffer(data.tobytes())
             ibo = self.ctx.buffer(b["indices"].astype("i4").tobytes())
             tex = b.get("texture")
@@ -390,6 +408,8 @@ class Renderer:
         prog["fraction"].value = float(c.fraction)
         prog["parts"].value = float(c.subdivisions)
         prog["soft"].value = 1.0 if self.soft else 0.0
+        w = c.bounce_weights if c.bounce_weights is not None else np.zeros(4)
+        prog["bounce_w"].value = tuple(float(x) for x in w)
 
     def vertex_colours(self, c):
         """The vertex shader's output colour for every vertex (transform feedback), buffer

@@ -98,7 +98,7 @@ def transfer_block(ctx, rays, start, stop, angles):
 
 
 def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=256, bounces=4, seed=0, offset=None,
-                block=4096, map_blocks=None):
+                block=4096, map_blocks=None, keep_matrix=False):
     """Transfer coefficients (n_verts, n_coef) float32 and a report.
 
     ``rays`` is a facade over the mesh itself (geometry 0 = ``faces``): its hits are where
@@ -107,7 +107,8 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
     elsewhere (a cluster: :func:`meshprep.cluster.transfer_blocks`) and returns the results in
     job order; ``rays`` is then only asked for its ``extent``. The random numbers are drawn
     here, once, in the order the blocks use them, so the result does not depend on where the
-    blocks run.
+    blocks run. ``keep_matrix``: return the bounce matrix M too (for the bounced sunlight,
+    :mod:`meshprep.shading.sunbounce`), as a third value.
     """
     t0 = time.perf_counter()
     V = np.asarray(vertices, np.float64)
@@ -151,4 +152,6 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
               "bounce_change": changes, "sky_fraction": round(n_sky / n_all, 6) if n_all else 0.0,
               "back_face_fraction": round(n_back / n_all, 6) if n_all else 0.0, "bounce_matrix_nonzeros": int(M.nnz), "transfer_first_pass_seconds": round(first, 3),
               "transfer_seconds": round(seconds, 3), "sh_order": order}
+    if keep_matrix:
+        return total.astype(np.float32), report, M
     return total.astype(np.float32), report

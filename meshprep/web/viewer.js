@@ -14,7 +14,9 @@
 // the great circle, sky and exposure blended, each vertex's shadow switching at its stored
 // change time (shading/shadowtimes.py) — shadows sweep instead of jumping a step at a time.
 // A soft sun's second bit-plane (_SHADOWSOFT, bake --sun-samples) makes each step's bit a
-// visible share of the disc, 0, 1/3, 2/3 or 1 (shading/softsun.py).
+// visible share of the disc, 0, 1/3, 2/3 or 1 (shading/softsun.py). Bounced sunlight
+// (_SUNBOUNCE, bake --bounced-sun): four basis values a vertex, weighted by the entry's
+// sun_bounce_weights, times the sun's irradiance (shading/sunbounce.py).
 //
 // URL parameters: time=HH:MM (start there, paused), eye=X,Y,Z [m], exposure=STOPS (manual),
 // offset=STOPS, window=NAME, size=WxH (per view), stereo=1, separation=M, period=S, play=1,
@@ -55,6 +57,7 @@ export function constantsAt(lapse, position) {
     e = { ...a, sun_direction_enu: slerp(a.sun_direction_enu, b.sun_direction_enu, u),
       sun_irradiance_rgb: mix(a.sun_irradiance_rgb, b.sun_irradiance_rgb), sky_sh_rgb: mix(a.sky_sh_rgb, b.sky_sh_rgb),
       exposure_stops: mix(a.exposure_stops, b.exposure_stops) };
+    if (a.sun_bounce_weights && b.sun_bounce_weights) e.sun_bounce_weights = mix(a.sun_bounce_weights, b.sun_bounce_weights);
   }
   return { ...e, shadow_position: p / lapse.sky_per_step };
 }
@@ -278,6 +281,12 @@ export function parseGLB(buffer, name = "baked.glb") {
         soft = new Float32Array(n * 4);
         for (let r = 0; r < n; r++) for (let c = 0; c < Math.min(4, s4.k); c++) soft[r * 4 + c] = s4.data[r * s4.k + c];
       }
+      let bounce = null;  // bounced sunlight's four basis values (bake --bounced-sun)
+      if ("_SUNBOUNCE" in a) {
+        const b4 = get("_SUNBOUNCE");
+        bounce = new Float32Array(n * 4);
+        for (let r = 0; r < n; r++) for (let c = 0; c < 4; c++) bounce[r * 4 + c] = b4.data[r * b4.k + c];
+      }
       let times = null;
       if ("_SHADOWTIME" in a) {
         const t4 = get("_SHADOWTIME");
@@ -299,7 +308,7 @@ export function parseGLB(buffer, name = "baked.glb") {
         }
       }
       buffers.push({ name: m.name, indices: accessor(prim.indices).data, position: get("POSITION").data,
-        normal: get("NORMAL").data, albedo: rgb, mask, transfer, times, soft,
+        normal: get("NORMAL").data, albedo: rgb, mask, transfer, times, soft, bounce,
         texcoord: image ? get("TEXCOORD_0").data : null, image });
     }
   }
@@ -330,6 +339,7 @@ uniform float step_f;      // the step, the position between it and the next,
 uniform float fraction;
 uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
 uniform float soft;        // 1: a soft sun's second bit-plane (in_soft) makes the bit a share
+uniform vec4 bounce_w;     // bounced sunlight: the entry's weights of the four functions of the day
 in vec3 in_pos;
 in vec3 in_normal;
 in vec3 in_albedo;
@@ -339,6 +349,7 @@ in vec4 in_t1;
 in vec4 in_t2;
 in vec4 in_times;
 in vec4 in_soft;
+in vec4 in_bounce;
 ${SRGB}
 float mask_bit(int k, float d) {
   float q = floor(in_mask[k] / d);
@@ -369,7 +380,7 @@ vec3 irradiance() {
     }
   }
   float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
-  vec3 e = bit * max(dot(in_normal, sun_dir), 0.0) * sun_rgb;
+  vec3 e = (bit * max(dot(in_normal, sun_dir), 0.0) + dot(in_bounce, bounce_w)) * sun_rgb;
   for (int i = 0; i < 9; ++i) { if (i < n_sh) e += t[i] * sky_sh[i]; }
   return e;
 }
@@ -549,6 +560,7 @@ export class Viewer {
     attr("in_t2", t(2), 4);
     attr("in_times", b.times || new Float32Array(n * 4), 4);
     attr("in_soft", b.soft || new Float32Array(n * 4), 4);
+    attr("in_bounce", b.bounce || new Float32Array(n * 4), 4);
     if (b.image) attr("in_uv", b.texcoord, 2);
     const ibo = gl.createBuffer();
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibo);
@@ -600,6 +612,7 @@ export class Viewer {
     gl.uniform1f(gl.getUniformLocation(prog, "fraction"), f);
     gl.uniform1f(gl.getUniformLocation(prog, "parts"), parts);
     gl.uniform1f(gl.getUniformLocation(prog, "soft"), this.soft ? 1 : 0);
+    gl.uniform4fv(gl.getUniformLocation(prog, "bounce_w"), entry.sun_bounce_weights || [0, 0, 0, 0]);
   }
 
   // views: [{window, eye}] side by side, each `size` [w, h], 4 px white gaps (as meshprep render)

@@ -1,0 +1,115 @@
+"""Bounced sunlight (meshprep/shading/sunbounce.py, bake --bounced-sun): one bounce off a
+sunlit wall against the analytic view factor; the rank-4 fit against numpy's SVD; the
+runtimes (numpy, compiled, GLSL) adding it alike."""
+
+import math
+
+import numpy as np
+
+from meshprep.mesh import Mesh, concatenate
+from meshprep.normals import vertex_normals
+from meshprep.rays import EmbreeRays
+from meshprep.shading import sunbounce
+from meshprep.shading.evaluate import evaluate, evaluate_reference, step_constants
+from meshprep.shading.transfer import sh_transfer
+
+from test_cull import grid
+
+WALL_H = 3.0
+RHO = 0.6
+
+
+def test_one_bounce_off_a_lit_wall_is_the_view_factor():
+    """A floor beside a 3 m wall (100 m long), the wall lit (unit direct light), the floor
+    not: after one bounce a floor point x from the wall receives rho F(x) with the view factor
+    of a differential horizontal element to the wall, F = (1 - x / sqrt(x^2 + H^2)) / 2."""
+    wall = grid([-50, 0, 0], [0, 0, WALL_H], [100, 0, 0], 6, 200)  # normal u x v = +y... checked below
+    floor = grid([-50, 0, 0], [100, 0, 0], [0, 12, 0], 200, 48)  # normal +z, y from 0 to 12
+    mesh = concatenate([wall, floor])
+    N = vertex_normals(mesh.vertices, mesh.faces)
+    nw = wall.n_verts
+    assert np.allclose(N[:nw], [0, 1, 0]) and np.allclose(N[nw:], [0, 0, 1])
+    albedo = np.full((mesh.n_verts, 3), RHO)
+    rays = EmbreeRays([mesh], 2)
+    try:
+        _, _, M = sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, transfer_rays=4096, bounces=1,
+                              keep_matrix=True, block=1024)
+    finally:
+        rays.close()
+    D = np.zeros((mesh.n_verts, 1))
+    D[:nw] = 1.0
+    G = sunbounce.bounced(M, D, 1)[:, 0]
+    V = mesh.vertices
+    sel = np.flatnonzero((np.arange(mesh.n_verts) >= nw) & (np.abs(V[:, 0]) < 20) & (V[:, 1] > 0.2) & (V[:, 1] < 10))
+    x = V[sel, 1]
+    analytic = RHO * 0.5 * (1 - x / np.hypot(x, WALL_H))
+    err = np.abs(G[sel] - analytic)
+    assert err.max() < 0.02 * RHO and err.mean() < 0.005 * RHO, (err.max(), err.mean())
+    # the wall receives nothing back from the unlit floor (and the floor's rays never reach the floor)
+    assert np.abs(G[:nw]).max() == 0.0
+
+
+def test_the_fit_is_the_truncated_svd(rng):
+    n, steps = 3000, 92
+    t = np.linspace(0, 1, steps)
+    basis = np.stack([np.sin(np.pi * t), np.sin(np.pi * t) ** 2 * t, np.cos(3 * t) * t, np.exp(-5 * t)])
+    G = rng.uniform(0, 1, (n, 4)) @ basis
+    U, W, fig = sunbounce.fit(G)
+    assert U.shape == (n, 4) and W.shape == (4, steps) and U.dtype == np.float32
+    assert fig["relative_error"] < 1e-6  # rank 4 exactly: recovered within float32 rounding
+    noisy = G + 0.05 * rng.normal(size=G.shape)
+    U, W, fig = sunbounce.fit(noisy)
+    s = np.linalg.svd(noisy, compute_uv=False)
+    tail = math.sqrt((s[4:] ** 2).sum()) / math.sqrt((s ** 2).sum())  # Eckart-Young, another method
+    assert abs(fig["relative_error"] - tail) < 1e-4, (fig["relative_error"], tail)
+    # the lapse's entries: the steps' weights at the steps, interpolated between them
+    lapse = {"sky_per_step": 2, "entries": [{} for _ in range(2 * steps)]}
+    w = np.array(sunbounce.entry_weights(W, lapse))
+    assert np.allclose(w[::2], W.T, rtol=1e-6, atol=1e-9) and np.allclose(w[1:-1:2], 0.5 * (W.T[:-1] + W.T[1:]),
+                                                                              rtol=1e-6, atol=1e-9)
+
+
+def test_the_runtimes_add_the_bounced_sunlight(rng):
+    from meshprep.shading.runtime import BakedPackage, Renderer
+    from test_shadowtimes import day_lapse
+
+    n = 2400
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    bits = rng.random((n, 24)) < 0.5
+    from meshprep.shading.shadows import pack_float23
+
+    mask = np.zeros((n, 4), np.float32)
+    mask[:, :2] = pack_float23(bits)
+    A = {"albedo": rng.uniform(0.1, 0.9, (n, 3)).astype(np.float32), "normal": normals.astype(np.float32),
+         "mask": mask, "transfer": rng.uniform(0.0, 0.4, (n, 4)).astype(np.float32),
+         "bounce": rng.uniform(0.0, 0.3, (n, 4)).astype(np.float32)}
+    lapse = day_lapse(n_steps=24)
+    for k, e in enumerate(lapse["entries"]):
+        e["sun_bounce_weights"] = [0.5 + 0.01 * k, -0.2, 0.1, 0.05]
+    t12 = np.zeros((n, 12), np.float32)
+    t12[:, :4] = A["transfer"]
+    pkg = BakedPackage([{"name": "b0", "indices": np.arange(n).reshape(-1, 3), "position": rng.uniform(-5, 5, (n, 3)),
+                         "normal": A["normal"], "albedo": A["albedo"], "mask": A["mask"], "transfer": t12,
+                         "texture": None, "times": None, "soft": None, "bounce": A["bounce"]}], lapse, ".")
+    assert pkg.bounced_sun
+    r = Renderer(pkg, (32, 24))
+    try:
+        for p in (4.0, 17.5, 31.0):
+            c = pkg.constants(p, stops=-4.0)
+            ref = evaluate_reference(A["albedo"], A["normal"], A["mask"], A["transfer"], c, bounce=A["bounce"])
+            out = evaluate(A["albedo"], A["normal"], A["mask"], A["transfer"], c, bounce=A["bounce"])
+            assert np.abs(out - ref).max() < 1e-4 and np.abs(r.vertex_colours(c) - ref).max() < 2e-3, p
+            # the bounce term, recomputed: albedo / pi (U . w) E_sun, exposed, added before the display curve
+            from meshprep.shading.evaluate import display, radiance, shadow_state
+
+            bit = shadow_state(A["mask"], None, c)
+            g = A["bounce"].astype(np.float64) @ np.asarray(c.bounce_weights, np.float64)
+            base = radiance(A["albedo"], A["normal"], bit, A["transfer"], c.sun_direction, c.sun_rgb, c.sky_sh)
+            lin = base + A["albedo"] / np.pi * g[:, None] * np.asarray(c.sun_rgb, np.float64)
+            assert np.abs(display(lin, c.stops) - ref).max() < 1e-5
+            assert np.abs(display(base, c.stops) - ref).max() > 0.05
+    finally:
+        r.release()
+    c = step_constants({k: v for k, v in lapse["entries"][3].items() if k != "sun_bounce_weights"})
+    assert c.bounce_weights is None  # a package without the option: nothing added
