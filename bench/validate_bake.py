@@ -77,6 +77,8 @@ def main(argv=None):
     ap.add_argument("--order", type=int, default=1)
     ap.add_argument("--rays", type=int, default=256)
     ap.add_argument("--out", default="validate_bake")
+    ap.add_argument("--refine", type=float, default=0.0,
+                    help="refine the mesh where the light changes first (bake --refine), this share more triangles")
     args = ap.parse_args(argv)
 
     from meshprep.manifest import load_scene
@@ -101,17 +103,52 @@ def main(argv=None):
     N = vertex_normals(mesh.vertices, mesh.faces)
     lapse_path = out / "lapse.json"
     run_files("sky", {"scene": folder / "scene.toml"}, {"lapse": lapse_path}, order=args.order)
-    entry = json.loads(lapse_path.read_text())["entries"][args.entry]
+    lapse = json.loads(lapse_path.read_text())
+    entry = lapse["entries"][args.entry]
     l = np.array(entry["sun_direction_enu"])
     E = np.array(entry["sun_irradiance_rgb"])
     S = np.array(entry["sky_sh_rgb"])  # (n_coef, 3)
+    steps = np.array([e["sun_direction_enu"] for e in lapse["entries"][::lapse["sky_per_step"]]])
+    step = entry["shadow_step"]
     rays = EmbreeRays([mesh])
+    refined = None
+    if args.refine > 0:  # bake --refine's refinement, against the mesh itself
+        from meshprep.shading.refine import refine
+
+        sun_rgb = np.array([e["sun_irradiance_rgb"] for e in lapse["entries"][::lapse["sky_per_step"]]])
+        triangles = mesh.n_faces
+        mesh, refined = refine(mesh, steps, sun_rgb, lambda V, n: shadow_bits(V, n, steps, rays)[0],
+                               budget=args.refine)
+        refined["input_triangles"] = triangles
+        rays.close()
+        rays = EmbreeRays([mesh])
+        albedo = mesh.albedo.astype(np.float64)
+        N = vertex_normals(mesh.vertices, mesh.faces)
     t = time.perf_counter()
     bits, _ = shadow_bits(mesh.vertices, N, l[None], rays)
-    T, trep = sh_transfer(mesh.vertices, N, mesh.faces, mesh.albedo, rays, args.order, args.rays, 4)
+    T, trep, M = sh_transfer(mesh.vertices, N, mesh.faces, mesh.albedo, rays, args.order, args.rays, 4,
+                             keep_matrix=True)
     t_bake = time.perf_counter() - t
-    irradiance = bits[:, :1] * E[None] * np.clip(N @ l, 0, None)[:, None] + T.astype(np.float64) @ S
+    sky_light = T.astype(np.float64) @ S
+    irradiance = bits[:, :1] * E[None] * np.clip(N @ l, 0, None)[:, None] + sky_light
     radiance = albedo / math.pi * irradiance
+
+    # the options: bounced sunlight (exact at the step, and its rank-4 fit over the day's
+    # steps, as bake stores it) and a soft sun (8 rays over the disc)
+    from meshprep.pipelines.bake import _sun_shadows
+    from meshprep.shading import softsun, sunbounce
+
+    day_bits, _ = shadow_bits(mesh.vertices, N, steps, rays)
+    G = sunbounce.bounced(M, sunbounce.direct_light(N, steps, day_bits), 4)
+    U, W, fit = sunbounce.fit(G)
+    hard, _, soft = _sun_shadows(lambda d: shadow_bits(mesh.vertices, N, d[step:step + 1], rays), steps, 8)
+    share = softsun.visible_share(hard, soft)[:, 0].astype(np.float64)
+    variants = {
+        "seed": radiance,
+        "bounced_sun_exact": radiance + albedo / math.pi * G[:, step:step + 1] * E[None],
+        "bounced_sun": radiance + albedo / math.pi * (U.astype(np.float64) @ W[:, step])[:, None] * E[None],
+        "soft_sun": albedo / math.pi * (share[:, None] * E[None] * np.clip(N @ l, 0, None)[:, None] + sky_light),
+    }
 
     # a virtual window in the room facing the temple (so the comparison sees the temple), the
     # eye on its axis: a symmetric frustum that Mitsuba's pinhole reproduces exactly
@@ -129,6 +166,7 @@ def main(argv=None):
     eye = window.center + 2.0 * window.normal
     size = (256, 192)
     ours, covered = render_vertex_radiance(mesh, radiance, window, eye, size)
+    images = {k: render_vertex_radiance(mesh, v, window, eye, size)[0] for k, v in variants.items()}
 
     probe = read_probe(scene.sky.probes[0].parent / entry["sky_image"])
     d, omega = probe_geometry(probe, "equirect")
@@ -170,7 +208,13 @@ def main(argv=None):
               "sunlit_pixels": int(sunlit.sum()), "relative_rmse_sunlit_pixels": rel_rmse(ours, reference, sunlit),
               "relative_rmse_vs_full_path_tracing": rel_rmse(ours, full),
               "bounced_sunlight_share": float(np.mean(((full - reference) @ lum)[mask]) / np.mean((full @ lum)[mask])),
-              "bake_seconds": round(t_bake, 2), "mitsuba_seconds": round(t_mts, 2)}
+              "bake_seconds": round(t_bake, 2), "mitsuba_seconds": round(t_mts, 2),
+              "bounced_sun_fit": fit, "triangles": int(mesh.n_faces), "refine": refined,
+              "options": {k: {"relative_rmse_vs_model_reference": rel_rmse(img, reference),
+                              "relative_rmse_sunlit_pixels": rel_rmse(img, reference, sunlit),
+                              "relative_rmse_vs_full_path_tracing": rel_rmse(img, full),
+                              "relative_rmse_sunlit_vs_full_path_tracing": rel_rmse(img, full, sunlit)}
+                          for k, img in images.items()}}
     (out / "validate_bake.json").write_text(json.dumps(result, indent=2))
     import imagecodecs
 

@@ -241,6 +241,11 @@ BAKE = Stage(
         Param("continuous_shadows", bool, False, "Shadows that sweep between steps: the time of every change of a "
               "vertex's shadow state, found by bisection with extra rays, as one more VEC4 attribute (_SHADOWTIME); "
               "the seed's mask alone by default"),
+        Param("refine", bool, False, "Before baking, split the edges across which the direct light differs most "
+              "over the day (shadow edges, sunlit and shaded sides), conformingly, within --refine-budget; the "
+              "buffers are cut again from the refined mesh"),
+        Param("refine_budget", float, 0.2, "With --refine: the triangles that may be added, as a share of the "
+              "mesh's (0.2: +20 %)", above=0, high=4.0),
         Param("bounced_sun", bool, False, "Sunlight after the interreflection bounces, per shadow step, fitted by "
               "four basis functions of the day per vertex (one more VEC4 attribute, _SUNBOUNCE; their weights per "
               "lapse entry in lapse.json); the seed's equation has none"),
