@@ -22,7 +22,15 @@ some channel; the excess of each shading over the reference's change, as a share
 window's pixels (asked for: continuous <= reference + 1 %); and the share of model pixels
 that differ from the reference by more than the threshold. A picture plots the changes per
 frame. The reference is ray-traced per vertex, not path-traced per pixel: it isolates the
-shadows' motion; the path tracer's own per-pixel change (Mitsuba 3) is not measured here.
+shadows' motion.
+
+``--mitsuba-pairs K`` adds the path tracer's change at K pairs of consecutive frames (half of
+them across a shadow step, where the seed's runtime jumps): the sun's direct light alone,
+Mitsuba 3's ``direct`` integrator against the same term per vertex (the seed's mask at the
+frame's entry, and continuous shadows), through the window from an eye on its axis (a
+pinhole camera that Mitsuba reproduces), the same sampler seed for both frames of a pair so
+that its noise does not count as change, meshprep's pictures box-filtered from 4 x 4 samples a
+pixel as Mitsuba's film filters its samples.
 """
 
 import argparse
@@ -84,6 +92,61 @@ class VertexColours:
         return data[::-1, :, :3].copy()
 
 
+def mitsuba_pairs(args, pkg, P, faces, albedo, normal, mask, times, window, size, positions):
+    """The sun's direct term's change between consecutive frames: Mitsuba 3 against the
+    seed's mask and continuous shadows (see the module's text)."""
+    from validate_bake import mitsuba_render
+
+    from meshprep.mesh import Mesh
+    from meshprep.shading.evaluate import display, shadow_state, step_constants
+
+    entries = pkg.lapse["entries"]
+    per = pkg.lapse["sky_per_step"]
+    eye = window.center + 2.0 * window.normal
+    k = 4
+    mesh = Mesh(P, faces)
+    big = VertexColours(P, faces, window, eye, (size[0] * k, size[1] * k))
+
+    def ours(state, c):
+        lin = albedo / np.pi * (state * np.clip(normal @ c.sun_direction, 0, None))[:, None] * c.sun_rgb[None]
+        img = big(display(lin, c.stops).astype(np.float32)).astype(np.float64)
+        return img.reshape(size[1], k, size[0], k, 3).mean(axis=(1, 3))
+
+    def theirs(c, seed):
+        lin = mitsuba_render(mesh, albedo.astype(np.float64), normal.astype(np.float64), eye, window, size, args.spp,
+                             np.asarray(c.sun_direction, np.float64), np.asarray(c.sun_rgb, np.float64), None,
+                             {"type": "direct"}, seed=seed)
+        return 255.0 * display(lin, c.stops)
+
+    # half the pairs across a step's boundary (where the mask jumps), half evenly over the day
+    steps = positions / per
+    across = np.flatnonzero(np.floor(steps[1:]) > np.floor(steps[:-1]))
+    lit = [i for i in across if entries[min(int(positions[i]), len(entries) - 1)]["sun_elevation_deg"] > 5]
+    n = args.mitsuba_pairs
+    pick = sorted(set(np.array(lit)[np.linspace(0, len(lit) - 1, (n + 1) // 2).astype(int)].tolist()
+                      + np.linspace(len(positions) * 0.1, len(positions) * 0.9, n // 2).astype(int).tolist()))
+    rows = []
+    for i in pick:
+        counts = {}
+        imgs = {"mask": [], "continuous": [], "mitsuba": []}
+        for j, p in enumerate((positions[i], positions[i + 1])):
+            c = pkg.constants(p)
+            e = min(int(p), len(entries) - 1)
+            cm = step_constants(entries[e], index=e)
+            imgs["mask"].append(ours(shadow_state(mask, None, cm), cm))
+            imgs["continuous"].append(ours(shadow_state(mask, times, c), c))
+            imgs["mitsuba"].append(theirs(c, seed=i))
+        for name, (a, b) in imgs.items():
+            counts[name] = int((np.abs(a - b).max(axis=2) > args.threshold).sum())
+        pixels = size[0] * size[1]
+        rows.append({"frame": int(i), "across_step": bool(np.floor(steps[i + 1]) > np.floor(steps[i])),
+                     "changed": counts,
+                     "excess_over_mitsuba_pct": {m: round(100 * (counts[m] - counts["mitsuba"]) / pixels, 3)
+                                                 for m in ("mask", "continuous")}})
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default=None, help="the synthetic scene folder the run was made from")
@@ -94,6 +157,8 @@ def main(argv=None):
     ap.add_argument("--threshold", type=int, default=8, help="a pixel changes by more than this /255")
     ap.add_argument("--out", default="bench_shadows.json")
     ap.add_argument("--picture", default=None, help="a PNG of the changed pixels per frame")
+    ap.add_argument("--mitsuba-pairs", type=int, default=0, help="pairs of frames against Mitsuba 3's change")
+    ap.add_argument("--spp", type=int, default=64, help="Mitsuba's samples a pixel")
     args = ap.parse_args(argv)
 
     import dataclasses
@@ -181,6 +246,8 @@ def main(argv=None):
                         "model_pixels_off_reference_mean_pct": round(100 * float(np.mean(wrong[name])), 3),
                         "model_pixels_off_reference_max_pct": round(100 * float(np.max(wrong[name])), 3)})
         out[name] = row
+    if args.mitsuba_pairs:
+        out["mitsuba_pairs"] = mitsuba_pairs(args, pkg, P, faces, albedo, normal, mask, times, window, size, positions)
     Path(args.out).write_text(json.dumps(out, indent=1))
     if args.picture:
         import matplotlib

@@ -15,7 +15,14 @@ irradiance) and the sky (the nearest probe, sun masked out, as an environment ma
   (max_depth 6). A third render (``path`` with both) shows what bounced sunlight adds.
 
 Reports the relative RMSE over the pixels the model covers, and writes the images side by
-side (PNG, one exposure) with the per-pixel error.
+side (PNG, one exposure: meshprep, the model reference, full path tracing, the per-pixel error
+x 4, the sun term's error x 4).
+
+The lighting options are measured too (``options``): bounced sunlight (exact at the step, and
+its rank-4 fit over the day as bake stores it; against full path tracing), a soft sun (8 rays
+over the disc; the reference's sun is a point), and with ``--refine B`` every figure on the mesh
+refined where the light changes (bake --refine). ``error_split`` gives the sun's direct term
+and the sky's term apart, each against its own reference render.
 """
 
 import argparse
@@ -30,10 +37,19 @@ import numpy as np
 from _common import scene_folder
 
 
-def render_vertex_radiance(mesh, radiance, window, eye, size):
+def render_vertex_radiance(mesh, radiance, window, eye, size, supersample=1):
+    """The per-vertex radiance rasterised (float32), and the coverage; with ``supersample``
+    k, rendered at k x k samples a pixel and box-filtered as Mitsuba's film filters its
+    samples (the coverage: pixels all of whose samples are covered)."""
     from meshprep.shading.raster import render_vertex_values
 
-    return render_vertex_values(mesh.vertices, mesh.faces, radiance, window, eye, size)
+    k = int(supersample)
+    img, cover = render_vertex_values(mesh.vertices, mesh.faces, radiance, window, eye, (size[0] * k, size[1] * k))
+    if k == 1:
+        return img, cover
+    H, W = size[1], size[0]
+    img = img.reshape(H, k, W, k, -1).mean(axis=(1, 3))
+    return img, cover.reshape(H, k, W, k).all(axis=(1, 3))
 
 
 def mitsuba_render(mesh, albedo, normals, eye, window, size, spp, sun_dir, sun_rgb, env, integrator, seed=0):
@@ -77,6 +93,9 @@ def main(argv=None):
     ap.add_argument("--order", type=int, default=1)
     ap.add_argument("--rays", type=int, default=256)
     ap.add_argument("--out", default="validate_bake")
+    ap.add_argument("--supersample", type=int, default=4,
+                    help="meshprep's picture at k x k samples a pixel, box-filtered as Mitsuba's film filters "
+                         "(1: one sample a pixel — the silhouettes' aliasing then counts as error)")
     ap.add_argument("--refine", type=float, default=0.0,
                     help="refine the mesh where the light changes first (bake --refine), this share more triangles")
     args = ap.parse_args(argv)
@@ -165,8 +184,10 @@ def main(argv=None):
                     np.array([0.0, 0.0, 0.75 * width]), (1024, 768), "validation")
     eye = window.center + 2.0 * window.normal
     size = (256, 192)
-    ours, covered = render_vertex_radiance(mesh, radiance, window, eye, size)
-    images = {k: render_vertex_radiance(mesh, v, window, eye, size)[0] for k, v in variants.items()}
+    ss = args.supersample
+    ours, covered = render_vertex_radiance(mesh, radiance, window, eye, size, ss)
+    images = {k: render_vertex_radiance(mesh, v, window, eye, size, ss)[0] for k, v in variants.items()}
+    sun_only = render_vertex_radiance(mesh, radiance - albedo / math.pi * sky_light, window, eye, size, ss)[0]
 
     probe = read_probe(scene.sky.probes[0].parent / entry["sky_image"])
     d, omega = probe_geometry(probe, "equirect")
@@ -200,7 +221,7 @@ def main(argv=None):
     block_rmse = float(np.sqrt(np.mean((ob - rb)[full_blocks] ** 2)) / np.mean(rb[full_blocks]))
 
     result = {"entry": entry["time_local"], "sun_elevation_deg": entry["sun_elevation_deg"], "sh_order": args.order,
-              "transfer_rays": args.rays, "spp": args.spp, "pixels_compared": int(mask.sum()),
+              "transfer_rays": args.rays, "spp": args.spp, "supersample": ss, "pixels_compared": int(mask.sum()),
               "relative_rmse_vs_model_reference": rel_rmse(ours, reference),
               "relative_rmse_luminance": float(np.sqrt(np.mean(((ours - reference) @ lum)[mask] ** 2))
                                                / np.mean((reference @ lum)[mask])),
@@ -209,6 +230,11 @@ def main(argv=None):
               "relative_rmse_vs_full_path_tracing": rel_rmse(ours, full),
               "bounced_sunlight_share": float(np.mean(((full - reference) @ lum)[mask]) / np.mean((full @ lum)[mask])),
               "bake_seconds": round(t_bake, 2), "mitsuba_seconds": round(t_mts, 2),
+              "error_split": {  # each term against its own reference render, over the model's mean
+                  "sun_direct": float(np.sqrt(np.mean(((sun_only - sun_direct) @ lum)[mask] ** 2))
+                                      / np.mean((reference @ lum)[mask])),
+                  "sky_with_interreflections": float(np.sqrt(np.mean((((ours - sun_only) - sky_path) @ lum)[mask] ** 2))
+                                                     / np.mean((reference @ lum)[mask]))},
               "bounced_sun_fit": fit, "triangles": int(mesh.n_faces), "refine": refined,
               "options": {k: {"relative_rmse_vs_model_reference": rel_rmse(img, reference),
                               "relative_rmse_sunlit_pixels": rel_rmse(img, reference, sunlit),
@@ -226,7 +252,10 @@ def main(argv=None):
 
     err = np.abs((ours - reference) @ lum) * scale * 4
     err_img = np.stack([np.clip(err, 0, 1)] * 3, -1)
-    sheet = np.concatenate([tone(ours), tone(reference), tone(full), (err_img * 255).astype(np.uint8)], axis=1)
+    sun_err = np.abs((sun_only - sun_direct) @ lum) * scale * 4
+    sun_img = np.stack([np.clip(sun_err, 0, 1)] * 3, -1)
+    sheet = np.concatenate([tone(ours), tone(reference), tone(full), (err_img * 255).astype(np.uint8),
+                            (sun_img * 255).astype(np.uint8)], axis=1)
     (out / "validate_bake.png").write_bytes(imagecodecs.png_encode(sheet))
     print(json.dumps(result, indent=2))
     return 0
