@@ -123,9 +123,12 @@ def test_the_transfer_on_a_cluster_is_the_single_process_one(occluders):
     assert runner.report["tasks"] == -(-sub.n_verts // 1500) and runner.report["workers"] == 2
 
 
-def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp_path):
-    """The command: `bake --scheduler local:2` writes baked.glb and shadow_uint32.npz byte for
-    byte as the single-process bake does; the report says what the cluster did."""
+@pytest.mark.parametrize("options", [(), ("--sun-samples", "2", "--continuous-shadows", "--refine", "--bounced-sun")],
+                         ids=["seed", "every-lighting-option"])
+def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp_path, options):
+    """The command: `bake --scheduler local:2` writes baked.glb, shadow_uint32.npz and
+    lapse.json byte for byte as the single-process bake does, with the seed's lighting and
+    with every option beyond it; the report says what the cluster did."""
     import json
     import subprocess
     import sys
@@ -143,14 +146,18 @@ def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp
     near = np.linalg.norm(ground.triangles().mean(axis=1)[:, :2] - [-55, 52], axis=1) < 60
     write_ply(mesh, ground.submesh(near)[0])
     assert cli("buffers", mesh, "-o", tmp_path / "buf").returncode == 0
-    common = ["bake", mesh, "--scene", folder / "scene.toml", "--buffers", tmp_path / "buf", "--transfer-rays", "16"]
+    common = ["bake", mesh, "--scene", folder / "scene.toml", "--buffers", tmp_path / "buf", "--transfer-rays", "16",
+              *options]
     r1 = cli(*common, "-o", tmp_path / "one", "--report", tmp_path / "one.json")
     r2 = cli(*common, "-o", tmp_path / "two", "--scheduler", "local:2", "--report", tmp_path / "two.json")
     assert r1.returncode == 0 and r2.returncode == 0, (r1.stderr, r2.stderr)
-    for name in ("baked.glb", "shadow_uint32.npz"):
+    for name in ("baked.glb", "shadow_uint32.npz", "lapse.json"):
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
     rep = json.loads((tmp_path / "two.json").read_text())
     assert rep["shadow_cluster"]["workers"] == 2 and rep["transfer_cluster"]["tasks"] >= 1
+    if options:  # every option ran
+        assert {"soft_sun", "continuous_shadows", "refine", "bounced_sun"} <= set(rep)
+        assert rep["refine"]["triangles_added"] > 0 and rep["continuous_shadows"]["changes"] > 0
 
 
 def test_a_scheduler_without_workers_is_refused():
