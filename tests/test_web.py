@@ -499,6 +499,29 @@ def test_continuous_shadows_bake_and_render_between_steps(continuous, site):
         rb.release()
 
 
+def page_between(browser, url, pkg, k):
+    """The page paused half-way between lapse entries k and k + 1, no sky: (image, "HH:MM")."""
+    minutes = [int(x["time_local"][11:13]) * 60 + int(x["time_local"][14:16]) for x in pkg.lapse["entries"]]
+    m = (minutes[k] + minutes[k + 1]) // 2
+    hhmm = f"{m // 60:02d}:{m % 60:02d}"
+    page = open_page(browser, url + f"?time={hhmm}&size=320x240&sky=0")
+    assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
+    web = canvas(page).astype(int)
+    page.close()
+    return web, hhmm
+
+
+def side_by_side(scene, draw, gap_value=255):
+    """Every window's (240, 320) picture ``draw(window)`` side by side, 4 px gaps, as the page."""
+    parts = []
+    for j, w in enumerate(scene.windows):
+        image = draw(w)
+        if j:
+            parts.append(np.full((240, 4) + image.shape[2:], gap_value, image.dtype))
+        parts.append(image)
+    return np.concatenate(parts, axis=1)
+
+
 def test_continuous_shadows_in_the_browser(browser, continuous, site):
     """The page of a package with continuous shadows, at a time between two steps, against
     the GLSL runtime at the same position (the same bounds as the plain page)."""
@@ -508,36 +531,26 @@ def test_continuous_shadows_in_the_browser(browser, continuous, site):
 
     scene = load_scene(site["scene"])
     pkg = BakedPackage.load(continuous["package"])
-    minutes = [int(x["time_local"][11:13]) * 60 + int(x["time_local"][14:16]) for x in pkg.lapse["entries"]]
     k = 81  # between steps 40 and 41, away from the entries' own times
-    m = (minutes[k] + minutes[k + 1]) // 2
-    hhmm = f"{m // 60:02d}:{m % 60:02d}"
-    page = open_page(browser, continuous["url"] + f"?time={hhmm}&size=320x240&sky=0")
-    assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
-    web = canvas(page).astype(int)
-    page.close()
+    web, hhmm = page_between(browser, continuous["url"], pkg, k)
     p = pkg.position_at(hhmm)
     assert k < p < k + 1
     c = pkg.constants(p)
+    eye = scene.room.center
     r = Renderer(pkg, (320, 240))
     try:
-        gap = np.full((240, 4, 3), 255, np.uint8)
-        views, covers, steps = [], [], []
-        for j, w in enumerate(scene.windows):
-            views += ([gap] if j else []) + [r.frame(w, scene.room.center, c)]
-            # the step's own mask at the same sun: what the page would show without the change times
-            steps += ([gap] if j else []) + [r.frame(w, scene.room.center, dataclasses.replace(c, subdivisions=0))]
-            covers += ([np.zeros((240, 4), bool)] if j else []) + [render_package(pkg, c, w, scene.room.center,
-                                                                                   (320, 240))[1]]
+        ours = side_by_side(scene, lambda w: r.frame(w, eye, c)).astype(int)
+        # the step's own mask at the same sun: what the page would show without the change times
+        steps = side_by_side(scene, lambda w: r.frame(w, eye, dataclasses.replace(c, subdivisions=0))).astype(int)
     finally:
         r.release()
-    ours, cover = np.concatenate(views, axis=1).astype(int), np.concatenate(covers, axis=1)
+    cover = side_by_side(scene, lambda w: render_package(pkg, c, w, eye, (320, 240))[1], False)
     d = np.abs(web - ours)[cover]
     assert cover.sum() > 0.2 * cover.size
     assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8, (d.mean(axis=0),
                                                                                     np.percentile(d, 99, axis=0))
     # where the shadows have moved since the step, the page shows them moved
-    moved = cover & (np.abs(ours - np.concatenate(steps, axis=1).astype(int)).max(axis=2) > 16)
+    moved = cover & (np.abs(ours - steps).max(axis=2) > 16)
     assert moved.sum() >= 20, moved.sum()
     assert (np.abs(web - ours).max(axis=2)[moved] <= 8).mean() >= 0.9
 
@@ -554,30 +567,18 @@ def test_a_soft_sun_and_bounced_sunlight_in_the_browser(browser, soft, site):
     pkg = BakedPackage.load(soft["package"])
     assert pkg.soft and pkg.continuous and pkg.bounced_sun and soft["report"]["soft_sun"]["samples"] == 8
     assert all(len(e["sun_bounce_weights"]) == 4 for e in pkg.lapse["entries"])
-    minutes = [int(x["time_local"][11:13]) * 60 + int(x["time_local"][14:16]) for x in pkg.lapse["entries"]]
-    k = 40
-    m = (minutes[k] + minutes[k + 1]) // 2
-    hhmm = f"{m // 60:02d}:{m % 60:02d}"
-    page = open_page(browser, soft["url"] + f"?time={hhmm}&size=320x240&sky=0")
-    assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
-    web = canvas(page).astype(int)
-    page.close()
+    web, hhmm = page_between(browser, soft["url"], pkg, 40)
     c = pkg.constants(pkg.position_at(hhmm))
+    eye = scene.room.center
     r = Renderer(pkg, (320, 240))
     try:
-        gap = np.full((240, 4, 3), 255, np.uint8)
-        views, hard, unbounced = [], [], []
-        for j, w in enumerate(scene.windows):
-            views += ([gap] if j else []) + [r.frame(w, scene.room.center, c)]
-            unbounced += ([gap] if j else []) + [r.frame(w, scene.room.center,
-                                                         dataclasses.replace(c, bounce_weights=np.zeros(4)))]
+        ours = side_by_side(scene, lambda w: r.frame(w, eye, c)).astype(int)
+        unbounced = side_by_side(scene, lambda w: r.frame(w, eye, dataclasses.replace(c, bounce_weights=np.zeros(4))))
         r.soft = False
-        for j, w in enumerate(scene.windows):
-            hard += ([gap] if j else []) + [r.frame(w, scene.room.center, c)]
+        hard = side_by_side(scene, lambda w: r.frame(w, eye, c)).astype(int)
     finally:
         r.release()
-    ours, hard = np.concatenate(views, axis=1).astype(int), np.concatenate(hard, axis=1).astype(int)
-    unbounced = np.concatenate(unbounced, axis=1).astype(int)
+    unbounced = unbounced.astype(int)
     cover = ours.max(axis=2) > 0
     d = np.abs(web - ours)[cover]
     assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8
