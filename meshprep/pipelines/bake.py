@@ -28,18 +28,24 @@ def vec4_attributes(name, values):
     return out
 
 
-def shade(albedo, normals, bits_t, transfer, entry):
+def shade(albedo, normals, bits_t, transfer, entry, bounce=None):
     """Linear radiance (n_verts, 3) of the shading equation (docs/design.md) for one lapse entry
-    (:func:`meshprep.shading.evaluate.radiance` with the entry's sun and sky)."""
+    (:func:`meshprep.shading.evaluate.radiance` with the entry's sun and sky; ``bounce`` the
+    ``_SUNBOUNCE`` basis where the entry has ``sun_bounce_weights``)."""
     from meshprep.shading.evaluate import radiance
 
+    g = None
+    if bounce is not None and "sun_bounce_weights" in entry:
+        g = np.asarray(bounce, np.float64) @ np.asarray(entry["sun_bounce_weights"], np.float64)
     return radiance(albedo, normals, bits_t, transfer, entry["sun_direction_enu"], entry["sun_irradiance_rgb"],
-                    entry["sky_sh_rgb"])
+                    entry["sky_sh_rgb"], g)
 
 
-def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 384)):
+def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 384), bounce=None):
     """The baked scene at the sunlit entry nearest to noon, through each window from the
-    room's centre (off-axis), side by side, at the entry's auto exposure."""
+    room's centre (off-axis), side by side, at the entry's auto exposure; ``bits`` the shadow
+    state per step (a soft sun's shares where there is one), ``bounce`` the bounced
+    sunlight's basis where there is one."""
     import imagecodecs
 
     from meshprep.shading.raster import render_vertex_values, tone_map
@@ -47,7 +53,7 @@ def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 
     entries = lapse["entries"]
     entry = entries[int(np.argmax([e["sun_elevation_deg"] for e in entries]))]
     albedo = mesh.albedo.astype(np.float64) if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO)
-    radiance = shade(albedo, normals, bits[:, entry["shadow_step"]], transfer, entry)
+    radiance = shade(albedo, normals, bits[:, entry["shadow_step"]], transfer, entry, bounce)
     views = [tone_map(render_vertex_values(mesh.vertices, mesh.faces, radiance, w, scene.room.center, size)[0],
                       entry["exposure_stops"]) for w in scene.windows]
     path.write_bytes(imagecodecs.png_encode(np.concatenate(views, axis=1)))
@@ -288,7 +294,10 @@ def bake_stage(inputs, params, progress):
         shadow_words[b.name] = words[v]
     from .artefacts import Picture
 
-    picture = Picture(baked_picture, (scene, mesh, normals, bits, transfer, lapse))
+    from meshprep.shading import softsun
+
+    state = softsun.visible_share(bits, soft) if soft is not None else bits
+    picture = Picture(baked_picture, (scene, mesh, normals, state, transfer, lapse, (512, 384), bounce))
     seconds = time.perf_counter() - t0
     rays = shadow_report["shadow_rays"] + transfer_report["transfer_rays"]
     probes = lapse.get("probes", [])
