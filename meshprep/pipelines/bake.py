@@ -325,6 +325,18 @@ def bake_stage(inputs, params, progress):
 
 
 def bake_summary(r):
-    return (f"{r['vertices']:,} vertices x {r['shadow_steps']} shadow steps ({r['shadow_rays']:,} shadow rays, "
+    line = (f"{r['vertices']:,} vertices x {r['shadow_steps']} shadow steps ({r['shadow_rays']:,} shadow rays, "
             f"{r['skipped_sun_down'] + r['skipped_facing_away']:,} skipped), {r['transfer_rays']:,} transfer rays, "
             f"{r['bounces']} bounces; {r['rays_per_second'] / 1e6:.2f} M rays/s on {r['threads']} threads")
+    extra = []
+    if "refine" in r:
+        extra.append(f"refined +{r['refine']['triangles_added']:,} triangles (predicted error "
+                     f"-{100 * r['refine']['predicted_error_reduction']:.0f} %)")
+    if "soft_sun" in r:
+        extra.append(f"soft sun, {r['soft_sun']['samples']} rays")
+    if "continuous_shadows" in r:
+        extra.append(f"continuous shadows, {r['continuous_shadows']['changes_stored']:,} changes "
+                     f"(± {60 * r['continuous_shadows']['tolerance_minutes']:.0f} s)")
+    if "bounced_sun" in r:
+        extra.append(f"bounced sunlight (fit error {100 * r['bounced_sun']['relative_error']:.0f} %)")
+    return line + ("; " + ", ".join(extra) if extra else "")
