@@ -9,6 +9,12 @@ its vertex shader as constants; then every vertex costs one pass over its attrib
     bit    = floor(word / 2**b) mod 2                    (exact in float32)
     E      = bit · E_sun · max(0, n·l) + Σ_i T_i · S_i
     colour = srgb( clamp(2**stops · ρ/π · E, 0, 1) )
+
+Where the package has them, bake's lighting options change three things: a soft sun's
+second bit-plane makes ``bit`` a visible share (:mod:`~meshprep.shading.softsun`), continuous
+shadows give the state between two steps (:mod:`~meshprep.shading.shadowtimes`, with
+:func:`constants_at` at a float entry position), and bounced sunlight adds ``(U · w) E_sun``
+to E (:mod:`~meshprep.shading.sunbounce`).
 """
 
 import dataclasses
