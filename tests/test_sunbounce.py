@@ -23,8 +23,8 @@ def test_one_bounce_off_a_lit_wall_is_the_view_factor():
     """A floor beside a 3 m wall (100 m long), the wall lit (unit direct light), the floor
     not: after one bounce a floor point x from the wall receives rho F(x) with the view factor
     of a differential horizontal element to the wall, F = (1 - x / sqrt(x^2 + H^2)) / 2."""
-    wall = grid([-50, 0, 0], [0, 0, WALL_H], [100, 0, 0], 6, 200)  # normal u x v = +y... checked below
-    floor = grid([-50, 0, 0], [100, 0, 0], [0, 12, 0], 200, 48)  # normal +z, y from 0 to 12
+    wall = grid([-50, 0, 0], [0, 0, WALL_H], [100, 0, 0], 3, 50)  # normal +y (checked below); lit uniformly
+    floor = grid([-50, 0, 0], [100, 0, 0], [0, 12, 0], 50, 48)  # normal +z, y from 0 to 12
     mesh = concatenate([wall, floor])
     N = vertex_normals(mesh.vertices, mesh.faces)
     nw = wall.n_verts
