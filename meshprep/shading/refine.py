@@ -40,9 +40,12 @@ def edges_of(faces):
 
 
 def direct_light(normals, bits, sun_dirs, sun_lum):
-    """(n, steps) float32: each vertex's direct sunlight per step, b · max(0, n·l) · Y(E)."""
-    cos = np.clip(np.asarray(normals, np.float64) @ np.asarray(sun_dirs, np.float64).T, 0.0, None)
-    return (np.asarray(bits, np.float64) * cos * np.asarray(sun_lum, np.float64)[None]).astype(np.float32)
+    """(n, steps) float32: each vertex's direct sunlight per step, b · max(0, n·l) · Y(E) (the
+    bounced sunlight's direct term, :func:`meshprep.shading.sunbounce.direct_light`, times the
+    sun's luminance)."""
+    from .sunbounce import direct_light as per_unit
+
+    return (per_unit(normals, sun_dirs, bits) * np.asarray(sun_lum, np.float64)[None]).astype(np.float32)
 
 
 def _areas(V, F):
