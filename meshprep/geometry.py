@@ -20,6 +20,56 @@ def unique_edges(faces):
     return np.stack([uniq // n, uniq % n], axis=1), inverse.reshape(-1, 3)
 
 
+def split_edges(V, F, edges, face_edge, marked):
+    """Faces after splitting the ``marked`` edges at their midpoints, conformingly (red-green):
+    a face with one marked edge becomes two triangles, with two three (the quad cut along its
+    shorter diagonal), with three four, so no T-junction appears and every face keeps its
+    winding. The midpoint of the k-th marked edge is vertex ``len(V) + k``; the caller appends
+    the midpoints (and their attributes) in that order.
+
+    Parameters
+    ----------
+    V : (n_verts, 3) float64; F : (n_faces, 3) int64
+    edges, face_edge : :func:`unique_edges` of F; marked : (n_edges,) bool
+
+    Returns
+    -------
+    faces : (n_new, 3) int64; parent : (n_new,) int64 — the face each new face lies in
+    """
+    V, F = np.asarray(V, np.float64), np.asarray(F, np.int64)
+    mid = np.full(len(edges), -1, np.int64)
+    mid[marked] = len(V) + np.arange(int(np.count_nonzero(marked)))
+    P = np.vstack([V, 0.5 * (V[edges[marked, 0]] + V[edges[marked, 1]])])
+    m = marked[face_edge]  # (n_faces, 3)
+    count = m.sum(1)
+    # rotate: one marked edge -> edge 0; two -> the unmarked one is edge 2
+    r = np.zeros(len(F), np.int64)
+    r[count == 1] = np.argmax(m[count == 1], axis=1)
+    r[count == 2] = (np.argmin(m[count == 2], axis=1) + 1) % 3
+    j = (np.arange(3)[None, :] + r[:, None]) % 3
+    g = np.take_along_axis(F, j, axis=1)
+    M = mid[np.take_along_axis(face_edge, j, axis=1)]
+    faces, parent = [], []
+    index = np.arange(len(F))
+
+    def emit(sel, *tris):
+        for t in tris:
+            faces.append(np.stack(t, axis=1)[sel])
+            parent.append(index[sel])
+
+    g0, g1, g2, M0, M1, M2 = g[:, 0], g[:, 1], g[:, 2], M[:, 0], M[:, 1], M[:, 2]
+    emit(count == 0, (g0, g1, g2))
+    emit(count == 1, (g0, M0, g2), (M0, g1, g2))
+    two = count == 2
+    short = np.linalg.norm(P[g0] - P[np.maximum(M1, 0)], axis=1) <= np.linalg.norm(
+        P[np.maximum(M0, 0)] - P[g2], axis=1)
+    emit(two, (M0, g1, M1))
+    emit(two & short, (g0, M0, M1), (g0, M1, g2))
+    emit(two & ~short, (g0, M0, g2), (M0, M1, g2))
+    emit(count == 3, (g0, M0, M2), (M0, g1, M1), (M2, M1, g2), (M0, M1, M2))
+    return np.concatenate(faces), np.concatenate(parent)
+
+
 def _edge_keys(F):
     """(3 n_faces,) int64 keys lo * n + hi of each face's edges (j, j+1), and n: keys sort as
     the sorted vertex pairs do, so one 1-D sort stands for a row sort (many times faster)."""

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .tolerance import BROAD_PHASE
-from .geometry import min_angles_deg, triangles_intersect, unique_edges
+from .geometry import min_angles_deg, split_edges, triangles_intersect, unique_edges
 from .mesh import Mesh, weld  # noqa: F401  (weld is part of this module's API)
 from .rays import EmbreeRays, resolve_threads
 
@@ -51,38 +51,11 @@ def subdivide(mesh, max_edge):
         marked = L > max_edge
         if not marked.any():
             return Mesh(V, F, None if A is None else A.astype(np.float32), mesh.name), src, it
-        mid = np.full(len(E), -1, np.int64)
-        mid[marked] = len(V) + np.arange(int(marked.sum()))
+        F_next, parent = split_edges(V, F, E, fe, marked)
         V = np.vstack([V, 0.5 * (V[E[marked, 0]] + V[E[marked, 1]])])
         if A is not None:
             A = np.vstack([A, 0.5 * (A[E[marked, 0]] + A[E[marked, 1]])])
-        m = marked[fe]  # (n_faces, 3)
-        count = m.sum(1)
-        # rotate: one marked edge -> edge 0; two -> the unmarked one is edge 2
-        r = np.zeros(len(F), np.int64)
-        r[count == 1] = np.argmax(m[count == 1], axis=1)
-        r[count == 2] = (np.argmin(m[count == 2], axis=1) + 1) % 3
-        j = (np.arange(3)[None, :] + r[:, None]) % 3
-        g = np.take_along_axis(F, j, axis=1)
-        M = mid[np.take_along_axis(fe, j, axis=1)]
-        out, out_src = [], []
-
-        def emit(sel, *tris):
-            for t in tris:
-                out.append(np.stack(t, axis=1)[sel])
-                out_src.append(src[sel])
-
-        g0, g1, g2, M0, M1, M2 = g[:, 0], g[:, 1], g[:, 2], M[:, 0], M[:, 1], M[:, 2]
-        emit(count == 0, (g0, g1, g2))
-        emit(count == 1, (g0, M0, g2), (M0, g1, g2))
-        two = count == 2
-        short = np.linalg.norm(V[g0] - V[np.maximum(M1, 0)], axis=1) <= np.linalg.norm(
-            V[np.maximum(M0, 0)] - V[g2], axis=1)
-        emit(two, (M0, g1, M1))
-        emit(two & short, (g0, M0, M1), (g0, M1, g2))
-        emit(two & ~short, (g0, M0, g2), (M0, M1, g2))
-        emit(count == 3, (g0, M0, M2), (M0, g1, M1), (M2, M1, g2), (M0, M1, M2))
-        F, src = np.concatenate(out), np.concatenate(out_src)
+        F, src = F_next, src[parent]
     raise RuntimeError(f"subdivision did not reach max_edge={max_edge} in {MAX_ITERATIONS} iterations")
 
 

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from meshprep.geometry import unique_edges
 from meshprep.mesh import concatenate
 from meshprep.shading import refine as rf
 
@@ -17,7 +18,7 @@ from test_cull import cube_walls, grid
 def border_length(V, F):
     """The total length of the edges used by one face (the mesh's borders), and of those used
     by more than two (non-manifold: a scan has a few; splitting one makes two halves)."""
-    edges, face_edges = rf.edges_of(F)
+    edges, face_edges = unique_edges(F)
     count = np.bincount(face_edges.ravel(), minlength=len(edges))
     length = np.linalg.norm(V[edges[:, 0]] - V[edges[:, 1]], axis=1)
     return float(length[count == 1].sum()), round(float(length[count > 2].sum()), 6)
@@ -37,7 +38,7 @@ def test_splitting_edges_is_conforming(rng):
 
     mesh, _ = weld(mesh)
     mesh.albedo = rng.uniform(0, 1, (mesh.n_verts, 3)).astype(np.float32)
-    edges, face_edges = rf.edges_of(mesh.faces)
+    edges, face_edges = unique_edges(mesh.faces)
     for share in (0.05, 0.3, 1.0):
         split = rng.random(len(edges)) < share
         out, k = rf.split_edges(mesh, split, edges, face_edges)
@@ -91,7 +92,7 @@ def test_refinement_goes_where_the_light_changes():
     assert straddle_area(out) < straddle_area(g)
     N = vertex_normals(out.vertices, out.faces)
     D = rf.direct_light(N, cast(out.vertices, N), steps, sun @ np.array([0.2126, 0.7152, 0.0722]))
-    assert abs(rf.face_errors(out.vertices, out.faces, D).sum() - rep["predicted_error_after"]) < 1e-6 * rep[
+    assert abs(rf.face_errors(out, D).sum() - rep["predicted_error_after"]) < 1e-6 * rep[
         "predicted_error_after"]
     # a second, weaker change (a shadow over y > 6.7 at one step of three): a budget too small for
     # both lines goes to the stronger one first

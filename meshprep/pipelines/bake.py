@@ -137,7 +137,8 @@ def _sun_shadows(cast, steps, samples):
     bits, soft = softsun.planes(level)
     rep.update(totals)
     rep["shadow_seconds"] = round(rep["shadow_seconds"], 3)
-    rep["shadow_rays_per_second"] = round(rep["shadow_rays"] / rep["shadow_seconds"], 1) if rep["shadow_seconds"] else None
+    seconds = rep["shadow_seconds"]
+    rep["shadow_rays_per_second"] = round(rep["shadow_rays"] / seconds, 1) if seconds else None
     counts = np.bincount(level.ravel(), minlength=4)
     rep["soft_sun"] = {"samples": int(samples), "sun_diameter_deg": softsun.SUN_DIAMETER_DEG,
                        "levels": [0, 1 / 3, 2 / 3, 1], "attribute": "_SHADOWSOFT",

@@ -144,7 +144,7 @@ def render_frames(package, scene, times, size, windows, eye, exposure=None, ster
     try:
         for hhmm in times:
             position = package.position_at(hhmm)  # the nearest entry; with continuous shadows the time itself
-            k = int(round(position)) if not package.continuous else int(position)
+            k = int(position)
             entry = package.lapse["entries"][k]
             c = package.constants(position, stops=exposure)
             sky = skies(entry)

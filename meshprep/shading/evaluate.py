@@ -268,7 +268,7 @@ def evaluate(albedo, normals, words, transfer, c, out=None, times=None, soft=Non
     has_bounce = bounce is not None and c.bounce_weights is not None
     bounce = np.ascontiguousarray(bounce, np.float32) if has_bounce else np.zeros((1, 4), np.float32)
     bw = np.asarray(c.bounce_weights if has_bounce else np.zeros(4), np.float32)
-    return _evaluate(albedo, normals, words, soft, has_soft, times, bounce, bw, has_bounce, transfer, np.int64(c.word), np.float32(c.divisor),
-                     np.int64(c.word_next), np.float32(c.divisor_next), np.float32(c.step), np.float32(c.fraction),
-                     np.float32(c.subdivisions), c.sun_direction, c.sun_rgb, c.sky_sh, np.float32(c.exposure / np.pi),
-                     SRGB_LUT, out)
+    return _evaluate(albedo, normals, words, soft, has_soft, times, bounce, bw, has_bounce, transfer,
+                     np.int64(c.word), np.float32(c.divisor), np.int64(c.word_next), np.float32(c.divisor_next),
+                     np.float32(c.step), np.float32(c.fraction), np.float32(c.subdivisions), c.sun_direction,
+                     c.sun_rgb, c.sky_sh, np.float32(c.exposure / np.pi), SRGB_LUT, out)

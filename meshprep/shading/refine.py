@@ -15,7 +15,8 @@ none), and an edge's score is the day's mean |D_a − D_b| times the area of the
 Each round: the shadow bits of the current mesh (one shadow ray a vertex and step), the score
 of every edge, the highest-scoring edges split at their midpoints until the round's share of
 the budget is used, the faces around them cut conformingly (a face with one split edge into
-two, with two into three, with three into four: no T-junctions, no cracks), the new vertices'
+two, with two into three (along the shorter diagonal), with three into four: no T-junctions, no cracks; the split that
+``meshprep split`` subdivides filler with), the new vertices'
 albedo and texture coordinates the midpoints'. The predicted error, summed over the faces, is
 reported before and after; the bake then shades the refined mesh like any other.
 """
@@ -24,19 +25,10 @@ import time
 
 import numpy as np
 
+from .. import geometry
 from ..colour import REC709_Y
 from ..mesh import Mesh
 from ..normals import vertex_normals
-
-
-def edges_of(faces):
-    """(n_edges, 2) int64 unique edges (low, high) and (n_faces, 3) the edge of each corner's
-    outgoing side (edge k of a face joins corners k and k + 1)."""
-    F = np.asarray(faces, np.int64)
-    e = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
-    e.sort(axis=1)
-    edges, inverse = np.unique(e, axis=0, return_inverse=True)
-    return edges, inverse.reshape(-1, 3)
 
 
 def direct_light(normals, bits, sun_dirs, sun_lum):
@@ -48,74 +40,43 @@ def direct_light(normals, bits, sun_dirs, sun_lum):
     return (per_unit(normals, sun_dirs, bits) * np.asarray(sun_lum, np.float64)[None]).astype(np.float32)
 
 
-def _areas(V, F):
-    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-
-
-def face_errors(vertices, faces, D):
+def face_errors(mesh, D):
     """(n_faces,) float64: the predicted error A_f · mean_t (max − min of D over the corners)."""
-    F = np.asarray(faces, np.int64)
+    F = mesh.faces
     out = np.empty(len(F))
     for s in range(0, len(F), 65536):  # bounded temporaries
         d = D[F[s:s + 65536]]  # (b, 3, steps)
         out[s:s + 65536] = (d.max(axis=1) - d.min(axis=1)).mean(axis=1)
-    return _areas(vertices, F) * out
+    return mesh.face_areas() * out
 
 
-def edge_scores(vertices, faces, edges, face_edges, D):
+def edge_scores(mesh, edges, face_edges, D):
     """(n_edges,) float64: mean_t |D_a − D_b| times the area of the faces beside the edge."""
     jump = np.empty(len(edges))
     for s in range(0, len(edges), 65536):
         e = edges[s:s + 65536]
         jump[s:s + 65536] = np.abs(D[e[:, 0]] - D[e[:, 1]]).mean(axis=1)
-    beside = np.bincount(face_edges.ravel(), np.repeat(_areas(vertices, np.asarray(faces, np.int64)), 3),
-                         minlength=len(edges))
+    beside = np.bincount(face_edges.ravel(), np.repeat(mesh.face_areas(), 3), minlength=len(edges))
     return jump * beside
 
 
 def split_edges(mesh, split, edges, face_edges):
     """The mesh with the edges ``split`` (bool per edge) cut at their midpoints and every face
-    around them cut conformingly; returns (mesh, new vertices)."""
-    F = mesh.faces
-    n = mesh.n_verts
-    chosen = np.flatnonzero(split)
-    mid = np.full(len(edges), -1, np.int64)
-    mid[chosen] = n + np.arange(len(chosen))
-    a, b = edges[chosen, 0], edges[chosen, 1]
+    around them cut conformingly (:func:`meshprep.geometry.split_edges`), the new vertices'
+    albedo and texture coordinates the midpoints', their atlas their edge's; returns (mesh,
+    new vertices)."""
+    a, b = edges[split, 0], edges[split, 1]
+    faces, _ = geometry.split_edges(mesh.vertices, mesh.faces, edges, face_edges, split)
     V = np.vstack([mesh.vertices, 0.5 * (mesh.vertices[a] + mesh.vertices[b])])
     albedo = None if mesh.albedo is None else np.vstack([mesh.albedo, 0.5 * (mesh.albedo[a] + mesh.albedo[b])])
     fields = {}
     if mesh.uv is not None:
         fields = {"uv": np.vstack([mesh.uv, 0.5 * (mesh.uv[a] + mesh.uv[b])]),
                   "material": np.concatenate([mesh.material, mesh.material[a]]), "textures": mesh.textures}
-    M = mid[face_edges]  # (n_faces, 3): the midpoint on each side, -1 where not split
-    count = (M >= 0).sum(axis=1)
-    out = [F[count == 0]]
-    # one split side: rotate it to side 0 (corners k, k+1), then (c0, m, c2), (m, c1, c2)
-    for k in range(3):
-        sel = (count == 1) & (M[:, k] >= 0)
-        if sel.any():
-            c = np.roll(F[sel], -k, axis=1)
-            m = M[sel, k]
-            out += [np.stack([c[:, 0], m, c[:, 2]], 1), np.stack([m, c[:, 1], c[:, 2]], 1)]
-    # two split sides: rotate the unsplit one to side 2 (corners 2, 0); then sides 0 and 1 hold m0, m1
-    for k in range(3):
-        sel = (count == 2) & (M[:, (k + 2) % 3] < 0)
-        if sel.any():
-            c = np.roll(F[sel], -k, axis=1)
-            m = np.roll(M[sel], -k, axis=1)
-            out += [np.stack([c[:, 0], m[:, 0], m[:, 1]], 1), np.stack([c[:, 0], m[:, 1], c[:, 2]], 1),
-                    np.stack([m[:, 0], c[:, 1], m[:, 1]], 1)]
-    sel = count == 3
-    if sel.any():
-        c, m = F[sel], M[sel]
-        out += [np.stack([c[:, 0], m[:, 0], m[:, 2]], 1), np.stack([m[:, 0], c[:, 1], m[:, 1]], 1),
-                np.stack([m[:, 2], m[:, 1], c[:, 2]], 1), np.stack([m[:, 0], m[:, 1], m[:, 2]], 1)]
-    faces = np.concatenate(out)
-    return Mesh(V, faces, albedo, mesh.name, dict(mesh.meta), **fields), len(chosen)
+    return Mesh(V, faces, albedo, mesh.name, dict(mesh.meta), **fields), len(a)
 
 
-def refine(mesh, sun_dirs, sun_rgb, cast, budget=0.2, rounds=3, min_length=0.005, progress=None):
+def refine(mesh, sun_dirs, sun_rgb, cast, budget=0.2, rounds=3, min_length=0.005):
     """Refine ``mesh`` where its direct light changes: at most ``budget`` × its faces added.
 
     Parameters
@@ -140,9 +101,9 @@ def refine(mesh, sun_dirs, sun_rgb, cast, budget=0.2, rounds=3, min_length=0.005
         fresh = cast(mesh.vertices[new:], normals[new:])  # the bits of the vertices not yet cast
         bits = fresh if bits is None else np.vstack([bits, fresh])
         D = direct_light(normals, bits, sun_dirs, sun_lum)
-        edges, face_edges = edges_of(mesh.faces)
-        j = edge_scores(mesh.vertices, mesh.faces, edges, face_edges, D)
-        total = float(face_errors(mesh.vertices, mesh.faces, D).sum())
+        edges, face_edges = geometry.unique_edges(mesh.faces)
+        j = edge_scores(mesh, edges, face_edges, D)
+        total = float(face_errors(mesh, D).sum())
         if predicted0 is None:
             predicted0 = total
         room = (limit - added) // max(1, int(rounds) - r)
@@ -166,7 +127,7 @@ def refine(mesh, sun_dirs, sun_rgb, cast, budget=0.2, rounds=3, min_length=0.005
     normals = vertex_normals(mesh.vertices, mesh.faces)
     new = bits.shape[0]
     bits = np.vstack([bits, cast(mesh.vertices[new:], normals[new:])]) if new < mesh.n_verts else bits
-    after = float(face_errors(mesh.vertices, mesh.faces, direct_light(normals, bits, sun_dirs, sun_lum)).sum())
+    after = float(face_errors(mesh, direct_light(normals, bits, sun_dirs, sun_lum)).sum())
     return mesh, {"budget": float(budget), "rounds": history, "input_triangles": int(before_faces),
                   "output_triangles": int(mesh.n_faces), "triangles_added": int(mesh.n_faces - before_faces),
                   "vertices_added": int(sum(h["edges_split"] for h in history)),

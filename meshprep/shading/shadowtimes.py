@@ -113,7 +113,7 @@ def lit_at(rays, base, normals, dirs):
     return lit, len(i)
 
 
-def change_times(vertices, normals, bits, path, rays, offset, subdivisions_=None):
+def change_times(vertices, normals, bits, path, rays, offset):
     """The parts of the step in which each vertex's shadow state changes, by bisection.
 
     Parameters
@@ -132,7 +132,7 @@ def change_times(vertices, normals, bits, path, rays, offset, subdivisions_=None
     t0 = time.perf_counter()
     bits = np.asarray(bits, bool)
     n, steps = bits.shape
-    S = subdivisions(steps) if subdivisions_ is None else int(subdivisions_)
+    S = subdivisions(steps)
     v, t = np.nonzero(bits[:, 1:] != bits[:, :-1])
     v, t = v.astype(np.int64), t.astype(np.int64)
     b0 = bits[v, t]

@@ -67,7 +67,8 @@ def fit(G, rank=RANK):
     norm = float(np.linalg.norm(G))
     per_step = np.linalg.norm(G - approx, axis=0) / np.maximum(np.linalg.norm(G, axis=0), 1e-300)
     lit = np.linalg.norm(G, axis=0) > 0
-    return U, W, {"rank": int(rank), "relative_error": round(float(np.linalg.norm(G - approx)) / norm, 6) if norm else 0.0,
+    error = round(float(np.linalg.norm(G - approx)) / norm, 6) if norm else 0.0
+    return U, W, {"rank": int(rank), "relative_error": error,
                   "relative_error_worst_step": round(float(per_step[lit].max()), 6) if lit.any() else 0.0,
                   "singular_values_share": [round(float(np.sqrt(max(v, 0.0)) / np.sqrt(max(vals.max(), 1e-300))), 6)
                                             for v in vals[order]]}
