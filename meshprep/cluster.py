@@ -11,11 +11,13 @@ and their answers are those of the single process, bit for bit. What each stage 
 
 - **sky** (:func:`probe_encodings`): a task a probe — the file's bytes in (a worker writes them
   to a temporary file of its own and reads it as the client would), its SH and sun out;
-- **lod** (:class:`PieceTasks`): where several bands are measured (the default), a task a band —
-  its vertices, faces and attributes in, its faces and figures out, its enforcement and measure
-  run on the worker; otherwise a task a tile (and a piece of the second pass over the tile
-  seams): a tile's faces, positions and attributes sent once, then its locks each round, the
-  simplified faces out, the measure on the client;
+- **lod** (:class:`PieceTasks`): enforced (the default), a task a tile, then a task a piece of
+  the second pass over the tile seams — its vertices, faces and attributes in (a seam piece's
+  input and output around it too), its faces and figures out, its enforcement and measure run
+  on the worker; the client joins the tiles and checks where seam pieces meet. Measured but
+  not enforced, with several bands: a task a band. Otherwise a task a tile (and a seam piece):
+  a tile's faces, positions and attributes sent once, then its locks each round, the
+  simplified faces out;
 - **cull** (:class:`SamplerTasks`): the model and occluders, neighbours, room and windows
   scattered once; a task is one batch of a phase (its kind and a few numbers; for an adaptive
   phase its faces and their finders' eyes, and once a phase the visible faces packed 8 to a
@@ -454,6 +456,16 @@ def _kept_piece_task(static, packed_lock):
     return _piece_task(*static, lock)
 
 
+def _enforce_task(*args):
+    """A tile (or a seam piece) of an enforced band, its measure included
+    (:func:`meshprep.lod.enforce_piece`)."""
+    from .lod import enforce_piece
+
+    t = time.perf_counter()
+    G, figures = enforce_piece(*args)
+    return G.astype(np.int32), figures, time.perf_counter() - t
+
+
 def _band_task(args, enforce, measure, max_faces):
     """A whole measured band on a worker: its simplification and its enforcement, the measure
     included (:func:`meshprep.lod.simplify_band`, its tiles on the machine's cores)."""
@@ -488,11 +500,10 @@ class PieceTasks:
     faces in its own vertex indices, its vertices' float32 positions and attributes, the
     weights and the error go to the cluster once (a task that holds them, rerun elsewhere if
     its worker is lost; the tile's next rounds run where they are) and each round sends only
-    its locks, packed; a piece of the seam pass, new each round, sends all of it. Out: the simplified faces
-    (meshoptimizer is deterministic: the faces a thread would give). The measure that
-    enforces the bound runs on the client — except where :meth:`submit_band` sends whole bands
-    (lod does where there are several measured bands: each band's enforcement, its measure
-    included, is then one task). Called with a list of
+    its locks, packed; a piece of the seam pass, new each round, sends all of it. Out: the
+    simplified faces (meshoptimizer is deterministic: the faces a thread would give).
+    Enforced bands go as :meth:`enforce_tiles` (a task a tile, its enforcement and measure on
+    the worker); measured bands as :meth:`submit_band` (a task a band). Called with a list of
     :func:`meshprep.lod.simplify_piece` argument tuples (and keys naming the tiles); figures
     summed for the report."""
 
@@ -533,6 +544,21 @@ class PieceTasks:
             out.append(faces.astype(np.int64))
             self.task_seconds.append(seconds)
             self.received += faces.nbytes
+        self.wall += time.perf_counter() - t0
+        return out
+
+    def enforce_tiles(self, jobs):
+        """An enforced band's tiles (or seam pieces), a task each, their measure on the worker:
+        :func:`meshprep.lod.enforce_piece` argument tuples in, (faces, figures) out in order."""
+        t0 = time.perf_counter()
+        with _large_tasks():
+            futures = [self.cluster.client.submit(_enforce_task, *a, pure=False) for a in jobs]
+        self.sent += sum(x.nbytes for a in jobs for x in a if isinstance(x, np.ndarray))
+        out = []
+        for G, figures, seconds in _gather(futures, self.progress):
+            out.append((G.astype(np.int64), figures))
+            self.task_seconds.append(seconds)
+            self.received += G.nbytes
         self.wall += time.perf_counter() - t0
         return out
 

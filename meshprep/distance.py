@@ -259,6 +259,68 @@ def grid_samples(T, spacing, max_per_edge=64):
     return np.concatenate(points), np.concatenate(owner)
 
 
+def quarter(T):
+    """(4n, 3, 3): each triangle of ``T`` (n, 3, 3) cut at its edges' midpoints into four."""
+    a, b, c = T[:, 0], T[:, 1], T[:, 2]
+    ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
+    return np.stack([np.stack([a, ab, ca], 1), np.stack([ab, b, bc], 1), np.stack([ca, bc, c], 1),
+                     np.stack([ab, bc, ca], 1)], 1).reshape(-1, 3, 3)
+
+
+def certify(T, owner, index, bound, depth):
+    """Prove every point of triangles ``T`` (n, 3, 3) [m] within ``bound`` of the surface behind
+    ``index`` (a :class:`SurfaceIndex`), or find where it is not: each triangle's corners
+    and centroid are measured exactly; where one is beyond the bound the triangle fails (a point
+    beyond it); else the convex certificate against their nearest faces (module text) proves
+    it, or it is cut in four and its quarters are tried, down to ``depth`` cuts (their corners
+    are so many more exact samples). A quarter still unproven at the last depth is proven by
+    the distance's Lipschitz bound — no point is farther from its nearest corner than the
+    longest edge / √3 — or left unproven: sampled at its corners, not proven between them
+    (counted, with its area).
+
+    Returns (owners of the failing triangles (k,) int64, the face of the surface nearest to
+    each one's farthest corner (k,), figures: triangles tried, queries, proven by the
+    Lipschitz bound, unproven and their area [m²])."""
+    bad, near = [], []
+    tried = queries = by_lipschitz = 0
+    unproven = np.zeros((0, 3, 3))
+    T = np.ascontiguousarray(T, np.float64)
+    owner = np.asarray(owner, np.int64)
+    for level in range(depth + 1):
+        if not len(T):
+            break
+        tried += len(T)
+        P = np.ascontiguousarray(T.reshape(-1, 3))
+        # corners shared by neighbouring quarters are one query (midpoints are bit for bit alike)
+        _, first, inverse = np.unique(P.view(np.dtype((np.void, 24))).ravel(), return_index=True,
+                                      return_inverse=True)
+        d, f = index.nearest(np.concatenate([P[first], T.mean(axis=1)]))
+        queries += len(first) + len(T)
+        dc, fc = d[len(first):], f[len(first):]  # the centroids' (a candidate, and a sample)
+        d, f = d[:len(first)][inverse].reshape(-1, 3), f[:len(first)][inverse].reshape(-1, 3)
+        d, f = np.column_stack([d, dc]), np.column_stack([f, fc])
+        worst = np.argmax(d, axis=1)
+        over = d[np.arange(len(d)), worst] > bound
+        bad.append(owner[over])
+        near.append(f[over, worst[over]])
+        T, owner, d, f = T[~over], owner[~over], d[~over, :3], f[~over]
+        ub, _ = corner_certificate(T, np.ascontiguousarray(f), index.V, index.F)
+        left = ub > bound
+        T, owner, d = T[left], owner[left], d[left]
+        if level == depth and len(T):
+            edge = np.linalg.norm(T - np.roll(T, 1, axis=1), axis=2).max(axis=1)
+            fail = d.max(axis=1) + edge / np.sqrt(3.0) > bound
+            by_lipschitz += int((~fail).sum())
+            unproven = T[fail]
+            break
+        T, owner = quarter(T), np.repeat(owner, 4)
+    area = 0.5 * np.linalg.norm(np.cross(unproven[:, 1] - unproven[:, 0], unproven[:, 2] - unproven[:, 0]), axis=1)
+    figures = {"triangles_tried": int(tried), "queries": int(queries), "proven_by_lipschitz": by_lipschitz,
+               "unproven": int(len(unproven)), "unproven_area_m2": float(area.sum())}
+    return np.concatenate(bad) if bad else np.zeros(0, np.int64), \
+        np.concatenate(near) if near else np.zeros(0, np.int64), figures
+
+
 @dataclass
 class Measurement:
     """One measurement of :class:`BandDistance`: the largest sampled distance each way [m],
@@ -297,7 +359,7 @@ class BandDistance:
         self.bound = float(bound)
         self.input = SurfaceIndex(self.V, self.F)
         used = np.unique(self.F)
-        E, _ = unique_edges(self.F)
+        E, self.face_edge = unique_edges(self.F)
         length = np.linalg.norm(self.V[E[:, 0]] - self.V[E[:, 1]], axis=1)
         self.step = np.zeros(len(self.V))  # per vertex: its longest input edge [m]
         np.maximum.at(self.step, E[:, 0], length)
@@ -318,14 +380,20 @@ class BandDistance:
         self.F_index = RowIndex(self.F)
         self.b_dist = None  # per face of G: the largest sampled distance
         self.b_worst = None  # per face of G: the input face nearest to that sample
+        self.out = None  # the last measured output's index
+        self.proven_out = None  # output faces proven within the bound of the input (prove)
         self.samples = self.n_samples
 
-    def measure(self, G):
+    def measure(self, G, check=None):
         """Measure the output faces ``G`` (k, 3) (indices into the vertices); returns a
-        :class:`Measurement`."""
+        :class:`Measurement`. ``check``: only the first ``check`` faces are measured to the
+        input (the rest is context: output around a piece measured against the input around
+        it, which the input's samples may lie nearest to); default all."""
         G = np.ascontiguousarray(G, np.int64)
+        check = len(G) if check is None else int(check)
         out = SurfaceIndex(self.V, G)
         G_index = RowIndex(G)
+        self.out = out
         b_dist, b_worst = np.zeros(len(G)), np.zeros(len(G), np.int64)
         if self.G is None:
             self.a_dist, self.a_face = np.zeros(self.n_samples), np.zeros(self.n_samples, np.int64)
@@ -340,6 +408,7 @@ class BandDistance:
             back = self.G_index.find(G)
             fresh = back < 0
             b_dist[~fresh], b_worst[~fresh] = self.b_dist[back[~fresh]], self.b_worst[back[~fresh]]
+        fresh[check:] = False  # context: not measured to the input (its distances stay 0)
         queries = self._measure_inputs(G, out, redo)
         # an output face that is an input face lies on the input
         found = self.F_index.find(G[fresh])
@@ -365,6 +434,54 @@ class BandDistance:
         lock = np.unique(lock[lock >= 0])
         return Measurement(float(self.a_dist.max(initial=0.0)), float(b_dist.max(initial=0.0)), lock,
                            int(over_a.sum() + over_b.sum()), queries)
+
+    def prove(self, G, check=None, depth_in=2, depth_out=3, near=0.7):
+        """Prove the last measured output ``G`` within the bound everywhere, not only at the
+        samples (:func:`certify`): each input face whose convex certificate from its samples'
+        nearest output faces fails is cut into quarters down to ``depth_in`` times; each of the
+        first ``check`` output faces that is not an input face, down to ``depth_out`` times
+        (an output face spans several input faces; one proven in an earlier call is not
+        proven again). Only faces whose samples come within ``near`` × the bound are proven:
+        below it, the rest of the bound stands for the distance between samples, which the
+        input's spacing limits (the area left so is counted as unproven only where tried).
+        Returns a :class:`Measurement`: its
+        violations are the triangles not proven (a corner beyond the bound, or beyond the
+        Lipschitz bound at the last depth), its lock the input vertices next to them; the
+        figures of the proof in :attr:`proof`."""
+        G = np.ascontiguousarray(G, np.int64)
+        check = len(G) if check is None else int(check)
+        C = self.V[self.F]
+        at = self.vpos
+        start_c = self.n_v + self.n_e
+        cand = np.column_stack([self.a_face[start_c:], self.a_face[at[self.F[:, 0]]], self.a_face[at[self.F[:, 1]]],
+                                self.a_face[at[self.F[:, 2]]]])
+        ub, _ = corner_certificate(np.ascontiguousarray(C), np.ascontiguousarray(cand), self.V, G)
+        nv, ne = self.n_v, self.n_e
+        face_max = np.maximum(np.maximum(self.a_dist[at[self.F]].max(axis=1),
+                                         self.a_dist[nv + self.face_edge].max(axis=1)), self.a_dist[nv + ne:])
+        todo = np.flatnonzero((ub > self.bound) & (face_max > near * self.bound))
+        out = self.out if self.out is not None and self.G is not None and np.array_equal(self.G, G) else \
+            SurfaceIndex(self.V, G)
+        bad_in, _, fig_in = certify(C[todo], todo, out, self.bound, depth_in)
+        own = G[:check]
+        new = (self.F_index.find(own) < 0) & (self.b_dist[:check] > near * self.bound)
+        if self.proven_out is not None:  # proven before: the input does not change, it holds
+            new &= self.proven_out.find(own) < 0
+        new = np.flatnonzero(new)
+        bad_out, near, fig_out = certify(self.V[own[new]], new, self.input, self.bound, depth_out)
+        held = np.setdiff1d(new, bad_out)
+        rows = own[held] if self.proven_out is None else np.concatenate([self.proven_out.rows, own[held]])
+        self.proven_out = RowIndex(rows)
+        lock = np.unique(np.concatenate([self.F[bad_in].reshape(-1), self.F[near].reshape(-1)]))
+        self.proof = {"input_faces_to_prove": int(len(todo)), "output_faces_to_prove": int(len(new)),
+                      "not_proven": int(len(bad_in) + len(bad_out)),
+                      "triangles_tried": fig_in["triangles_tried"] + fig_out["triangles_tried"],
+                      "queries": fig_in["queries"] + fig_out["queries"],
+                      "proven_by_lipschitz": fig_in["proven_by_lipschitz"] + fig_out["proven_by_lipschitz"],
+                      "unproven_input_area_m2": fig_in["unproven_area_m2"],
+                      "unproven_output_area_m2": fig_out["unproven_area_m2"]}
+        return Measurement(float(self.a_dist.max(initial=0.0)), float(self.b_dist[:check].max(initial=0.0)), lock,
+                           int(len(bad_in) + len(bad_out)), self.proof["queries"])
 
     def owners(self, idx):
         """(k, 3) int64: the input vertices samples ``idx`` belong to (-1 pads): a vertex's

@@ -8,18 +8,21 @@ border locked, so seams between bands (and the input's own boundaries) stay exac
 were: no cracks. Albedo and normals weigh in the error (``simplify_with_attributes``).
 Meshoptimizer only removes vertices, so kept vertices keep their position and attributes.
 
-Where the bands are measured and ``threads`` > 1, the bands run at the same time in worker
-processes (:func:`simplify_band`, the largest first: a band's measure is Python and libigl
-calls that hold the interpreter's lock, so threads could not share it); each band is the
-same task, with the same result, wherever it runs. A band is cut into spatial tiles
-(:data:`TILE_FACES` faces at most), simplified in parallel with their borders locked, and the
-faces near the tile borders are simplified again in a second pass (:class:`BandSimplifier`).
+A band is cut into spatial tiles (:data:`TILE_FACES` faces at most), simplified with their
+borders locked, and the faces near the tile borders are simplified again in a second pass.
 Meshoptimizer's error is an area-weighted quadric, not a bound on the distance; with
-``enforce`` each band's two-sided distance to its input is measured at dense samples
-(:class:`~meshprep.distance.BandDistance`), the input vertices next to every sample beyond the
-bound are locked and the band simplified again, until every sample fits (:func:`_enforce`): the
-bound is enforced where it is broken, and the rest of the band keeps the reduction
-meshoptimizer reaches at the target.
+``enforce`` (the default) each tile's two-sided distance to its own input is measured at dense
+samples (:class:`~meshprep.distance.BandDistance`), the input vertices next to every sample
+beyond the bound are locked and the tile simplified again, until every sample fits
+(:func:`enforce_piece`): the bound is enforced where it is broken, and the rest of the tile
+keeps the reduction meshoptimizer reaches at the target. A tile is a task of its own (its
+border is locked, so its output replaces exactly its input): with ``threads`` > 1 the tiles
+of every band run at the same time in worker processes (a tile's measure is Python and libigl
+calls that hold the interpreter's lock, so threads could not share it), a few tiles in
+memory at a time, the same faces as one process. The second pass's pieces are enforced
+against the input around them, with the output around them standing for the rest of the band
+(:func:`seam_jobs`), and checked where they meet (:func:`join_seams`). Not enforced, a band's
+tiles are simplified on threads (:class:`BandSimplifier`; meshoptimizer runs outside the lock).
 """
 
 import time
@@ -85,6 +88,8 @@ SEAM_RINGS = 3
 UV_TEXELS = 2.0
 #: enforcement rounds at most: each locks the input vertices next to samples beyond the bound
 MAX_ROUNDS = 32
+#: after every sample fits, prove the bound between samples too (:meth:`BandDistance.prove`)
+PROVE = True
 
 
 def simplify_piece(faces, positions, attrs, weights, target_error, lock):
@@ -148,6 +153,32 @@ def vertex_rings(faces, seeds, k, n_verts):
     return mask
 
 
+def non_manifold_vertices(faces, n_verts):
+    """(n_verts,) bool: the vertices of edges that three faces or more share."""
+    from .geometry import _edge_keys
+
+    fixed = np.zeros(n_verts, bool)
+    if not len(faces):
+        return fixed
+    keys, n = _edge_keys(np.asarray(faces, np.int64))
+    uniq, counts = np.unique(keys, return_counts=True)
+    many = uniq[counts > 2]
+    fixed[many // n] = True
+    fixed[many % n] = True
+    return fixed
+
+
+def seam_vertices(faces, pieces, n_verts):
+    """(n_verts,) bool: the vertices that faces of two of ``pieces`` (face index arrays) share."""
+    owner = np.full(n_verts, -1, np.int64)
+    seam = np.zeros(n_verts, bool)
+    for k, idx in enumerate(pieces):
+        vs = np.unique(faces[idx])
+        seam[vs[(owner[vs] >= 0) & (owner[vs] != k)]] = True
+        owner[vs] = k
+    return seam
+
+
 class BandSimplifier:
     """Simplifies one band in spatial tiles on a thread pool (meshoptimizer runs outside
     Python's lock) or a cluster's workers (``run``), tile borders locked; then a second pass
@@ -165,21 +196,9 @@ class BandSimplifier:
         self.run = _on_threads(None) if run is None else run
         self.max_faces = max_faces
         self.tiles = tiles(V, F, max_faces) if pieces is None else list(pieces)  # face index arrays
-        owner = np.full(len(V), -1, np.int64)
-        self.seam = np.zeros(len(V), bool)  # vertices that faces of two tiles share
-        for k, idx in enumerate(self.tiles):
-            vs = np.unique(F[idx])
-            self.seam[vs[(owner[vs] >= 0) & (owner[vs] != k)]] = True
-            owner[vs] = k
+        self.seam = seam_vertices(F, self.tiles, len(V))  # vertices that faces of two tiles share
         self.tile_verts = [np.unique(F[idx]) for idx in self.tiles]
-        from .geometry import _edge_keys
-
-        keys, n = _edge_keys(F)
-        uniq, counts = np.unique(keys, return_counts=True)
-        many = uniq[counts > 2]
-        self.fixed = np.zeros(len(V), bool)  # vertices of non-manifold edges
-        self.fixed[many // n] = True
-        self.fixed[many % n] = True
+        self.fixed = non_manifold_vertices(F, len(V))
         self.cache = {}
         self.simplified = 0  # pieces simplified, for the report
         BandSimplifier._count += 1
@@ -220,11 +239,14 @@ class BandSimplifier:
         return np.concatenate([G[~zone]] + self._simplify(pieces, lock))
 
 
-def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS):
+def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS, prove=False):
     """Simplify, measure, lock the input vertices next to the samples beyond the bound,
-    again, until every sample fits; where a round finds nothing new to lock, the locks grow
-    by rings around the offending vertices (one more ring each time), so the loop converges
-    (a region locked whole is its input again). Returns (faces, figures)."""
+    again, until every sample fits — and, with ``prove``, until the bound is also proven
+    between the samples where they come within 70 % of it (``measure.prove``: the faces
+    there cut into quarters, certificates, more exact samples; a triangle found beyond the
+    bound locks the input vertices next to it); where a round finds nothing new to lock,
+    the locks grow by rings around the offending vertices (one more ring each time), so the
+    loop converges (a region locked whole is its input again). Returns (faces, figures)."""
     lock = np.zeros(n_verts, bool)
     first = None
     level = 0
@@ -235,6 +257,8 @@ def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS):
             first = len(G)
         t = time.perf_counter()
         m = measure.measure(G)
+        if m.violations == 0 and prove:  # every sample fits: prove it between them too
+            m = measure.prove(G)
         t_measure += time.perf_counter() - t
         if m.violations == 0:
             break
@@ -250,31 +274,257 @@ def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS):
                "measure_seconds": round(t_measure, 3)}
 
 
+class _InContext:
+    """A piece's measure: the piece's output with the output around it (``context``, faces
+    in the same vertices) against the input around it; only the piece's faces are measured
+    to the input (:meth:`~meshprep.distance.BandDistance.measure`'s ``check``)."""
+
+    def __init__(self, distance, context):
+        self.distance, self.context, self.F = distance, context, distance.F
+
+    def measure(self, G):
+        return self.distance.measure(np.concatenate([G, self.context]), check=len(G))
+
+    def prove(self, G):
+        return self.distance.prove(np.concatenate([G, self.context]), check=len(G))
+
+
+def enforce_piece(VL, V32, F, attrs, weights, error, lock, inputs=None, context=None):
+    """One piece of a band simplified with its border and ``lock`` locked, its bound enforced
+    (:func:`_enforce`) — a task of its own, the same faces wherever it runs. A tile is
+    measured against its own input (``inputs`` None: ``F``; its border is locked, so its output
+    replaces exactly its input); a piece of the seam pass, made of simplified faces, against
+    the input faces around it (``inputs``), the output faces around it (``context``) standing
+    in for the rest of the band. Every index is into ``VL`` (float64), ``V32`` and
+    ``attrs``: the piece's own vertices. Where no round meets the bound the piece stays as it
+    was (``kept``: a tile is its input; a seam piece, its tiles' enforced faces).
+    Returns (faces, figures)."""
+    from .distance import BandDistance
+
+    measured = BandDistance(VL, F if inputs is None else inputs, error)
+    measure = measured if context is None else _InContext(measured, context)
+
+    def simplifier(extra):
+        return simplify_piece(F, V32, attrs, weights, error, lock | extra)
+
+    G, figures = _enforce(simplifier, measure, len(VL), prove=PROVE)
+    figures["proof"] = getattr(measured, "proof", None)
+    figures["kept"] = not figures["bound_met"]
+    if figures["kept"]:  # as it was: at no distance from what it was (the tiles' figures hold for a seam piece)
+        G = F
+        figures.update({"in_to_out_m": 0.0, "out_to_in_m": 0.0})
+    figures.update({"certified_area_share": measured.certified_share() if not figures["kept"] else 1.0,
+                    "input_area_m2": float(_area(VL, measured.F)), "samples": int(measured.samples),
+                    "input_spacing_m": measured.spacing, "input_faces": int(len(measured.F))})
+    return G, figures
+
+
+def _area(V, F):
+    T = V[F]
+    return 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum() if len(F) else 0.0
+
+
+def _on_here(jobs):
+    """:func:`enforce_piece` over argument tuples, here, one after the other."""
+    return [enforce_piece(*a) for a in jobs]
+
+
+def tile_jobs(VL, V32, F, attrs, weights, error, max_faces=TILE_FACES):
+    """A band's tiles as :func:`enforce_piece` argument tuples (each on its own vertices, the
+    vertices of the band's non-manifold edges locked: a tile holding two of an edge's three
+    faces would see an inner edge) and what :func:`join_tiles` and :func:`seam_jobs` need."""
+    pieces = tiles(VL, F, max_faces)
+    fixed = non_manifold_vertices(F, len(VL))
+    jobs, keeps = [], []
+    for idx in pieces:
+        keep, local = np.unique(F[idx], return_inverse=True)
+        jobs.append((VL[keep], V32[keep], local.reshape(-1, 3), attrs[keep], weights, error, fixed[keep]))
+        keeps.append(keep)
+    return jobs, {"tiles": pieces, "keeps": keeps, "fixed": fixed}
+
+
+def _boxes(V, F):
+    T = V[F]
+    return T.min(axis=1), T.max(axis=1)
+
+
+def _overlaps(lo, hi, box_lo, box_hi):
+    return ((lo <= box_hi) & (hi >= box_lo)).all(axis=1)
+
+
+def join_tiles(plan, results):
+    """The band's faces from its tiles' enforced faces (``results`` in the order of
+    :func:`tile_jobs`' jobs)."""
+    return np.concatenate([keep[H] for keep, (H, _) in zip(plan["keeps"], results)])
+
+
+def seam_jobs(VL, V32, F, attrs, weights, error, G, plan, max_faces=TILE_FACES):
+    """The second pass over the tile borders of an enforced band, as :func:`enforce_piece`
+    jobs: the faces of ``G`` (the tiles' enforced faces) within :data:`SEAM_RINGS` rings of a
+    tile border, cut into pieces of at most ``max_faces``, each simplified again with its outer
+    border locked and its bound enforced against the input faces around it:
+
+    - the input faces measured are those whose centroid lies within twice the bound plus the
+      face's own radius of the piece: every input face with a point within the bound of it
+      (any input point whose nearest output point may be on the piece);
+    - the output around them (faces whose box meets their box grown by twice the bound,
+      as the tiles left it) stands for the rest of the band, so an input point nearer to it
+      than to the piece is not counted against the piece.
+
+    The pieces run at the same time; :func:`join_seams` checks where they meet. Returns
+    (jobs, what :func:`join_seams` needs)."""
+    from .distance import SurfaceIndex
+
+    seam = seam_vertices(F, plan["tiles"], len(VL))
+    near = vertex_rings(G, seam, SEAM_RINGS, len(VL))
+    zone = near[G].any(axis=1)
+    rest, Z = G[~zone], G[zone]
+    parts = [Z[idx] for idx in tiles(VL, Z, max_faces)]
+    in_lo, in_hi = _boxes(VL, F)
+    centroid = VL[F].mean(axis=1)
+    radius = np.linalg.norm(VL[F] - centroid[:, None], axis=2).max(axis=1)
+    jobs, keeps, inputs = [], [], []
+    for k, P in enumerate(parts):
+        others = np.concatenate([rest] + parts[:k] + parts[k + 1:])
+        p_lo, p_hi = VL[P].reshape(-1, 3).min(axis=0), VL[P].reshape(-1, 3).max(axis=0)
+        cand = np.flatnonzero(_overlaps(in_lo, in_hi, p_lo - 2 * error, p_hi + 2 * error))
+        d, _ = SurfaceIndex(VL, P).nearest(centroid[cand])
+        sel = cand[d <= 2 * error + radius[cand]]
+        I = F[sel]
+        C = _around(VL, others, I, 2 * error)
+        keep, local = np.unique(np.concatenate([P, I, C]), return_inverse=True)
+        local = local.reshape(-1, 3)
+        jobs.append((VL[keep], V32[keep], local[:len(P)], attrs[keep], weights, error, plan["fixed"][keep],
+                     local[len(P):len(P) + len(I)], local[len(P) + len(I):]))
+        keeps.append(keep)
+        inputs.append(sel)
+    return jobs, {"rest": rest, "parts": parts, "keeps": keeps, "inputs": inputs, "zone_faces": int(len(Z))}
+
+
+def _around(V, faces, I, margin):
+    """The faces of ``faces`` whose box meets the box of faces ``I`` grown by ``margin``."""
+    if not len(faces) or not len(I):
+        return faces[:0]
+    lo, hi = _boxes(V, faces)
+    i_lo, i_hi = V[I].reshape(-1, 3).min(axis=0), V[I].reshape(-1, 3).max(axis=0)
+    return faces[_overlaps(lo, hi, i_lo - margin, i_hi + margin)]
+
+
+def join_seams(VL, F, error, splan, results):
+    """The band's faces after the seam pass: the faces off the seams and each piece's enforced
+    faces. The pieces were measured at the same time, each with the others as the tiles left
+    them; an input point may be measured by two pieces (their input faces overlap) and be
+    within the bound of each one's old faces only. Those input faces are measured again
+    against the joined faces; a piece next to a sample beyond the bound goes back to its
+    tiles' faces, and again, until every sample fits (all pieces back is the tiles' result,
+    which met the bound). An input face measured by one piece alone needs no check: its
+    nearest output point was on that piece or off the seams. Returns (faces, figures)."""
+    from .distance import BandDistance
+
+    parts, keeps, inputs = splan["parts"], splan["keeps"], splan["inputs"]
+    new = [keep[H] for keep, (H, _) in zip(keeps, results)]
+    count = np.zeros(len(F), np.int64)
+    for sel in inputs:
+        count[sel] += 1
+    shared = np.flatnonzero(count > 1)
+    back = np.zeros(len(parts), bool)
+    checks = 0
+    while shared.size:
+        cur = [parts[k] if back[k] else new[k] for k in range(len(parts))]
+        G = np.concatenate([splan["rest"]] + cur)
+        I = F[shared]
+        C = _around(VL, G, I, 2 * error)
+        keep, local = np.unique(np.concatenate([I, C]), return_inverse=True)
+        local = local.reshape(-1, 3)
+        m = BandDistance(VL[keep], local[:len(I)], error).measure(local[len(I):], check=0)
+        checks += 1
+        if m.violations == 0:
+            break
+        bad = np.zeros(len(VL), bool)
+        bad[keep[m.lock]] = True
+        hit = bad[F].any(axis=1)
+        revert = np.array([hit[sel].any() for sel in inputs]) & ~back
+        if not revert.any():  # cannot happen: every piece back is the tiles' result
+            revert = ~back
+        back |= revert
+        if back.all():
+            break
+    cur = [parts[k] if back[k] else new[k] for k in range(len(parts))]
+    G = np.concatenate([splan["rest"]] + cur)
+    return G, {"pieces": len(parts), "faces_in": splan["zone_faces"],
+               "faces_out": int(sum(len(c) for c in cur)),
+               "faces_at_target": int(sum(len(parts[k]) if back[k] else f["triangles_at_target"]
+                                          for k, (_, f) in enumerate(results))),
+               "pieces_kept": int(sum(f["kept"] for _, f in results)),
+               "pieces_reverted": int(back.sum()), "input_faces_measured": int(sum(len(s) for s in inputs)),
+               "input_faces_checked_again": int(len(shared)), "checks": checks,
+               "figures": [f for k, (_, f) in enumerate(results) if not back[k]]}
+
+
+def band_figures(plan, results, seam=None):
+    """An enforced band's figures from its tiles' and seam pieces': counts at the target (the
+    tiles' and seam pieces' first rounds) and enforced, the locked vertices, the largest
+    distances measured each way (over every tile and kept seam piece: an upper bound of the
+    band's), the share of the input's area proven by the certificate."""
+    figs = [f for _, f in results]
+    at_target = sum(f["triangles_at_target"] for f in figs)
+    if seam is not None:
+        at_target += seam["faces_at_target"] - seam["faces_in"]
+    every = figs + (seam["figures"] if seam else [])
+    area = np.array([f["input_area_m2"] for f in figs])
+    share = np.array([f["certified_area_share"] for f in figs])
+    entry = {"tiles": len(plan["tiles"]), "triangles_at_target": int(at_target),
+             "rounds": max(f["rounds"] for f in every), "locked_vertices": int(sum(f["locked_vertices"] for f in every)),
+             "bound_met": True, "tiles_kept": int(sum(f["kept"] for f in figs)),
+             "in_to_out_m": max(f["in_to_out_m"] for f in every), "out_to_in_m": max(f["out_to_in_m"] for f in every),
+             "measure_seconds": round(sum(f["measure_seconds"] for f in every), 3),
+             "certified_area_share": round(float((area * share).sum() / area.sum()) if area.sum() > 0 else 1.0, 6),
+             "samples": int(sum(f["samples"] for f in every)),
+             "input_spacing_m": float(np.median([f["input_spacing_m"] for f in figs])),
+             "pieces_simplified": int(sum(f["rounds"] for f in every))}
+    proofs = [f["proof"] for f in every if f.get("proof")]
+    if proofs:
+        entry["proof"] = {k: sum(p[k] for p in proofs) for k in ("input_faces_to_prove", "output_faces_to_prove",
+                                                                  "triangles_tried", "unproven_input_area_m2",
+                                                                  "unproven_output_area_m2")}
+        entry["proof"]["unproven_input_area_share"] = round(
+            entry["proof"]["unproven_input_area_m2"] / max(float(area.sum()), 1e-300), 6)
+    if seam is not None:
+        entry["seam_pass"] = {k: v for k, v in seam.items() if k != "figures"}
+    return entry
+
+
 def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=False, max_faces=TILE_FACES,
-                  run=None):
+                  run=None, tile_map=None):
     """One band: its vertices (float64 in the mesh's centred frame, and float32), its faces, the
     attributes and weights, its target error; returns (faces, the band's report figures). A
-    task of its own (a band's result depends on the band alone): in this process or another."""
+    task of its own (a band's result depends on the band alone): in this process or another.
+    Enforced, each tile is enforced on its own (:func:`tile_jobs`; ``tile_map``: what runs
+    the :func:`enforce_piece` jobs, default here one after the other), then the seams
+    (:func:`seam_jobs`, :func:`join_seams`); otherwise the tiles are simplified by ``run`` (:class:`BandSimplifier`)."""
     from .distance import BandDistance
 
     entry = {}
     t = time.perf_counter()
-    if error > 0:
+    if error > 0 and enforce:
+        tile_map = tile_map or _on_here
+        jobs, plan = tile_jobs(VL, V32, F, attrs, weights, error, max_faces)
+        results = tile_map(jobs)
+        G, seam = join_tiles(plan, results), None
+        if len(plan["tiles"]) > 1:
+            sjobs, splan = seam_jobs(VL, V32, F, attrs, weights, error, G, plan, max_faces)
+            G, seam = join_seams(VL, F, error, splan, tile_map(sjobs))
+        entry.update(band_figures(plan, results, seam))
+    elif error > 0:
         simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
         entry["tiles"] = len(simplifier.tiles)
-        if enforce:
+        G = simplifier(np.zeros(len(VL), bool))
+        entry["triangles_at_target"] = int(len(G))
+        if measure:
             measured = BandDistance(VL, F, error)
-            G, figures = _enforce(simplifier, measured, len(VL))
-            entry.update(figures)
-        else:
-            G = simplifier(np.zeros(len(VL), bool))
-            entry["triangles_at_target"] = int(len(G))
-            if measure:
-                measured = BandDistance(VL, F, error)
-                m = measured.measure(G)
-                entry.update({"in_to_out_m": m.in_to_out, "out_to_in_m": m.out_to_in,
-                              "bound_met": bool(m.violations == 0)})
-        if enforce or measure:
+            m = measured.measure(G)
+            entry.update({"in_to_out_m": m.in_to_out, "out_to_in_m": m.out_to_in,
+                          "bound_met": bool(m.violations == 0)})
             entry.update({"certified_area_share": round(measured.certified_share(), 6),
                           "samples": int(measured.samples), "input_spacing_m": measured.spacing,
                           "pieces_simplified": int(simplifier.simplified)})
@@ -300,6 +550,70 @@ def _band_process(VL, V32, F, attrs, weights, error, enforce, measure, max_faces
             pool.shutdown()
 
 
+class _Ready:
+    """A result already there, as a future gives it."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def result(self):
+        return self.value
+
+
+def _tiles_in_processes(work, band_args, processes, max_faces):
+    """Every enforced band's tiles at the same time in ``processes`` worker processes (the
+    largest bands' first; a tile's measure is Python and libigl calls that hold the
+    interpreter's lock, so threads could not share it), at most two tiles a process waiting:
+    a band's tiles are cut when the last band's are all sent, so the tiles in memory are a
+    few, not every band's. A band whose tiles are done has its seam pieces
+    (:func:`seam_jobs`) sent before any other tile, and joined here (:func:`join_seams`).
+    Returns {band: (keep, (faces, figures))}:
+    the faces of :func:`simplify_band` in this process."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    pending = list(work)
+    state, inflight, out = {}, {}, {}
+    queue = []  # (band, tile, job) not yet sent
+    with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn")) as pool:
+        while pending or queue or inflight:
+            while len(inflight) < 2 * processes and (queue or pending):
+                if not queue:
+                    b, F, _, weights, error = pending.pop(0)
+                    keep, args = band_args(F, weights, error)
+                    jobs, plan = tile_jobs(*args, max_faces)
+                    state[b] = {"keep": keep, "args": args, "plan": plan, "results": [None] * len(jobs),
+                                "left": len(jobs), "t": time.perf_counter()}
+                    queue = [(b, k, j) for k, j in enumerate(jobs)]
+                b, k, job = queue.pop(0)
+                inflight[pool.submit(enforce_piece, *job)] = (b, k)
+            finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+            for fut in finished:
+                b, k = inflight.pop(fut)
+                st = state[b]
+                st["results"][k] = fut.result()
+                st["left"] -= 1
+                if st["left"]:
+                    continue
+                VL, V32, F, attrs, weights, error = st["args"]
+                if "splan" not in st:  # the tiles are done: their seams next, before any other tile
+                    st["tile_results"] = st["results"]
+                    G = join_tiles(st["plan"], st["results"])
+                    if len(st["plan"]["tiles"]) > 1:
+                        sjobs, st["splan"] = seam_jobs(VL, V32, F, attrs, weights, error, G, st["plan"], max_faces)
+                        st["results"], st["left"] = [None] * len(sjobs), len(sjobs)
+                        queue = [(b, j, job) for j, job in enumerate(sjobs)] + queue
+                        continue
+                    seam = None
+                else:
+                    G, seam = join_seams(VL, F, error, st["splan"], st["results"])
+                figures = band_figures(st["plan"], st["tile_results"], seam)
+                figures.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - st["t"], 3)})
+                out[b] = (st["keep"], (G, figures))
+                del state[b]
+    return out
+
+
 def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals=None, enforce=False,
                    measure=False, threads=None, max_faces=TILE_FACES, runner=None, processes=True):
     """Simplify every band of ``mesh``; returns ``(faces, band_of_face, bands, face_band,
@@ -308,14 +622,15 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     ``faces`` (n_out, 3) int64 index ``mesh.vertices``; ``bands`` is a list of dicts with
     the band's distance range, target error, triangle counts and, with ``enforce`` or
     ``measure``, its measured two-sided distance (:class:`~meshprep.distance.BandDistance`).
-    With ``enforce`` the input vertices next to samples beyond the bound are locked and the
-    band simplified again until every sample fits (:func:`_enforce`). ``runner``: what
-    simplifies the tiles (a list of :func:`simplify_piece` argument tuples -> their faces), e.g.
-    a cluster's :class:`meshprep.cluster.PieceTasks` (the same faces); default this
-    process's threads. The measure runs here — unless several bands are measured and the
-    runner can take whole bands (``submit_band``, a cluster's): then each band is one task.
-    With ``threads`` > 1 and no runner, the measured bands run at the same time in that many
-    worker processes (``processes``). The same faces in every case.
+    With ``enforce`` each tile is enforced on its own — the input vertices next to samples
+    beyond the bound locked and the tile simplified again until every sample fits
+    (:func:`enforce_piece`) —, then the pieces of the second pass over the tile seams.
+    ``runner``: what simplifies the tiles (a list of :func:`simplify_piece` argument tuples ->
+    their faces), e.g. a cluster's :class:`meshprep.cluster.PieceTasks` (the same faces),
+    which also takes enforced tiles as tasks (``enforce_tiles``) and measured bands
+    (``submit_band``); default this process's threads. With ``threads`` > 1 and no runner,
+    the enforced tiles of every band run at the same time in that many worker processes
+    (``processes``; measured bands: a band a process). The same faces in every case.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -366,10 +681,13 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
         work = sorted([j for j in jobs if j[4] > 0], key=lambda j: -len(j[1]))
         futs = {}
         many = (enforce or measure) and len(work) > 1
-        if many and runner is not None and hasattr(runner, "submit_band"):  # a cluster: a task a band
+        if many and not enforce and runner is not None and hasattr(runner, "submit_band"):  # a task a band
             for b, F, _, weights, error in work:
                 keep, args = band_args(F, weights, error)
                 futs[b] = (keep, runner.submit_band(args, enforce, measure, max_faces))
+        elif enforce and threads > 1 and runner is None and processes and work:
+            done = _tiles_in_processes(work, band_args, threads, max_faces)
+            futs = {b: (keep, _Ready(result)) for b, (keep, result) in done.items()}
         elif many and threads > 1 and runner is None and processes:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
@@ -384,7 +702,8 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
                 G, figures = fut.result()
             else:
                 keep, args = band_args(F, weights, error)
-                G, figures = simplify_band(*args, enforce, measure, max_faces, run)
+                G, figures = simplify_band(*args, enforce, measure, max_faces, run,
+                                           getattr(runner, "enforce_tiles", None))
             entry.update(figures)
             G = keep[G]
             out.append(G)
@@ -432,9 +751,10 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
     is the budget's pixel error and the count is fitted without it.
     ``measure`` : bool — measure each band's two-sided distance (it is measured anyway when
     enforced). ``threads`` : simplify tiles on this many threads (default: every core; the
-    result does not depend on it). ``cluster`` : a :class:`meshprep.cluster.Cluster` — the
-    tiles are simplified as its tasks instead (the same result; the measure runs here), and
-    ``progress()`` is called as each task is done.
+    result does not depend on it; enforced tiles run in as many worker processes).
+    ``cluster`` : a :class:`meshprep.cluster.Cluster` — the tiles are simplified (and
+    enforced) as its tasks instead (the same result), and ``progress()`` is called as each
+    task is done.
     ``face_src`` maps each output face to the input face of its band with the nearest
     centroid; ``vert_map`` maps input vertices to output ones (-1 where dropped).
     """

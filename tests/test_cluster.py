@@ -234,8 +234,10 @@ def test_a_worker_killed_mid_cull_changes_nothing(cull_case):
 
 
 def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
-    """A band cut into many tiles, simplified as cluster tasks (the tiles and the second pass
-    over their seams, enforced): the faces the threads give."""
+    """A band cut into many tiles, enforced as cluster tasks (a task a tile, then a task a
+    piece of the second pass over their seams, the measure on the workers): the faces the
+    worker processes give; a worker killed after the first task: its tasks run elsewhere,
+    the same faces. Not enforced: a task a tile, the same faces as the threads'."""
     from meshprep import cluster
     from meshprep.lod import simplify_bands
 
@@ -243,31 +245,29 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
 
     wall = grid(60, 40.0, 100.0, noise=0.01, rng=rng)  # rough enough to need several rounds
     want, _, bands, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=2, max_faces=600)
+    plain, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], threads=2, max_faces=600)
     assert bands[-1]["tiles"] >= 8 and len(want) < 0.5 * wall.n_faces
-    assert bands[-1]["rounds"] >= 2  # the later rounds send only the tiles' locks
+    assert bands[-1]["rounds"] >= 2 and bands[-1]["seam_pass"]["pieces"] >= 2
     with cluster.Cluster("local:2") as c:
         runner = cluster.PieceTasks(c)
         got, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600, runner=runner)
         report = runner.report()
-        assert report["tasks"] >= bands[-1]["tiles"]
-        # a worker killed after the first round: the tiles it held are made again elsewhere
+        assert report["tasks"] == bands[-1]["tiles"] + bands[-1]["seam_pass"]["pieces"]
         victim = sorted(c.client.run(os.getpid).values())[0]
-        inner = cluster.PieceTasks(c)
-        calls = []
+        done = []
 
-        def killing(pieces, keys=None):
-            out = inner(pieces, keys)
-            if not calls:
+        def kill_after_the_first_task():
+            if not done:
                 os.kill(victim, signal.SIGKILL)
-            calls.append(len(pieces))
-            return out
+            done.append(1)
 
         again, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600,
-                                           runner=killing)
-        assert len(calls) >= 3 and victim not in c.client.run(os.getpid, on_error="ignore").values()
-    assert np.array_equal(got, want) and np.array_equal(again, want)
-    sent_once = sum(a.nbytes for a in (wall.vertices, wall.faces))  # every tile once, then locks
-    assert report["bytes_sent"] < 3 * sent_once
+                                           runner=cluster.PieceTasks(c, kill_after_the_first_task))
+        assert victim not in c.client.run(os.getpid, on_error="ignore").values()
+        tiled, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], threads=1, max_faces=600,
+                                           runner=cluster.PieceTasks(c))
+    assert np.array_equal(got, want) and np.array_equal(again, want) and np.array_equal(tiled, plain)
+    assert len(done) == report["tasks"]
 
 
 def test_the_sky_probes_on_a_cluster(small_scene, tmp_path):

@@ -2,6 +2,8 @@
 certificate's upper bound, the sampled two-sided measure and its incremental updates —
 each against brute force."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -117,3 +119,41 @@ def test_band_distance_is_the_brute_force_distance_at_its_samples_and_stays_so_i
     m2 = measure.measure(F)
     assert m2.in_to_out == pytest.approx(0.0, abs=1e-12) and m2.out_to_in == 0.0 and m2.violations == 0
     assert m2.queries < measure.n_samples  # incremental: the unchanged samples are not asked again
+
+
+def pit(depth, width=1.0):
+    """A square of side 2 at z = 0 whose centre sinks to z = -depth: four triangles, the
+    centre vertex ``width`` × the rim's distance in (1: a pyramid)."""
+    V = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0], [0, 0, -depth]], float)
+    F = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+    return V, F
+
+
+def test_certify_finds_what_lies_between_samples_and_proves_only_what_holds(rng):
+    """A flat triangle spanning a pit, its corners on the pit's rim (distance 0 at every
+    corner: no sample there sees the pit): beyond the bound somewhere inside, certify fails
+    it or leaves it unproven; proven, the brute-force distance at 2,000 points of it is
+    within the bound. And a triangle that is the surface itself is proven at once."""
+    from meshprep.distance import certify
+
+    T = np.array([[[-1, -1, 0], [1, -1, 0], [0, 1, 0]]], float)
+    w = rng.dirichlet(np.ones(3), 2000)
+    seen = {"failed": 0, "proven": 0}
+    for depth in (0.05, 0.1, 0.2, 0.4, 0.8):
+        V, F = pit(depth)
+        true_max = brute_distance(w @ T[0], V, F).max()
+        for bound, cuts in itertools.product((0.05, 0.1, 0.3), (0, 3)):  # 0 cuts: the Lipschitz bound at once
+            bad, near, fig = certify(T, np.array([7]), SurfaceIndex(V, F), bound, cuts)
+            proven = len(bad) == 0 and fig["unproven"] == 0
+            if true_max > bound * (1 + 1e-9):
+                assert not proven, (depth, bound, true_max)
+            if proven:
+                assert true_max <= bound, (depth, bound, true_max)
+                seen["proven"] += 1
+            if len(bad):
+                assert set(bad.tolist()) == {7} and ((0 <= near) & (near < len(F))).all()
+                seen["failed"] += 1
+    assert seen["failed"] >= 4 and seen["proven"] >= 4  # both outcomes met
+    V, F = pit(0.3)
+    bad, _, fig = certify(V[F], np.arange(len(F)), SurfaceIndex(V, F), 1e-6, 3)
+    assert len(bad) == 0 and fig["unproven"] == 0 and fig["triangles_tried"] == len(F)

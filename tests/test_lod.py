@@ -233,3 +233,32 @@ def test_lod_on_the_synthetic_scene(small_scene, tmp_path):
         checked += 1
     assert checked >= 4
     assert (tmp_path / "lod.png").stat().st_size > 20_000
+
+
+def test_seam_pieces_that_each_lean_on_the_others_old_faces_are_taken_back():
+    """Two seam pieces side by side, each simplified as if the other stayed as it was: each
+    drops the column of faces next to their common border, so each alone keeps every input
+    point within the bound (half a column of the other's old faces), but together they leave
+    a gap a column wide on each side of the border. Joining them must find it and take a
+    piece back to its tiles' faces; the joined faces then keep every input point within the
+    bound (re-measured with pymeshlab)."""
+    from meshprep.lod import join_seams
+
+    c = 0.1  # column width [m]
+    wall = grid(8, 8 * c, 0.0)  # x = 0 plane, y from -0.4 + 2 to 0.4 + 2 (the grid's own frame)
+    V, F = wall.vertices, wall.faces
+    y = V[F].mean(axis=1)[:, 1] - 2.0  # the faces' position across the border at y = 0
+    A, B = F[y < 0], F[y > 0]
+    A_new, B_new = F[y < -c], F[y > c]  # each without its column next to the border
+    bound = 0.75 * c
+    fig = {"kept": False, "triangles_at_target": 0}
+    every = np.arange(len(F))
+    splan = {"rest": F[:0], "parts": [A, B], "keeps": [np.arange(len(V))] * 2, "inputs": [every, every],
+             "zone_faces": len(F)}
+    joined, figures = join_seams(V, F, bound, splan, [(A_new, fig), (B_new, fig)])
+    assert figures["pieces_reverted"] >= 1
+    assert one_sided_distance(V, F, V, joined) <= bound
+    # each piece alone, with the other's old faces, was within the bound: the test means something
+    assert one_sided_distance(V, F, V, np.concatenate([A_new, B])) <= bound
+    assert one_sided_distance(V, F, V, np.concatenate([A, B_new])) <= bound
+    assert one_sided_distance(V, F, V, np.concatenate([A_new, B_new])) > bound
