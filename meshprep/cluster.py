@@ -16,8 +16,7 @@ and their answers are those of the single process, bit for bit. What each stage 
   input and output around it too), its faces and figures out, its enforcement and measure run
   on the worker; the client joins the tiles and checks where seam pieces meet. Measured but
   not enforced, with several bands: a task a band. Otherwise a task a tile (and a seam piece):
-  a tile's faces, positions and attributes sent once, then its locks each round, the
-  simplified faces out;
+  its faces, positions, attributes and locks in, the simplified faces out;
 - **cull** (:class:`SamplerTasks`): the model and occluders, neighbours, room and windows
   scattered once; a task is one batch of a phase (its kind and a few numbers; for an adaptive
   phase its faces and their finders' eyes, and once a phase the visible faces packed 8 to a
@@ -443,19 +442,6 @@ def _large_tasks():
         yield
 
 
-def _hold(static):
-    """A tile's unchanging arguments, held on a worker as a task's result (a worker lost: the
-    scheduler runs it again elsewhere, as it cannot for scattered data)."""
-    return static
-
-
-def _kept_piece_task(static, packed_lock):
-    """A tile whose faces, positions, attributes, weights and error the worker holds (a
-    future): only its locks, packed 8 to a byte, come with the task."""
-    lock = np.unpackbits(packed_lock, count=len(static[1])).astype(bool)
-    return _piece_task(*static, lock)
-
-
 def _enforce_task(*args):
     """A tile (or a seam piece) of an enforced band, its measure included
     (:func:`meshprep.lod.enforce_piece`)."""
@@ -496,16 +482,13 @@ class _BandResult:
 
 
 class PieceTasks:
-    """lod's tiles (and its second pass over their seams) as tasks on ``cluster``. A tile's
-    faces in its own vertex indices, its vertices' float32 positions and attributes, the
-    weights and the error go to the cluster once (a task that holds them, rerun elsewhere if
-    its worker is lost; the tile's next rounds run where they are) and each round sends only
-    its locks, packed; a piece of the seam pass, new each round, sends all of it. Out: the
-    simplified faces (meshoptimizer is deterministic: the faces a thread would give).
-    Enforced bands go as :meth:`enforce_tiles` (a task a tile, its enforcement and measure on
-    the worker); measured bands as :meth:`submit_band` (a task a band). Called with a list of
-    :func:`meshprep.lod.simplify_piece` argument tuples (and keys naming the tiles); figures
-    summed for the report."""
+    """lod's tiles (and its second pass over their seams) as tasks on ``cluster``. Enforced
+    bands go as :meth:`enforce_tiles` (a task a tile, its enforcement, measure and proof on the
+    worker; then a task a seam piece); measured bands as :meth:`submit_band` (a task a band);
+    otherwise a task a tile: called with a list of :func:`meshprep.lod.simplify_piece`
+    argument tuples (a tile's faces in its own vertex indices, its vertices' float32 positions,
+    attributes and locks, the weights and the error), the simplified faces out (meshoptimizer
+    is deterministic: the faces a thread would give). Figures summed for the report."""
 
     def __init__(self, cluster, progress=None):
         self.cluster = cluster
@@ -514,31 +497,12 @@ class PieceTasks:
         self.sent = 0
         self.received = 0
         self.wall = 0.0
-        self.kept = {}  # tile key -> its future
-        self.band = None
 
-    def __call__(self, pieces, keys=None):
+    def __call__(self, pieces):
         t0 = time.perf_counter()
-        client = self.cluster.client
-        keys = keys or [None] * len(pieces)
-        bands = {k[0] for k in keys if k is not None}
-        if bands and bands != {self.band}:  # a new band: the last band's tiles are done with
-            self.release()
-            self.band = bands.pop()
-        for a, k in zip(pieces, keys):
-            if k is not None and k not in self.kept:  # a task that holds the tile: rerun where its worker is lost
-                with _large_tasks():
-                    self.kept[k] = client.submit(_hold, a[:5], pure=False)
-                self.sent += sum(x.nbytes for x in a[:5] if isinstance(x, np.ndarray))
-        futures = []
-        for a, key in zip(pieces, keys):
-            if key is None:
-                futures.append(client.submit(_piece_task, *a, pure=False))
-                self.sent += sum(x.nbytes for x in a if isinstance(x, np.ndarray))
-            else:
-                packed = np.packbits(np.asarray(a[5], bool))
-                futures.append(client.submit(_kept_piece_task, self.kept[key], packed, pure=False))
-                self.sent += packed.nbytes
+        with _large_tasks():
+            futures = [self.cluster.client.submit(_piece_task, *a, pure=False) for a in pieces]
+        self.sent += sum(x.nbytes for a in pieces for x in a if isinstance(x, np.ndarray))
         out = []
         for faces, seconds in _gather(futures, self.progress):
             out.append(faces.astype(np.int64))
@@ -572,13 +536,7 @@ class PieceTasks:
         self.wall += time.perf_counter() - t0
         return _BandResult(self, fut)
 
-    def release(self):
-        for f in self.kept.values():
-            f.release()
-        self.kept = {}
-
     def report(self):
-        self.release()
         return _task_report(self.cluster, len(self.task_seconds), 0, self.sent, self.received, self.task_seconds,
                             self.wall)
 

@@ -107,9 +107,9 @@ def simplify_piece(faces, positions, attrs, weights, target_error, lock):
 
 def _on_threads(pool):
     """A runner of ``simplify_piece`` argument tuples on ``pool`` (None: here), results in
-    order. (``keys``: a runner elsewhere may keep the pieces' unchanging arguments by them.)"""
+    order."""
 
-    def run(pieces, keys=None):
+    def run(pieces):
         if pool is None or len(pieces) < 2:
             return [simplify_piece(*a) for a in pieces]
         return list(pool.map(lambda a: simplify_piece(*a), pieces))
@@ -186,8 +186,7 @@ class BandSimplifier:
     borders simplify too with the seams' outer edges locked — no cracks, as between bands.
     The vertices of non-manifold edges (three faces or more) are locked too: a tile holding
     two of an edge's faces would see it as an inner edge and collapse it, and the third face,
-    in another tile, would be left on a new border. A tile whose locked vertices did not
-    change since the last call is not simplified again."""
+    in another tile, would be left on a new border."""
 
     def __init__(self, V, V32, F, attrs, weights, error, run, max_faces=TILE_FACES, pieces=None):
         self.V, self.V32, self.F = V, V32, F
@@ -197,37 +196,25 @@ class BandSimplifier:
         self.max_faces = max_faces
         self.tiles = tiles(V, F, max_faces) if pieces is None else list(pieces)  # face index arrays
         self.seam = seam_vertices(F, self.tiles, len(V))  # vertices that faces of two tiles share
-        self.tile_verts = [np.unique(F[idx]) for idx in self.tiles]
         self.fixed = non_manifold_vertices(F, len(V))
-        self.cache = {}
         self.simplified = 0  # pieces simplified, for the report
-        BandSimplifier._count += 1
-        self.uid = BandSimplifier._count  # names this band's tiles for a runner that keeps them (keys)
 
-    _count = 0
-
-    def _simplify(self, pieces, lock, keys=None):
+    def _simplify(self, pieces, lock):
         """Each of ``pieces`` (face arrays in the band's vertex indices) simplified on its own
         vertices only (the cost scales with the piece, not with the mesh); faces in the band's
-        indices. ``keys``: one per piece, naming its faces (the same key, the same faces:
-        a runner may keep all but the locks)."""
+        indices."""
         args, keeps = [], []
         for F in pieces:
             keep, local = np.unique(F, return_inverse=True)
             args.append((local.reshape(F.shape), self.V32[keep], self.attrs[keep], self.weights, self.error,
                          lock[keep]))
             keeps.append(keep)
-        return [keep[G] for keep, G in zip(keeps, self.run(args, keys))]
+        return [keep[G] for keep, G in zip(keeps, self.run(args))]
 
     def __call__(self, lock):
         lock = lock | self.fixed
-        keys = [np.packbits(lock[v]).tobytes() for v in self.tile_verts]
-        todo = [k for k in range(len(self.tiles)) if self.cache.get(k, (None,))[0] != keys[k]]
-        for k, G in zip(todo, self._simplify([self.F[self.tiles[k]] for k in todo], lock,
-                                             [(self.uid, k) for k in todo])):
-            self.cache[k] = (keys[k], G)
-        self.simplified += len(todo)
-        parts = [self.cache[k][1] for k in range(len(self.tiles))]
+        parts = self._simplify([self.F[idx] for idx in self.tiles], lock)
+        self.simplified += len(parts)
         G = np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)
         if len(self.tiles) < 2 or not len(G):
             return G
