@@ -12,7 +12,7 @@ and their answers are those of the single process, bit for bit. What each stage 
 - **sky** (:func:`probe_encodings`): a task a probe — the file's bytes in (a worker writes them
   to a temporary file of its own and reads it as the client would), its SH and sun out;
 - **lod** (:class:`PieceTasks`): enforced (the default), a task a tile, then a task a piece of
-  the second pass over the tile seams — its vertices, faces and attributes in (a seam piece's
+  the second pass over the tile seams, every band's at the same time — its vertices, faces and attributes in (a seam piece's
   input and output around it too), its faces and figures out, its enforcement and measure run
   on the worker; the client joins the tiles and checks where seam pieces meet. Measured but
   not enforced, with several bands: a task a band. Otherwise a task a tile (and a seam piece):
@@ -483,8 +483,8 @@ class _BandResult:
 
 class PieceTasks:
     """lod's tiles (and its second pass over their seams) as tasks on ``cluster``. Enforced
-    bands go as :meth:`enforce_tiles` (a task a tile, its enforcement, measure and proof on the
-    worker; then a task a seam piece); measured bands as :meth:`submit_band` (a task a band);
+    tiles go as :meth:`submit_tile` (a task a tile, its enforcement, measure and proof on the
+    worker; then a task a seam piece; every band's at the same time); measured bands as :meth:`submit_band` (a task a band);
     otherwise a task a tile: called with a list of :func:`meshprep.lod.simplify_piece`
     argument tuples (a tile's faces in its own vertex indices, its vertices' float32 positions,
     attributes and locks, the weights and the error), the simplified faces out (meshoptimizer
@@ -497,6 +497,7 @@ class PieceTasks:
         self.sent = 0
         self.received = 0
         self.wall = 0.0
+        self.executor = None  # a concurrent.futures face of the client, for the enforced tiles
 
     def __call__(self, pieces):
         t0 = time.perf_counter()
@@ -511,20 +512,31 @@ class PieceTasks:
         self.wall += time.perf_counter() - t0
         return out
 
-    def enforce_tiles(self, jobs):
-        """An enforced band's tiles (or seam pieces), a task each, their measure on the worker:
-        :func:`meshprep.lod.enforce_piece` argument tuples in, (faces, figures) out in order."""
+    @property
+    def slots(self):
+        """Enforced tiles waiting at most (:func:`meshprep.lod._tiles_at_once`): two a worker."""
+        return 2 * max(self.cluster.workers, 1)
+
+    def submit_tile(self, job):
+        """An enforced tile (or seam piece) as a task, its measure and proof on the worker:
+        :func:`meshprep.lod.enforce_piece` arguments in; a ``concurrent.futures`` future out."""
         t0 = time.perf_counter()
+        if self.executor is None:
+            self.executor = self.cluster.client.get_executor(pure=False)
         with _large_tasks():
-            futures = [self.cluster.client.submit(_enforce_task, *a, pure=False) for a in jobs]
-        self.sent += sum(x.nbytes for a in jobs for x in a if isinstance(x, np.ndarray))
-        out = []
-        for G, figures, seconds in _gather(futures, self.progress):
-            out.append((G.astype(np.int64), figures))
-            self.task_seconds.append(seconds)
-            self.received += G.nbytes
+            fut = self.executor.submit(_enforce_task, *job)
+        self.sent += sum(x.nbytes for x in job if isinstance(x, np.ndarray))
         self.wall += time.perf_counter() - t0
-        return out
+        return fut
+
+    def tile_result(self, future):
+        """A done :meth:`submit_tile` future's (faces, figures)."""
+        G, figures, seconds = future.result()
+        self.task_seconds.append(seconds)
+        self.received += G.nbytes
+        if self.progress is not None:
+            self.progress()
+        return G.astype(np.int64), figures
 
     def submit_band(self, args, enforce, measure, max_faces):
         """A measured band as one task (its measure then runs on the worker, not here): its

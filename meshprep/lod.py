@@ -482,25 +482,24 @@ def band_figures(plan, results, seam=None):
 
 
 def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=False, max_faces=TILE_FACES,
-                  run=None, tile_map=None):
+                  run=None):
     """One band: its vertices (float64 in the mesh's centred frame, and float32), its faces, the
     attributes and weights, its target error; returns (faces, the band's report figures). A
     task of its own (a band's result depends on the band alone): in this process or another.
-    Enforced, each tile is enforced on its own (:func:`tile_jobs`; ``tile_map``: what runs
-    the :func:`enforce_piece` jobs, default here one after the other), then the seams
-    (:func:`seam_jobs`, :func:`join_seams`); otherwise the tiles are simplified by ``run`` (:class:`BandSimplifier`)."""
+    Enforced, each tile is enforced on its own (:func:`tile_jobs`, :func:`enforce_piece`, here
+    one after the other), then the seams (:func:`seam_jobs`, :func:`join_seams`); otherwise
+    the tiles are simplified by ``run`` (:class:`BandSimplifier`)."""
     from .distance import BandDistance
 
     entry = {}
     t = time.perf_counter()
     if error > 0 and enforce:
-        tile_map = tile_map or _on_here
         jobs, plan = tile_jobs(VL, V32, F, attrs, weights, error, max_faces)
-        results = tile_map(jobs)
+        results = _on_here(jobs)
         G, seam = join_tiles(plan, results), None
         if len(plan["tiles"]) > 1:
             sjobs, splan = seam_jobs(VL, V32, F, attrs, weights, error, G, plan, max_faces)
-            G, seam = join_seams(VL, F, error, splan, tile_map(sjobs))
+            G, seam = join_seams(VL, F, error, splan, _on_here(sjobs))
         entry.update(band_figures(plan, results, seam))
     elif error > 0:
         simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
@@ -547,57 +546,76 @@ class _Ready:
         return self.value
 
 
-def _tiles_in_processes(work, band_args, processes, max_faces):
-    """Every enforced band's tiles at the same time in ``processes`` worker processes (the
-    largest bands' first; a tile's measure is Python and libigl calls that hold the
-    interpreter's lock, so threads could not share it), at most two tiles a process waiting:
-    a band's tiles are cut when the last band's are all sent, so the tiles in memory are a
-    few, not every band's. A band whose tiles are done has its seam pieces
-    (:func:`seam_jobs`) sent before any other tile, and joined here (:func:`join_seams`).
-    Returns {band: (keep, (faces, figures))}:
-    the faces of :func:`simplify_band` in this process."""
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+class _Processes:
+    """:func:`enforce_piece` jobs on ``n`` spawned worker processes, as :func:`_tiles_at_once`
+    sends them (a cluster's :class:`meshprep.cluster.PieceTasks` answers the same calls)."""
+
+    def __init__(self, n):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+        self.slots = 2 * n
+
+    def submit_tile(self, job):
+        return self.pool.submit(enforce_piece, *job)
+
+    def tile_result(self, future):
+        return future.result()
+
+    def close(self):
+        self.pool.shutdown(cancel_futures=True)
+
+
+def _tiles_at_once(work, band_args, max_faces, runner):
+    """Every enforced band's tiles at the same time on ``runner`` (:class:`_Processes`: worker
+    processes, as a tile's measure is Python and libigl calls that hold the interpreter's lock,
+    so threads could not share it; or a cluster's tasks), the largest bands' first, at most
+    ``runner.slots`` tiles waiting: a band's tiles are cut when the last band's are all sent,
+    so the tiles in memory are a few, not every band's. A band whose tiles are done has its
+    seam pieces (:func:`seam_jobs`) sent before any other tile, and joined here
+    (:func:`join_seams`). Returns {band: (keep, (faces, figures))}: the faces of
+    :func:`simplify_band` in this process."""
+    from concurrent.futures import FIRST_COMPLETED, wait
 
     pending = list(work)
     state, inflight, out = {}, {}, {}
     queue = []  # (band, tile, job) not yet sent
-    with ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn")) as pool:
-        while pending or queue or inflight:
-            while len(inflight) < 2 * processes and (queue or pending):
-                if not queue:
-                    b, F, _, weights, error = pending.pop(0)
-                    keep, args = band_args(F, weights, error)
-                    jobs, plan = tile_jobs(*args, max_faces)
-                    state[b] = {"keep": keep, "args": args, "plan": plan, "results": [None] * len(jobs),
-                                "left": len(jobs), "t": time.perf_counter()}
-                    queue = [(b, k, j) for k, j in enumerate(jobs)]
-                b, k, job = queue.pop(0)
-                inflight[pool.submit(enforce_piece, *job)] = (b, k)
-            finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-            for fut in finished:
-                b, k = inflight.pop(fut)
-                st = state[b]
-                st["results"][k] = fut.result()
-                st["left"] -= 1
-                if st["left"]:
+    while pending or queue or inflight:
+        while len(inflight) < runner.slots and (queue or pending):
+            if not queue:
+                b, F, _, weights, error = pending.pop(0)
+                keep, args = band_args(F, weights, error)
+                jobs, plan = tile_jobs(*args, max_faces)
+                state[b] = {"keep": keep, "args": args, "plan": plan, "results": [None] * len(jobs),
+                            "left": len(jobs), "t": time.perf_counter()}
+                queue = [(b, k, j) for k, j in enumerate(jobs)]
+            b, k, job = queue.pop(0)
+            inflight[runner.submit_tile(job)] = (b, k)
+        finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+        for fut in finished:
+            b, k = inflight.pop(fut)
+            st = state[b]
+            st["results"][k] = runner.tile_result(fut)
+            st["left"] -= 1
+            if st["left"]:
+                continue
+            VL, V32, F, attrs, weights, error = st["args"]
+            if "splan" not in st:  # the tiles are done: their seams next, before any other tile
+                st["tile_results"] = st["results"]
+                G = join_tiles(st["plan"], st["results"])
+                if len(st["plan"]["tiles"]) > 1:
+                    sjobs, st["splan"] = seam_jobs(VL, V32, F, attrs, weights, error, G, st["plan"], max_faces)
+                    st["results"], st["left"] = [None] * len(sjobs), len(sjobs)
+                    queue = [(b, j, job) for j, job in enumerate(sjobs)] + queue
                     continue
-                VL, V32, F, attrs, weights, error = st["args"]
-                if "splan" not in st:  # the tiles are done: their seams next, before any other tile
-                    st["tile_results"] = st["results"]
-                    G = join_tiles(st["plan"], st["results"])
-                    if len(st["plan"]["tiles"]) > 1:
-                        sjobs, st["splan"] = seam_jobs(VL, V32, F, attrs, weights, error, G, st["plan"], max_faces)
-                        st["results"], st["left"] = [None] * len(sjobs), len(sjobs)
-                        queue = [(b, j, job) for j, job in enumerate(sjobs)] + queue
-                        continue
-                    seam = None
-                else:
-                    G, seam = join_seams(VL, F, error, st["splan"], st["results"])
-                figures = band_figures(st["plan"], st["tile_results"], seam)
-                figures.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - st["t"], 3)})
-                out[b] = (st["keep"], (G, figures))
-                del state[b]
+                seam = None
+            else:
+                G, seam = join_seams(VL, F, error, st["splan"], st["results"])
+            figures = band_figures(st["plan"], st["tile_results"], seam)
+            figures.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - st["t"], 3)})
+            out[b] = (st["keep"], (G, figures))
+            del state[b]
     return out
 
 
@@ -614,10 +632,11 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     (:func:`enforce_piece`) —, then the pieces of the second pass over the tile seams.
     ``runner``: what simplifies the tiles (a list of :func:`simplify_piece` argument tuples ->
     their faces), e.g. a cluster's :class:`meshprep.cluster.PieceTasks` (the same faces),
-    which also takes enforced tiles as tasks (``enforce_tiles``) and measured bands
-    (``submit_band``); default this process's threads. With ``threads`` > 1 and no runner,
-    the enforced tiles of every band run at the same time in that many worker processes
-    (``processes``; measured bands: a band a process). The same faces in every case.
+    which also takes enforced tiles as tasks (``submit_tile``) and measured bands
+    (``submit_band``); default this process's threads. The enforced tiles of every band run
+    at the same time on the runner's tasks or, with ``threads`` > 1 and no runner, in that
+    many worker processes (``processes``; measured bands: a band a process) —
+    :func:`_tiles_at_once`. The same faces in every case.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -672,8 +691,13 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
             for b, F, _, weights, error in work:
                 keep, args = band_args(F, weights, error)
                 futs[b] = (keep, runner.submit_band(args, enforce, measure, max_faces))
-        elif enforce and threads > 1 and runner is None and processes and work:
-            done = _tiles_in_processes(work, band_args, threads, max_faces)
+        elif enforce and work and (hasattr(runner, "submit_tile") or (threads > 1 and runner is None and processes)):
+            tiles_on = runner if runner is not None else _Processes(threads)
+            try:
+                done = _tiles_at_once(work, band_args, max_faces, tiles_on)
+            finally:
+                if runner is None:
+                    tiles_on.close()
             futs = {b: (keep, _Ready(result)) for b, (keep, result) in done.items()}
         elif many and threads > 1 and runner is None and processes:
             import multiprocessing
@@ -689,8 +713,7 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
                 G, figures = fut.result()
             else:
                 keep, args = band_args(F, weights, error)
-                G, figures = simplify_band(*args, enforce, measure, max_faces, run,
-                                           getattr(runner, "enforce_tiles", None))
+                G, figures = simplify_band(*args, enforce, measure, max_faces, run)
             entry.update(figures)
             G = keep[G]
             out.append(G)
