@@ -311,9 +311,21 @@ def _area(V, F):
     return 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum() if len(F) else 0.0
 
 
-def _on_here(jobs):
-    """:func:`enforce_piece` over argument tuples, here, one after the other."""
-    return [enforce_piece(*a) for a in jobs]
+class _Here:
+    """:func:`enforce_piece` jobs in this process, one after the other, as
+    :func:`_tiles_at_once` sends them (futures already done)."""
+
+    slots = 1
+
+    def submit_tile(self, job):
+        from concurrent.futures import Future
+
+        future = Future()
+        future.set_result(enforce_piece(*job))
+        return future
+
+    def tile_result(self, future):
+        return future.result()
 
 
 def tile_jobs(VL, V32, F, attrs, weights, error, max_faces=TILE_FACES):
@@ -494,13 +506,11 @@ def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=Fals
     entry = {}
     t = time.perf_counter()
     if error > 0 and enforce:
-        jobs, plan = tile_jobs(VL, V32, F, attrs, weights, error, max_faces)
-        results = _on_here(jobs)
-        G, seam = join_tiles(plan, results), None
-        if len(plan["tiles"]) > 1:
-            sjobs, splan = seam_jobs(VL, V32, F, attrs, weights, error, G, plan, max_faces)
-            G, seam = join_seams(VL, F, error, splan, _on_here(sjobs))
-        entry.update(band_figures(plan, results, seam))
+        whole = np.arange(len(VL))
+        done = _tiles_at_once([(0, F, None, weights, error)], lambda F, w, e: (whole, (VL, V32, F, attrs, w, e)),
+                              max_faces, _Here())
+        G, figures = done[0][1]
+        entry.update(figures)
     elif error > 0:
         simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
         entry["tiles"] = len(simplifier.tiles)
