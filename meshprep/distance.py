@@ -452,10 +452,7 @@ class BandDistance:
         check = len(G) if check is None else int(check)
         C = self.V[self.F]
         at = self.vpos
-        start_c = self.n_v + self.n_e
-        cand = np.column_stack([self.a_face[start_c:], self.a_face[at[self.F[:, 0]]], self.a_face[at[self.F[:, 1]]],
-                                self.a_face[at[self.F[:, 2]]]])
-        ub, _ = corner_certificate(np.ascontiguousarray(C), np.ascontiguousarray(cand), self.V, G)
+        ub = self._face_bounds(G)
         nv, ne = self.n_v, self.n_e
         face_max = np.maximum(np.maximum(self.a_dist[at[self.F]].max(axis=1),
                                          self.a_dist[nv + self.face_edge].max(axis=1)), self.a_dist[nv + ne:])
@@ -540,18 +537,20 @@ class BandDistance:
                 queries += len(ask)
         return queries
 
+    def _face_bounds(self, G):
+        """(n_faces,): each input face's convex certificate against the last measured output
+        ``G``, its candidates the output faces nearest to its corners' and centroid's samples."""
+        at = self.vpos
+        cand = np.column_stack([self.a_face[self.n_v + self.n_e:], self.a_face[at[self.F[:, 0]]],
+                                self.a_face[at[self.F[:, 1]]], self.a_face[at[self.F[:, 2]]]])
+        ub, _ = corner_certificate(np.ascontiguousarray(self.V[self.F]), np.ascontiguousarray(cand), self.V, G)
+        return ub
+
     def certified_share(self):
         """The share of the input's area proven within the bound of the last output: input
         faces whose convex certificate (the module's text) holds, by area."""
         C = self.V[self.F]
-        # the nearest output faces of each face's corners and centroid, from the samples
-        used = np.unique(self.F)
-        at = np.full(len(self.V), -1, np.int64)
-        at[used] = np.arange(len(used))
-        start_c = self.n_v + self.n_e
-        cand = np.column_stack([self.a_face[start_c:], self.a_face[at[self.F[:, 0]]], self.a_face[at[self.F[:, 1]]],
-                                self.a_face[at[self.F[:, 2]]]])
-        ub, _ = corner_certificate(np.ascontiguousarray(C), np.ascontiguousarray(cand), self.V, self.G)
+        ub = self._face_bounds(self.G)
         area = 0.5 * np.linalg.norm(np.cross(C[:, 1] - C[:, 0], C[:, 2] - C[:, 0]), axis=1)
         total = float(area.sum())
         return float(area[ub <= self.bound].sum() / total) if total > 0 else 1.0
