@@ -19,6 +19,11 @@ def voxel_chunks(mesh, size, origin=None):
     files), ``face_src`` (n_chunk_faces,) int64 indices of its faces in ``mesh``. Every face
     is in exactly one chunk. Sorted by key.
     """
+    return list(iter_voxel_chunks(mesh, size, origin))
+
+
+def iter_voxel_chunks(mesh, size, origin=None):
+    """:func:`voxel_chunks` one chunk at a time (a chunk is made when it is asked for)."""
     if size <= 0:
         raise ValueError(f"size must be > 0 [m], got {size}")
     origin = mesh.bounds()[0] if origin is None else np.asarray(origin, float)
@@ -27,11 +32,9 @@ def voxel_chunks(mesh, size, origin=None):
     inverse = inverse.reshape(-1)
     order = np.argsort(inverse, kind="stable")
     bounds = np.searchsorted(inverse[order], np.arange(len(keys) + 1))
-    out = []
     for c, key in enumerate(keys):
         faces = order[bounds[c]:bounds[c + 1]]
         mask = np.zeros(mesh.n_faces, bool)
         mask[faces] = True
         sub, face_src, _ = mesh.submesh(mask, name=f"{mesh.name}[{tuple(int(k) for k in key)}]")
-        out.append((tuple(int(k) for k in key), sub, face_src))
-    return out
+        yield tuple(int(k) for k in key), sub, face_src

@@ -506,10 +506,8 @@ def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=Fals
     entry = {}
     t = time.perf_counter()
     if error > 0 and enforce:
-        whole = np.arange(len(VL))
-        done = _tiles_at_once([(0, F, None, weights, error)], lambda F, w, e: (whole, (VL, V32, F, attrs, w, e)),
-                              max_faces, _Here())
-        G, figures = done[0][1]
+        band = _MemoryBand(None, (VL, V32, F, attrs, weights, error), max_faces)
+        G, figures = _tiles_at_once([(0, lambda: band)], _Here())[0][1]
         entry.update(figures)
     elif error > 0:
         simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
@@ -577,55 +575,98 @@ class _Processes:
         self.pool.shutdown(cancel_futures=True)
 
 
-def _tiles_at_once(work, band_args, max_faces, runner):
+class _MemoryBand:
+    """An enforced band held here whole, for :func:`_tiles_at_once`: its tiles
+    (:func:`tile_jobs`), its seam pieces (:func:`seam_jobs`) and their join
+    (:func:`join_seams`). ``keep`` maps the band's vertices to the mesh's."""
+
+    def __init__(self, keep, args, max_faces):
+        self.keep, self.args, self.max_faces = keep, args, max_faces
+
+    def tiles(self):
+        jobs, self.plan = tile_jobs(*self.args, self.max_faces)
+        return len(jobs), iter(jobs)
+
+    def done(self, k, result):
+        return result
+
+    def seams(self, results):
+        self.tile_results = results
+        self.G = join_tiles(self.plan, results)
+        if len(self.plan["tiles"]) < 2:
+            return 0, iter(())
+        VL, V32, F, attrs, weights, error = self.args
+        jobs, self.splan = seam_jobs(VL, V32, F, attrs, weights, error, self.G, self.plan, self.max_faces)
+        return len(jobs), iter(jobs)
+
+    def finish(self, results):
+        VL, _, F, _, _, error = self.args
+        G, seam = (self.G, None) if results is None else join_seams(VL, F, error, self.splan, results)
+        return G, band_figures(self.plan, self.tile_results, seam)
+
+
+def _tiles_at_once(work, runner):
     """Every enforced band's tiles at the same time on ``runner`` (:class:`_Processes`: worker
     processes, as a tile's measure is Python and libigl calls that hold the interpreter's lock,
     so threads could not share it; or a cluster's tasks), the largest bands' first, at most
-    ``runner.slots`` tiles waiting: a band's tiles are cut when the last band's are all sent,
-    so the tiles in memory are a few, not every band's. A band whose tiles are done has its
-    seam pieces (:func:`seam_jobs`) sent before any other tile, and joined here
-    (:func:`join_seams`). Returns {band: (keep, (faces, figures))}: the faces of
+    ``runner.slots`` tiles waiting. ``work``: (band, a function returning the band's object:
+    :class:`_MemoryBand`, or :class:`meshprep.stream.StreamedBand`, whose jobs are read from
+    the chunks as they are sent). A band's object is made and its tiles cut when the last
+    band's are all sent, and a job is made when a slot is free, so the tiles in memory are a
+    few, not every band's. A band whose tiles are done has its seam pieces sent before any
+    other tile, and joined here. Returns {band: (its object, (faces, figures))}: the faces of
     :func:`simplify_band` in this process."""
     from concurrent.futures import FIRST_COMPLETED, wait
 
     pending = list(work)
     state, inflight, out = {}, {}, {}
-    queue = []  # (band, tile, job) not yet sent
+    queue = []  # [band, iterator of (index, job)] not yet sent, the next first
+
+    def advance(b):
+        """The band's tiles or seam pieces are all done: its seams next, or its result."""
+        st = state[b]
+        band = st["band"]
+        while not st["left"]:
+            if st["phase"] == "tiles":
+                n, jobs = band.seams(st["results"])
+                st.update(phase="seams", results=[None] * n, left=n)
+                if n:
+                    queue.insert(0, [b, enumerate(jobs)])
+                    return
+                st["results"] = None
+            G, figures = band.finish(st["results"])
+            figures.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - st["t"], 3)})
+            out[b] = (band, (G, figures))
+            del state[b]
+            return
+
     while pending or queue or inflight:
         while len(inflight) < runner.slots and (queue or pending):
             if not queue:
-                b, F, _, weights, error = pending.pop(0)
-                keep, args = band_args(F, weights, error)
-                jobs, plan = tile_jobs(*args, max_faces)
-                state[b] = {"keep": keep, "args": args, "plan": plan, "results": [None] * len(jobs),
-                            "left": len(jobs), "t": time.perf_counter()}
-                queue = [(b, k, j) for k, j in enumerate(jobs)]
-            b, k, job = queue.pop(0)
+                b, make = pending.pop(0)
+                band = make()
+                n, jobs = band.tiles()
+                state[b] = {"band": band, "phase": "tiles", "results": [None] * n, "left": n,
+                            "t": time.perf_counter()}
+                queue.append([b, enumerate(jobs)])
+                advance(b)
+                continue
+            b, jobs = queue[0]
+            nxt = next(jobs, None)
+            if nxt is None:
+                queue.pop(0)
+                continue
+            k, job = nxt
             inflight[runner.submit_tile(job)] = (b, k)
+        if not inflight:
+            continue
         finished, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
         for fut in finished:
             b, k = inflight.pop(fut)
             st = state[b]
-            st["results"][k] = runner.tile_result(fut)
+            st["results"][k] = st["band"].done(k, runner.tile_result(fut))
             st["left"] -= 1
-            if st["left"]:
-                continue
-            VL, V32, F, attrs, weights, error = st["args"]
-            if "splan" not in st:  # the tiles are done: their seams next, before any other tile
-                st["tile_results"] = st["results"]
-                G = join_tiles(st["plan"], st["results"])
-                if len(st["plan"]["tiles"]) > 1:
-                    sjobs, st["splan"] = seam_jobs(VL, V32, F, attrs, weights, error, G, st["plan"], max_faces)
-                    st["results"], st["left"] = [None] * len(sjobs), len(sjobs)
-                    queue = [(b, j, job) for j, job in enumerate(sjobs)] + queue
-                    continue
-                seam = None
-            else:
-                G, seam = join_seams(VL, F, error, st["splan"], st["results"])
-            figures = band_figures(st["plan"], st["tile_results"], seam)
-            figures.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - st["t"], 3)})
-            out[b] = (st["keep"], (G, figures))
-            del state[b]
+            advance(b)
     return out
 
 
@@ -704,11 +745,12 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
         elif enforce and work and (hasattr(runner, "submit_tile") or (threads > 1 and runner is None and processes)):
             tiles_on = runner if runner is not None else _Processes(threads)
             try:
-                done = _tiles_at_once(work, band_args, max_faces, tiles_on)
+                done = _tiles_at_once([(b, lambda F=F, w=w, e=e: _MemoryBand(*band_args(F, w, e), max_faces))
+                                       for b, F, _, w, e in work], tiles_on)
             finally:
                 if runner is None:
                     tiles_on.close()
-            futs = {b: (keep, _Ready(result)) for b, (keep, result) in done.items()}
+            futs = {b: (band.keep, _Ready(result)) for b, (band, result) in done.items()}
         elif many and threads > 1 and runner is None and processes:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
@@ -833,11 +875,7 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
         _, k = cKDTree(c_in[src]).query(c_out[fb == b])
         face_src[fb == b] = src[k]
 
-    for entry in bands:
-        if "in_to_out_m" in entry:
-            h = max(entry["in_to_out_m"], entry["out_to_in_m"])
-            px = theta * entry["distance_m"][0]
-            entry.update({"hausdorff_m": float(h), "hausdorff_px": float(h / px) if px > 0 else (0.0 if h == 0 else None)})
+    hausdorff_in_pixels(bands, theta)
     from .rays import resolve_threads
 
     report = {"stage": "lod", "enforced": bool(enforce and budget is None), "input_triangles": int(mesh.n_faces),
@@ -849,6 +887,17 @@ def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measu
     if runner is not None:
         report["cluster"] = runner.report()
     return out, face_src, vert_map, report
+
+
+def hausdorff_in_pixels(bands, theta):
+    """Add each measured band's two-sided distance [m] and, in window pixels at the band's
+    floor (``theta`` the pixel angle), ``hausdorff_px`` to its report entry."""
+    for entry in bands:
+        if "in_to_out_m" in entry:
+            h = max(entry["in_to_out_m"], entry["out_to_in_m"])
+            px = theta * entry["distance_m"][0]
+            entry.update({"hausdorff_m": float(h),
+                          "hausdorff_px": float(h / px) if px > 0 else (0.0 if h == 0 else None)})
 
 
 def new_boundary_edges(mesh_in, mesh_out, decimals=9):
