@@ -141,6 +141,7 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
     import meshprep.pipelines.lod as lod_mod
     import meshprep.pipelines.sky as sky_mod
     import meshprep.pipelines.split as split_mod
+    import meshprep.stream as stream_mod
     from dataclasses import replace
 
     calls = {}
@@ -153,14 +154,14 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
 
     registry = {name: replace(s, function=counted(name, s.function)) for name, s in REGISTRY.items()}
     for mod, attr in [(split_mod, "repair_filler"), (sky_mod, "analyse_probes"), (buffers_mod, "make_buffers"),
-                      (lod_mod, "lod"), (bake_mod, "shadow_bits")]:
+                      (lod_mod, "lod"), (stream_mod, "lod_streamed"), (bake_mod, "shadow_bits")]:
         monkeypatch.setattr(mod, attr, counted(f"{attr}()", getattr(mod, attr)))
     folder, _ = small_scene
     rep = run_pipeline(folder / "scene.toml", tmp_path / "run", registry=registry, **CHEAP)
     run_stages = [s.name for s in REGISTRY.values() if s.in_run]
     assert [s["stage"] for s in rep["stages"]] == run_stages
     assert calls == {**{name: 1 for name in run_stages}, "repair_filler()": 1, "analyse_probes()": 1,
-                     "make_buffers()": 1, "lod()": 1, "shadow_bits()": 1}, calls
+                     "make_buffers()": 1, "lod_streamed()": 1, "shadow_bits()": 1}, calls  # lod streams by default
     # bake laid its vertices out in the buffers stage's buffers, and took the sky stage's table
     out = tmp_path / "run"
     assert (out / "bake" / "lapse.json").read_bytes() == (out / "sky" / "lapse.json").read_bytes()

@@ -19,6 +19,7 @@ folder `meshprep web` wrote, checked and read by its server), ``picture``
 """
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -383,25 +384,49 @@ def scene_files(scene, part):
     return [f for p in files for f in [p, *companion_files(p)]]
 
 
-def scene_part(scene, part, progress=None):
-    """``scene.<part>`` loaded: ``chunks`` a list of Mesh (one per chunk file), ``ground``
-    and ``filler`` a Mesh or None, ``probes`` the list of probe paths (the sky stage reads
-    them one at a time). Meshes are read in the manifest's ``[model] units``."""
-    from meshprep.meshio import load_mesh
+class MeshFiles(Sequence):
+    """Mesh files read when they are asked for, a file at a time (a scan's chunks): a
+    sequence of Mesh that does not hold them, so a stage that needs one chunk at a time
+    (lod's streamed reading) never has the whole model in memory. Iterating shows a
+    progress bar; ``list(files)`` reads them all."""
 
-    from ..progress import Silent
+    def __init__(self, paths, units="m", progress=None, label="reading chunks"):
+        self.paths, self.units, self.progress, self.label = list(paths), units, progress, label
+
+    def __len__(self):
+        return len(self.paths)
+
+    def __getitem__(self, i):
+        from meshprep.meshio import load_mesh
+
+        if isinstance(i, slice):
+            return [load_mesh(p, self.units) for p in self.paths[i]]
+        return load_mesh(self.paths[i], self.units)
+
+    def __iter__(self):
+        from meshprep.meshio import load_mesh
+
+        from ..progress import Silent
+
+        with (self.progress or Silent()).task(self.label, total=len(self.paths)) as advance:
+            for path in self.paths:
+                yield load_mesh(path, self.units)
+                advance()
+
+
+def scene_part(scene, part, progress=None):
+    """``scene.<part>`` loaded: ``chunks`` a :class:`MeshFiles` (a sequence of Mesh, one per
+    chunk file, each read when it is asked for), ``ground`` and ``filler`` a Mesh or None,
+    ``probes`` the list of probe paths (the sky stage reads them one at a time). Meshes are
+    read in the manifest's ``[model] units``."""
+    from meshprep.meshio import load_mesh
 
     files = part_files(scene, part)
     if part == "probes":
         return files
     units = scene.model.units
     if part == "chunks":
-        out = []
-        with (progress or Silent()).task("loading chunks", total=len(files)) as advance:
-            for path in files:
-                out.append(load_mesh(path, units))
-                advance()
-        return out
+        return MeshFiles(files, units, progress)
     return load_mesh(files[0], units) if files else None
 
 

@@ -194,7 +194,8 @@ def bake_stage(inputs, params, progress):
     per = lapse["sky_per_step"]
     steps = np.array([e["sun_direction_enu"] for e in lapse["entries"][::per]], np.float64)
     threads = params["threads"]
-    chunks = concatenate(inputs["chunks"], name="chunks")
+    chunk_list = list(inputs["chunks"])  # read once (a scene's chunk files are read when asked for)
+    chunks = concatenate(chunk_list, name="chunks")
     scheduler = params.get("scheduler")
     occluders = None if scheduler else EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
     refine_report = None
@@ -322,7 +323,7 @@ def bake_stage(inputs, params, progress):
             1 for m in gl if m.get("texture") is not None),
             "image_bytes": int(sum(len(t.image_bytes()[0]) for t in used.values()))}
     return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)),
-                                  reference_system(scene, inputs["chunks"]))}, report
+                                  reference_system(scene, chunk_list))}, report
 
 
 def bake_summary(r):

@@ -31,35 +31,65 @@ def scene_model(scene, chunks, ground, filler):
 
 
 def lod_stage(inputs, params, progress):
-    """inputs: ``scene``, ``chunks`` (list of Mesh), ``ground`` and ``filler`` (the repaired
-    filler; Mesh or None); outputs: ``mesh``, ``picture``."""
+    """inputs: ``scene``, ``chunks`` (a sequence of Mesh), ``ground`` and ``filler`` (the
+    repaired filler; Mesh or None); outputs: ``mesh``, ``picture``. Enforced without a
+    budget and with ``stream`` (the default), the chunks are read one at a time into a spool
+    and simplified a tile at a time (:mod:`meshprep.stream`); otherwise the model is joined
+    in memory (:func:`meshprep.lod.lod`)."""
     t0 = time.perf_counter()
     scene = inputs["scene"]
-    mesh, names, labels = scene_model(scene, inputs["chunks"], inputs["ground"], inputs["filler"])
     import contextlib
 
+    params = dict(params)
+    streamed = params.pop("stream", True) and params.get("enforce", True) and params.get("budget") is None
     with contextlib.ExitStack() as stack:
-        label, params, c = "simplifying bands", dict(params), None
+        label, c = "simplifying bands", None
         scheduler = params.pop("scheduler", None)
         if scheduler:
             from meshprep import cluster
 
             c = stack.enter_context(cluster.connect(scheduler))
             label = f"simplifying bands on {c.workers} workers (tasks)"
-        advance = stack.enter_context(progress.task(label, total=None if c else 1))
-        out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, cluster=c,
-                                            progress=advance if c else None, **params)
-        if c is None:
-            advance()
-    report["new_boundary_edges"] = int(len(new_boundary_edges(mesh, out_mesh)))
-    report["parts"] = {n: int((labels == k).sum()) for k, n in enumerate(names)}
-    report["parts_out"] = {n: int((labels[face_src] == k).sum()) for k, n in enumerate(names)}
-    if mesh.textured:
-        report["textures"] = {"in": mesh.texture_summary(), "out": out_mesh.texture_summary()}
+        if streamed:
+            out_mesh, report = _streamed(scene, inputs, params, c, label, progress, stack)
+        else:
+            mesh, names, labels = scene_model(scene, inputs["chunks"], inputs["ground"], inputs["filler"])
+            advance = stack.enter_context(progress.task(label, total=None if c else 1))
+            out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, cluster=c,
+                                                progress=advance if c else None, **params)
+            if c is None:
+                advance()
+            report["new_boundary_edges"] = int(len(new_boundary_edges(mesh, out_mesh)))
+            report["parts"] = {n: int((labels == k).sum()) for k, n in enumerate(names)}
+            report["parts_out"] = {n: int((labels[face_src] == k).sum()) for k, n in enumerate(names)}
+            if mesh.textured:
+                report["textures"] = {"in": mesh.texture_summary(), "out": out_mesh.texture_summary()}
+    report["streamed"] = bool(streamed)
     report["seconds"] = round(time.perf_counter() - t0, 3)
     from .pictures import lod_picture
 
     return {"mesh": out_mesh, "picture": Picture(lod_picture, (scene, out_mesh, report))}, report
+
+
+def _streamed(scene, inputs, params, c, label, progress, stack):
+    """The streamed lod (:mod:`meshprep.stream`): the chunks read one at a time into a spool
+    next to nothing else, then simplified a tile at a time. Returns (mesh, report)."""
+    from meshprep.stream import lod_streamed, read_model
+
+    store = stack.enter_context(read_model(
+        scene.room, inputs["chunks"], inputs["filler"], inputs["ground"], params.get("first_band", 10.0),
+        check_scan=lambda bounds: scene.check_model_bounds(bounds)))
+    advance = stack.enter_context(progress.task(label, total=None if c else 1))
+    out_mesh, part, _, report = lod_streamed(store, scene.windows, params.get("pixel_error", 1.0),
+                                          params.get("threads"), cluster=c, progress=advance if c else None)
+    if c is None:
+        advance()
+    names = [name for name, _, _ in store.parts]
+    report["parts"] = {n: int(store.part_faces.get(k, 0)) for k, n in enumerate(names)}
+    report["parts_out"] = {n: int((part == k).sum()) for k, n in enumerate(names)}
+    if store.textured:
+        report["textures"] = {"in": store.texture_summary(), "out": out_mesh.texture_summary()}
+    return out_mesh, report
 
 
 def lod_summary(r):

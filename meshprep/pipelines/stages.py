@@ -136,6 +136,9 @@ LOD = Stage(
               metavar="M", run=False),
         Param("enforce", bool, True, "Keep every band's measured two-sided distance within its bound: lock the "
               "input vertices where it is exceeded and simplify again", run=False),
+        Param("stream", bool, True, "Read the chunks one at a time into a spool on disk and simplify a tile at a "
+              "time (enforced, without --budget): memory grows with the tile, not the model; --no-stream joins "
+              "the model in memory", run=False),
         THREADS,
         SCHEDULER,
     ),

@@ -1,0 +1,669 @@
+"""Streamed lod: the model read a chunk at a time, spooled to disk, simplified a tile at a time.
+
+:func:`meshprep.lod.lod` takes the whole model as one mesh. A scan of tens of millions of
+triangles comes as chunk files; :func:`lod_streamed` never joins them:
+
+1. **Reading** (:class:`ChunkStore`): each chunk is read once, its own vertices welded
+   (:func:`~meshprep.mesh.weld`), and every vertex given a global number — a vertex on one of
+   the chunk's boundary edges by its exact position (and texture coordinates), so the copies
+   of a border vertex that chunk files duplicate become one vertex, as welding the joined
+   chunks makes them; a vertex inside a chunk is that chunk's alone. Its faces are banded by
+   their distance to the room (the band of a face does not depend on the farthest face) and
+   the chunk is written to a spool folder. What stays in memory is small: the border
+   vertices (numbers, the chunks holding them, their normals' sums), the input's boundary
+   edges, and per chunk and band a face count, a box and a centroid.
+2. **Tiles** (:class:`StreamedBand`): a band's tiles are groups of whole chunks (median
+   bisection of the chunks' centroids in the band, weighted by their faces; a chunk with more
+   faces in the band than a tile holds is cut by :func:`~meshprep.lod.tiles` when it is
+   read), each read back from the spool when a worker is free and enforced against its own
+   input (:func:`~meshprep.lod.enforce_piece`), its border locked — the same enforcement as
+   the whole-model path, on the same schedulers (:func:`~meshprep.lod._tiles_at_once`:
+   worker processes or a cluster's tasks).
+3. **Seams**: the tiles' output near the tile borders is cut into pieces; each piece is
+   enforced against the input faces around it, read from the chunks whose box in the band
+   meets it, with the output around them as context, and the pieces are checked where they
+   meet (as :func:`~meshprep.lod.seam_jobs` and :func:`~meshprep.lod.join_seams` do).
+
+The process holds a few tiles' input, the band's output and the bookkeeping above — the
+memory grows with the tile size and the output, not with the input (``tests/test_stream.py``
+measures it). The result is not face for face the whole-model path's (the tiles are cut
+along chunk borders instead of by median planes); it meets the same bound, and is the same
+for every thread count and on a cluster.
+"""
+
+import shutil
+import tempfile
+import time
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from .colour import DEFAULT_ALBEDO, FILLER_ALBEDO
+from .geometry import boundary_edges
+from .lod import (SEAM_RINGS, TILE_FACES, UV_TEXELS, _Here, _overlaps, _Processes, _tiles_at_once, band_figures,
+                  band_limits, face_room_distance, hausdorff_in_pixels, non_manifold_vertices, pixel_angle, tiles,
+                  vertex_rings)
+from .mesh import Mesh, weld
+
+#: a part that comes as one mesh (the filler, the ground) is cut into voxel chunks of about
+#: this many faces, so that it is read back a tile at a time too
+PART_CHUNK_FACES = 50_000
+#: chunks read back from the spool and kept for the next tiles (a tile's neighbours are near)
+CACHED_CHUNKS = 8
+
+
+def _normalised(N):
+    length = np.linalg.norm(N, axis=1)
+    ok = length > 0
+    out = np.empty_like(N)
+    out[ok] = N[ok] / length[ok, None]
+    out[~ok] = (0.0, 0.0, 1.0)
+    return out
+
+
+def _normal_sums(V, F):
+    """(n_verts, 3) float64: the sums of the adjacent faces' area-weighted normals (what
+    :func:`~meshprep.normals.vertex_normals` normalises)."""
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    N = np.zeros_like(V)
+    for a in range(3):
+        for k in range(3):
+            N[:, a] += np.bincount(F[:, k], fn[:, a], minlength=len(V))
+    return N
+
+
+def _rows_in(rows, table):
+    """(n,) bool: which of the rows (n, 2) int64 are rows of ``table`` (m, 2) int64."""
+    if not len(rows) or not len(table):
+        return np.zeros(len(rows), bool)
+    a = np.ascontiguousarray(rows).view([("a", np.int64), ("b", np.int64)]).ravel()
+    t = np.ascontiguousarray(table).view([("a", np.int64), ("b", np.int64)]).ravel()
+    return np.isin(a, t)
+
+
+class ChunkStore:
+    """The model's parts read a chunk at a time into a spool folder (see the module's text).
+
+    ``add(name, meshes, weld_across=True)`` reads one part (``"scan"``: its chunks;
+    ``"filler"``, ``"ground"``: one mesh each, cut into voxel chunks here); the copies of a
+    border vertex are one vertex within a part, never between parts (the whole-model path
+    does not weld the filler or the ground to the scan either). ``close()`` removes the
+    spool; the store is also a context manager.
+    """
+
+    def __init__(self, box, first_band=10.0, max_faces=TILE_FACES, workdir=None):
+        self.box, self.first_band, self.max_faces = box, float(first_band), int(max_faces)
+        self.all_limits = band_limits(np.inf, first_band)
+        self.origin = 0.5 * (np.asarray(box.min, np.float64) + np.asarray(box.max, np.float64))
+        self.dir = Path(tempfile.mkdtemp(prefix="meshprep-lod-", dir=workdir))
+        self.chunks = []  # per chunk: file, part, faces, first face number, {band: (count, lo, hi, centroid)}
+        self.parts = []  # (name, first vertex number, first face number)
+        self.n_verts = self.n_faces = 0
+        self.border = {}  # (part, position and texture bytes) -> vertex number
+        self._border_rows, self._boundary = [], []
+        self.textures, self._atlas = [], {}
+        self.any_albedo = self.any_uv = self.textured = False
+        self.max_distance = 0.0
+        self.lo, self.hi = np.full(3, np.inf), np.full(3, -np.inf)
+        self.part_bounds, self.part_faces = {}, {}  # part -> (lo, hi), faces
+        self.textured_faces, self.atlases_used = 0, set()
+        self.spool_bytes = 0
+        self.read_seconds = 0.0
+        self._cache = OrderedDict()
+        self.loads = 0  # chunks read back from the spool
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def close(self):
+        self._cache.clear()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+    # -- reading ------------------------------------------------------------------------
+
+    def add(self, name, meshes, weld_across=True):
+        """Read the part ``name`` from ``meshes`` (an iterable of Mesh, read one at a time)."""
+        self.parts.append((name, self.n_verts, self.n_faces))
+        for mesh in meshes:
+            self._add(mesh, len(self.parts) - 1, weld_across)
+
+    def add_mesh(self, name, mesh):
+        """A part that comes as one mesh, cut into voxel chunks of about
+        :data:`PART_CHUNK_FACES` faces (their border copies welded again here)."""
+        from .chunks import iter_voxel_chunks
+
+        if mesh is None or not mesh.n_faces:
+            return
+        cells = int(np.ceil(np.sqrt(mesh.n_faces / PART_CHUNK_FACES)))
+        size = float(np.ptp(mesh.vertices, axis=0).max()) / max(cells, 1) * (1 + 1e-9) or 1.0
+        pieces = (sub for _, sub, _ in iter_voxel_chunks(mesh, size)) if cells > 1 else [mesh]
+        self.add(name, pieces)
+
+    def _add(self, mesh, part, weld_across):
+        t = time.perf_counter()
+        w, _ = weld(mesh)
+        V, F = w.vertices, w.faces
+        if not len(F):
+            return
+        c = len(self.chunks)
+        used = np.unique(F)
+        lo, hi = V[used].min(axis=0), V[used].max(axis=0)
+        self.lo, self.hi = np.minimum(self.lo, lo), np.maximum(self.hi, hi)
+        plo, phi = self.part_bounds.get(part, (lo, hi))
+        self.part_bounds[part] = (np.minimum(plo, lo), np.maximum(phi, hi))
+        self.part_faces[part] = self.part_faces.get(part, 0) + len(F)
+        material = None
+        if w.uv is not None:
+            self.any_uv = True
+            remap = np.full(len(w.textures) + 1, -1, np.int32)  # remap[-1] = -1
+            for k, tex in enumerate(w.textures):
+                key = tex.key()
+                if key not in self._atlas:
+                    self._atlas[key] = len(self.textures)
+                    self.textures.append(tex)
+                remap[k] = self._atlas[key]
+            material = remap[w.material]
+            fm = material[F[:, 0]]
+            self.textured |= bool((fm >= 0).any())
+            self.textured_faces += int((fm >= 0).sum())
+            self.atlases_used.update(np.unique(fm[fm >= 0]).tolist())
+        gid = np.arange(self.n_verts, self.n_verts + len(V), dtype=np.int64)
+        be = boundary_edges(F)
+        bv = np.unique(be)
+        if weld_across and len(bv):
+            cols = [V[bv]] if w.uv is None else [V[bv], w.uv[bv].astype(np.float64), material[bv, None]]
+            rows = np.ascontiguousarray(np.hstack(cols))
+            for i, row in zip(bv.tolist(), rows):
+                gid[i] = self.border.setdefault((part, row.tobytes()), int(gid[i]))
+        N = _normal_sums(V, F)
+        self._border_rows.append((gid[bv], np.full(len(bv), c, np.int64), N[bv]))
+        self._boundary.append(np.sort(gid[be], axis=1))
+        dist = face_room_distance(w, self.box)
+        self.max_distance = max(self.max_distance, float(dist.max()))
+        band = np.searchsorted(self.all_limits, dist, side="right") - 1
+        arrays = {"V": V, "gid": gid, "F": F, "band": band.astype(np.int16), "N": N}
+        if w.albedo is not None:
+            self.any_albedo = True
+            arrays["albedo"] = w.albedo
+        if w.uv is not None:
+            arrays.update(uv=w.uv, material=material)
+        bands = {}
+        for b in np.unique(band).tolist():
+            idx = np.flatnonzero(band == b)
+            T = V[F[idx]]
+            bands[b] = (len(idx), T.min(axis=(0, 1)), T.max(axis=(0, 1)), T.mean(axis=(0, 1)))
+            if len(idx) > self.max_faces:  # a chunk larger than a tile: its own tiles
+                cut = tiles(V, F[idx], self.max_faces)
+                arrays[f"cut{b}"] = np.concatenate(cut)
+                arrays[f"cut{b}_at"] = np.cumsum([0] + [len(x) for x in cut])
+        path = self.dir / f"{c}.npz"
+        np.savez(path, **arrays)
+        self.spool_bytes += path.stat().st_size
+        self.chunks.append({"file": path, "part": part, "faces": len(F), "face0": self.n_faces, "bands": bands,
+                            "name": mesh.name})
+        self.n_verts += len(V)
+        self.n_faces += len(F)
+        self.read_seconds += time.perf_counter() - t
+
+    def texture_summary(self):
+        """The input's atlases and textured triangles, as :meth:`Mesh.texture_summary` says
+        them (None where untextured)."""
+        if not self.textured:
+            return None
+        return {"atlases": len(self.atlases_used), "textured_triangles": int(self.textured_faces),
+                "atlas_texels": int(sum(self.textures[k].size[0] * self.textures[k].size[1]
+                                        for k in self.atlases_used))}
+
+    def finish(self):
+        """After the last part: the border vertices' normals (summed over their chunks), the
+        input's boundary edges (a chunk border edge is in two chunks), the band limits."""
+        if not self.chunks:
+            raise ValueError("the model has no faces")
+        g = np.concatenate([r[0] for r in self._border_rows])
+        ch = np.concatenate([r[1] for r in self._border_rows])
+        N = np.concatenate([r[2] for r in self._border_rows])
+        self.border_gid, inverse = np.unique(g, return_inverse=True)
+        sums = np.zeros((len(self.border_gid), 3))
+        np.add.at(sums, inverse.reshape(-1), N)
+        self.border_normal = _normalised(sums)
+        order = np.lexsort((ch, g))
+        self.border_pairs = np.stack([g[order], ch[order]], axis=1)  # (vertex, chunk), by vertex
+        self.border.clear()
+        self._border_rows = None
+        edges = np.concatenate(self._boundary)
+        self._boundary = None
+        uniq, counts = np.unique(edges, axis=0, return_counts=True) if len(edges) else (edges, np.zeros(0))
+        self.boundary = uniq[counts == 1]
+        self.limits = band_limits(self.max_distance, self.first_band)
+        return self
+
+    # -- reading back -------------------------------------------------------------------
+
+    def load(self, c):
+        """Chunk ``c`` from the spool: positions (float64, absolute), numbers, faces, bands,
+        attributes (albedo, unit normal, texture coordinates; float32), atlas per vertex."""
+        hit = self._cache.get(c)
+        if hit is not None:
+            self._cache.move_to_end(c)
+            return hit
+        self.loads += 1
+        with np.load(self.chunks[c]["file"]) as z:
+            d = {k: z[k] for k in z.files}
+        N = _normalised(d.pop("N"))
+        at = np.searchsorted(self.border_gid, d["gid"])
+        at = np.minimum(at, len(self.border_gid) - 1)
+        on = self.border_gid[at] == d["gid"]
+        N[on] = self.border_normal[at[on]]
+        n = len(d["V"])
+        if "albedo" not in d:
+            fill = FILLER_ALBEDO if self.chunks[c]["part"] and self.any_albedo else DEFAULT_ALBEDO
+            d["albedo"] = np.broadcast_to(np.asarray(fill, np.float32), (n, 3))
+        cols = [d["albedo"], N.astype(np.float32)]
+        if self.textured:
+            cols.append(d["uv"] if "uv" in d else np.zeros((n, 2), np.float32))
+        d["attrs"] = np.ascontiguousarray(np.hstack(cols).astype(np.float32))
+        d["material"] = d.get("material", np.full(n, -1, np.int32))
+        self._cache[c] = d
+        while len(self._cache) > CACHED_CHUNKS:
+            self._cache.popitem(last=False)
+        return d
+
+    def band_faces(self, c, b):
+        """Chunk ``c``'s faces in band ``b`` (indices into its faces)."""
+        return np.flatnonzero(self.load(c)["band"] == b)
+
+    def gather(self, parts, b):
+        """The faces of band ``b`` in ``parts`` (chunk, face indices or None for the chunk's
+        whole band) on their own vertices: (vertex numbers (sorted), positions, attributes,
+        atlas, faces (local), the faces' global numbers)."""
+        gids, pos, att, mat, faces, ids = [], [], [], [], [], []
+        for c, sel in parts:
+            d = self.load(c)
+            idx = self.band_faces(c, b) if sel is None else sel
+            Fc = d["F"][idx]
+            u = np.unique(Fc)
+            gids.append(d["gid"][u])
+            pos.append(d["V"][u])
+            att.append(d["attrs"][u])
+            mat.append(d["material"][u])
+            faces.append(d["gid"][Fc])
+            ids.append(self.chunks[c]["face0"] + idx)
+        return _table(gids, pos, att, mat, faces, ids)
+
+    def shared_outside(self, gids, chunks):
+        """(n,) bool: which of the vertex numbers ``gids`` are held by a chunk not in ``chunks``."""
+        p = self.border_pairs
+        i = np.isin(p[:, 0], gids) & ~np.isin(p[:, 1], np.asarray(list(chunks), np.int64))
+        return np.isin(gids, p[i, 0])
+
+
+def _table(gids, pos, att, mat, faces=None, ids=None):
+    """Vertex rows joined by number (the first of each kept), faces re-indexed to them."""
+    g = np.concatenate(gids) if gids else np.zeros(0, np.int64)
+    keep, first = np.unique(g, return_index=True)
+    out = {"gid": keep, "V": np.concatenate(pos)[first] if gids else np.zeros((0, 3)),
+           "attrs": np.concatenate(att)[first] if gids else np.zeros((0, 0), np.float32),
+           "material": np.concatenate(mat)[first] if gids else np.zeros(0, np.int32)}
+    if faces is not None:
+        Fg = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
+        out["F"] = np.searchsorted(keep, Fg).reshape(-1, 3)
+        out["ids"] = np.concatenate(ids) if ids else np.zeros(0, np.int64)
+    return out
+
+
+def _concat_rows(rows):
+    return _table([r["gid"] for r in rows], [r["V"] for r in rows], [r["attrs"] for r in rows],
+                  [r["material"] for r in rows])
+
+
+def _rows(t, sel):
+    return {k: t[k][sel] for k in ("gid", "V", "attrs", "material")}
+
+
+class StreamedBand:
+    """One band of a :class:`ChunkStore`, for :func:`~meshprep.lod._tiles_at_once`: its tiles
+    (groups of whole chunks), seam pieces and their join, each job read from the spool when
+    it is sent. After :meth:`finish`, ``out`` holds the band's output vertices (numbers,
+    positions, attributes, atlas) and its faces index them."""
+
+    def __init__(self, store, b, error, weights, max_faces=TILE_FACES):
+        self.store, self.b, self.error, self.weights, self.max_faces = store, b, float(error), weights, max_faces
+        self.chunks = [c for c, ch in enumerate(store.chunks) if b in ch["bands"]]
+        self.ctx = {}
+
+    def _job_arrays(self, t):
+        VL = t["V"] - self.store.origin
+        V32 = np.ascontiguousarray(VL - 0.5 * (VL.min(axis=0) + VL.max(axis=0)), np.float32)  # float32 near 0
+        return VL, V32
+
+    # -- tiles --------------------------------------------------------------------------
+
+    def _groups(self):
+        """The band's tiles: lists of (chunk, face indices or None)."""
+        st = self.store
+        counts = np.array([st.chunks[c]["bands"][self.b][0] for c in self.chunks])
+        centres = np.array([st.chunks[c]["bands"][self.b][3] for c in self.chunks]).reshape(-1, 3)
+        out, stack = [], [np.arange(len(self.chunks))]
+        while stack:
+            idx = stack.pop()
+            if len(idx) == 1 or counts[idx].sum() <= self.max_faces:
+                out.append(idx)
+                continue
+            axis = int(np.argmax(np.ptp(centres[idx], axis=0)))
+            order = idx[np.argsort(centres[idx, axis], kind="stable")]
+            cum = np.cumsum(counts[order])
+            k = int(np.clip(np.searchsorted(cum, cum[-1] / 2), 1, len(order) - 1))
+            stack += [order[k:], order[:k]]
+        groups = []
+        for idx in out:
+            if len(idx) == 1 and counts[idx[0]] > self.max_faces:  # a chunk of several tiles
+                c = self.chunks[idx[0]]
+                d = st.load(c)
+                at = d[f"cut{self.b}_at"]
+                band = st.band_faces(c, self.b)
+                groups += [[(c, band[d[f"cut{self.b}"][at[k]:at[k + 1]]])] for k in range(len(at) - 1)]
+            else:
+                groups.append([(self.chunks[i], None) for i in sorted(idx.tolist())])
+        return groups
+
+    def tiles(self):
+        self.phase = "tiles"
+        if self.error <= 0:
+            return 0, iter(())
+        groups = self._groups()
+        return len(groups), self._tile_jobs(groups)
+
+    def _tile_jobs(self, groups):
+        st = self.store
+        for k, parts in enumerate(groups):
+            t = st.gather(parts, self.b)
+            chunks = {c for c, _ in parts}
+            fixed = non_manifold_vertices(t["F"], len(t["gid"])) | st.shared_outside(t["gid"], chunks)
+            if parts[0][1] is not None:  # one chunk's tile: the chunk's band decides what is non-manifold
+                whole = st.gather([(parts[0][0], None)], self.b)
+                nm = whole["gid"][non_manifold_vertices(whole["F"], len(whole["gid"]))]
+                fixed |= np.isin(t["gid"], nm)
+            VL, V32 = self._job_arrays(t)
+            self.ctx[k] = t
+            yield VL, V32, t["F"], t["attrs"], self.weights, self.error, fixed
+
+    def done(self, k, result):
+        H, figures = result
+        t = self.ctx.pop(k)
+        if self.phase == "tiles":  # the tile's output: faces by number, its vertices' rows
+            used = np.unique(H)
+            return t["gid"][H], _rows(t, used), figures
+        return t["gid"][H], figures
+
+    # -- seams --------------------------------------------------------------------------
+
+    def seams(self, results):
+        self.phase = "seams"
+        st = self.store
+        if self.error <= 0:  # the first band: as it is
+            t = st.gather([(c, None) for c in self.chunks], self.b)
+            self.out, self.G = _rows(t, slice(None)), t["F"]
+            self.tile_results = []
+            return 0, iter(())
+        self.tile_results = [(None, f) for _, _, f in results]
+        self.out = _concat_rows([r for _, r, _ in results])
+        gid = self.out["gid"]
+        self.G = np.searchsorted(gid, np.concatenate([Fg for Fg, _, _ in results])).reshape(-1, 3)
+        self.n_tiles = len(results)
+        if len(results) < 2:
+            return 0, iter(())
+        owners = np.concatenate([r["gid"] for _, r, _ in results])
+        u, n = np.unique(owners, return_counts=True)
+        seam = np.isin(gid, u[n > 1])  # vertices that two tiles' faces share: the tile borders
+        near = vertex_rings(self.G, seam, SEAM_RINGS, len(gid))
+        zone = near[self.G].any(axis=1)
+        self.rest = self.G[~zone]
+        Z = self.G[zone]
+        self.zone_faces = len(Z)
+        OVL = self.out["V"] - st.origin
+        # a piece is measured against the input around it: about a tile's faces of input, so
+        # a piece holds as many output faces as a tile's input became (at least a twentieth
+        # of a tile). Smaller pieces than a tile of output also simplify more: a sample
+        # beyond the bound locks vertices in its piece only (medium scene: 610k triangles
+        # against 635k with pieces of a tile's output faces, 57 s against 67 s)
+        n_in = sum(f["input_faces"] for _, _, f in results)
+        per_piece = max(int(self.max_faces * len(self.G) / max(n_in, 1)), self.max_faces // 20, 1)
+        self.parts = [Z[idx] for idx in tiles(OVL, Z, per_piece)]
+        self.G = np.concatenate([self.rest] + self.parts)  # the faces off the seams, then piece by piece
+        T = OVL[self.G]
+        self.G_lo, self.G_hi = T.min(axis=1), T.max(axis=1)
+        self.which = np.concatenate([np.full(len(self.rest), -1)] + [np.full(len(p), k)
+                                                                      for k, p in enumerate(self.parts)])
+        self.boxes = [(OVL[P].reshape(-1, 3).min(axis=0) - 2 * self.error,
+                       OVL[P].reshape(-1, 3).max(axis=0) + 2 * self.error) for P in self.parts]
+        self.shared = [None] * len(self.parts)
+        return len(self.parts), self._seam_jobs()
+
+    def _seam_jobs(self):
+        from .distance import SurfaceIndex
+
+        st, e = self.store, self.error
+        OVL = self.out["V"] - st.origin
+        for k, P in enumerate(self.parts):
+            p_lo, p_hi = self.boxes[k]
+            near = [c for c in self.chunks if _overlaps(st.chunks[c]["bands"][self.b][1][None] - st.origin,
+                                                        st.chunks[c]["bands"][self.b][2][None] - st.origin,
+                                                        p_lo, p_hi)[0]]
+            parts = []
+            for c in near:
+                d = st.load(c)
+                idx = st.band_faces(c, self.b)
+                T = d["V"][d["F"][idx]] - st.origin
+                idx = idx[_overlaps(T.min(axis=1), T.max(axis=1), p_lo, p_hi)]
+                if len(idx):
+                    parts.append((c, idx))
+            t = st.gather(parts, self.b)
+            T = t["V"][t["F"]] - st.origin
+            centroid = T.mean(axis=1)
+            radius = np.linalg.norm(T - centroid[:, None], axis=2).max(axis=1)
+            dist, _ = SurfaceIndex(OVL, P).nearest(centroid)
+            sel = dist <= 2 * e + radius
+            I_local, ids, T = t["F"][sel], t["ids"][sel], T[sel]
+            I_g = t["gid"][I_local]
+            # the input faces another piece may measure too: kept for the check where pieces meet
+            lo, hi = T.min(axis=1), T.max(axis=1)
+            other = np.zeros(len(I_g), bool)
+            for j, (o_lo, o_hi) in enumerate(self.boxes):
+                if j != k and _overlaps(p_lo[None], p_hi[None], o_lo, o_hi)[0]:
+                    other |= _overlaps(lo, hi, o_lo, o_hi)
+            self.shared[k] = np.sort(ids[other])  # numbers only: 8 bytes a face, read again to check
+            if len(T):
+                i_lo, i_hi = lo.min(axis=0) - 2 * e, hi.max(axis=0) + 2 * e
+                C = self.G[(self.which != k) & _overlaps(self.G_lo, self.G_hi, i_lo, i_hi)]
+            else:
+                C = self.G[:0]
+            og = self.out["gid"]
+            rows = [_rows(self.out, np.unique(np.concatenate([P.reshape(-1), C.reshape(-1)]))), _rows(t, slice(None))]
+            job = _concat_rows(rows)
+            local = [np.searchsorted(job["gid"], x).reshape(-1, 3) for x in (og[P], I_g, og[C])]
+            nm = t["gid"][non_manifold_vertices(I_local, len(t["gid"]))]  # the input's, around the piece
+            fixed = np.isin(job["gid"], nm)
+            VL, V32 = self._job_arrays(job)
+            self.ctx[k] = job
+            yield VL, V32, local[0], job["attrs"], self.weights, e, fixed, local[1], local[2]
+
+    # -- the band's faces ---------------------------------------------------------------
+
+    def _check(self, G, shared):
+        """The input faces ``shared`` (numbers) measured against the joined faces ``G``, a
+        chunk's at a time (read again from the spool, at most a tile's faces together, with
+        the output faces around them); returns the numbers of those next to a sample beyond
+        the bound."""
+        from .distance import BandDistance
+
+        st, e = self.store, self.error
+        OVL = self.out["V"] - st.origin
+        T = OVL[G]
+        g_lo, g_hi = T.min(axis=1), T.max(axis=1)
+        og = self.out["gid"]
+        starts = np.array([ch["face0"] for ch in st.chunks])
+        owner = np.searchsorted(starts, shared, side="right") - 1
+        bad = []
+        for c in np.unique(owner).tolist():
+            local = shared[owner == c] - st.chunks[c]["face0"]
+            for at in range(0, len(local), self.max_faces):
+                t = st.gather([(c, local[at:at + self.max_faces])], self.b)
+                TI = t["V"][t["F"]] - st.origin
+                C = G[_overlaps(g_lo, g_hi, TI.min(axis=(0, 1)) - 2 * e, TI.max(axis=(0, 1)) + 2 * e)]
+                vg = np.concatenate([t["gid"], og[C].reshape(-1)])
+                vp = np.concatenate([t["V"], self.out["V"][C].reshape(-1, 3)]) - st.origin
+                keep, first = np.unique(vg, return_index=True)
+                m = BandDistance(vp[first], np.searchsorted(keep, t["gid"][t["F"]]), e).measure(
+                    np.searchsorted(keep, og[C]), check=0)
+                if m.violations:
+                    hit = np.isin(t["gid"][t["F"]], keep[m.lock]).any(axis=1)
+                    bad.append(t["ids"][hit])
+        return np.concatenate(bad) if bad else np.zeros(0, np.int64)
+
+    def finish(self, results):
+        if self.error <= 0:
+            return self.G, {"triangles_at_target": int(len(self.G)), "in_to_out_m": 0.0, "out_to_in_m": 0.0,
+                            "bound_met": True, "certified_area_share": 1.0}
+        plan = {"tiles": [None] * self.n_tiles}
+        if results is None:
+            return self.G, band_figures(plan, self.tile_results)
+        og = self.out["gid"]
+        new = [np.searchsorted(og, Hg).reshape(-1, 3) for Hg, _ in results]
+        u, n = np.unique(np.concatenate(self.shared), return_counts=True)
+        shared = u[n > 1]  # the input faces two pieces measured
+        back = np.zeros(len(self.parts), bool)
+        checks = 0
+        while shared.size:
+            cur = [self.parts[k] if back[k] else new[k] for k in range(len(self.parts))]
+            bad = self._check(np.concatenate([self.rest] + cur), shared)
+            checks += 1
+            if not bad.size:
+                break
+            revert = np.array([np.isin(ids, bad).any() for ids in self.shared]) & ~back
+            if not revert.any():  # cannot happen: every piece back is the tiles' result
+                revert = ~back
+            back |= revert
+            if back.all():
+                break
+        cur = [self.parts[k] if back[k] else new[k] for k in range(len(self.parts))]
+        G = np.concatenate([self.rest] + cur)
+        seam = {"pieces": len(self.parts), "faces_in": int(self.zone_faces),
+                "faces_out": int(sum(len(c) for c in cur)),
+                "faces_at_target": int(sum(len(self.parts[k]) if back[k] else f["triangles_at_target"]
+                                           for k, (_, f) in enumerate(results))),
+                "pieces_kept": int(sum(f["kept"] for _, f in results)), "pieces_reverted": int(back.sum()),
+                "input_faces_measured": int(sum(f["input_faces"] for _, f in results)),
+                "input_faces_checked_again": int(len(shared)), "checks": checks,
+                "figures": [f for k, (_, f) in enumerate(results) if not back[k]]}
+        self.shared = self.parts = None
+        return G, band_figures(plan, self.tile_results, seam)
+
+
+def read_model(box, scan, filler=None, ground=None, first_band=10.0, max_faces=TILE_FACES, workdir=None,
+               progress=None, check_scan=None):
+    """A :class:`ChunkStore` of the scan's chunks (an iterable of Mesh, read one at a time,
+    ``progress()`` after each), the filler and the ground (Mesh or None). ``check_scan``:
+    called with the scan's box (2, 3) once it is read (e.g. the manifest's units check)."""
+    store = ChunkStore(box, first_band, max_faces, workdir)
+    try:
+        store.add("scan", _ticking(scan, progress))
+        if check_scan is not None and 0 in store.part_bounds:
+            check_scan(np.array(store.part_bounds[0]))
+        if filler is not None:
+            store.add_mesh("filler", filler)
+        if ground is not None:
+            store.add_mesh("ground", ground)
+        return store.finish()
+    except BaseException:
+        store.close()
+        raise
+
+
+def _ticking(meshes, progress):
+    for m in meshes:
+        yield m
+        if progress is not None:
+            progress()
+
+
+def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, progress=None, name="scene"):
+    """Enforced banded lod of the model in ``store`` (:class:`ChunkStore`, finished), a tile at
+    a time. Returns ``(mesh, part, band, report)``: the part of each output face (an index
+    into ``store.parts``) and the band it was simplified in; the report as
+    :func:`meshprep.lod.lod` writes it (``stream`` adds what was read and spooled) with the
+    new boundary edges (by vertex number: the input's are known from the reading)."""
+    from .rays import resolve_threads
+
+    t0 = time.perf_counter()
+    box = store.box
+    theta = pixel_angle(box, windows)
+    limits = store.limits
+    uv_step = UV_TEXELS / max((max(t.size) for t in store.textures), default=1) if store.textured else 1.0
+    n_uv = 2 if store.textured else 0
+    entries, work = {}, []
+    counts = {}
+    for ch in store.chunks:
+        for b, (n, *_) in ch["bands"].items():
+            counts[b] = counts.get(b, 0) + n
+    for b in sorted(counts):
+        error = pixel_error * theta * limits[b]
+        weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3 + [error / uv_step] * n_uv, np.float32)
+        entries[b] = {"band": b, "distance_m": [float(limits[b]), float(limits[b + 1])],
+                      "target_error_m": float(error), "triangles_in": int(counts[b])}
+        work.append((b, lambda b=b, e=error, w=weights: StreamedBand(store, b, e, w, store.max_faces)))
+    work.sort(key=lambda j: -counts[j[0]])
+    threads = resolve_threads(threads)
+    runner = None
+    if cluster is not None:
+        from .cluster import PieceTasks
+
+        runner = PieceTasks(cluster, progress)
+        on = runner
+    else:
+        on = _Processes(threads) if threads > 1 else _Here()
+    t_simplify = time.perf_counter()
+    try:
+        done = _tiles_at_once(work, on)
+    finally:
+        if cluster is None and threads > 1:
+            on.close()
+    t_simplify = time.perf_counter() - t_simplify
+    rows, faces, bands, face_band = [], [], [], []
+    for b in sorted(done):
+        band, (G, figures) = done[b]
+        entry = entries[b]
+        entry.update(figures)
+        rows.append(band.out)
+        faces.append(band.out["gid"][G])
+        face_band.append(np.full(len(G), b))
+        bands.append(entry)
+    out = _concat_rows(rows)
+    Fg = np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
+    F = np.searchsorted(out["gid"], Fg).reshape(-1, 3)
+    albedo = out["attrs"][:, :3] if store.any_albedo else None
+    tex = {}
+    if store.any_uv:
+        uv = out["attrs"][:, 6:8] if store.textured else np.zeros((len(out["gid"]), 2), np.float32)
+        tex = {"uv": uv, "material": out["material"], "textures": store.textures}
+    mesh = Mesh(out["V"], F, albedo, f"{name} (lod)", **tex)
+    starts = np.array([p[1] for p in store.parts])
+    part = np.searchsorted(starts, Fg[:, 0], side="right") - 1 if len(Fg) else np.zeros(0, int)
+    hausdorff_in_pixels(bands, theta)
+    edges = boundary_edges(Fg) if len(Fg) else np.zeros((0, 2), np.int64)
+    report = {"stage": "lod", "enforced": True, "input_triangles": int(store.n_faces),
+              "output_triangles": int(len(F)),
+              "triangles_at_target": int(sum(b.get("triangles_at_target", b["triangles_out"]) for b in bands)),
+              "pixel_error": float(pixel_error), "budget": None, "pixel_angle_rad": float(theta),
+              "threads": threads, "bands": bands, "simplify_seconds": round(t_simplify, 3),
+              "new_boundary_edges": int((~_rows_in(edges, store.boundary)).sum()),
+              "stream": {"chunks": len(store.chunks), "spool_bytes": int(store.spool_bytes),
+                         "read_seconds": round(store.read_seconds, 3), "chunks_read_back": int(store.loads)},
+              "seconds": round(time.perf_counter() - t0, 3)}
+    if runner is not None:
+        report["cluster"] = runner.report()
+    return mesh, part, np.concatenate(face_band) if face_band else np.zeros(0, int), report

@@ -1,0 +1,171 @@
+"""The streamed lod (meshprep.stream): chunks read one at a time, welded across their
+borders, simplified a tile at a time within the bound, without holding the model."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from meshprep.chunks import voxel_chunks
+from meshprep.colour import FILLER_ALBEDO
+from meshprep.geometry import boundary_edges
+from meshprep.lod import lod, new_boundary_edges, pixel_angle
+from meshprep.mesh import Mesh, concatenate, weld
+from meshprep.stream import lod_streamed, read_model
+from test_lod import BOX, WINDOW, band_of, one_sided_distance
+
+
+def wall(n, width, height, distance, rng, noise=0.0005):
+    """A noisy wall facing the room, ``distance`` m beyond it, ``n`` x ``n`` quads."""
+    s, t = np.linspace(0, width, n + 1), np.linspace(0, height, n + 1)
+    Y, Z = np.meshgrid(s - width / 2 + 2, t, indexing="ij")
+    V = np.stack([np.full_like(Y, 4.0 + distance), Y, Z], -1).reshape(-1, 3)
+    V[:, 0] += rng.normal(0, noise, len(V)) + 0.3 * np.sin(V[:, 1] / 3.0)
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    F = np.concatenate([np.stack([a, c, b], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+    albedo = (0.4 + 0.2 * (V[:, 2:3] > height / 2)).repeat(3, axis=1).astype(np.float32)
+    return Mesh(V, F, albedo, "wall")
+
+
+def chunked(mesh, size):
+    """The mesh as chunk files store it: voxel chunks, border vertices duplicated."""
+    return [sub for _, sub, _ in voxel_chunks(mesh, size)]
+
+
+def streamed(chunks, ground=None, threads=1, max_faces=1500):
+    with read_model(BOX, iter(chunks), None, ground, max_faces=max_faces) as store:
+        mesh, part, _, report = lod_streamed(store, [WINDOW], 1.0, threads=threads)
+        return mesh, part, report, store.n_faces
+
+
+def test_chunks_are_welded_across_their_borders_as_the_joined_model_is(rng):
+    scan = wall(60, 24.0, 12.0, 16.0, rng)
+    chunks = chunked(scan, 3.0)
+    assert len(chunks) > 20
+    joined, _ = weld(concatenate(chunks))
+    with read_model(BOX, iter(chunks)) as store:
+        assert store.n_faces == joined.n_faces == scan.n_faces
+        numbers = np.unique(np.concatenate([store.load(c)["gid"] for c in range(len(store.chunks))]))
+        assert len(numbers) == joined.n_verts == scan.n_verts  # every border copy is one vertex
+        assert len(store.boundary) == len(boundary_edges(joined.faces)) == len(boundary_edges(scan.faces))
+        # a vertex's normal is the joined model's, border vertices included
+        from meshprep.normals import vertex_normals
+
+        N = vertex_normals(scan.vertices, scan.faces)
+        for c in (0, len(chunks) // 2):
+            d = store.load(c)
+            k = np.array([np.flatnonzero((scan.vertices == v).all(axis=1))[0] for v in d["V"]])
+            assert np.abs(d["attrs"][:, 3:6] - N[k]).max() < 1e-5
+
+
+def test_streamed_lod_meets_the_bound_across_tiles_and_chunks_without_cracks(rng):
+    """Small tiles, so that bands are cut into tiles of several chunks, chunks larger than a
+    tile are cut again and the seams are simplified a second time; the bound re-measured with
+    pymeshlab against the joined input, the cracks by position against it."""
+    scan = wall(90, 30.0, 14.0, 14.0, rng)
+    chunks = chunked(scan, 4.0) + chunked(wall(40, 30.0, 4.0, 40.0, rng), 50.0)  # a far wall in one big chunk
+    ground = Mesh(np.array([[-40, -40, 0], [60, -40, 0], [60, 60, 0], [-40, 60, 0]], float),
+                  np.array([[0, 1, 2], [0, 2, 3]]))
+    out, part, rep, n_in = streamed(chunks, ground)
+    full, _ = weld(concatenate(chunks))
+    whole = concatenate([full, ground], default_albedo=FILLER_ALBEDO)  # as the lod stage joins them
+    assert n_in == whole.n_faces == rep["input_triangles"]
+    assert out.n_faces == rep["output_triangles"] < 0.5 * whole.n_faces
+    assert set(part.tolist()) == {0, 1} and int((part == 1).sum()) == 2  # the ground's two faces kept
+    cut = [b for b in rep["bands"] if b.get("tiles", 0) > 1]
+    assert cut and all(b["seam_pass"]["pieces"] >= 1 for b in cut)
+    assert any(b["triangles_in"] > 1500 and b["tiles"] >= 2 for b in rep["bands"])
+    assert len(new_boundary_edges(whole, out)) == 0 == rep["new_boundary_edges"]
+    # kept vertices keep their positions and colours
+    key = {tuple(v): k for k, v in enumerate(whole.vertices.tolist())}
+    src = np.array([key[tuple(v)] for v in out.vertices.tolist()])
+    assert np.array_equal(out.albedo, whole.albedo[src])
+    limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
+    band_in = band_of(whole.vertices, whole.faces, limits, BOX)
+    band_out = band_of(out.vertices, out.faces, limits, BOX)
+    checked = 0
+    for k, b in enumerate(rep["bands"]):
+        bound = b["target_error_m"]
+        assert b["distance_m"][0] in (0.0, 10.0, 20.0, 40.0, 80.0)
+        assert bound == pytest.approx(pixel_angle(BOX, [WINDOW]) * b["distance_m"][0])  # 1 px at the band's floor
+        if bound == 0 or not (band_in == k).any():
+            continue
+        there = one_sided_distance(whole.vertices, whole.faces[band_in == k], out.vertices, out.faces, 60_000)
+        assert there <= bound, (k, there, bound)
+        if (band_out == k).any():
+            back = one_sided_distance(out.vertices, out.faces[band_out == k], whole.vertices, whole.faces, 60_000)
+            assert back <= bound, (k, back, bound)
+        checked += 1
+    assert checked >= 2
+
+
+def test_streamed_lod_is_the_same_on_one_and_two_worker_processes(rng):
+    chunks = chunked(wall(50, 20.0, 10.0, 14.0, rng), 4.0)
+    one, _, r1, _ = streamed(chunks, threads=1)
+    two, _, r2, _ = streamed(chunks, threads=2)
+    assert np.array_equal(one.vertices, two.vertices) and np.array_equal(one.faces, two.faces)
+    assert [b["triangles_out"] for b in r1["bands"]] == [b["triangles_out"] for b in r2["bands"]]
+
+
+def _traced_peak(fn):
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        result = fn()
+        return tracemalloc.get_traced_memory()[1], result
+    finally:
+        tracemalloc.stop()
+
+
+def ring(k, per=60, rows=60, radius=45.0, height=9.0, seed=7):
+    """A noisy cylindrical wall around the room, ``k`` times 15 degrees of it, in 3 m voxel
+    chunks: every scale at the same distances (one band, one reduction), only more of it."""
+    rng = np.random.default_rng(seed)
+    n = int(per * k)
+    A, Z = np.meshgrid(np.linspace(0, np.radians(15.0) * k, n + 1), np.linspace(0, height, rows + 1), indexing="ij")
+    r = radius + rng.normal(0, 0.0005, A.shape) + 0.05 * np.sin(Z * 1.3)
+    V = np.stack([2 + r * np.cos(A), 2 + r * np.sin(A), Z], -1).reshape(-1, 3)
+    idx = np.arange((n + 1) * (rows + 1)).reshape(n + 1, rows + 1)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    F = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    return chunked(Mesh(V, F, np.full((len(V), 3), 0.5, np.float32), "ring"), 3.0)
+
+
+def test_streamed_lod_memory_grows_with_the_tile_not_the_input():
+    """One scene at two scales (the larger four times the faces, in five times the chunks, at
+    the same distances): the peak of the Python heap (tracemalloc, numpy's arrays included)
+    of the streamed lod grows by a small part of what the whole-model lod's grows by — a few
+    tiles and seam pieces are held, and the output (a tenth of the input), not the input.
+    Measured: the streamed 2.2 -> 3.4 MB, the whole-model 5.2 -> 21.1 MB (growths 0.075 of
+    each other); holding every chunk read back (a cache without a bound) gives 0.18."""
+    warm = ring(0.2, per=20, rows=10)  # the libraries' imports and first calls, before anything is traced
+    streamed(warm)
+    lod(weld(concatenate(warm))[0], BOX, [WINDOW], threads=1)
+    peaks = {}
+    for k in (1, 4):
+        chunks = ring(k)
+        stream_peak, (out, _, rep, n_in) = _traced_peak(lambda: streamed(iter(chunks), max_faces=1500))
+        assert out.n_faces < n_in / 8 and rep["new_boundary_edges"] == 0 and len(rep["bands"]) == 1
+        joined = concatenate(chunks)
+        whole_peak, _ = _traced_peak(lambda: lod(weld(joined)[0], BOX, [WINDOW], threads=1, measure=False))
+        peaks[k] = (n_in, stream_peak, whole_peak)
+    (n1, s1, w1), (n4, s4, w4) = peaks[1], peaks[4]
+    assert n4 >= 3.9 * n1
+    assert w4 > 3 * w1, peaks  # the whole model in memory: it grows with the input
+    assert s4 - s1 < 0.12 * (w4 - w1), peaks  # the streamed lod: a few tiles, and the output
+    assert s4 < 0.3 * w4, peaks
+
+
+def test_streamed_lod_on_a_cluster_is_the_one_process_lod(rng):
+    """The streamed tiles and seam pieces as a cluster's tasks (read from the spool here, the
+    enforcement on the workers): the faces of one process, a task a tile or piece."""
+    from meshprep import cluster
+
+    chunks = chunked(wall(50, 20.0, 10.0, 14.0, rng), 4.0)
+    want, _, rep, _ = streamed(chunks)
+    with cluster.Cluster("local:2") as c, read_model(BOX, iter(chunks), max_faces=1500) as store:
+        got, _, _, crep = lod_streamed(store, [WINDOW], 1.0, cluster=c)
+    assert np.array_equal(got.vertices, want.vertices) and np.array_equal(got.faces, want.faces)
+    tasks = sum(b.get("tiles", 0) + b.get("seam_pass", {}).get("pieces", 0) for b in rep["bands"] if b.get("tiles"))
+    assert crep["cluster"]["tasks"] == tasks >= 4
