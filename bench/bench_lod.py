@@ -3,8 +3,10 @@
     python bench/bench_lod.py [--scene DIR] [--out bench_lod.json]
 
 The input is the medium synthetic temple (about 2M triangles, chunks welded). First lod
-runs at its default (1 pixel, measured bound enforced); then every simplifier is asked for
-that same triangle count on the same mesh in one run:
+runs as the stage does (1 pixel, measured bound enforced, streamed: the chunks read one at a
+time, a tile at a time; and the whole model in memory beside it), against one raw
+meshoptimizer pass over the same bands, each band re-measured by pymeshlab; then every
+simplifier is asked for the whole-model lod's triangle count on the same mesh in one run:
 
 - meshprep lod, one pass (bands, locked borders, attributes) at the error that gave it;
 - raw meshoptimizer ``simplify`` on the whole mesh (target count, locked border);
@@ -28,11 +30,13 @@ import numpy as np
 from _common import scene_folder
 
 
-def scene_targets(folder, repeat=1):
-    """lod as ``meshprep lod`` runs it on the whole scene (the welded scan, split's repaired
-    filler, the ground), enforced, on 1 and 2 threads; one raw meshoptimizer pass over the
-    same bands at the same output counts; every band's two-sided distance re-measured with
-    pymeshlab (another library and sampling than lod's). Returns the figures."""
+def scene_targets(folder, repeat=1, whole=True):
+    """lod as ``meshprep lod`` runs it on the whole scene (the scan's chunks, split's repaired
+    filler, the ground), enforced: streamed (the stage's default: the chunks read one at a
+    time, a tile at a time) on 1 and 2 threads, and the whole model joined in memory on 2
+    threads (``--no-stream``) beside it; one raw meshoptimizer pass over the same bands at
+    the streamed output's counts; every band's two-sided distance re-measured with pymeshlab
+    (another library and sampling than lod's). Returns the figures."""
     import meshoptimizer
 
     from meshprep.lod import _compact, face_room_distance, hausdorff, lod
@@ -42,24 +46,35 @@ def scene_targets(folder, repeat=1):
     from meshprep.pipelines.artefacts import scene_part
     from meshprep.pipelines.lod import scene_model
     from meshprep.pipelines.stages import REGISTRY
+    from meshprep.stream import lod_streamed, read_model
 
     scene = load_scene(folder / "scene.toml")
     chunks = scene_part(scene, "chunks")
     fixed, _ = REGISTRY["split"]({"filler": scene_part(scene, "filler"), "scan": chunks})
-    mesh, _, _ = scene_model(scene, chunks, scene_part(scene, "ground"), fixed["filler"])
-    print(f"scene: {mesh.n_faces:,} triangles", flush=True)
+    ground = scene_part(scene, "ground")
     runs = {}
     for threads in (1, 2):
         best = None
         for _ in range(repeat):
             t = time.perf_counter()
-            out, face_src, _, rep = lod(mesh, scene.room, scene.windows, threads=threads)
+            with read_model(scene.room, chunks, fixed["filler"], ground) as store:
+                out, _, out_band, rep = lod_streamed(store, scene.windows, threads=threads)
             s = time.perf_counter() - t
             best = s if best is None else min(best, s)
-        runs[threads] = (best, out, face_src, rep)
-        print(f"lod enforced, {threads} thread(s): {best:.1f} s, {mesh.n_faces:,} -> {out.n_faces:,}", flush=True)
-    seconds, out, face_src, rep = runs[2]
+        runs[threads] = (best, out, out_band, rep)
+        print(f"lod streamed, {threads} thread(s): {best:.1f} s (reading {rep['stream']['read_seconds']:.1f} s), "
+              f"{rep['input_triangles']:,} -> {out.n_faces:,}", flush=True)
+    seconds, out, out_band, rep = runs[2]
     same = bool(np.array_equal(runs[1][1].faces, out.faces) and np.array_equal(runs[1][1].vertices, out.vertices))
+    mesh, _, _ = scene_model(scene, chunks, ground, fixed["filler"])
+    print(f"scene: {mesh.n_faces:,} triangles", flush=True)
+    whole_row = None
+    if whole:
+        t = time.perf_counter()
+        w_out, _, _, w_rep = lod(mesh, scene.room, scene.windows, threads=2)
+        w_s = time.perf_counter() - t
+        whole_row = {"seconds_2_threads": round(w_s, 3), "output_triangles": int(w_out.n_faces)}
+        print(f"lod whole model in memory (--no-stream), 2 threads: {w_s:.1f} s, -> {w_out.n_faces:,}", flush=True)
     # one raw meshoptimizer pass over the same bands, each to the enforced band's output count
     limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
     band = np.searchsorted(limits, face_room_distance(mesh, scene.room), side="right") - 1
@@ -79,12 +94,11 @@ def scene_targets(folder, repeat=1):
         raw_s += time.perf_counter() - t
     print(f"raw meshoptimizer, the same bands to the same counts: {raw_s:.2f} s", flush=True)
     bands = []
-    out_band = band[face_src]
     for k, b in enumerate(rep["bands"]):
         a = _compact(mesh.vertices, mesh.faces[band == k]) if (band == k).any() else None
         if a is None or b["target_error_m"] == 0:
             continue
-        s = _compact(out.vertices, out.faces[out_band == k])
+        s = _compact(out.vertices, out.faces[out_band == b["band"]])
         h = hausdorff(a, s)
         bands.append({"band": k, "target_m": b["target_error_m"], "pymeshlab_hausdorff_m": float(max(h[0], h[1])),
                       "lod_measured_m": b.get("hausdorff_m"), "within": bool(max(h[0], h[1]) <= b["target_error_m"]),
@@ -96,6 +110,7 @@ def scene_targets(folder, repeat=1):
             "triangles_at_target": rep["triangles_at_target"], "reduction": round(mesh.n_faces / out.n_faces, 3),
             "seconds_1_thread": round(runs[1][0], 3), "seconds_2_threads": round(seconds, 3),
             "speedup_1_to_2_threads": round(runs[1][0] / seconds, 3), "same_result_1_and_2_threads": same,
+            "stream": rep["stream"], "whole_model": whole_row,
             "raw_meshoptimizer_same_counts_seconds": round(raw_s, 3), "ratio_to_raw": round(seconds / raw_s, 2),
             "bands": bands, "every_band_within": all(b["within"] for b in bands)}
 

@@ -4,14 +4,15 @@
 triangles comes as chunk files; :func:`lod_streamed` never joins them:
 
 1. **Reading** (:class:`ChunkStore`): each chunk is read once, its own vertices welded
-   (:func:`~meshprep.mesh.weld`), and every vertex given a global number — a vertex on one of
-   the chunk's boundary edges by its exact position (and texture coordinates), so the copies
-   of a border vertex that chunk files duplicate become one vertex, as welding the joined
-   chunks makes them; a vertex inside a chunk is that chunk's alone. Its faces are banded by
-   their distance to the room (the band of a face does not depend on the farthest face) and
-   the chunk is written to a spool folder. What stays in memory is small: the border
-   vertices (numbers, the chunks holding them, their normals' sums), the input's boundary
-   edges, and per chunk and band a face count, a box and a centroid.
+   (:func:`~meshprep.mesh.weld`), its vertices numbered and a 64-bit digest of each one's
+   weld key kept (8 bytes a vertex); its faces are banded by their distance to the room
+   (the band of a face does not depend on the farthest face) and the chunk is written to a
+   spool folder. Once every chunk is read, the copies of one key in two chunks — the border
+   copies that chunk files duplicate, and points that two parts of the scan share inside a
+   chunk — are found by their digests, compared exactly and made one vertex: the topology
+   of the joined chunks welded. What stays in memory is small: those shared vertices (their
+   aliases, chunks and normals' sums), the input's boundary edges, and per chunk and band a
+   face count, a box and a centroid.
 2. **Tiles** (:class:`StreamedBand`): a band's tiles are groups of whole chunks (median
    bisection of the chunks' centroids in the band, weighted by their faces; a chunk with more
    faces in the band than a tile holds is cut by :func:`~meshprep.lod.tiles` when it is
@@ -73,6 +74,35 @@ def _normal_sums(V, F):
     return N
 
 
+def _hash_rows(rows, salt):
+    """(n,) uint64: a digest of each row's float64 bytes (-0.0 taken as 0.0), and ``salt``
+    (splitmix64's finaliser over the words)."""
+    w = np.ascontiguousarray(np.asarray(rows, np.float64) + 0.0).view(np.uint64)
+    h = np.full(len(w), (0x9E3779B97F4A7C15 * (int(salt) + 1)) % (1 << 64), np.uint64)
+    for j in range(w.shape[1]):
+        x = h ^ w[:, j]
+        x ^= x >> np.uint64(30)
+        x *= np.uint64(0xBF58476D1CE4E5B9)
+        x ^= x >> np.uint64(27)
+        x *= np.uint64(0x94D049BB133111EB)
+        x ^= x >> np.uint64(31)
+        h = x
+    return h
+
+
+def _twins(V32, attrs, n_uv):
+    """(n,) bool: the vertices of a job that share their float32 position (and texture
+    coordinates) with another: points closer than float32 resolves that the exact weld left
+    apart (a scan's near-duplicates). meshoptimizer takes vertices at one position for the
+    two sides of a seam and may move a border vertex along it, opening a crack, so they are
+    locked (a UV seam's two sides differ in their coordinates: not locked)."""
+    if not len(V32):
+        return np.zeros(0, bool)
+    key = np.hstack([V32, attrs[:, attrs.shape[1] - n_uv:]]) if n_uv else V32
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return counts[inverse.reshape(-1)] > 1
+
+
 def _rows_in(rows, table):
     """(n,) bool: which of the rows (n, 2) int64 are rows of ``table`` (m, 2) int64."""
     if not len(rows) or not len(table):
@@ -100,8 +130,7 @@ class ChunkStore:
         self.chunks = []  # per chunk: file, part, faces, first face number, {band: (count, lo, hi, centroid)}
         self.parts = []  # (name, first vertex number, first face number)
         self.n_verts = self.n_faces = 0
-        self.border = {}  # (part, position and texture bytes) -> vertex number
-        self._border_rows, self._boundary = [], []
+        self._hashes = []  # per chunk: a 64-bit digest of each vertex's weld key (8 bytes a vertex)
         self.textures, self._atlas = [], {}
         self.any_albedo = self.any_uv = self.textured = False
         self.max_distance = 0.0
@@ -126,11 +155,11 @@ class ChunkStore:
 
     # -- reading ------------------------------------------------------------------------
 
-    def add(self, name, meshes, weld_across=True):
+    def add(self, name, meshes):
         """Read the part ``name`` from ``meshes`` (an iterable of Mesh, read one at a time)."""
         self.parts.append((name, self.n_verts, self.n_faces))
         for mesh in meshes:
-            self._add(mesh, len(self.parts) - 1, weld_across)
+            self._add(mesh, len(self.parts) - 1)
 
     def add_mesh(self, name, mesh):
         """A part that comes as one mesh, cut into voxel chunks of about
@@ -144,7 +173,7 @@ class ChunkStore:
         pieces = (sub for _, sub, _ in iter_voxel_chunks(mesh, size)) if cells > 1 else [mesh]
         self.add(name, pieces)
 
-    def _add(self, mesh, part, weld_across):
+    def _add(self, mesh, part):
         t = time.perf_counter()
         w, _ = weld(mesh)
         V, F = w.vertices, w.faces
@@ -172,17 +201,11 @@ class ChunkStore:
             self.textured |= bool((fm >= 0).any())
             self.textured_faces += int((fm >= 0).sum())
             self.atlases_used.update(np.unique(fm[fm >= 0]).tolist())
-        gid = np.arange(self.n_verts, self.n_verts + len(V), dtype=np.int64)
-        be = boundary_edges(F)
-        bv = np.unique(be)
-        if weld_across and len(bv):
-            cols = [V[bv]] if w.uv is None else [V[bv], w.uv[bv].astype(np.float64), material[bv, None]]
-            rows = np.ascontiguousarray(np.hstack(cols))
-            for i, row in zip(bv.tolist(), rows):
-                gid[i] = self.border.setdefault((part, row.tobytes()), int(gid[i]))
+        gid = np.arange(self.n_verts, self.n_verts + len(V), dtype=np.int64)  # numbered in reading order
+        uv = np.zeros((len(V), 2)) if w.uv is None else w.uv.astype(np.float64)
+        mat = np.full((len(V), 1), -1.0) if material is None else material[:, None].astype(np.float64)
+        self._hashes.append(_hash_rows(np.hstack([V, uv, mat]), part))  # the weld's key, as weld() makes it
         N = _normal_sums(V, F)
-        self._border_rows.append((gid[bv], np.full(len(bv), c, np.int64), N[bv]))
-        self._boundary.append(np.sort(gid[be], axis=1))
         dist = face_room_distance(w, self.box)
         self.max_distance = max(self.max_distance, float(dist.max()))
         band = np.searchsorted(self.all_limits, dist, side="right") - 1
@@ -205,7 +228,7 @@ class ChunkStore:
         np.savez(path, **arrays)
         self.spool_bytes += path.stat().st_size
         self.chunks.append({"file": path, "part": part, "faces": len(F), "face0": self.n_faces, "bands": bands,
-                            "name": mesh.name})
+                            "name": mesh.name, "gid0": self.n_verts, "verts": len(V)})
         self.n_verts += len(V)
         self.n_faces += len(F)
         self.read_seconds += time.perf_counter() - t
@@ -220,27 +243,99 @@ class ChunkStore:
                                         for k in self.atlases_used))}
 
     def finish(self):
-        """After the last part: the border vertices' normals (summed over their chunks), the
-        input's boundary edges (a chunk border edge is in two chunks), the band limits."""
+        """After the last part: the weld across chunks, the border vertices' normals (summed
+        over their chunks), the input's boundary edges, the band limits.
+
+        Every vertex was numbered in reading order; the vertices of two chunks with one weld
+        key (the part, the exact position, texture coordinates and atlas — the key of
+        :func:`~meshprep.mesh.weld`) are one vertex: the digests of every key are sorted, the
+        keys of equal digests compared exactly (read again from the spool), and each copy
+        after the first becomes an alias of the first. Copies are found wherever they lie —
+        on a chunk's boundary (the copies chunk files duplicate) or inside it (two parts of
+        the scan touching there) —, so the model's topology is that of the joined chunks
+        welded. The aliases, the shared vertices' chunks and normals stay in memory."""
         if not self.chunks:
             raise ValueError("the model has no faces")
-        g = np.concatenate([r[0] for r in self._border_rows])
-        ch = np.concatenate([r[1] for r in self._border_rows])
-        N = np.concatenate([r[2] for r in self._border_rows])
-        self.border_gid, inverse = np.unique(g, return_inverse=True)
-        sums = np.zeros((len(self.border_gid), 3))
-        np.add.at(sums, inverse.reshape(-1), N)
-        self.border_normal = _normalised(sums)
-        order = np.lexsort((ch, g))
-        self.border_pairs = np.stack([g[order], ch[order]], axis=1)  # (vertex, chunk), by vertex
-        self.border.clear()
-        self._border_rows = None
-        edges = np.concatenate(self._boundary)
-        self._boundary = None
-        uniq, counts = np.unique(edges, axis=0, return_counts=True) if len(edges) else (edges, np.zeros(0))
-        self.boundary = uniq[counts == 1]
+        H = np.concatenate(self._hashes)
+        self._hashes = None
+        order = np.argsort(H, kind="stable")
+        same = np.flatnonzero(H[order[1:]] == H[order[:-1]])
+        cand = np.unique(np.concatenate([order[same], order[same + 1]]))  # vertex numbers
+        del H, order
+        keys, sums, owner, number = [], [], [], []
+        for c, ch in enumerate(self.chunks):
+            i = cand[(cand >= ch["gid0"]) & (cand < ch["gid0"] + ch["verts"])] - ch["gid0"]
+            if not len(i):
+                continue
+            with np.load(ch["file"]) as z:
+                V, N = z["V"][i], z["N"][i]
+                uv = z["uv"][i].astype(np.float64) if "uv" in z.files else np.zeros((len(i), 2))
+                mat = z["material"][i, None].astype(np.float64) if "material" in z.files else np.full((len(i), 1), -1.0)
+            keys.append(np.hstack([np.full((len(i), 1), float(ch["part"])), V + 0.0, uv, mat]))
+            sums.append(N)
+            owner.append(np.full(len(i), c, np.int64))
+            number.append(i + ch["gid0"])
+        if keys:
+            K = np.concatenate(keys)
+            _, first, group = np.unique(K, axis=0, return_index=True, return_inverse=True)
+            group = group.reshape(-1)
+            number, owner, sums = np.concatenate(number), np.concatenate(owner), np.concatenate(sums)
+            canon = number[first][group]  # the first copy read (the smallest number) of each key
+            size = np.bincount(group)
+            shared = size[group] > 1
+            moved = shared & (canon != number)
+            o = np.argsort(number[moved])
+            self.alias_from, self.alias_to = number[moved][o], canon[moved][o]
+            total = np.zeros((len(first), 3))
+            np.add.at(total, group, sums)
+            many = np.flatnonzero(size > 1)  # the keys of two copies or more, by their first copy
+            o = np.argsort(number[first[many]])
+            self.border_gid = number[first[many]][o]
+            self.border_normal = _normalised(total[many][o])
+            g, ch = canon[shared], owner[shared]
+            o = np.lexsort((ch, g))
+            self.border_pairs = np.stack([g[o], ch[o]], axis=1)  # (vertex, chunk), by vertex
+        else:
+            self.alias_from = self.alias_to = self.border_gid = np.zeros(0, np.int64)
+            self.border_normal = np.zeros((0, 3))
+            self.border_pairs = np.zeros((0, 2), np.int64)
+        self.boundary = self._boundary_edges()
         self.limits = band_limits(self.max_distance, self.first_band)
+        self.n_uv = 2 if self.textured else 0  # texture coordinates in the attributes
         return self
+
+    def canonical(self, gid):
+        """Vertex numbers with every copy replaced by its first (:meth:`finish`)."""
+        gid = np.array(gid, np.int64, copy=True)
+        if len(self.alias_from) and gid.size:
+            at = np.minimum(np.searchsorted(self.alias_from, gid), len(self.alias_from) - 1)
+            hit = self.alias_from[at] == gid
+            gid[hit] = self.alias_to[at[hit]]
+        return gid
+
+    def _boundary_edges(self):
+        """(n, 2) int64, rows sorted: the edges of exactly one face of the whole model. An edge
+        with a vertex no other chunk holds is in this chunk alone; the edges between shared
+        vertices are counted over every chunk that holds them."""
+        sole, cross, counts = [], [], []
+        shared = self.border_gid
+        n_all = max(self.n_verts, 1)
+        for ch in self.chunks:
+            with np.load(ch["file"]) as z:
+                g = self.canonical(z["gid"])
+                F = g[z["F"]]
+            a, b = F.reshape(-1), F[:, [1, 2, 0]].reshape(-1)
+            keys, n = np.unique(np.minimum(a, b) * n_all + np.maximum(a, b), return_counts=True)
+            both = np.isin(keys // n_all, shared) & np.isin(keys % n_all, shared)
+            sole.append(keys[~both & (n == 1)])
+            cross.append(keys[both])
+            counts.append(n[both])
+        cross = np.concatenate(cross)
+        if len(cross):
+            keys, inverse = np.unique(cross, return_inverse=True)
+            sole.append(keys[np.bincount(inverse.reshape(-1), np.concatenate(counts)) == 1])
+        out = np.sort(np.concatenate(sole))
+        return np.stack([out // n_all, out % n_all], axis=1)
 
     # -- reading back -------------------------------------------------------------------
 
@@ -254,6 +349,7 @@ class ChunkStore:
         self.loads += 1
         with np.load(self.chunks[c]["file"]) as z:
             d = {k: z[k] for k in z.files}
+        d["gid"] = self.canonical(d["gid"])
         N = _normalised(d.pop("N"))
         at = np.searchsorted(self.border_gid, d["gid"])
         at = np.minimum(at, len(self.border_gid) - 1)
@@ -298,8 +394,15 @@ class ChunkStore:
     def shared_outside(self, gids, chunks):
         """(n,) bool: which of the vertex numbers ``gids`` are held by a chunk not in ``chunks``."""
         p = self.border_pairs
-        i = np.isin(p[:, 0], gids) & ~np.isin(p[:, 1], np.asarray(list(chunks), np.int64))
-        return np.isin(gids, p[i, 0])
+        lo = np.searchsorted(p[:, 0], gids, side="left")
+        n = np.searchsorted(p[:, 0], gids, side="right") - lo
+        out = np.zeros(len(gids), bool)
+        if not n.any():
+            return out
+        rows = np.repeat(lo, n) + np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        outside = ~np.isin(p[rows, 1], np.asarray(sorted(chunks), np.int64))
+        out[np.repeat(np.arange(len(gids)), n)[outside]] = True
+        return out
 
 
 def _table(gids, pos, att, mat, faces=None, ids=None):
@@ -389,6 +492,7 @@ class StreamedBand:
                 nm = whole["gid"][non_manifold_vertices(whole["F"], len(whole["gid"]))]
                 fixed |= np.isin(t["gid"], nm)
             VL, V32 = self._job_arrays(t)
+            fixed |= _twins(V32, t["attrs"], self.store.n_uv)
             self.ctx[k] = t
             yield VL, V32, t["F"], t["attrs"], self.weights, self.error, fixed
 
@@ -489,6 +593,7 @@ class StreamedBand:
             nm = t["gid"][non_manifold_vertices(I_local, len(t["gid"]))]  # the input's, around the piece
             fixed = np.isin(job["gid"], nm)
             VL, V32 = self._job_arrays(job)
+            fixed |= _twins(V32, job["attrs"], st.n_uv)
             self.ctx[k] = job
             yield VL, V32, local[0], job["attrs"], self.weights, e, fixed, local[1], local[2]
 

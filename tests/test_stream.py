@@ -59,6 +59,32 @@ def test_chunks_are_welded_across_their_borders_as_the_joined_model_is(rng):
             assert np.abs(d["attrs"][:, 3:6] - N[k]).max() < 1e-5
 
 
+def test_points_two_chunks_share_inside_one_of_them_are_welded_too(rng):
+    """Fins standing on a wall along its grid columns, each fin a chunk of its own: its foot's
+    vertices lie on its boundary, but inside the wall's chunk. Welded as the joined chunks
+    are (one vertex each, the foot's edges shared by three faces), small tiles (the fins and
+    the wall in different tiles) open no gap between them: 0 new boundary edges by position."""
+    n = 60
+    scan = wall(n, 20.0, 10.0, 14.0, rng)
+    grid = scan.vertices.reshape(n + 1, n + 1, 3)
+    fins = []
+    for col in (10, 25, 40):
+        P = (grid[col][None] + np.linspace(0, 1.5, 8)[:, None, None] * np.array([1.0, 0.0, 0.0])).reshape(-1, 3)
+        idx = np.arange(len(P)).reshape(8, n + 1)
+        a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+        F = np.concatenate([np.stack([a, c, b], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+        fins.append(Mesh(P, F, np.full((len(P), 3), 0.5, np.float32), f"fin {col}"))
+    chunks = chunked(scan, 5.0) + fins
+    joined, _ = weld(concatenate(chunks))
+    with read_model(BOX, iter(chunks)) as store:
+        numbers = np.unique(np.concatenate([store.load(c)["gid"] for c in range(len(store.chunks))]))
+        assert len(numbers) == joined.n_verts  # a fin's foot is the wall's vertices
+        assert len(store.boundary) == len(boundary_edges(joined.faces))
+    out, _, rep, _ = streamed(chunks, max_faces=3000)
+    assert out.n_faces < 0.3 * joined.n_faces
+    assert len(new_boundary_edges(joined, out)) == 0 == rep["new_boundary_edges"]
+
+
 def test_streamed_lod_meets_the_bound_across_tiles_and_chunks_without_cracks(rng):
     """Small tiles, so that bands are cut into tiles of several chunks, chunks larger than a
     tile are cut again and the seams are simplified a second time; the bound re-measured with
