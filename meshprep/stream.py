@@ -50,8 +50,9 @@ from .mesh import Mesh, weld
 #: a part that comes as one mesh (the filler, the ground) is cut into voxel chunks of about
 #: this many faces, so that it is read back a tile at a time too
 PART_CHUNK_FACES = 50_000
-#: chunks read back from the spool and kept for the next tiles (a tile's neighbours are near)
-CACHED_CHUNKS = 8
+#: chunks read back from the spool are kept for the next tiles and pieces (a seam piece
+#: along a tile border meets twenty chunks or so), up to this many tiles' faces in all
+CACHED_TILES = 10
 
 
 def _normalised(N):
@@ -99,8 +100,12 @@ def _twins(V32, attrs, n_uv):
     if not len(V32):
         return np.zeros(0, bool)
     key = np.hstack([V32, attrs[:, attrs.shape[1] - n_uv:]]) if n_uv else V32
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return counts[inverse.reshape(-1)] > 1
+    h = _hash_rows(key, 0)  # equal digests, equal keys but for a collision (then one more lock)
+    order = np.argsort(h, kind="stable")
+    same = np.flatnonzero(h[order[1:]] == h[order[:-1]])
+    out = np.zeros(len(V32), bool)
+    out[order[same]] = out[order[same + 1]] = True
+    return out
 
 
 def _rows_in(rows, table):
@@ -122,7 +127,7 @@ class ChunkStore:
     spool; the store is also a context manager.
     """
 
-    def __init__(self, box, first_band=10.0, max_faces=TILE_FACES, workdir=None):
+    def __init__(self, box, first_band=10.0, max_faces=TILE_FACES, workdir=None, cache_tiles=CACHED_TILES):
         self.box, self.first_band, self.max_faces = box, float(first_band), int(max_faces)
         self.all_limits = band_limits(np.inf, first_band)
         self.origin = 0.5 * (np.asarray(box.min, np.float64) + np.asarray(box.max, np.float64))
@@ -140,6 +145,7 @@ class ChunkStore:
         self.spool_bytes = 0
         self.read_seconds = 0.0
         self._cache = OrderedDict()
+        self.cache_faces = cache_tiles * self.max_faces
         self.loads = 0  # chunks read back from the spool
 
     def __enter__(self):
@@ -365,13 +371,23 @@ class ChunkStore:
         d["attrs"] = np.ascontiguousarray(np.hstack(cols).astype(np.float32))
         d["material"] = d.get("material", np.full(n, -1, np.int32))
         self._cache[c] = d
-        while len(self._cache) > CACHED_CHUNKS:
+        while len(self._cache) > 1 and sum(self.chunks[k]["faces"] for k in self._cache) > self.cache_faces:
             self._cache.popitem(last=False)
         return d
 
     def band_faces(self, c, b):
         """Chunk ``c``'s faces in band ``b`` (indices into its faces)."""
         return np.flatnonzero(self.load(c)["band"] == b)
+
+    def band_boxes(self, c, b):
+        """Chunk ``c``'s faces in band ``b`` and their boxes (in the measure's frame, around
+        :attr:`origin`), kept with the chunk while it is in the cache."""
+        d = self.load(c)
+        if ("boxes", b) not in d:
+            idx = self.band_faces(c, b)
+            T = d["V"][d["F"][idx]] - self.origin
+            d[("boxes", b)] = (idx, T.min(axis=1), T.max(axis=1))
+        return d[("boxes", b)]
 
     def gather(self, parts, b):
         """The faces of band ``b`` in ``parts`` (chunk, face indices or None for the chunk's
@@ -560,10 +576,8 @@ class StreamedBand:
                                                         p_lo, p_hi)[0]]
             parts = []
             for c in near:
-                d = st.load(c)
-                idx = st.band_faces(c, self.b)
-                T = d["V"][d["F"][idx]] - st.origin
-                idx = idx[_overlaps(T.min(axis=1), T.max(axis=1), p_lo, p_hi)]
+                idx, lo, hi = st.band_boxes(c, self.b)
+                idx = idx[_overlaps(lo, hi, p_lo, p_hi)]
                 if len(idx):
                     parts.append((c, idx))
             t = st.gather(parts, self.b)
@@ -670,11 +684,11 @@ class StreamedBand:
 
 
 def read_model(box, scan, filler=None, ground=None, first_band=10.0, max_faces=TILE_FACES, workdir=None,
-               progress=None, check_scan=None):
+               progress=None, check_scan=None, cache_tiles=CACHED_TILES):
     """A :class:`ChunkStore` of the scan's chunks (an iterable of Mesh, read one at a time,
     ``progress()`` after each), the filler and the ground (Mesh or None). ``check_scan``:
     called with the scan's box (2, 3) once it is read (e.g. the manifest's units check)."""
-    store = ChunkStore(box, first_band, max_faces, workdir)
+    store = ChunkStore(box, first_band, max_faces, workdir, cache_tiles)
     try:
         store.add("scan", _ticking(scan, progress))
         if check_scan is not None and 0 in store.part_bounds:

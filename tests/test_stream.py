@@ -33,8 +33,8 @@ def chunked(mesh, size):
     return [sub for _, sub, _ in voxel_chunks(mesh, size)]
 
 
-def streamed(chunks, ground=None, threads=1, max_faces=1500):
-    with read_model(BOX, iter(chunks), None, ground, max_faces=max_faces) as store:
+def streamed(chunks, ground=None, threads=1, max_faces=1500, cache_tiles=2):
+    with read_model(BOX, iter(chunks), None, ground, max_faces=max_faces, cache_tiles=cache_tiles) as store:
         mesh, part, _, report = lod_streamed(store, [WINDOW], 1.0, threads=threads)
         return mesh, part, report, store.n_faces
 
@@ -162,7 +162,8 @@ def test_streamed_lod_memory_grows_with_the_tile_not_the_input():
     """One scene at two scales (the larger four times the faces, in five times the chunks, at
     the same distances): the peak of the Python heap (tracemalloc, numpy's arrays included)
     of the streamed lod grows by a small part of what the whole-model lod's grows by — a few
-    tiles and seam pieces are held, and the output (a tenth of the input), not the input.
+    tiles and seam pieces are held (and chunks read back, two tiles' worth here), and the
+    output (a tenth of the input), not the input.
     Measured: the streamed 2.2 -> 3.4 MB, the whole-model 5.2 -> 21.1 MB (growths 0.075 of
     each other); holding every chunk read back (a cache without a bound) gives 0.18."""
     warm = ring(0.2, per=20, rows=10)  # the libraries' imports and first calls, before anything is traced
