@@ -120,10 +120,10 @@ def _rows_in(rows, table):
 class ChunkStore:
     """The model's parts read a chunk at a time into a spool folder (see the module's text).
 
-    ``add(name, meshes, weld_across=True)`` reads one part (``"scan"``: its chunks;
-    ``"filler"``, ``"ground"``: one mesh each, cut into voxel chunks here); the copies of a
-    border vertex are one vertex within a part, never between parts (the whole-model path
-    does not weld the filler or the ground to the scan either). ``close()`` removes the
+    ``add(name, meshes)`` reads one part (``"scan"``: its chunks), ``add_mesh(name, mesh)``
+    one that comes as one mesh (``"filler"``, ``"ground"``: cut into voxel chunks here);
+    ``finish()`` welds the copies of a point within a part, never between parts (the
+    whole-model path does not weld the filler or the ground to the scan either). ``close()`` removes the
     spool; the store is also a context manager.
     """
 
@@ -357,10 +357,10 @@ class ChunkStore:
             d = {k: z[k] for k in z.files}
         d["gid"] = self.canonical(d["gid"])
         N = _normalised(d.pop("N"))
-        at = np.searchsorted(self.border_gid, d["gid"])
-        at = np.minimum(at, len(self.border_gid) - 1)
-        on = self.border_gid[at] == d["gid"]
-        N[on] = self.border_normal[at[on]]
+        if len(self.border_gid):  # a vertex other chunks hold too: the normal of all its faces
+            at = np.minimum(np.searchsorted(self.border_gid, d["gid"]), len(self.border_gid) - 1)
+            on = self.border_gid[at] == d["gid"]
+            N[on] = self.border_normal[at[on]]
         n = len(d["V"])
         if "albedo" not in d:
             fill = FILLER_ALBEDO if self.chunks[c]["part"] and self.any_albedo else DEFAULT_ALBEDO
