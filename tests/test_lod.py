@@ -186,6 +186,30 @@ def test_new_boundary_edges_finds_a_crack():
     assert len(boundary_edges(holed.faces)) == len(boundary_edges(wall.faces)) + 3
 
 
+def bands_within(rep, full, out, box, pixel_angle_rad, pixel_error=1.0, samples=50_000):
+    """Assert each band of lod's report ``rep`` within its bound, re-measured: dense samples
+    of the band's faces of the input ``full`` lie within the bound of ``out``, and samples of
+    ``out`` within the bound of the band its face falls in by its nearest corner (its source
+    band or a farther one: a lenient but independent assignment), of ``full``; the bound is
+    ``pixel_error`` pixels of ``pixel_angle_rad`` at the band's floor. Returns the bands checked."""
+    limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
+    band_in = band_of(full.vertices, full.faces, limits, box)
+    band_out = band_of(out.vertices, out.faces, limits, box)
+    checked = 0
+    for k, b in enumerate(rep["bands"]):
+        bound = b["target_error_m"]
+        assert bound == pytest.approx(pixel_error * pixel_angle_rad * b["distance_m"][0])
+        if bound == 0 or not (band_in == k).any():
+            continue
+        there = one_sided_distance(full.vertices, full.faces[band_in == k], out.vertices, out.faces, samples)
+        assert there <= bound, (k, there, bound)
+        if (band_out == k).any():
+            back = one_sided_distance(out.vertices, out.faces[band_out == k], full.vertices, full.faces, samples)
+            assert back <= bound, (k, back, bound)
+        checked += 1
+    return checked
+
+
 def test_lod_on_the_synthetic_scene(small_scene, tmp_path):
     import subprocess
     import sys
@@ -216,21 +240,7 @@ def test_lod_on_the_synthetic_scene(small_scene, tmp_path):
     fixed, _ = REGISTRY["split"]({"filler": filler, "scan": [chunks]})
     full, _, _ = scene_model(scene, [chunks], ground, fixed["filler"])
     assert full.n_faces == rep["input_triangles"]
-    limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
-    band_in = band_of(full.vertices, full.faces, limits, scene.room)
-    band_out = band_of(out.vertices, out.faces, limits, scene.room)
-    checked = 0
-    for k, b in enumerate(rep["bands"]):
-        bound = b["target_error_m"]
-        assert bound == pytest.approx(4.0 * rep["pixel_angle_rad"] * b["distance_m"][0])
-        if bound == 0 or not (band_in == k).any():
-            continue
-        there = one_sided_distance(full.vertices, full.faces[band_in == k], out.vertices, out.faces, 50_000)
-        assert there <= bound, (k, there, bound)
-        if (band_out == k).any():
-            back = one_sided_distance(out.vertices, out.faces[band_out == k], full.vertices, full.faces, 50_000)
-            assert back <= bound, (k, back, bound)
-        checked += 1
+    checked = bands_within(rep, full, out, scene.room, rep["pixel_angle_rad"], 4.0)
     assert checked >= 4
     assert (tmp_path / "lod.png").stat().st_size > 20_000
 

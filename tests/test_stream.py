@@ -4,7 +4,6 @@ borders, simplified a tile at a time within the bound, without holding the model
 import tracemalloc
 
 import numpy as np
-import pytest
 
 from meshprep.chunks import voxel_chunks
 from meshprep.colour import FILLER_ALBEDO
@@ -12,7 +11,7 @@ from meshprep.geometry import boundary_edges
 from meshprep.lod import lod, new_boundary_edges, pixel_angle
 from meshprep.mesh import Mesh, concatenate, weld
 from meshprep.stream import lod_streamed, read_model
-from test_lod import BOX, WINDOW, band_of, one_sided_distance
+from test_lod import BOX, WINDOW, bands_within
 
 
 def wall(n, width, height, distance, rng, noise=0.0005):
@@ -107,22 +106,8 @@ def test_streamed_lod_meets_the_bound_across_tiles_and_chunks_without_cracks(rng
     key = {tuple(v): k for k, v in enumerate(whole.vertices.tolist())}
     src = np.array([key[tuple(v)] for v in out.vertices.tolist()])
     assert np.array_equal(out.albedo, whole.albedo[src])
-    limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
-    band_in = band_of(whole.vertices, whole.faces, limits, BOX)
-    band_out = band_of(out.vertices, out.faces, limits, BOX)
-    checked = 0
-    for k, b in enumerate(rep["bands"]):
-        bound = b["target_error_m"]
-        assert b["distance_m"][0] in (0.0, 10.0, 20.0, 40.0, 80.0)
-        assert bound == pytest.approx(pixel_angle(BOX, [WINDOW]) * b["distance_m"][0])  # 1 px at the band's floor
-        if bound == 0 or not (band_in == k).any():
-            continue
-        there = one_sided_distance(whole.vertices, whole.faces[band_in == k], out.vertices, out.faces, 60_000)
-        assert there <= bound, (k, there, bound)
-        if (band_out == k).any():
-            back = one_sided_distance(out.vertices, out.faces[band_out == k], whole.vertices, whole.faces, 60_000)
-            assert back <= bound, (k, back, bound)
-        checked += 1
+    assert all(b["distance_m"][0] in (0.0, 10.0, 20.0, 40.0, 80.0) for b in rep["bands"])
+    checked = bands_within(rep, whole, out, BOX, pixel_angle(BOX, [WINDOW]), 1.0, 60_000)  # 1 px at the floor
     assert checked >= 2
 
 
