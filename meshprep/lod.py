@@ -426,30 +426,20 @@ def join_seams(VL, F, error, splan, results):
     for sel in inputs:
         count[sel] += 1
     shared = np.flatnonzero(count > 1)
-    back = np.zeros(len(parts), bool)
-    checks = 0
-    while shared.size:
-        cur = [parts[k] if back[k] else new[k] for k in range(len(parts))]
-        G = np.concatenate([splan["rest"]] + cur)
+    def check(G):
         I = F[shared]
         C = _around(VL, G, I, 2 * error)
         keep, local = np.unique(np.concatenate([I, C]), return_inverse=True)
         local = local.reshape(-1, 3)
         m = BandDistance(VL[keep], local[:len(I)], error).measure(local[len(I):], check=0)
-        checks += 1
         if m.violations == 0:
-            break
+            return None
         bad = np.zeros(len(VL), bool)
         bad[keep[m.lock]] = True
         hit = bad[F].any(axis=1)
-        revert = np.array([hit[sel].any() for sel in inputs]) & ~back
-        if not revert.any():  # cannot happen: every piece back is the tiles' result
-            revert = ~back
-        back |= revert
-        if back.all():
-            break
-    cur = [parts[k] if back[k] else new[k] for k in range(len(parts))]
-    G = np.concatenate([splan["rest"]] + cur)
+        return np.array([hit[sel].any() for sel in inputs])
+
+    G, cur, back, checks = take_back(parts, new, splan["rest"], check if shared.size else None)
     return G, {"pieces": len(parts), "faces_in": splan["zone_faces"],
                "faces_out": int(sum(len(c) for c in cur)),
                "faces_at_target": int(sum(len(parts[k]) if back[k] else f["triangles_at_target"]
@@ -458,6 +448,31 @@ def join_seams(VL, F, error, splan, results):
                "pieces_reverted": int(back.sum()), "input_faces_measured": int(sum(len(s) for s in inputs)),
                "input_faces_checked_again": int(len(shared)), "checks": checks,
                "figures": [f for k, (_, f) in enumerate(results) if not back[k]]}
+
+
+def take_back(parts, new, rest, check):
+    """Join a seam pass: the faces off the seams (``rest``) and each piece's new faces;
+    ``check(joined)`` measures where the pieces meet and returns which pieces lie next to a
+    sample beyond the bound (None: none); those go back to their old faces (``parts``), and
+    again, until every sample fits (every piece back is the tiles' result, which met the
+    bound). ``check`` None: nothing to check. Returns (faces, each piece's faces, which went
+    back, checks made)."""
+    back = np.zeros(len(parts), bool)
+    checks = 0
+    while True:
+        cur = [parts[k] if back[k] else new[k] for k in range(len(parts))]
+        G = np.concatenate([rest] + cur)
+        if check is None or back.all():
+            break
+        hit = check(G)
+        checks += 1
+        if hit is None:
+            break
+        revert = hit & ~back
+        if not revert.any():  # cannot happen: every piece back is the tiles' result
+            revert = ~back
+        back |= revert
+    return G, cur, back, checks
 
 
 def band_figures(plan, results, seam=None):

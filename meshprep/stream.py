@@ -43,9 +43,10 @@ import numpy as np
 from .colour import DEFAULT_ALBEDO, FILLER_ALBEDO
 from .geometry import boundary_edges
 from .lod import (SEAM_RINGS, TILE_FACES, UV_TEXELS, _Here, _overlaps, _Processes, _tiles_at_once, band_figures,
-                  band_limits, face_room_distance, hausdorff_in_pixels, non_manifold_vertices, pixel_angle, tiles,
-                  vertex_rings)
+                  band_limits, face_room_distance, hausdorff_in_pixels, non_manifold_vertices, pixel_angle, take_back,
+                  tiles, vertex_rings)
 from .mesh import Mesh, weld
+from .normals import normalise, vertex_normal_sums
 
 #: a part that comes as one mesh (the filler, the ground) is cut into voxel chunks of about
 #: this many faces, so that it is read back a tile at a time too
@@ -53,26 +54,6 @@ PART_CHUNK_FACES = 50_000
 #: chunks read back from the spool are kept for the next tiles and pieces (a seam piece
 #: along a tile border meets twenty chunks or so), up to this many tiles' faces in all
 CACHED_TILES = 10
-
-
-def _normalised(N):
-    length = np.linalg.norm(N, axis=1)
-    ok = length > 0
-    out = np.empty_like(N)
-    out[ok] = N[ok] / length[ok, None]
-    out[~ok] = (0.0, 0.0, 1.0)
-    return out
-
-
-def _normal_sums(V, F):
-    """(n_verts, 3) float64: the sums of the adjacent faces' area-weighted normals (what
-    :func:`~meshprep.normals.vertex_normals` normalises)."""
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    N = np.zeros_like(V)
-    for a in range(3):
-        for k in range(3):
-            N[:, a] += np.bincount(F[:, k], fn[:, a], minlength=len(V))
-    return N
 
 
 def _hash_rows(rows, salt):
@@ -211,7 +192,7 @@ class ChunkStore:
         uv = np.zeros((len(V), 2)) if w.uv is None else w.uv.astype(np.float64)
         mat = np.full((len(V), 1), -1.0) if material is None else material[:, None].astype(np.float64)
         self._hashes.append(_hash_rows(np.hstack([V, uv, mat]), part))  # the weld's key, as weld() makes it
-        N = _normal_sums(V, F)
+        N = vertex_normal_sums(V, F)
         dist = face_room_distance(w, self.box)
         self.max_distance = max(self.max_distance, float(dist.max()))
         band = np.searchsorted(self.all_limits, dist, side="right") - 1
@@ -297,7 +278,7 @@ class ChunkStore:
             many = np.flatnonzero(size > 1)  # the keys of two copies or more, by their first copy
             o = np.argsort(number[first[many]])
             self.border_gid = number[first[many]][o]
-            self.border_normal = _normalised(total[many][o])
+            self.border_normal = normalise(total[many][o])
             g, ch = canon[shared], owner[shared]
             o = np.lexsort((ch, g))
             self.border_pairs = np.stack([g[o], ch[o]], axis=1)  # (vertex, chunk), by vertex
@@ -356,7 +337,7 @@ class ChunkStore:
         with np.load(self.chunks[c]["file"]) as z:
             d = {k: z[k] for k in z.files}
         d["gid"] = self.canonical(d["gid"])
-        N = _normalised(d.pop("N"))
+        N = normalise(d.pop("N"))
         if len(self.border_gid):  # a vertex other chunks hold too: the normal of all its faces
             at = np.minimum(np.searchsorted(self.border_gid, d["gid"]), len(self.border_gid) - 1)
             on = self.border_gid[at] == d["gid"]
@@ -655,22 +636,12 @@ class StreamedBand:
         new = [np.searchsorted(og, Hg).reshape(-1, 3) for Hg, _ in results]
         u, n = np.unique(np.concatenate(self.shared), return_counts=True)
         shared = u[n > 1]  # the input faces two pieces measured
-        back = np.zeros(len(self.parts), bool)
-        checks = 0
-        while shared.size:
-            cur = [self.parts[k] if back[k] else new[k] for k in range(len(self.parts))]
-            bad = self._check(np.concatenate([self.rest] + cur), shared)
-            checks += 1
-            if not bad.size:
-                break
-            revert = np.array([np.isin(ids, bad).any() for ids in self.shared]) & ~back
-            if not revert.any():  # cannot happen: every piece back is the tiles' result
-                revert = ~back
-            back |= revert
-            if back.all():
-                break
-        cur = [self.parts[k] if back[k] else new[k] for k in range(len(self.parts))]
-        G = np.concatenate([self.rest] + cur)
+
+        def check(G):
+            bad = self._check(G, shared)
+            return np.array([np.isin(ids, bad).any() for ids in self.shared]) if bad.size else None
+
+        G, cur, back, checks = take_back(self.parts, new, self.rest, check if shared.size else None)
         seam = {"pieces": len(self.parts), "faces_in": int(self.zone_faces),
                 "faces_out": int(sum(len(c) for c in cur)),
                 "faces_at_target": int(sum(len(self.parts[k]) if back[k] else f["triangles_at_target"]
