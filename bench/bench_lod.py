@@ -36,7 +36,14 @@ def scene_targets(folder, repeat=1, whole=True):
     time, a tile at a time) on 1 and 2 threads, and the whole model joined in memory on 2
     threads (``--no-stream``) beside it; one raw meshoptimizer pass over the same bands at
     the streamed output's counts; every band's two-sided distance re-measured with pymeshlab
-    (another library and sampling than lod's). Returns the figures."""
+    (another library and sampling than lod's). Returns the figures.
+
+    libigl is given one thread, as ``meshprep lod --threads 1`` gives it: the one-thread run is
+    one core (libigl reads it once a process; the two-thread runs' worker processes are one
+    thread each anyway)."""
+    import os
+
+    os.environ.setdefault("IGL_NUM_THREADS", "1")
     import meshoptimizer
 
     from meshprep.lod import _compact, face_room_distance, hausdorff, lod

@@ -569,18 +569,47 @@ class _Ready:
         return self.value
 
 
+class Task:
+    """A job that the worker makes itself: ``fn(*args)`` reads its piece (from files this
+    machine's processes share, e.g. the streamed lod's spool), enforces it and returns what the
+    band's ``done`` takes. Only :class:`_Processes` takes one: the job is then built on the
+    worker, at the same time as the others, not in the process that sends it."""
+
+    def __init__(self, fn, *args):
+        self.fn, self.args = fn, args
+
+
+def _one_thread():
+    """A worker process of :class:`_Processes` runs one thread (libigl's distance queries
+    too): the pool already has a process a core, so ``threads`` workers are ``threads``
+    cores. Set before libigl is first called in the process, which reads it once. On two
+    cores it costs nothing (medium scene, streamed lod, two workers: 51.3 s and 47.5 s, the
+    workers' CPU 75.4 s and 69.4 s, against 51.8 s and 49.4 s, 73.6 s and 70.3 s with
+    libigl on both cores in each worker)."""
+    import os
+
+    for name in ("IGL_NUM_THREADS", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ[name] = "1"
+
+
 class _Processes:
-    """:func:`enforce_piece` jobs on ``n`` spawned worker processes, as :func:`_tiles_at_once`
-    sends them (a cluster's :class:`meshprep.cluster.PieceTasks` answers the same calls)."""
+    """:func:`enforce_piece` jobs (or :class:`Task`) on ``n`` spawned worker processes, as
+    :func:`_tiles_at_once` sends them (a cluster's :class:`meshprep.cluster.PieceTasks`
+    answers the same calls, with argument tuples only)."""
+
+    takes_tasks = True
 
     def __init__(self, n):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        self.pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+        self.pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_one_thread)
         self.slots = 2 * n
 
     def submit_tile(self, job):
+        if isinstance(job, Task):
+            return self.pool.submit(job.fn, *job.args)
         return self.pool.submit(enforce_piece, *job)
 
     def tile_result(self, future):

@@ -36,6 +36,24 @@ def resolve_threads(threads=None):
     return threads
 
 
+#: the environment variables the compiled libraries below read for their thread count
+LIBRARY_THREADS = ("IGL_NUM_THREADS",)
+
+
+def pin_library_threads(threads):
+    """Give libigl (the distance queries of lod and split) ``threads`` threads, unless the
+    environment already says how many: ``--threads 1`` is then one core, not one Python
+    thread beside libigl's threads on every core (the medium scene's streamed lod, one
+    thread: 71.8 s on 84.3 s of CPU unpinned, 82.4 s on 82.4 s pinned). libigl reads the
+    variable at its first query in the process, so this is called before any work, and a
+    later call in the same process changes nothing. ``threads`` None (every core) leaves
+    the libraries' own default."""
+    if threads is None:
+        return
+    for name in LIBRARY_THREADS:
+        os.environ.setdefault(name, str(resolve_threads(threads)))
+
+
 def embree_scene(parts, robust=True):
     """An Embree scene of ``parts``: a list of ``(vertices, faces)`` — (n_verts, 3) float
     [m] already in the caller's local frame, (n_faces, 3) int — one geometry each, geometry

@@ -19,7 +19,10 @@ triangles comes as chunk files; :func:`lod_streamed` never joins them:
    read), each read back from the spool when a worker is free and enforced against its own
    input (:func:`~meshprep.lod.enforce_piece`), its border locked — the same enforcement as
    the whole-model path, on the same schedulers (:func:`~meshprep.lod._tiles_at_once`:
-   worker processes or a cluster's tasks).
+   worker processes or a cluster's tasks). Worker processes on this machine read their
+   tiles and seam pieces from the spool themselves (:meth:`ChunkStore.share`, a
+   :class:`~meshprep.lod.Task` each); a cluster's workers, which may not see the spool, are
+   sent the arrays.
 3. **Seams**: the tiles' output near the tile borders is cut into pieces; each piece is
    enforced against the input faces around it, read from the chunks whose box in the band
    meets it, with the output around them as context, and the pieces are checked where they
@@ -32,6 +35,7 @@ along chunk borders instead of by median planes); it meets the same bound, and i
 for every thread count and on a cluster.
 """
 
+import pickle
 import shutil
 import tempfile
 import time
@@ -42,9 +46,9 @@ import numpy as np
 
 from .colour import DEFAULT_ALBEDO, FILLER_ALBEDO
 from .geometry import boundary_edges
-from .lod import (SEAM_RINGS, TILE_FACES, UV_TEXELS, _Here, _overlaps, _Processes, _tiles_at_once, band_figures,
-                  band_limits, face_room_distance, hausdorff_in_pixels, non_manifold_vertices, pixel_angle, take_back,
-                  tiles, vertex_rings)
+from .lod import (SEAM_RINGS, TILE_FACES, UV_TEXELS, Task, _Here, _overlaps, _Processes, _tiles_at_once,
+                  band_figures, band_limits, enforce_piece, face_room_distance, hausdorff_in_pixels,
+                  non_manifold_vertices, pixel_angle, take_back, tiles, vertex_rings)
 from .mesh import Mesh, weld
 from .normals import normalise, vertex_normal_sums
 
@@ -128,6 +132,24 @@ class ChunkStore:
         self._cache = OrderedDict()
         self.cache_faces = cache_tiles * self.max_faces
         self.loads = 0  # chunks read back from the spool
+        self.reader = False  # a worker's copy (see share()): never removes the spool
+
+    def __getstate__(self):  # what a worker needs to read the spool back (no cache, no atlases)
+        state = self.__dict__.copy()
+        state.update(_cache=None, _hashes=None, textures=None, _atlas=None)
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._cache, self.reader = OrderedDict(), True
+
+    def share(self):
+        """After :meth:`finish`: the store's state written beside its chunks, so that the
+        worker processes of this machine read them back themselves (:func:`_store_at`);
+        returns the spool folder (str)."""
+        with open(self.dir / "store.pkl", "wb") as f:
+            pickle.dump(self, f, protocol=pickle.HIGHEST_PROTOCOL)
+        return str(self.dir)
 
     def __enter__(self):
         return self
@@ -138,7 +160,8 @@ class ChunkStore:
 
     def close(self):
         self._cache.clear()
-        shutil.rmtree(self.dir, ignore_errors=True)
+        if not self.reader:
+            shutil.rmtree(self.dir, ignore_errors=True)
 
     # -- reading ------------------------------------------------------------------------
 
@@ -431,15 +454,11 @@ class StreamedBand:
     it is sent. After :meth:`finish`, ``out`` holds the band's output vertices (numbers,
     positions, attributes, atlas) and its faces index them."""
 
-    def __init__(self, store, b, error, weights, max_faces=TILE_FACES):
+    def __init__(self, store, b, error, weights, max_faces=TILE_FACES, spool=None):
         self.store, self.b, self.error, self.weights, self.max_faces = store, b, float(error), weights, max_faces
         self.chunks = [c for c, ch in enumerate(store.chunks) if b in ch["bands"]]
+        self.spool = spool  # the store shared (ChunkStore.share): jobs are Task, read by the workers
         self.ctx = {}
-
-    def _job_arrays(self, t):
-        VL = t["V"] - self.store.origin
-        V32 = np.ascontiguousarray(VL - 0.5 * (VL.min(axis=0) + VL.max(axis=0)), np.float32)  # float32 near 0
-        return VL, V32
 
     # -- tiles --------------------------------------------------------------------------
 
@@ -479,27 +498,27 @@ class StreamedBand:
         return len(groups), self._tile_jobs(groups)
 
     def _tile_jobs(self, groups):
-        st = self.store
         for k, parts in enumerate(groups):
-            t = st.gather(parts, self.b)
-            chunks = {c for c, _ in parts}
-            fixed = non_manifold_vertices(t["F"], len(t["gid"])) | st.shared_outside(t["gid"], chunks)
-            if parts[0][1] is not None:  # one chunk's tile: the chunk's band decides what is non-manifold
-                whole = st.gather([(parts[0][0], None)], self.b)
-                nm = whole["gid"][non_manifold_vertices(whole["F"], len(whole["gid"]))]
-                fixed |= np.isin(t["gid"], nm)
-            VL, V32 = self._job_arrays(t)
-            fixed |= _twins(V32, t["attrs"], self.store.n_uv)
+            if self.spool is not None:  # read and made by the worker
+                yield Task(_spooled_tile, self.spool, self.b, parts, self.weights, self.error)
+                continue
+            job, t = _tile_job(self.store, self.b, parts, self.weights, self.error)
             self.ctx[k] = t
-            yield VL, V32, t["F"], t["attrs"], self.weights, self.error, fixed
+            yield job
 
     def done(self, k, result):
-        H, figures = result
-        t = self.ctx.pop(k)
         if self.phase == "tiles":  # the tile's output: faces by number, its vertices' rows
-            used = np.unique(H)
-            return t["gid"][H], _rows(t, used), figures
-        return t["gid"][H], figures
+            if self.spool is not None:
+                return result
+            H, figures = result
+            t = self.ctx.pop(k)
+            return t["gid"][H], _rows(t, np.unique(H)), figures
+        if self.spool is not None:
+            Hg, figures, self.shared[k] = result
+            return Hg, figures
+        H, figures = result
+        gid, self.shared[k] = self.ctx.pop(k)
+        return gid[H], figures
 
     # -- seams --------------------------------------------------------------------------
 
@@ -546,51 +565,19 @@ class StreamedBand:
         return len(self.parts), self._seam_jobs()
 
     def _seam_jobs(self):
-        from .distance import SurfaceIndex
-
-        st, e = self.store, self.error
-        OVL = self.out["V"] - st.origin
-        for k, P in enumerate(self.parts):
-            p_lo, p_hi = self.boxes[k]
-            near = [c for c in self.chunks if _overlaps(st.chunks[c]["bands"][self.b][1][None] - st.origin,
-                                                        st.chunks[c]["bands"][self.b][2][None] - st.origin,
-                                                        p_lo, p_hi)[0]]
-            parts = []
-            for c in near:
-                idx, lo, hi = st.band_boxes(c, self.b)
-                idx = idx[_overlaps(lo, hi, p_lo, p_hi)]
-                if len(idx):
-                    parts.append((c, idx))
-            t = st.gather(parts, self.b)
-            T = t["V"][t["F"]] - st.origin
-            centroid = T.mean(axis=1)
-            radius = np.linalg.norm(T - centroid[:, None], axis=2).max(axis=1)
-            dist, _ = SurfaceIndex(OVL, P).nearest(centroid)
-            sel = dist <= 2 * e + radius
-            I_local, ids, T = t["F"][sel], t["ids"][sel], T[sel]
-            I_g = t["gid"][I_local]
-            # the input faces another piece may measure too: kept for the check where pieces meet
-            lo, hi = T.min(axis=1), T.max(axis=1)
-            other = np.zeros(len(I_g), bool)
-            for j, (o_lo, o_hi) in enumerate(self.boxes):
-                if j != k and _overlaps(p_lo[None], p_hi[None], o_lo, o_hi)[0]:
-                    other |= _overlaps(lo, hi, o_lo, o_hi)
-            self.shared[k] = np.sort(ids[other])  # numbers only: 8 bytes a face, read again to check
-            if len(T):
-                i_lo, i_hi = lo.min(axis=0) - 2 * e, hi.max(axis=0) + 2 * e
-                C = self.G[(self.which != k) & _overlaps(self.G_lo, self.G_hi, i_lo, i_hi)]
-            else:
-                C = self.G[:0]
-            og = self.out["gid"]
-            rows = [_rows(self.out, np.unique(np.concatenate([P.reshape(-1), C.reshape(-1)]))), _rows(t, slice(None))]
-            job = _concat_rows(rows)
-            local = [np.searchsorted(job["gid"], x).reshape(-1, 3) for x in (og[P], I_g, og[C])]
-            nm = t["gid"][non_manifold_vertices(I_local, len(t["gid"]))]  # the input's, around the piece
-            fixed = np.isin(job["gid"], nm)
-            VL, V32 = self._job_arrays(job)
-            fixed |= _twins(V32, job["attrs"], st.n_uv)
-            self.ctx[k] = job
-            yield VL, V32, local[0], job["attrs"], self.weights, e, fixed, local[1], local[2]
+        if self.spool is not None:  # the band's output beside the chunks: each worker reads it once
+            path = Path(self.spool) / f"band{self.b}.npz"
+            np.savez(path, **{f"out_{k}": v for k, v in self.out.items()}, G=self.G, which=self.which,
+                     at=np.cumsum([len(self.rest)] + [len(P) for P in self.parts]), weights=self.weights,
+                     error=self.error, chunks=np.array(self.chunks, np.int64),
+                     boxes=np.array(self.boxes).reshape(-1, 2, 3))
+            for k in range(len(self.parts)):
+                yield Task(_spooled_seam, self.spool, self.b, k)
+            return
+        for k in range(len(self.parts)):
+            job, gid, shared = _seam_job(self.store, self, k)
+            self.ctx[k] = (gid, shared)
+            yield job
 
     # -- the band's faces ---------------------------------------------------------------
 
@@ -651,7 +638,133 @@ class StreamedBand:
                 "input_faces_checked_again": int(len(shared)), "checks": checks,
                 "figures": [f for k, (_, f) in enumerate(results) if not back[k]]}
         self.shared = self.parts = None
+        if self.spool is not None:
+            (Path(self.spool) / f"band{self.b}.npz").unlink(missing_ok=True)
         return G, band_figures(plan, self.tile_results, seam)
+
+
+def _tile_job(st, b, parts, weights, error):
+    """A tile's :func:`~meshprep.lod.enforce_piece` arguments (``parts``: (chunk, face indices
+    or None)) and its rows (:meth:`ChunkStore.gather`)."""
+    t = st.gather(parts, b)
+    chunks = {c for c, _ in parts}
+    fixed = non_manifold_vertices(t["F"], len(t["gid"])) | st.shared_outside(t["gid"], chunks)
+    if parts[0][1] is not None:  # one chunk's tile: the chunk's band decides what is non-manifold
+        whole = st.gather([(parts[0][0], None)], b)
+        nm = whole["gid"][non_manifold_vertices(whole["F"], len(whole["gid"]))]
+        fixed |= np.isin(t["gid"], nm)
+    VL, V32 = _job_arrays(st, t)
+    fixed |= _twins(V32, t["attrs"], st.n_uv)
+    return (VL, V32, t["F"], t["attrs"], weights, error, fixed), t
+
+
+def _seam_job(st, band, k):
+    """Seam piece ``k`` of ``band`` (a :class:`StreamedBand` after its seams, or the
+    :class:`_SeamState` a worker reads): its :func:`~meshprep.lod.enforce_piece` arguments,
+    its vertices' numbers, and the numbers of the input faces another piece measures too."""
+    from .distance import SurfaceIndex
+
+    e, P = band.error, band.parts[k]
+    OVL = band.out["V"] - st.origin
+    p_lo, p_hi = band.boxes[k]
+    near = [c for c in band.chunks if _overlaps(st.chunks[c]["bands"][band.b][1][None] - st.origin,
+                                                st.chunks[c]["bands"][band.b][2][None] - st.origin,
+                                                p_lo, p_hi)[0]]
+    parts = []
+    for c in near:
+        idx, lo, hi = st.band_boxes(c, band.b)
+        idx = idx[_overlaps(lo, hi, p_lo, p_hi)]
+        if len(idx):
+            parts.append((c, idx))
+    t = st.gather(parts, band.b)
+    T = t["V"][t["F"]] - st.origin
+    centroid = T.mean(axis=1)
+    radius = np.linalg.norm(T - centroid[:, None], axis=2).max(axis=1)
+    dist, _ = SurfaceIndex(OVL, P).nearest(centroid)
+    sel = dist <= 2 * e + radius
+    I_local, ids, T = t["F"][sel], t["ids"][sel], T[sel]
+    I_g = t["gid"][I_local]
+    # the input faces another piece may measure too: kept for the check where pieces meet
+    lo, hi = T.min(axis=1), T.max(axis=1)
+    other = np.zeros(len(I_g), bool)
+    for j, (o_lo, o_hi) in enumerate(band.boxes):
+        if j != k and _overlaps(p_lo[None], p_hi[None], o_lo, o_hi)[0]:
+            other |= _overlaps(lo, hi, o_lo, o_hi)
+    shared = np.sort(ids[other])  # numbers only: 8 bytes a face, read again to check
+    if len(T):
+        i_lo, i_hi = lo.min(axis=0) - 2 * e, hi.max(axis=0) + 2 * e
+        C = band.G[(band.which != k) & _overlaps(band.G_lo, band.G_hi, i_lo, i_hi)]
+    else:
+        C = band.G[:0]
+    og = band.out["gid"]
+    rows = [_rows(band.out, np.unique(np.concatenate([P.reshape(-1), C.reshape(-1)]))), _rows(t, slice(None))]
+    job = _concat_rows(rows)
+    local = [np.searchsorted(job["gid"], x).reshape(-1, 3) for x in (og[P], I_g, og[C])]
+    nm = t["gid"][non_manifold_vertices(I_local, len(t["gid"]))]  # the input's, around the piece
+    fixed = np.isin(job["gid"], nm)
+    VL, V32 = _job_arrays(st, job)
+    fixed |= _twins(V32, job["attrs"], st.n_uv)
+    return (VL, V32, local[0], job["attrs"], band.weights, e, fixed, local[1], local[2]), job["gid"], shared
+
+
+def _job_arrays(st, t):
+    VL = t["V"] - st.origin
+    V32 = np.ascontiguousarray(VL - 0.5 * (VL.min(axis=0) + VL.max(axis=0)), np.float32)  # float32 near 0
+    return VL, V32
+
+
+class _SeamState:
+    """A band's output after its tiles, as a worker reads it from the spool (what
+    :func:`_seam_job` takes of a :class:`StreamedBand`)."""
+
+    def __init__(self, path, b):
+        with np.load(path) as z:
+            self.out = {k[4:]: z[k] for k in z.files if k.startswith("out_")}
+            self.G, self.which, at = z["G"], z["which"], z["at"]
+            self.weights, self.error = z["weights"], float(z["error"])
+            self.chunks = z["chunks"].tolist()
+            self.boxes = [(x[0], x[1]) for x in z["boxes"]]
+        self.b = b
+        self.parts = [self.G[at[k]:at[k + 1]] for k in range(len(at) - 1)]
+        T = self.out["V"][self.G] - _store_at(str(Path(path).parent)).origin
+        self.G_lo, self.G_hi = T.min(axis=1), T.max(axis=1)
+
+
+#: what a worker process has read back: the store of a spool, the last bands' output
+_STORES, _SEAMS = {}, OrderedDict()
+
+
+def _store_at(spool):
+    """The :class:`ChunkStore` of the spool folder ``spool``, as :meth:`ChunkStore.share` left it."""
+    st = _STORES.get(spool)
+    if st is None:
+        _STORES.clear()
+        _SEAMS.clear()
+        with open(Path(spool) / "store.pkl", "rb") as f:
+            st = _STORES[spool] = pickle.load(f)
+    return st
+
+
+def _spooled_tile(spool, b, parts, weights, error):
+    """A tile read, enforced and answered on a worker: (faces by number, its vertices' rows, figures)."""
+    job, t = _tile_job(_store_at(spool), b, parts, weights, error)
+    H, figures = enforce_piece(*job)
+    return t["gid"][H], _rows(t, np.unique(H)), figures
+
+
+def _spooled_seam(spool, b, k):
+    """A seam piece read, enforced and answered on a worker: (faces by number, figures, the
+    input faces another piece measures too)."""
+    st = _store_at(spool)
+    band = _SEAMS.get(b)
+    if band is None:
+        band = _SEAMS[b] = _SeamState(Path(spool) / f"band{b}.npz", b)
+        while len(_SEAMS) > 2:  # two bands' seams may run at once
+            _SEAMS.popitem(last=False)
+    _SEAMS.move_to_end(b)
+    job, gid, shared = _seam_job(st, band, k)
+    H, figures = enforce_piece(*job)
+    return gid[H], figures, shared
 
 
 def read_model(box, scan, filler=None, ground=None, first_band=10.0, max_faces=TILE_FACES, workdir=None,
@@ -696,7 +809,7 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, pr
     uv_step = UV_TEXELS / max((max(t.size) for t in store.textures), default=1) if store.textured else 1.0
     n_uv = 2 if store.textured else 0
     entries, work = {}, []
-    counts = {}
+    counts, spool = {}, [None]  # spool: set below, before a band is made
     for ch in store.chunks:
         for b, (n, *_) in ch["bands"].items():
             counts[b] = counts.get(b, 0) + n
@@ -705,7 +818,7 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, pr
         weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3 + [error / uv_step] * n_uv, np.float32)
         entries[b] = {"band": b, "distance_m": [float(limits[b]), float(limits[b + 1])],
                       "target_error_m": float(error), "triangles_in": int(counts[b])}
-        work.append((b, lambda b=b, e=error, w=weights: StreamedBand(store, b, e, w, store.max_faces)))
+        work.append((b, lambda b=b, e=error, w=weights: StreamedBand(store, b, e, w, store.max_faces, spool[0])))
     work.sort(key=lambda j: -counts[j[0]])
     threads = resolve_threads(threads)
     runner = None
@@ -716,6 +829,12 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, pr
         on = runner
     else:
         on = _Processes(threads) if threads > 1 else _Here()
+    # worker processes on this machine read their tiles and seam pieces from the spool
+    # themselves, at the same time, instead of this process making every job in turn (medium
+    # scene, two workers: this process's CPU 19.5 s -> 8.4 s, the same wall time on two cores,
+    # where the work was already CPU-bound; with more workers, jobs made one at a time here
+    # would keep them waiting)
+    spool[0] = store.share() if getattr(on, "takes_tasks", False) else None
     t_simplify = time.perf_counter()
     try:
         done = _tiles_at_once(work, on)

@@ -142,3 +142,27 @@ def test_the_readme_synopsis_is_the_generated_one():
     start = text.index("(tests/test_cli.py checks it) -->\n\n") + len("(tests/test_cli.py checks it) -->\n\n")
     end = text.index("\n\n<!-- end of the generated synopsis -->")
     assert text[start:end] == synopsis(), "regenerate the README's synopsis (see the comment above it)"
+
+
+def test_threads_give_libigl_as_many_threads_unless_the_environment_says(tmp_path, monkeypatch):
+    """``--threads 1`` is one core: libigl's distance queries (lod, split) are given the
+    stage's thread count before any work; a count the environment sets stays."""
+    import os
+
+    from meshprep.errors import InputError
+    from meshprep.pipelines.command import run_files
+
+    monkeypatch.setenv("IGL_NUM_THREADS", "x")  # restored at teardown, whatever the code sets
+    monkeypatch.delenv("IGL_NUM_THREADS")
+    missing = {"mesh": tmp_path / "missing.ply", "scene": tmp_path / "missing.toml"}
+    with pytest.raises(InputError):
+        run_files("cull", missing, threads=1)
+    assert os.environ.get("IGL_NUM_THREADS") == "1"
+    monkeypatch.setenv("IGL_NUM_THREADS", "3")
+    with pytest.raises(InputError):
+        run_files("cull", missing, threads=2)
+    assert os.environ["IGL_NUM_THREADS"] == "3"
+    monkeypatch.delenv("IGL_NUM_THREADS")
+    with pytest.raises(InputError):
+        run_files("cull", missing)  # every core: libigl's own default
+    assert "IGL_NUM_THREADS" not in os.environ

@@ -148,6 +148,9 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     if stage.precheck is not None:
         stage.precheck()
     params = stage.resolve({k: v for k, v in params.items() if v is not None})
+    from meshprep.rays import pin_library_threads
+
+    pin_library_threads(params.get("threads"))
     scene_port = next((p for p in stage.takes if p.kind == "scene"), None)
     scene = None
     if scene_port is not None and _given(inputs.get(scene_port.name)):

@@ -209,6 +209,9 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
     progress = progress or Silent()
     t0 = time.perf_counter()
     params = stage_params(registry, options)
+    from meshprep.rays import pin_library_threads
+
+    pin_library_threads(options.get("threads"))
     scene = load_scene(scene_path)
     out = Path(outdir)
     if out.exists() and not out.is_dir():

@@ -66,7 +66,8 @@ def _check_date(value):
 
 # -- parameters several stages share: one declaration each -----------------------------------
 
-THREADS = Param("threads", int, None, "Worker threads for the ray casts; the result does not depend on it", low=1,
+THREADS = Param("threads", int, None, "Worker threads (the ray casts, lod's tiles, libigl's distance queries: N threads are N cores); "
+                "the result does not depend on it", low=1,
                 short="-j", cache=False, derived="every core")
 SEED = Param("seed", int, 0, "Random seed: the same seed gives the same result")
 COMPRESS = Param("compress", bool, False, "Write the GLB with EXT_meshopt_compression (meshoptimizer's codecs) and "
