@@ -808,18 +808,6 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, pr
     limits = store.limits
     uv_step = UV_TEXELS / max((max(t.size) for t in store.textures), default=1) if store.textured else 1.0
     n_uv = 2 if store.textured else 0
-    entries, work = {}, []
-    counts, spool = {}, [None]  # spool: set below, before a band is made
-    for ch in store.chunks:
-        for b, (n, *_) in ch["bands"].items():
-            counts[b] = counts.get(b, 0) + n
-    for b in sorted(counts):
-        error = pixel_error * theta * limits[b]
-        weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3 + [error / uv_step] * n_uv, np.float32)
-        entries[b] = {"band": b, "distance_m": [float(limits[b]), float(limits[b + 1])],
-                      "target_error_m": float(error), "triangles_in": int(counts[b])}
-        work.append((b, lambda b=b, e=error, w=weights: StreamedBand(store, b, e, w, store.max_faces, spool[0])))
-    work.sort(key=lambda j: -counts[j[0]])
     threads = resolve_threads(threads)
     runner = None
     if cluster is not None:
@@ -834,7 +822,18 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, pr
     # scene, two workers: this process's CPU 19.5 s -> 8.4 s, the same wall time on two cores,
     # where the work was already CPU-bound; with more workers, jobs made one at a time here
     # would keep them waiting)
-    spool[0] = store.share() if getattr(on, "takes_tasks", False) else None
+    spool = store.share() if getattr(on, "takes_tasks", False) else None
+    entries, work, counts = {}, [], {}
+    for ch in store.chunks:
+        for b, (n, *_) in ch["bands"].items():
+            counts[b] = counts.get(b, 0) + n
+    for b in sorted(counts):
+        error = pixel_error * theta * limits[b]
+        weights = np.array([error / 0.05] * 3 + [error / 0.25] * 3 + [error / uv_step] * n_uv, np.float32)
+        entries[b] = {"band": b, "distance_m": [float(limits[b]), float(limits[b + 1])],
+                      "target_error_m": float(error), "triangles_in": int(counts[b])}
+        work.append((b, lambda b=b, e=error, w=weights: StreamedBand(store, b, e, w, store.max_faces, spool)))
+    work.sort(key=lambda j: -counts[j[0]])
     t_simplify = time.perf_counter()
     try:
         done = _tiles_at_once(work, on)
