@@ -585,11 +585,11 @@ def _one_thread():
     cores. Set before libigl is first called in the process, which reads it once. On two
     cores it costs nothing (medium scene, streamed lod, two workers: 51.3 s and 47.5 s, the
     workers' CPU 75.4 s and 69.4 s, against 51.8 s and 49.4 s, 73.6 s and 70.3 s with
-    libigl on both cores in each worker)."""
-    import os
+    libigl on both cores in each worker). Forced: the worker inherits the count given to the
+    process that started the pool (:func:`~meshprep.rays.pin_library_threads`)."""
+    from .rays import pin_library_threads
 
-    for name in ("IGL_NUM_THREADS", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ[name] = "1"
+    pin_library_threads(1, force=True)
 
 
 class _Processes:

@@ -40,18 +40,22 @@ def resolve_threads(threads=None):
 LIBRARY_THREADS = ("IGL_NUM_THREADS",)
 
 
-def pin_library_threads(threads):
+def pin_library_threads(threads, force=False):
     """Give libigl (the distance queries of lod and split) ``threads`` threads, unless the
     environment already says how many: ``--threads 1`` is then one core, not one Python
     thread beside libigl's threads on every core (the medium scene's streamed lod, one
     thread: 71.8 s on 84.3 s of CPU unpinned, 82.4 s on 82.4 s pinned). libigl reads the
     variable at its first query in the process, so this is called before any work, and a
     later call in the same process changes nothing. ``threads`` None (every core) leaves
-    the libraries' own default."""
+    the libraries' own default; ``force`` overrides the environment (a worker process of a
+    pool, one core each, which inherits its parent's count)."""
     if threads is None:
         return
     for name in LIBRARY_THREADS:
-        os.environ.setdefault(name, str(resolve_threads(threads)))
+        if force:
+            os.environ[name] = str(resolve_threads(threads))
+        else:
+            os.environ.setdefault(name, str(resolve_threads(threads)))
 
 
 def embree_scene(parts, robust=True):
