@@ -85,15 +85,18 @@ class EmbreeRays:
     meshes : list of Mesh or None (None and empty meshes are left out)
     threads : int or None — worker threads for large queries (default: every core);
         results do not depend on it
+    origin : (3,) float [m] or None — Embree's frame is the scene shifted by it (float32
+        there); default the centre of the meshes' box. Scenes built in turn from parts of one
+        model share its origin, so their float32 vertices are those of the whole model's scene.
     """
 
-    def __init__(self, meshes, threads=None):
+    def __init__(self, meshes, threads=None, origin=None):
         meshes = [m for m in meshes if m is not None and m.n_faces]
         if not meshes:
             raise ValueError("no triangles to cast rays against")
         lo = np.min([m.vertices.min(axis=0) for m in meshes], axis=0)
         hi = np.max([m.vertices.max(axis=0) for m in meshes], axis=0)
-        self.origin = 0.5 * (lo + hi)
+        self.origin = 0.5 * (lo + hi) if origin is None else np.asarray(origin, np.float64).reshape(3)
         self.extent = float(np.max(hi - lo))
         self.scene = embree_scene([(m.vertices - self.origin, m.faces) for m in meshes])
         self.threads = resolve_threads(threads)

@@ -167,6 +167,163 @@ class ScanSurface:
         if self._rays is not None:
             self._rays.close()
 
+    def query(self, points, within, origins, directions):
+        """What :func:`redundant_faces` asks of a scan, in one call: the distances of
+        ``points`` (n, 3) — exact wherever they are at most ``within`` [m] — and the first
+        hits of rays from ``origins`` (m, 3) along each of ``directions`` (k, 3), unit:
+        ``(distance (n,), hit (k, m), back (k, m))``."""
+        dist = self.distance(points)
+        hit = np.zeros((len(directions), len(origins)), bool)
+        back = np.zeros_like(hit)
+        for j, d in enumerate(directions):
+            hit[j], back[j] = self.first_hits(origins, d)
+        return dist, hit, back
+
+
+#: faces of the scan :class:`ChunkedScan` holds at once (whole chunks): a group's distance
+#: index and ray scene take some hundreds of MB at this size
+GROUP_FACES = 2_000_000
+
+
+class ChunkedScan:
+    """The scan as its chunks, never joined: ``chunks`` a sequence of Mesh, each read when it
+    is asked for (the manifest's chunk files:
+    :class:`~meshprep.pipelines.artefacts.MeshFiles`). The chunks are read once to measure
+    them (faces, box, the resolution's edges), then once more for :meth:`query`, in groups of
+    consecutive chunks of about ``group_faces`` faces, each group's distance index and ray
+    scene built, used and let go in turn, so memory follows a group, not the scan.
+
+    The answers are :class:`ScanSurface`'s over the joined chunks: both work in the joined
+    scan's frame (the centre of its box), so the float32 ray scenes and the float64 distance
+    queries hold the same numbers. A point is measured against the groups whose box, grown
+    by ``within``, holds it: the least of these distances is the exact one wherever that is
+    at most ``within`` (the nearest face then lies in such a group), and more than
+    ``within`` elsewhere (inf where no group is that near). A ray is cast against the groups
+    whose box it crosses and its nearest hit is kept (on a tie, the group read first)."""
+
+    def __init__(self, chunks, threads=None, group_faces=GROUP_FACES):
+        self.chunks = chunks
+        self.threads = resolve_threads(threads)
+        self.group_faces = int(group_faces)
+        lengths, boxes, faces, every = [], [], [], []
+        for m in chunks:  # the survey: one chunk at a time
+            if not m.n_faces:
+                boxes.append(None)
+                faces.append(0)
+                continue
+            tri = m.triangles()
+            lengths.append(np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1))
+            boxes.append(m.bounds())
+            every.append((m.vertices.min(axis=0), m.vertices.max(axis=0)))
+            faces.append(m.n_faces)
+        if not lengths:
+            raise ValueError("the scan has no faces")
+        self._median = float(np.median(np.concatenate(lengths)))
+        del lengths
+        lo = np.min([b[0] for b in boxes if b is not None], axis=0)
+        hi = np.max([b[1] for b in boxes if b is not None], axis=0)
+        # the joined scan's frames: its used vertices' box for the distances (ScanSurface),
+        # every vertex's for the rays (EmbreeRays)
+        self.centre = np.array([lo, hi]).mean(axis=0)
+        self.ray_origin = 0.5 * (np.min([e[0] for e in every], axis=0) + np.max([e[1] for e in every], axis=0))
+        self.n_faces = int(sum(faces))
+        self.groups = []  # (chunk indices, box lo, box hi)
+        members, count = [], 0
+        for c, (box, n) in enumerate(zip(boxes, faces)):
+            if box is None:
+                continue
+            members.append(c)
+            count += n
+            if count >= self.group_faces:
+                self.groups.append(members)
+                members, count = [], 0
+        if members:
+            self.groups.append(members)
+        self.groups = [(g, np.min([boxes[c][0] for c in g], axis=0), np.max([boxes[c][1] for c in g], axis=0))
+                       for g in self.groups]
+        self.largest_group_faces = int(max(sum(faces[c] for c in g) for g, _, _ in self.groups))
+
+    def resolution(self):
+        """:func:`scan_resolution` of the joined chunks."""
+        return self._median
+
+    def bounds(self):
+        """(2, 3) float64: the scan's box."""
+        lo = np.min([g[1] for g in self.groups], axis=0)
+        hi = np.max([g[2] for g in self.groups], axis=0)
+        return np.array([lo, hi])
+
+    def close(self):
+        pass
+
+    def query(self, points, within, origins, directions):
+        """:meth:`ScanSurface.query`, a group of chunks at a time (the class's text)."""
+        from .distance import SurfaceIndex
+
+        points = np.asarray(points, np.float64)
+        origins = np.asarray(origins, np.float64)
+        directions = np.asarray(directions, np.float64)
+        dist = np.full(len(points), np.inf)
+        hit = np.zeros((len(directions), len(origins)), bool)
+        back = np.zeros_like(hit)
+        t_best = np.full(hit.shape, np.inf)
+        self.group_queries = []
+        for members, lo, hi in self.groups:
+            meshes = [self.chunks[c] for c in members]
+            near = np.flatnonzero(np.all((points >= lo - within) & (points <= hi + within), axis=1))
+            rays = [np.flatnonzero(_crosses(origins, d, lo, hi)) for d in directions]
+            self.group_queries.append({"faces": int(sum(m.n_faces for m in meshes)), "points": int(len(near)),
+                                       "rays": int(sum(len(r) for r in rays))})
+            if len(near):
+                first = np.cumsum([0] + [m.n_verts for m in meshes[:-1]])
+                index = SurfaceIndex(np.concatenate([m.vertices for m in meshes]) - self.centre,
+                                     np.concatenate([m.faces + k for m, k in zip(meshes, first)]))
+                dist[near] = np.minimum(dist[near], index.nearest(points[near] - self.centre)[0])
+                del index
+            if not any(len(r) for r in rays):
+                continue
+            caster = EmbreeRays(meshes, self.threads, origin=self.ray_origin)
+            try:
+                normals = [np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]) for t in (m.triangles() for m in meshes)]
+                for j, (d, r) in enumerate(zip(directions, rays)):
+                    if not len(r):
+                        continue
+                    res = caster.first_hits(origins[r], np.broadcast_to(np.asarray(d, np.float32), (len(r), 3)))
+                    h = np.flatnonzero(res["hit"])
+                    nearer = res["t"][h] < t_best[j, r[h]]
+                    h = h[nearer]
+                    i = r[h]
+                    t_best[j, i] = res["t"][h]
+                    hit[j, i] = True
+                    geom, prim = res["geom"][h], res["prim"][h]
+                    facing = np.empty(len(h))
+                    for g in np.unique(geom):
+                        sel = geom == g
+                        facing[sel] = normals[g][prim[sel]] @ d
+                    back[j, i] = facing > 0
+            finally:
+                caster.close()
+        return dist, hit, back
+
+
+def _crosses(origins, direction, lo, hi, pad=1e-6):
+    """(n,) bool: whether the ray from each of ``origins`` along ``direction`` (t > 0) meets
+    the box [lo, hi] grown by ``pad`` × its size (slab test)."""
+    size = float(np.max(hi - lo)) or 1.0
+    lo, hi = lo - pad * size - 1e-9, hi + pad * size + 1e-9
+    t0 = np.zeros(len(origins))
+    t1 = np.full(len(origins), np.inf)
+    for a in range(3):
+        da = direction[a]
+        if da == 0.0:
+            inside = (origins[:, a] >= lo[a]) & (origins[:, a] <= hi[a])
+            t1 = np.where(inside, t1, -np.inf)
+            continue
+        u, v = (lo[a] - origins[:, a]) / da, (hi[a] - origins[:, a]) / da
+        t0 = np.maximum(t0, np.minimum(u, v))
+        t1 = np.minimum(t1, np.maximum(u, v))
+    return t0 <= t1
+
 
 #: directions of the inside test: the upper hemisphere and the horizon (scans are open
 #: towards the ground, so downward rays say nothing)
@@ -185,24 +342,18 @@ def redundant_faces(mesh, scan, tol):
     """
     tri = mesh.triangles()
     c = tri.mean(axis=1)
-    dist = scan.distance(np.concatenate([tri.reshape(-1, 3), c]))
-    on = np.all(dist[: 3 * len(tri)].reshape(-1, 3) <= tol, axis=1) & (dist[3 * len(tri):] <= tol)
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
     delta = 0.5 * tol
-
-    def buried(points):
-        hits = np.zeros(len(points), int)
-        backs = np.zeros(len(points), int)
-        for d in INSIDE_DIRECTIONS:
-            h, b = scan.first_hits(points, d / np.linalg.norm(d))
-            hits += h
-            backs += b
-        return (hits >= 6) & (backs >= hits - 1)  # one stray ray (a gap, an edge) is forgiven
-
+    directions = INSIDE_DIRECTIONS / np.linalg.norm(INSIDE_DIRECTIONS, axis=1)[:, None]
     # both sides of the face must be inside: a patch over a scan hole has the solid's
     # interior on one side only (rays through the hole see back faces)
-    inside = buried(c + delta * n) & buried(c - delta * n) & ~on
+    sides = np.concatenate([c + delta * n, c - delta * n])
+    dist, hit, back = scan.query(np.concatenate([tri.reshape(-1, 3), c]), tol, sides, directions)
+    on = np.all(dist[: 3 * len(tri)].reshape(-1, 3) <= tol, axis=1) & (dist[3 * len(tri):] <= tol)
+    hits, backs = hit.sum(axis=0), back.sum(axis=0)
+    buried = (hits >= 6) & (backs >= hits - 1)  # one stray ray (a gap, an edge) is forgiven
+    inside = buried[: len(tri)] & buried[len(tri):] & ~on
     return on, inside
 
 
@@ -245,8 +396,8 @@ def split_filler(filler, max_edge, scan=None, tolerance=None, threads=None):
 def repair_filler(filler, max_edge, scan=None, tolerance=None, threads=None):
     """Repair ``filler`` (Mesh); returns a :class:`FillerRepair`.
 
-    ``scan`` : Mesh or None — the scanned surface; ``tolerance`` [m] defaults to half the scan
-    resolution; ``threads`` casts the buried test's rays (default: every core; the result does
+    ``scan`` : Mesh, :class:`ChunkedScan` (the scan's chunks, never joined) or None — the
+    scanned surface; ``tolerance`` [m] defaults to half the scan resolution; ``threads`` casts the buried test's rays (default: every core; the result does
     not depend on it). ``labels`` (n_subdivided_faces,) says what became of each face after
     subdivision: 0 kept, 1 on the scan, 2 inside the scan, 3 removed for an intersection.
     """
@@ -273,13 +424,19 @@ def repair_filler(filler, max_edge, scan=None, tolerance=None, threads=None):
               "degenerate_faces_removed": int(degenerate.sum()),
               "subdivision_iterations": int(iterations), "subdivided_triangles": int(fine.n_faces)}
     if scan is not None:
-        tol = 0.5 * scan_resolution([scan]) if tolerance is None else float(tolerance)
-        surface = ScanSurface(scan, threads=threads)
+        chunked = isinstance(scan, ChunkedScan)
+        resolution = scan.resolution() if chunked else scan_resolution([scan])
+        tol = 0.5 * resolution if tolerance is None else float(tolerance)
+        surface = scan if chunked else ScanSurface(scan, threads=threads)
         try:
             on, inside = redundant_faces(fine, surface, tol)
         finally:
             surface.close()
         report["threads"] = surface.threads
+        if chunked:
+            report["scan_groups"] = {"groups": len(scan.groups), "scan_triangles": scan.n_faces,
+                                     "largest_group_triangles": scan.largest_group_faces,
+                                     "per_group": scan.group_queries}
         labels[on], labels[inside] = 1, 2
         report.update({"scan_tolerance_m": tol, "on_scan_removed": int(on.sum()),
                        "on_scan_area_m2": float(areas[on].sum()), "inside_scan_removed": int(inside.sum()),

@@ -165,6 +165,46 @@ def test_synthetic_filler_repaired_against_the_scan(small_scene):
     assert rep["on_scan_removed"] > 0 and rep["inside_scan_removed"] > 0
 
 
+def test_the_scan_in_groups_of_chunks_answers_as_the_joined_scan(small_scene):
+    """split reads the scan a group of chunks at a time (ChunkedScan): the same distances
+    wherever they decide (within the tolerance), the same first hits, the same repair as
+    against the joined scan, with the groups a few chunks each; its box culling of rays and
+    points is what lets a group be skipped, so a cull that drops a needed group shows here."""
+    from meshprep.manifest import load_scene
+    from meshprep.split import INSIDE_DIRECTIONS, ChunkedScan, ScanSurface
+
+    out_dir, _ = small_scene
+    scene = load_scene(out_dir / "scene.toml")
+    chunks = [load_mesh(p) for p in scene.model.chunks]
+    joined = concatenate(chunks)
+    filler = load_mesh(scene.model.filler)
+    h = scan_resolution([joined])
+    grouped = ChunkedScan(chunks, group_faces=max(m.n_faces for m in chunks))
+    assert len(grouped.groups) >= 4 and grouped.resolution() == h
+    # points near the scan and far from it; rays from around the model in every direction
+    rng = np.random.default_rng(7)
+    lo, hi = joined.bounds()
+    on = joined.triangles()[rng.integers(0, joined.n_faces, 3000)].mean(axis=1) + rng.normal(0, 0.4 * h, (3000, 3))
+    points = np.concatenate([on, rng.uniform(lo - 1, hi + 1, (3000, 3))])
+    dirs = INSIDE_DIRECTIONS / np.linalg.norm(INSIDE_DIRECTIONS, axis=1)[:, None]
+    surface = ScanSurface(joined)
+    try:
+        d0, hit0, back0 = surface.query(points, h, points, dirs)
+    finally:
+        surface.close()
+    d1, hit1, back1 = grouped.query(points, h, points, dirs)
+    near = d0 <= h
+    assert near.sum() > 2000 and (~near).sum() > 1000
+    assert np.array_equal(d1[near], d0[near]) and np.all(d1[~near] > h)
+    assert hit0.sum() > 10_000 and np.array_equal(hit1, hit0) and np.array_equal(back1, back0)
+    # several groups answer: the groups' hits are not one group's
+    assert sum(q["rays"] > 0 for q in grouped.group_queries) >= 3
+    a = split_filler(filler, h, joined)
+    b = split_filler(filler, h, grouped)
+    assert np.array_equal(a[3], b[3]) and np.array_equal(a[0].faces, b[0].faces)
+    assert b[4]["scan_groups"]["groups"] == len(grouped.groups)
+
+
 def test_duplicate_faces_either_winding():
     F = np.array([[0, 1, 2], [2, 1, 0], [1, 2, 0], [0, 1, 3]])
     assert duplicate_faces(F).tolist() == [False, True, True, False]

@@ -8,7 +8,7 @@ import numpy as np
 
 from meshprep.colour import DEFAULT_ALBEDO
 from meshprep.errors import InputError
-from meshprep.mesh import Mesh, concatenate
+from meshprep.mesh import Mesh
 from meshprep.normals import vertex_normals
 from meshprep.rays import EmbreeRays
 from meshprep.shading import sh
@@ -89,7 +89,7 @@ class BakeResult:
         return BakedPackage.from_gltf_meshes(stored, self.lapse, folder)
 
 
-def _refine(mesh, layout, lapse, steps, params, occluders, chunks, inputs, progress):
+def _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress):
     """The mesh refined where its direct light changes (:mod:`meshprep.shading.refine`), its
     buffers cut again (no larger than the given ones' limit), and the refinement's report."""
     from meshprep.buffers import make_buffers
@@ -97,7 +97,7 @@ def _refine(mesh, layout, lapse, steps, params, occluders, chunks, inputs, progr
 
     per = lapse["sky_per_step"]
     sun_rgb = np.array([e["sun_irradiance_rgb"] for e in lapse["entries"][::per]], np.float64)
-    rays = occluders or EmbreeRays([chunks, inputs["ground"], inputs["filler"]], params["threads"])
+    rays = occluders or EmbreeRays(occluding, params["threads"])
     try:
         with progress.task("refining where the light changes", total=1) as advance:
             refined, report = refine(mesh, steps, sun_rgb, lambda V, N: shadow_bits(V, N, steps, rays)[0],
@@ -195,12 +195,14 @@ def bake_stage(inputs, params, progress):
     steps = np.array([e["sun_direction_enu"] for e in lapse["entries"][::per]], np.float64)
     threads = params["threads"]
     chunk_list = list(inputs["chunks"])  # read once (a scene's chunk files are read when asked for)
-    chunks = concatenate(chunk_list, name="chunks")
+    # the occluders: every chunk a geometry of its own, not joined into one more copy of the
+    # scan (no ray here asks which geometry it hit; the scene's float32 vertices are the same)
+    occluding = [*chunk_list, inputs["ground"], inputs["filler"]]
     scheduler = params.get("scheduler")
-    occluders = None if scheduler else EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
+    occluders = None if scheduler else EmbreeRays(occluding, threads)
     refine_report = None
     if params.get("refine"):  # split where the direct light changes, then cut the buffers again
-        mesh, layout, refine_report = _refine(mesh, layout, lapse, steps, params, occluders, chunks, inputs, progress)
+        mesh, layout, refine_report = _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress)
     normals = vertex_normals(mesh.vertices, mesh.faces)
     if mesh.textured:  # the interreflections see each vertex's mean albedo over its own footprint
         from meshprep.texture import vertex_albedo
@@ -215,7 +217,6 @@ def bake_stage(inputs, params, progress):
             from meshprep import cluster
 
             c = stack.enter_context(cluster.connect(scheduler))
-            occluding = [chunks, inputs["ground"], inputs["filler"]]
             blocks = -(-mesh.n_verts // cluster.SHADOW_BLOCK)
             with progress.task(f"shadow rays on {c.workers} workers", total=blocks * params["sun_samples"]) \
                     as advance:
@@ -223,7 +224,7 @@ def bake_stage(inputs, params, progress):
                     lambda d: cluster.shadow_bits(c, mesh.vertices, normals, d, occluding, advance), steps,
                     params["sun_samples"])
             if params.get("continuous_shadows"):  # a few rays a change: on this machine
-                local = EmbreeRays([chunks, inputs["ground"], inputs["filler"]], threads)
+                local = EmbreeRays(occluding, threads)
                 try:
                     times, shadow_report["continuous_shadows"] = _change_times(mesh, normals, bits, lapse, local,
                                                                                shadow_report, progress)

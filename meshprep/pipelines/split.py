@@ -3,8 +3,7 @@
 import time
 
 from meshprep.errors import InputError
-from meshprep.mesh import concatenate
-from meshprep.split import repair_filler, scan_resolution
+from meshprep.split import ChunkedScan, repair_filler
 
 from .artefacts import Picture
 
@@ -23,12 +22,13 @@ def split_stage(inputs, params, progress):
         logging.getLogger("meshprep.split").warning(
             "%s: the filler's texture atlases are dropped (the filler is repaired untextured; its vertex colour, "
             "the mean of its texels, is kept)", filler.name)
-    scan = concatenate(inputs["scan"], name="scan") if inputs.get("scan") else None
+    # the scan's chunks are read a group at a time, never joined (memory follows a group)
+    scan = ChunkedScan(inputs["scan"], threads=params["threads"]) if inputs.get("scan") else None
     max_edge = params["max_edge"]
     if max_edge is None:
         if scan is None:
             raise InputError("give --max-edge M or --scan MESH (the default max edge is the scan's resolution)")
-        max_edge = scan_resolution([scan])
+        max_edge = scan.resolution()
     extent = float(max(filler.bounds()[1] - filler.bounds()[0]))
     if extent / max_edge > 2e4:
         raise InputError(f"--max-edge {max_edge} m is too small for a filler {extent:.1f} m across "
