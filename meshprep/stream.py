@@ -102,6 +102,60 @@ def _rows_in(rows, table):
     return np.isin(a, t)
 
 
+def _chunk_arrays(w, part, box, all_limits, max_faces, path, material=None):
+    """One welded chunk ``w`` (Mesh, faces) spooled to ``path`` (npz): its positions, faces,
+    normals' sums, bands (by the faces' distance to ``box``), albedo, texture coordinates and
+    atlas (``material``: the store's atlas numbers per vertex), and its faces cut into tiles
+    where a band of it holds more than ``max_faces``; vertices numbered from 0 (the store
+    numbers them on). Returns the figures the store keeps (:meth:`ChunkStore._record`)."""
+    V, F = w.vertices, w.faces
+    used = np.unique(F)
+    lo, hi = V[used].min(axis=0), V[used].max(axis=0)
+    uv = np.zeros((len(V), 2)) if w.uv is None else w.uv.astype(np.float64)
+    mat = np.full((len(V), 1), -1.0) if material is None else material[:, None].astype(np.float64)
+    hashes = _hash_rows(np.hstack([V, uv, mat]), part)  # the weld's key, as weld() makes it
+    N = vertex_normal_sums(V, F)
+    dist = face_room_distance(w, box)
+    band = np.searchsorted(all_limits, dist, side="right") - 1
+    arrays = {"V": V, "gid": np.arange(len(V), dtype=np.int64), "F": F, "band": band.astype(np.int16), "N": N}
+    if w.albedo is not None:
+        arrays["albedo"] = w.albedo
+    if w.uv is not None:
+        arrays.update(uv=w.uv, material=material)
+    bands = {}
+    for b in np.unique(band).tolist():
+        idx = np.flatnonzero(band == b)
+        T = V[F[idx]]
+        bands[b] = (len(idx), T.min(axis=(0, 1)), T.max(axis=(0, 1)), T.mean(axis=(0, 1)))
+        if len(idx) > max_faces:  # a chunk larger than a tile: its own tiles
+            cut = tiles(V, F[idx], max_faces)
+            arrays[f"cut{b}"] = np.concatenate(cut)
+            arrays[f"cut{b}_at"] = np.cumsum([0] + [len(x) for x in cut])
+    path = Path(path)
+    np.savez(path, **arrays)
+    return {"file": path, "faces": len(F), "verts": len(V), "lo": lo, "hi": hi, "bands": bands, "hashes": hashes,
+            "max_distance": float(dist.max()), "albedo": w.albedo is not None, "name": w.name,
+            "bytes": path.stat().st_size}
+
+
+def _read_chunk(item, units, part, box, all_limits, max_faces, path):
+    """A worker's :func:`_chunk_arrays` of one untextured chunk (a Mesh, or a file read
+    here); None where it is textured (read where the atlases are gathered) or has no faces
+    once welded (a Mesh, then: the store skips it)."""
+    if isinstance(item, Mesh):
+        mesh = item
+    else:
+        from .meshio import load_mesh
+
+        mesh = load_mesh(item, units)
+    if mesh.uv is not None:
+        return None
+    w, _ = weld(mesh)
+    if not len(w.faces):
+        return None
+    return _chunk_arrays(w, part, box, all_limits, max_faces, path)
+
+
 class ChunkStore:
     """The model's parts read a chunk at a time into a spool folder (see the module's text).
 
@@ -129,6 +183,7 @@ class ChunkStore:
         self.textured_faces, self.atlases_used = 0, set()
         self.spool_bytes = 0
         self.read_seconds = 0.0
+        self._files = 0  # spool files written
         self._cache = OrderedDict()
         self.cache_faces = cache_tiles * self.max_faces
         self.loads = 0  # chunks read back from the spool
@@ -165,13 +220,80 @@ class ChunkStore:
 
     # -- reading ------------------------------------------------------------------------
 
-    def add(self, name, meshes):
-        """Read the part ``name`` from ``meshes`` (an iterable of Mesh, read one at a time)."""
+    def add(self, name, meshes, workers=None):
+        """Read the part ``name`` from ``meshes`` (an iterable of Mesh, read one at a time).
+        ``workers`` (:class:`~meshprep.lod._Processes`): the untextured chunks are welded,
+        banded and spooled by the worker processes, at the same time (a sequence of files,
+        :class:`~meshprep.pipelines.artefacts.MeshFiles`, is read by them too); the chunks
+        are numbered in reading order all the same, so the store is the one this process
+        alone makes. A textured chunk is read here, where the atlases are gathered; if the
+        first chunk of files is textured, so is every one (scans are textured throughout or
+        not at all)."""
         self.parts.append((name, self.n_verts, self.n_faces))
-        for mesh in meshes:
-            self._add(mesh, len(self.parts) - 1)
+        part = len(self.parts) - 1
+        if workers is None:
+            for mesh in meshes:
+                self._add(mesh, part)
+            return
+        t, before = time.perf_counter(), self.read_seconds
+        files = getattr(meshes, "paths", None)
+        if files is not None:
+            from .progress import Silent
 
-    def add_mesh(self, name, mesh):
+            with (meshes.progress or Silent()).task(meshes.label, total=len(files)) as advance:
+                first = meshes[0] if len(files) else None
+                if first is not None and first.uv is not None:  # textured: here, a chunk at a time
+                    self._add(first, part)
+                    advance()
+                    for k in range(1, len(files)):
+                        self._add(meshes[k], part)
+                        advance()
+                    return
+                items = ([first] if first is not None else []) + [str(f) for f in files[1:]]
+                self._add_on(workers, items, part, getattr(meshes, "units", "m"), advance)
+        else:
+            self._add_on(workers, meshes, part, "m", None)
+        self.read_seconds = before + time.perf_counter() - t  # the wall time: the chunks read at once
+
+    def _add_on(self, workers, items, part, units, advance):
+        """:meth:`add` on ``workers``: ``items`` are Mesh or file paths; at most two a worker
+        in flight, recorded in order."""
+        from collections import deque
+
+        inflight = deque()
+
+        def record():
+            item, fut = inflight.popleft()
+            meta = fut.result() if fut is not None else None
+            if meta is None and fut is not None and not isinstance(item, Mesh):  # textured: read here
+                from .meshio import load_mesh
+
+                item = load_mesh(item, units)
+            if meta is None:
+                self._add(item, part)
+            else:
+                self._record(meta, part)
+            if advance is not None:
+                advance()
+
+        for item in items:
+            if isinstance(item, Mesh) and item.uv is not None:
+                fut = None  # read here, in its turn
+            else:
+                path = self.dir / f"{self._next_file()}.npz"
+                fut = workers.pool.submit(_read_chunk, item, units, part, self.box, self.all_limits, self.max_faces,
+                                          path)
+            inflight.append((item, fut))
+            while len(inflight) > workers.slots:
+                record()
+        while inflight:
+            record()
+
+    def _next_file(self):
+        self._files += 1
+        return self._files - 1
+
+    def add_mesh(self, name, mesh, workers=None):
         """A part that comes as one mesh, cut into voxel chunks of about
         :data:`PART_CHUNK_FACES` faces (their border copies welded again here)."""
         from .chunks import iter_voxel_chunks
@@ -181,21 +303,13 @@ class ChunkStore:
         cells = int(np.ceil(np.sqrt(mesh.n_faces / PART_CHUNK_FACES)))
         size = float(np.ptp(mesh.vertices, axis=0).max()) / max(cells, 1) * (1 + 1e-9) or 1.0
         pieces = (sub for _, sub, _ in iter_voxel_chunks(mesh, size)) if cells > 1 else [mesh]
-        self.add(name, pieces)
+        self.add(name, pieces, workers)
 
     def _add(self, mesh, part):
         t = time.perf_counter()
         w, _ = weld(mesh)
-        V, F = w.vertices, w.faces
-        if not len(F):
+        if not len(w.faces):
             return
-        c = len(self.chunks)
-        used = np.unique(F)
-        lo, hi = V[used].min(axis=0), V[used].max(axis=0)
-        self.lo, self.hi = np.minimum(self.lo, lo), np.maximum(self.hi, hi)
-        plo, phi = self.part_bounds.get(part, (lo, hi))
-        self.part_bounds[part] = (np.minimum(plo, lo), np.maximum(phi, hi))
-        self.part_faces[part] = self.part_faces.get(part, 0) + len(F)
         material = None
         if w.uv is not None:
             self.any_uv = True
@@ -207,41 +321,32 @@ class ChunkStore:
                     self.textures.append(tex)
                 remap[k] = self._atlas[key]
             material = remap[w.material]
-            fm = material[F[:, 0]]
+            fm = material[w.faces[:, 0]]
             self.textured |= bool((fm >= 0).any())
             self.textured_faces += int((fm >= 0).sum())
             self.atlases_used.update(np.unique(fm[fm >= 0]).tolist())
-        gid = np.arange(self.n_verts, self.n_verts + len(V), dtype=np.int64)  # numbered in reading order
-        uv = np.zeros((len(V), 2)) if w.uv is None else w.uv.astype(np.float64)
-        mat = np.full((len(V), 1), -1.0) if material is None else material[:, None].astype(np.float64)
-        self._hashes.append(_hash_rows(np.hstack([V, uv, mat]), part))  # the weld's key, as weld() makes it
-        N = vertex_normal_sums(V, F)
-        dist = face_room_distance(w, self.box)
-        self.max_distance = max(self.max_distance, float(dist.max()))
-        band = np.searchsorted(self.all_limits, dist, side="right") - 1
-        arrays = {"V": V, "gid": gid, "F": F, "band": band.astype(np.int16), "N": N}
-        if w.albedo is not None:
-            self.any_albedo = True
-            arrays["albedo"] = w.albedo
-        if w.uv is not None:
-            arrays.update(uv=w.uv, material=material)
-        bands = {}
-        for b in np.unique(band).tolist():
-            idx = np.flatnonzero(band == b)
-            T = V[F[idx]]
-            bands[b] = (len(idx), T.min(axis=(0, 1)), T.max(axis=(0, 1)), T.mean(axis=(0, 1)))
-            if len(idx) > self.max_faces:  # a chunk larger than a tile: its own tiles
-                cut = tiles(V, F[idx], self.max_faces)
-                arrays[f"cut{b}"] = np.concatenate(cut)
-                arrays[f"cut{b}_at"] = np.cumsum([0] + [len(x) for x in cut])
-        path = self.dir / f"{c}.npz"
-        np.savez(path, **arrays)
-        self.spool_bytes += path.stat().st_size
-        self.chunks.append({"file": path, "part": part, "faces": len(F), "face0": self.n_faces, "bands": bands,
-                            "name": mesh.name, "gid0": self.n_verts, "verts": len(V)})
-        self.n_verts += len(V)
-        self.n_faces += len(F)
+        meta = _chunk_arrays(w, part, self.box, self.all_limits, self.max_faces,
+                             self.dir / f"{self._next_file()}.npz", material)
+        self._record(meta, part)
         self.read_seconds += time.perf_counter() - t
+
+    def _record(self, meta, part):
+        """A chunk spooled (:func:`_chunk_arrays`' figures) becomes the store's next chunk:
+        its vertices numbered after the last chunk's."""
+        lo, hi = meta["lo"], meta["hi"]
+        self.lo, self.hi = np.minimum(self.lo, lo), np.maximum(self.hi, hi)
+        plo, phi = self.part_bounds.get(part, (lo, hi))
+        self.part_bounds[part] = (np.minimum(plo, lo), np.maximum(phi, hi))
+        self.part_faces[part] = self.part_faces.get(part, 0) + meta["faces"]
+        self.any_albedo |= meta["albedo"]
+        self._hashes.append(meta["hashes"])
+        self.max_distance = max(self.max_distance, meta["max_distance"])
+        self.spool_bytes += meta["bytes"]
+        self.chunks.append({"file": meta["file"], "part": part, "faces": meta["faces"], "face0": self.n_faces,
+                            "bands": meta["bands"], "name": meta["name"], "gid0": self.n_verts,
+                            "verts": meta["verts"]})
+        self.n_verts += meta["verts"]
+        self.n_faces += meta["faces"]
 
     def texture_summary(self):
         """The input's atlases and textured triangles, as :meth:`Mesh.texture_summary` says
@@ -328,15 +433,16 @@ class ChunkStore:
         with a vertex no other chunk holds is in this chunk alone; the edges between shared
         vertices are counted over every chunk that holds them."""
         sole, cross, counts = [], [], []
-        shared = self.border_gid
         n_all = max(self.n_verts, 1)
+        shared = np.zeros(n_all, bool)  # a table, not np.isin: a lookup a key instead of a sort a chunk
+        shared[self.border_gid] = True
         for ch in self.chunks:
             with np.load(ch["file"]) as z:
-                g = self.canonical(z["gid"])
+                g = self.canonical(z["gid"] + ch["gid0"])
                 F = g[z["F"]]
             a, b = F.reshape(-1), F[:, [1, 2, 0]].reshape(-1)
             keys, n = np.unique(np.minimum(a, b) * n_all + np.maximum(a, b), return_counts=True)
-            both = np.isin(keys // n_all, shared) & np.isin(keys % n_all, shared)
+            both = shared[keys // n_all] & shared[keys % n_all]
             sole.append(keys[~both & (n == 1)])
             cross.append(keys[both])
             counts.append(n[both])
@@ -359,7 +465,7 @@ class ChunkStore:
         self.loads += 1
         with np.load(self.chunks[c]["file"]) as z:
             d = {k: z[k] for k in z.files}
-        d["gid"] = self.canonical(d["gid"])
+        d["gid"] = self.canonical(d["gid"] + self.chunks[c]["gid0"])  # spooled from 0
         N = normalise(d.pop("N"))
         if len(self.border_gid):  # a vertex other chunks hold too: the normal of all its faces
             at = np.minimum(np.searchsorted(self.border_gid, d["gid"]), len(self.border_gid) - 1)
@@ -768,19 +874,21 @@ def _spooled_seam(spool, b, k):
 
 
 def read_model(box, scan, filler=None, ground=None, first_band=10.0, max_faces=TILE_FACES, workdir=None,
-               progress=None, check_scan=None, cache_tiles=CACHED_TILES):
+               progress=None, check_scan=None, cache_tiles=CACHED_TILES, workers=None):
     """A :class:`ChunkStore` of the scan's chunks (an iterable of Mesh, read one at a time,
     ``progress()`` after each), the filler and the ground (Mesh or None). ``check_scan``:
-    called with the scan's box (2, 3) once it is read (e.g. the manifest's units check)."""
+    called with the scan's box (2, 3) once it is read (e.g. the manifest's units check).
+    ``workers`` (:class:`~meshprep.lod._Processes`, the ones :func:`lod_streamed` is then
+    given): the chunks are read on them (:meth:`ChunkStore.add`); the same store."""
     store = ChunkStore(box, first_band, max_faces, workdir, cache_tiles)
     try:
-        store.add("scan", _ticking(scan, progress))
+        store.add("scan", scan if progress is None else _ticking(scan, progress), workers)
         if check_scan is not None and 0 in store.part_bounds:
             check_scan(np.array(store.part_bounds[0]))
         if filler is not None:
-            store.add_mesh("filler", filler)
+            store.add_mesh("filler", filler, workers)
         if ground is not None:
-            store.add_mesh("ground", ground)
+            store.add_mesh("ground", ground, workers)
         return store.finish()
     except BaseException:
         store.close()
@@ -794,12 +902,15 @@ def _ticking(meshes, progress):
             progress()
 
 
-def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, progress=None, name="scene"):
+def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, progress=None, name="scene",
+                 workers=None):
     """Enforced banded lod of the model in ``store`` (:class:`ChunkStore`, finished), a tile at
     a time. Returns ``(mesh, part, band, report)``: the part of each output face (an index
     into ``store.parts``) and the band it was simplified in; the report as
     :func:`meshprep.lod.lod` writes it (``stream`` adds what was read and spooled) with the
-    new boundary edges (by vertex number: the input's are known from the reading)."""
+    new boundary edges (by vertex number: the input's are known from the reading).
+    ``workers``: worker processes to use (those that read the chunks, :func:`read_model`),
+    left running; default: ``threads`` of them started here."""
     from .rays import resolve_threads
 
     t0 = time.perf_counter()
@@ -815,6 +926,8 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, pr
 
         runner = PieceTasks(cluster, progress)
         on = runner
+    elif workers is not None:  # the caller's worker processes (read_model's), left running
+        on = workers
     else:
         on = _Processes(threads) if threads > 1 else _Here()
     # worker processes on this machine read their tiles and seam pieces from the spool
@@ -838,7 +951,7 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, cluster=None, pr
     try:
         done = _tiles_at_once(work, on)
     finally:
-        if cluster is None and threads > 1:
+        if cluster is None and workers is None and threads > 1:
             on.close()
     t_simplify = time.perf_counter() - t_simplify
     rows, faces, bands, face_band = [], [], [], []

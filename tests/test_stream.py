@@ -33,9 +33,87 @@ def chunked(mesh, size):
 
 
 def streamed(chunks, ground=None, threads=1, max_faces=1500, cache_tiles=2):
-    with read_model(BOX, iter(chunks), None, ground, max_faces=max_faces, cache_tiles=cache_tiles) as store:
-        mesh, part, _, report = lod_streamed(store, [WINDOW], 1.0, threads=threads)
+    """The streamed lod as the stage runs it: on ``threads`` > 1, the same worker processes
+    read the chunks and simplify the tiles."""
+    import contextlib
+
+    from meshprep.lod import _Processes
+
+    with contextlib.ExitStack() as stack:
+        workers = None
+        if threads > 1:
+            workers = _Processes(threads)
+            stack.callback(workers.close)
+        store = stack.enter_context(read_model(BOX, iter(chunks), None, ground, max_faces=max_faces,
+                                               cache_tiles=cache_tiles, workers=workers))
+        mesh, part, _, report = lod_streamed(store, [WINDOW], 1.0, threads=threads, workers=workers)
         return mesh, part, report, store.n_faces
+
+
+def _store_figures(store):
+    """Everything a finished store holds, arrays as lists, the chunks' spooled arrays too."""
+    chunks = [{k: v for k, v in ch.items() if k != "file"} for ch in store.chunks]
+    for ch in chunks:
+        ch["bands"] = {b: (n, lo.tolist(), hi.tolist(), c.tolist()) for b, (n, lo, hi, c) in ch["bands"].items()}
+    loaded = [{k: np.asarray(v).tolist() for k, v in store.load(c).items() if isinstance(k, str)}
+              for c in range(len(store.chunks))]
+    return {"chunks": chunks, "loaded": loaded, "alias": (store.alias_from.tolist(), store.alias_to.tolist()),
+            "boundary": store.boundary.tolist(), "border": (store.border_gid.tolist(), store.border_normal.tolist()),
+            "pairs": store.border_pairs.tolist(), "parts": store.parts, "faces": store.part_faces,
+            "textures": [t.key() for t in store.textures], "textured": store.textured,
+            "limits": store.limits.tolist()}
+
+
+def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path, monkeypatch):
+    """The worker processes weld, band and spool the chunks at the same time, files or
+    meshes, and the ground cut into voxel chunks; a textured chunk among them is read here.
+    The store is the one this process makes alone: every chunk's numbers, bands, spooled
+    arrays, the weld across chunks, the boundary."""
+    from meshprep.lod import _Processes
+    from meshprep.meshio import write_mesh
+    from meshprep.pipelines.artefacts import MeshFiles
+    from meshprep.texture import Texture
+
+    chunks = chunked(wall(40, 20.0, 10.0, 14.0, rng), 4.0)
+    tex = Texture("t", rng.integers(0, 255, (4, 4, 3), dtype=np.uint8))
+    m = chunks[3]
+    chunks[3] = Mesh(m.vertices, m.faces, m.albedo, m.name, uv=rng.random((m.n_verts, 2)).astype(np.float32),
+                     material=np.zeros(m.n_verts, np.int32), textures=[tex])
+    import meshprep.stream as stream
+
+    monkeypatch.setattr(stream, "PART_CHUNK_FACES", 200)  # the ground in nine voxel chunks or so
+    x, y = np.meshgrid(np.linspace(-30, 30, 31), np.linspace(-30, 30, 31), indexing="ij")
+    idx = np.arange(31 * 31).reshape(31, 31)
+    a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+    ground = Mesh(np.stack([x, y, np.full_like(x, -0.5)], -1).reshape(-1, 3),
+                  np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]),
+                  None, "ground")
+    paths = []
+    for k, c in enumerate(chunks):
+        if c.uv is None:
+            paths.append(tmp_path / f"c{k:02d}.ply")
+            write_mesh(paths[-1], c)
+    files = MeshFiles(paths)
+    plain = [c for c in chunks if c.uv is None]
+    with read_model(BOX, iter(chunks), None, ground) as here:
+        expected = _store_figures(here)
+    with read_model(BOX, iter(plain), None, ground) as here_plain:
+        expected_plain = _store_figures(here_plain)
+    with read_model(BOX, files, None, ground) as files_here:
+        expected_files = _store_figures(files_here)
+    workers = _Processes(2)
+    try:
+        with read_model(BOX, iter(chunks), None, ground, workers=workers) as there:
+            assert _store_figures(there) == expected
+            assert there.textured and len(there.chunks) > len(chunks) + 5  # the ground's voxel chunks too
+        with read_model(BOX, files, None, ground, workers=workers) as there:
+            got = _store_figures(there)
+        assert got == expected_files
+    finally:
+        workers.close()
+    # the files are the untextured meshes written: as many chunks, vertices, faces
+    count = [(c["faces"], c["verts"], c["gid0"]) for c in expected_files["chunks"]]
+    assert count == [(c["faces"], c["verts"], c["gid0"]) for c in expected_plain["chunks"]]
 
 
 def test_chunks_are_welded_across_their_borders_as_the_joined_model_is(rng):

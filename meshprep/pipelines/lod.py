@@ -74,14 +74,21 @@ def lod_stage(inputs, params, progress):
 def _streamed(scene, inputs, params, c, label, progress, stack):
     """The streamed lod (:mod:`meshprep.stream`): the chunks read one at a time into a spool
     next to nothing else, then simplified a tile at a time. Returns (mesh, report)."""
+    from meshprep.lod import _Processes
+    from meshprep.rays import resolve_threads
     from meshprep.stream import lod_streamed, read_model
 
+    threads = resolve_threads(params.get("threads"))
+    workers = None
+    if c is None and threads > 1:  # the same worker processes read the chunks, then simplify the tiles
+        workers = _Processes(threads)
+        stack.callback(workers.close)
     store = stack.enter_context(read_model(
         scene.room, inputs["chunks"], inputs["filler"], inputs["ground"], params.get("first_band", 10.0),
-        check_scan=lambda bounds: scene.check_model_bounds(bounds)))
+        check_scan=lambda bounds: scene.check_model_bounds(bounds), workers=workers))
     advance = stack.enter_context(progress.task(label, total=None if c else 1))
-    out_mesh, part, _, report = lod_streamed(store, scene.windows, params.get("pixel_error", 1.0),
-                                          params.get("threads"), cluster=c, progress=advance if c else None)
+    out_mesh, part, _, report = lod_streamed(store, scene.windows, params.get("pixel_error", 1.0), threads,
+                                             cluster=c, progress=advance if c else None, workers=workers)
     if c is None:
         advance()
     names = [name for name, _, _ in store.parts]
