@@ -66,6 +66,8 @@ def _load(port, value):
     kind = KINDS[port.kind]
     if kind.load is None:
         raise InputError(f"{port.cli}: cannot be read from a file")
+    if port.multiple and port.kind == "meshes":  # read when the stage asks (split: a group at a time)
+        return artefacts.MeshFiles(value, label=f"reading {port.cli}")
     if port.multiple:
         return [kind.load(v) for v in value]
     return kind.load(value)
