@@ -106,8 +106,9 @@ def _chunk_arrays(w, part, box, all_limits, max_faces, path, material=None):
     """One welded chunk ``w`` (Mesh, faces) spooled to ``path`` (npz): its positions, faces,
     normals' sums, bands (by the faces' distance to ``box``), albedo, texture coordinates and
     atlas (``material``: the store's atlas numbers per vertex), and its faces cut into tiles
-    where a band of it holds more than ``max_faces``; vertices numbered from 0 (the store
-    numbers them on). Returns the figures the store keeps (:meth:`ChunkStore._record`)."""
+    where a band of it holds more than ``max_faces`` (its vertices' numbers are the store's:
+    the chunk's first number on). Returns the figures the store keeps
+    (:meth:`ChunkStore._record`)."""
     V, F = w.vertices, w.faces
     used = np.unique(F)
     lo, hi = V[used].min(axis=0), V[used].max(axis=0)
@@ -117,7 +118,7 @@ def _chunk_arrays(w, part, box, all_limits, max_faces, path, material=None):
     N = vertex_normal_sums(V, F)
     dist = face_room_distance(w, box)
     band = np.searchsorted(all_limits, dist, side="right") - 1
-    arrays = {"V": V, "gid": np.arange(len(V), dtype=np.int64), "F": F, "band": band.astype(np.int16), "N": N}
+    arrays = {"V": V, "F": F, "band": band.astype(np.int16), "N": N}
     if w.albedo is not None:
         arrays["albedo"] = w.albedo
     if w.uv is not None:
@@ -438,8 +439,7 @@ class ChunkStore:
         shared[self.border_gid] = True
         for ch in self.chunks:
             with np.load(ch["file"]) as z:
-                g = self.canonical(z["gid"] + ch["gid0"])
-                F = g[z["F"]]
+                F = self.canonical(ch["gid0"] + np.arange(ch["verts"], dtype=np.int64))[z["F"]]
             a, b = F.reshape(-1), F[:, [1, 2, 0]].reshape(-1)
             keys, n = np.unique(np.minimum(a, b) * n_all + np.maximum(a, b), return_counts=True)
             both = shared[keys // n_all] & shared[keys % n_all]
@@ -465,7 +465,8 @@ class ChunkStore:
         self.loads += 1
         with np.load(self.chunks[c]["file"]) as z:
             d = {k: z[k] for k in z.files}
-        d["gid"] = self.canonical(d["gid"] + self.chunks[c]["gid0"])  # spooled from 0
+        ch = self.chunks[c]
+        d["gid"] = self.canonical(ch["gid0"] + np.arange(ch["verts"], dtype=np.int64))
         N = normalise(d.pop("N"))
         if len(self.border_gid):  # a vertex other chunks hold too: the normal of all its faces
             at = np.minimum(np.searchsorted(self.border_gid, d["gid"]), len(self.border_gid) - 1)
