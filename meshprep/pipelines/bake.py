@@ -195,11 +195,15 @@ def bake_stage(inputs, params, progress):
     steps = np.array([e["sun_direction_enu"] for e in lapse["entries"][::per]], np.float64)
     threads = params["threads"]
     chunk_list = list(inputs["chunks"])  # read once (a scene's chunk files are read when asked for)
+    crs = reference_system(scene, chunk_list)
     # the occluders: every chunk a geometry of its own, not joined into one more copy of the
     # scan (no ray here asks which geometry it hit; the scene's float32 vertices are the same)
     occluding = [*chunk_list, inputs["ground"], inputs["filler"]]
+    del chunk_list
     scheduler = params.get("scheduler")
     occluders = None if scheduler else EmbreeRays(occluding, threads)
+    if occluders is not None:  # Embree holds its own float32 copy: the float64 chunks can go
+        occluding = None
     refine_report = None
     if params.get("refine"):  # split where the direct light changes, then cut the buffers again
         mesh, layout, refine_report = _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress)
@@ -324,7 +328,7 @@ def bake_stage(inputs, params, progress):
             1 for m in gl if m.get("texture") is not None),
             "image_bytes": int(sum(len(t.image_bytes()[0]) for t in used.values()))}
     return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)),
-                                  reference_system(scene, chunk_list))}, report
+                                  crs)}, report
 
 
 def bake_summary(r):
