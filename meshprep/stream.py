@@ -102,18 +102,23 @@ def _rows_in(rows, table):
     return np.isin(a, t)
 
 
-def _chunk_arrays(w, part, box, all_limits, max_faces, path, material=None):
+def _chunk_arrays(w, part, box, all_limits, max_faces, path, known=None):
     """One welded chunk ``w`` (Mesh, faces) spooled to ``path`` (npz): its positions, faces,
     normals' sums, bands (by the faces' distance to ``box``), albedo, texture coordinates and
-    atlas (``material``: the store's atlas numbers per vertex), and its faces cut into tiles
-    where a band of it holds more than ``max_faces`` (its vertices' numbers are the store's:
-    the chunk's first number on). Returns the figures the store keeps
-    (:meth:`ChunkStore._record`)."""
+    atlas per vertex (the chunk's own numbers: the store keeps each chunk's map to its
+    atlases, :meth:`ChunkStore._record`), and its faces cut into tiles where a band of it
+    holds more than ``max_faces`` (its vertices' numbers are the store's: the chunk's first
+    number on). Returns the figures the store keeps: with the atlases' keys, the atlases
+    whose key is not in ``known`` (a set; None: every atlas) and the faces on each atlas."""
     V, F = w.vertices, w.faces
     used = np.unique(F)
     lo, hi = V[used].min(axis=0), V[used].max(axis=0)
     uv = np.zeros((len(V), 2)) if w.uv is None else w.uv.astype(np.float64)
-    mat = np.full((len(V), 1), -1.0) if material is None else material[:, None].astype(np.float64)
+    keys = [t.key() for t in w.textures] if w.uv is not None else []
+    mat = np.full((len(V), 1), -1.0)
+    if w.uv is not None:  # in the digest an atlas is its key's first 52 bits: the same in every process
+        ids = np.array([float(int(k[:13], 16)) for k in keys] + [-1.0])  # ids[-1] = -1
+        mat = ids[w.material][:, None]
     hashes = _hash_rows(np.hstack([V, uv, mat]), part)  # the weld's key, as weld() makes it
     N = vertex_normal_sums(V, F)
     dist = face_room_distance(w, box)
@@ -121,8 +126,11 @@ def _chunk_arrays(w, part, box, all_limits, max_faces, path, material=None):
     arrays = {"V": V, "F": F, "band": band.astype(np.int16), "N": N}
     if w.albedo is not None:
         arrays["albedo"] = w.albedo
+    atlas_faces = None
     if w.uv is not None:
-        arrays.update(uv=w.uv, material=material)
+        arrays.update(uv=w.uv, material=w.material)
+        fm = w.material[F[:, 0]]
+        atlas_faces = np.bincount(fm[fm >= 0], minlength=len(keys))
     bands = {}
     for b in np.unique(band).tolist():
         idx = np.flatnonzero(band == b)
@@ -134,27 +142,27 @@ def _chunk_arrays(w, part, box, all_limits, max_faces, path, material=None):
             arrays[f"cut{b}_at"] = np.cumsum([0] + [len(x) for x in cut])
     path = Path(path)
     np.savez(path, **arrays)
+    textures = {k: t for k, t in zip(keys, w.textures) if known is None or k not in known}
     return {"file": path, "faces": len(F), "verts": len(V), "lo": lo, "hi": hi, "bands": bands, "hashes": hashes,
             "max_distance": float(dist.max()), "albedo": w.albedo is not None, "name": w.name,
-            "bytes": path.stat().st_size}
+            "bytes": path.stat().st_size, "uv": w.uv is not None, "atlas_keys": keys, "atlases": textures,
+            "atlas_faces": atlas_faces}
 
 
-def _read_chunk(item, units, part, box, all_limits, max_faces, path):
-    """A worker's :func:`_chunk_arrays` of one untextured chunk (a Mesh, or a file read
-    here); None where it is textured (read where the atlases are gathered) or has no faces
-    once welded (a Mesh, then: the store skips it)."""
+def _read_chunk(item, units, part, box, all_limits, max_faces, path, known):
+    """A worker's :func:`_chunk_arrays` of one chunk (a Mesh, or a file read here; its
+    atlases sent back where their key is not in ``known``); None where it has no faces once
+    welded (the store skips it)."""
     if isinstance(item, Mesh):
         mesh = item
     else:
         from .meshio import load_mesh
 
         mesh = load_mesh(item, units)
-    if mesh.uv is not None:
-        return None
     w, _ = weld(mesh)
     if not len(w.faces):
         return None
-    return _chunk_arrays(w, part, box, all_limits, max_faces, path)
+    return _chunk_arrays(w, part, box, all_limits, max_faces, path, known)
 
 
 class ChunkStore:
@@ -223,13 +231,12 @@ class ChunkStore:
 
     def add(self, name, meshes, workers=None):
         """Read the part ``name`` from ``meshes`` (an iterable of Mesh, read one at a time).
-        ``workers`` (:class:`~meshprep.lod._Processes`): the untextured chunks are welded,
-        banded and spooled by the worker processes, at the same time (a sequence of files,
+        ``workers`` (:class:`~meshprep.lod._Processes`): the chunks are welded, banded and
+        spooled by the worker processes, at the same time (a sequence of files,
         :class:`~meshprep.pipelines.artefacts.MeshFiles`, is read by them too); the chunks
         are numbered in reading order all the same, so the store is the one this process
-        alone makes. A textured chunk is read here, where the atlases are gathered; if the
-        first chunk of files is textured, so is every one (scans are textured throughout or
-        not at all)."""
+        alone makes. An atlas comes back from a worker once (its key unknown here when the
+        chunk was sent); a textured Mesh given in memory is read here, where its atlases are."""
         self.parts.append((name, self.n_verts, self.n_faces))
         part = len(self.parts) - 1
         if workers is None:
@@ -242,16 +249,7 @@ class ChunkStore:
             from .progress import Silent
 
             with (meshes.progress or Silent()).task(meshes.label, total=len(files)) as advance:
-                first = meshes[0] if len(files) else None
-                if first is not None and first.uv is not None:  # textured: here, a chunk at a time
-                    self._add(first, part)
-                    advance()
-                    for k in range(1, len(files)):
-                        self._add(meshes[k], part)
-                        advance()
-                    return
-                items = ([first] if first is not None else []) + [str(f) for f in files[1:]]
-                self._add_on(workers, items, part, getattr(meshes, "units", "m"), advance)
+                self._add_on(workers, [str(f) for f in files], part, getattr(meshes, "units", "m"), advance)
         else:
             self._add_on(workers, meshes, part, "m", None)
         self.read_seconds = before + time.perf_counter() - t  # the wall time: the chunks read at once
@@ -265,25 +263,22 @@ class ChunkStore:
 
         def record():
             item, fut = inflight.popleft()
-            meta = fut.result() if fut is not None else None
-            if meta is None and fut is not None and not isinstance(item, Mesh):  # textured: read here
-                from .meshio import load_mesh
-
-                item = load_mesh(item, units)
-            if meta is None:
+            if fut is None:
                 self._add(item, part)
             else:
-                self._record(meta, part)
+                meta = fut.result()
+                if meta is not None:
+                    self._record(meta, part)
             if advance is not None:
                 advance()
 
         for item in items:
             if isinstance(item, Mesh) and item.uv is not None:
-                fut = None  # read here, in its turn
+                fut = None  # read here, in its turn: its atlases are here already
             else:
                 path = self.dir / f"{self._next_file()}.npz"
                 fut = workers.pool.submit(_read_chunk, item, units, part, self.box, self.all_limits, self.max_faces,
-                                          path)
+                                          path, set(self._atlas))
             inflight.append((item, fut))
             while len(inflight) > workers.slots:
                 record()
@@ -311,29 +306,27 @@ class ChunkStore:
         w, _ = weld(mesh)
         if not len(w.faces):
             return
-        material = None
-        if w.uv is not None:
-            self.any_uv = True
-            remap = np.full(len(w.textures) + 1, -1, np.int32)  # remap[-1] = -1
-            for k, tex in enumerate(w.textures):
-                key = tex.key()
-                if key not in self._atlas:
-                    self._atlas[key] = len(self.textures)
-                    self.textures.append(tex)
-                remap[k] = self._atlas[key]
-            material = remap[w.material]
-            fm = material[w.faces[:, 0]]
-            self.textured |= bool((fm >= 0).any())
-            self.textured_faces += int((fm >= 0).sum())
-            self.atlases_used.update(np.unique(fm[fm >= 0]).tolist())
         meta = _chunk_arrays(w, part, self.box, self.all_limits, self.max_faces,
-                             self.dir / f"{self._next_file()}.npz", material)
+                             self.dir / f"{self._next_file()}.npz", set(self._atlas))
         self._record(meta, part)
         self.read_seconds += time.perf_counter() - t
 
     def _record(self, meta, part):
         """A chunk spooled (:func:`_chunk_arrays`' figures) becomes the store's next chunk:
         its vertices numbered after the last chunk's."""
+        atlas = None
+        if meta["uv"]:  # the chunk's atlases -> the store's, new ones kept
+            self.any_uv = True
+            atlas = np.full(len(meta["atlas_keys"]) + 1, -1, np.int32)  # atlas[-1] = -1
+            for k, key in enumerate(meta["atlas_keys"]):
+                if key not in self._atlas:
+                    self._atlas[key] = len(self.textures)
+                    self.textures.append(meta["atlases"][key])
+                atlas[k] = self._atlas[key]
+            on = np.flatnonzero(meta["atlas_faces"])
+            self.textured |= bool(len(on))
+            self.textured_faces += int(meta["atlas_faces"].sum())
+            self.atlases_used.update(atlas[on].tolist())
         lo, hi = meta["lo"], meta["hi"]
         self.lo, self.hi = np.minimum(self.lo, lo), np.maximum(self.hi, hi)
         plo, phi = self.part_bounds.get(part, (lo, hi))
@@ -345,7 +338,7 @@ class ChunkStore:
         self.spool_bytes += meta["bytes"]
         self.chunks.append({"file": meta["file"], "part": part, "faces": meta["faces"], "face0": self.n_faces,
                             "bands": meta["bands"], "name": meta["name"], "gid0": self.n_verts,
-                            "verts": meta["verts"]})
+                            "verts": meta["verts"], "atlas": atlas})
         self.n_verts += meta["verts"]
         self.n_faces += meta["faces"]
 
@@ -386,7 +379,8 @@ class ChunkStore:
             with np.load(ch["file"]) as z:
                 V, N = z["V"][i], z["N"][i]
                 uv = z["uv"][i].astype(np.float64) if "uv" in z.files else np.zeros((len(i), 2))
-                mat = z["material"][i, None].astype(np.float64) if "material" in z.files else np.full((len(i), 1), -1.0)
+                mat = ch["atlas"][z["material"][i, None]].astype(np.float64) if "material" in z.files else \
+                    np.full((len(i), 1), -1.0)
             keys.append(np.hstack([np.full((len(i), 1), float(ch["part"])), V + 0.0, uv, mat]))
             sums.append(N)
             owner.append(np.full(len(i), c, np.int64))
@@ -480,7 +474,7 @@ class ChunkStore:
         if self.textured:
             cols.append(d["uv"] if "uv" in d else np.zeros((n, 2), np.float32))
         d["attrs"] = np.ascontiguousarray(np.hstack(cols).astype(np.float32))
-        d["material"] = d.get("material", np.full(n, -1, np.int32))
+        d["material"] = ch["atlas"][d["material"]] if "material" in d else np.full(n, -1, np.int32)
         self._cache[c] = d
         while len(self._cache) > 1 and sum(self.chunks[k]["faces"] for k in self._cache) > self.cache_faces:
             self._cache.popitem(last=False)

@@ -55,6 +55,7 @@ def _store_figures(store):
     chunks = [{k: v for k, v in ch.items() if k != "file"} for ch in store.chunks]
     for ch in chunks:
         ch["bands"] = {b: (n, lo.tolist(), hi.tolist(), c.tolist()) for b, (n, lo, hi, c) in ch["bands"].items()}
+        ch["atlas"] = None if ch["atlas"] is None else ch["atlas"].tolist()
     loaded = [{k: np.asarray(v).tolist() for k, v in store.load(c).items() if isinstance(k, str)}
               for c in range(len(store.chunks))]
     return {"chunks": chunks, "loaded": loaded, "alias": (store.alias_from.tolist(), store.alias_to.tolist()),
@@ -66,19 +67,22 @@ def _store_figures(store):
 
 def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path, monkeypatch):
     """The worker processes weld, band and spool the chunks at the same time, files or
-    meshes, and the ground cut into voxel chunks; a textured chunk among them is read here.
-    The store is the one this process makes alone: every chunk's numbers, bands, spooled
-    arrays, the weld across chunks, the boundary."""
+    meshes, and the ground cut into voxel chunks; textured chunks among them (two atlases,
+    one of them on two chunks) send their atlases back. The store is the one this process
+    makes alone: every chunk's numbers, bands, spooled arrays and atlases, the weld across
+    chunks, the boundary; and each textured chunk reads back on its own atlas."""
     from meshprep.lod import _Processes
     from meshprep.meshio import write_mesh
     from meshprep.pipelines.artefacts import MeshFiles
     from meshprep.texture import Texture
 
     chunks = chunked(wall(40, 20.0, 10.0, 14.0, rng), 4.0)
-    tex = Texture("t", rng.integers(0, 255, (4, 4, 3), dtype=np.uint8))
-    m = chunks[3]
-    chunks[3] = Mesh(m.vertices, m.faces, m.albedo, m.name, uv=rng.random((m.n_verts, 2)).astype(np.float32),
-                     material=np.zeros(m.n_verts, np.int32), textures=[tex])
+    atlases = [Texture(name, rng.integers(0, 255, (4, 4, 3), dtype=np.uint8)) for name in "AB"]
+    painted = {3: 0, 5: 1, 7: 0}  # chunk -> its atlas
+    for k, a in painted.items():
+        m = chunks[k]
+        chunks[k] = Mesh(m.vertices, m.faces, m.albedo, m.name, uv=rng.random((m.n_verts, 2)).astype(np.float32),
+                         material=np.zeros(m.n_verts, np.int32), textures=[atlases[a]])
     import meshprep.stream as stream
 
     monkeypatch.setattr(stream, "PART_CHUNK_FACES", 200)  # the ground in nine voxel chunks or so
@@ -90,30 +94,30 @@ def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path,
                   None, "ground")
     paths = []
     for k, c in enumerate(chunks):
-        if c.uv is None:
-            paths.append(tmp_path / f"c{k:02d}.ply")
-            write_mesh(paths[-1], c)
+        paths.append(tmp_path / f"c{k:02d}.ply")
+        write_mesh(paths[-1], c)  # a textured chunk: its atlas beside it
     files = MeshFiles(paths)
-    plain = [c for c in chunks if c.uv is None]
     with read_model(BOX, iter(chunks), None, ground) as here:
         expected = _store_figures(here)
-    with read_model(BOX, iter(plain), None, ground) as here_plain:
-        expected_plain = _store_figures(here_plain)
     with read_model(BOX, files, None, ground) as files_here:
         expected_files = _store_figures(files_here)
     workers = _Processes(2)
     try:
         with read_model(BOX, iter(chunks), None, ground, workers=workers) as there:
             assert _store_figures(there) == expected
-            assert there.textured and len(there.chunks) > len(chunks) + 5  # the ground's voxel chunks too
+            assert len(there.chunks) > len(chunks) + 5  # the ground's voxel chunks too
         with read_model(BOX, files, None, ground, workers=workers) as there:
-            got = _store_figures(there)
-        assert got == expected_files
+            assert _store_figures(there) == expected_files
+            # two atlases, the one on two chunks kept once; each chunk on its own
+            assert there.textured and len(there.textures) == 2
+            assert there.textured_faces == sum(chunks[k].n_faces for k in painted)
+            for k, a in painted.items():
+                m = there.load(k)["material"]
+                assert (m >= 0).all() and len(np.unique(m)) == 1
+                assert np.array_equal(there.textures[m[0]].image, atlases[a].image)
+            assert all((there.load(k)["material"] == -1).all() for k in range(len(chunks)) if k not in painted)
     finally:
         workers.close()
-    # the files are the untextured meshes written: as many chunks, vertices, faces
-    count = [(c["faces"], c["verts"], c["gid0"]) for c in expected_files["chunks"]]
-    assert count == [(c["faces"], c["verts"], c["gid0"]) for c in expected_plain["chunks"]]
 
 
 def test_chunks_are_welded_across_their_borders_as_the_joined_model_is(rng):
