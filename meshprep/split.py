@@ -217,7 +217,9 @@ class ChunkedScan:
             every.append((m.vertices.min(axis=0), m.vertices.max(axis=0)))
             faces.append(m.n_faces)
         if not lengths:
-            raise ValueError("the scan has no faces")
+            from .errors import InputError
+
+            raise InputError("the scan has no faces: give the scanned chunks (--scan or the manifest's model.chunks)")
         self._median = float(np.median(np.concatenate(lengths)))
         del lengths
         lo = np.min([b[0] for b in boxes if b is not None], axis=0)
