@@ -249,12 +249,6 @@ class ChunkedScan:
         """:func:`scan_resolution` of the joined chunks."""
         return self._median
 
-    def bounds(self):
-        """(2, 3) float64: the scan's box."""
-        lo = np.min([g[1] for g in self.groups], axis=0)
-        hi = np.max([g[2] for g in self.groups], axis=0)
-        return np.array([lo, hi])
-
     def close(self):
         pass
 
