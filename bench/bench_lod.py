@@ -46,14 +46,14 @@ def scene_targets(folder, repeat=1, whole=True):
     os.environ.setdefault("IGL_NUM_THREADS", "1")
     import meshoptimizer
 
-    from meshprep.lod import _compact, _Processes, face_room_distance, hausdorff, lod
+    from meshprep.lod import _compact, face_room_distance, hausdorff, lod
     from meshprep.manifest import load_scene
     from meshprep.meshopt import simplify
     from meshprep.normals import vertex_normals
     from meshprep.pipelines.artefacts import scene_part
     from meshprep.pipelines.lod import scene_model
     from meshprep.pipelines.stages import REGISTRY
-    from meshprep.stream import lod_streamed, read_model
+    from meshprep.stream import lod_streamed, read_model, worker_processes
 
     scene = load_scene(folder / "scene.toml")
     chunks = scene_part(scene, "chunks")
@@ -66,13 +66,9 @@ def scene_targets(folder, repeat=1, whole=True):
             t = time.perf_counter()
             # as the stage runs it: on two threads the same two worker processes read the
             # chunks, then simplify the tiles
-            workers = _Processes(threads) if threads > 1 else None
-            try:
-                with read_model(scene.room, chunks, fixed["filler"], ground, workers=workers) as store:
-                    out, _, out_band, rep = lod_streamed(store, scene.windows, threads=threads, workers=workers)
-            finally:
-                if workers is not None:
-                    workers.close()
+            with worker_processes(threads) as workers, \
+                    read_model(scene.room, chunks, fixed["filler"], ground, workers=workers) as store:
+                out, _, out_band, rep = lod_streamed(store, scene.windows, threads=threads, workers=workers)
             s = time.perf_counter() - t
             best = s if best is None else min(best, s)
         runs[threads] = (best, out, out_band, rep)

@@ -35,6 +35,7 @@ along chunk borders instead of by median planes); it meets the same bound, and i
 for every thread count and on a cluster.
 """
 
+import contextlib
 import pickle
 import shutil
 import tempfile
@@ -866,6 +867,19 @@ def _spooled_seam(spool, b, k):
     job, gid, shared = _seam_job(st, band, k)
     H, figures = enforce_piece(*job)
     return gid[H], figures, shared
+
+
+@contextlib.contextmanager
+def worker_processes(threads):
+    """``threads`` worker processes (:class:`~meshprep.lod._Processes`) for
+    :func:`read_model` and :func:`lod_streamed` to share — the same processes read the chunks,
+    then simplify the tiles —, stopped on leaving; None for one thread (this process)."""
+    workers = _Processes(threads) if threads > 1 else None
+    try:
+        yield workers
+    finally:
+        if workers is not None:
+            workers.close()
 
 
 def read_model(box, scan, filler=None, ground=None, first_band=10.0, max_faces=TILE_FACES, workdir=None,

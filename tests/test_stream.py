@@ -35,17 +35,10 @@ def chunked(mesh, size):
 def streamed(chunks, ground=None, threads=1, max_faces=1500, cache_tiles=2):
     """The streamed lod as the stage runs it: on ``threads`` > 1, the same worker processes
     read the chunks and simplify the tiles."""
-    import contextlib
+    from meshprep.stream import worker_processes
 
-    from meshprep.lod import _Processes
-
-    with contextlib.ExitStack() as stack:
-        workers = None
-        if threads > 1:
-            workers = _Processes(threads)
-            stack.callback(workers.close)
-        store = stack.enter_context(read_model(BOX, iter(chunks), None, ground, max_faces=max_faces,
-                                               cache_tiles=cache_tiles, workers=workers))
+    with worker_processes(threads) as workers, read_model(BOX, iter(chunks), None, ground, max_faces=max_faces,
+                                                          cache_tiles=cache_tiles, workers=workers) as store:
         mesh, part, _, report = lod_streamed(store, [WINDOW], 1.0, threads=threads, workers=workers)
         return mesh, part, report, store.n_faces
 
@@ -71,9 +64,9 @@ def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path,
     one of them on two chunks) send their atlases back. The store is the one this process
     makes alone: every chunk's numbers, bands, spooled arrays and atlases, the weld across
     chunks, the boundary; and each textured chunk reads back on its own atlas."""
-    from meshprep.lod import _Processes
     from meshprep.meshio import write_mesh
     from meshprep.pipelines.artefacts import MeshFiles
+    from meshprep.stream import worker_processes
     from meshprep.texture import Texture
 
     chunks = chunked(wall(40, 20.0, 10.0, 14.0, rng), 4.0)
@@ -101,8 +94,7 @@ def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path,
         expected = _store_figures(here)
     with read_model(BOX, files, None, ground) as files_here:
         expected_files = _store_figures(files_here)
-    workers = _Processes(2)
-    try:
+    with worker_processes(2) as workers:
         with read_model(BOX, iter(chunks), None, ground, workers=workers) as there:
             assert _store_figures(there) == expected
             assert len(there.chunks) > len(chunks) + 5  # the ground's voxel chunks too
@@ -116,8 +108,6 @@ def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path,
                 assert (m >= 0).all() and len(np.unique(m)) == 1
                 assert np.array_equal(there.textures[m[0]].image, atlases[a].image)
             assert all((there.load(k)["material"] == -1).all() for k in range(len(chunks)) if k not in painted)
-    finally:
-        workers.close()
 
 
 def test_chunks_are_welded_across_their_borders_as_the_joined_model_is(rng):

@@ -74,15 +74,11 @@ def lod_stage(inputs, params, progress):
 def _streamed(scene, inputs, params, c, label, progress, stack):
     """The streamed lod (:mod:`meshprep.stream`): the chunks read one at a time into a spool
     next to nothing else, then simplified a tile at a time. Returns (mesh, report)."""
-    from meshprep.lod import _Processes
     from meshprep.rays import resolve_threads
-    from meshprep.stream import lod_streamed, read_model
+    from meshprep.stream import lod_streamed, read_model, worker_processes
 
     threads = resolve_threads(params.get("threads"))
-    workers = None
-    if c is None and threads > 1:  # the same worker processes read the chunks, then simplify the tiles
-        workers = _Processes(threads)
-        stack.callback(workers.close)
+    workers = stack.enter_context(worker_processes(1 if c is not None else threads))
     store = stack.enter_context(read_model(
         scene.room, inputs["chunks"], inputs["filler"], inputs["ground"], params.get("first_band", 10.0),
         check_scan=lambda bounds: scene.check_model_bounds(bounds), workers=workers))
