@@ -22,7 +22,7 @@ def main(argv=None):
     ap.add_argument("package", help="a folder `meshprep bake` wrote")
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
-    from meshprep.gltf import read_glb, write_glb
+    from meshprep.formats.gltf import read_glb, write_glb
 
     meshes = read_glb(Path(args.package) / "baked.glb")
     out = {"buffers": len(meshes), "vertices": int(sum(len(m["attributes"]["POSITION"]) for m in meshes))}

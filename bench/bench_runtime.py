@@ -4,7 +4,7 @@ renderer's frames per second.
     python bench/bench_runtime.py [--vertices 700000] [--package BAKED_DIR --scene SCENE.toml]
                                   [--out bench_runtime.json]
 
-1. The compiled evaluator (meshprep.shading.evaluate.evaluate, both cores) on ``--vertices``
+1. The compiled evaluator (meshprep.runtime.evaluate.evaluate, both cores) on ``--vertices``
    vertices for one time position, best and median of 50; next to the numpy reference and
    to the memory-traffic bound: the time to stream the same bytes (read albedo, normal,
    shadow words, transfer; write colours) with a plain numpy copy of that size.
@@ -42,8 +42,8 @@ def main(argv=None):
     ap.add_argument("--out", default="bench_runtime.json")
     args = ap.parse_args(argv)
 
-    from meshprep.shading.evaluate import evaluate, evaluate_reference, step_constants
-    from meshprep.shading.shadows import pack_float23
+    from meshprep.runtime.evaluate import evaluate, evaluate_reference, step_constants
+    from meshprep.bake.shadows import pack_float23
 
     rng = np.random.default_rng(0)
     n = args.vertices
@@ -73,9 +73,9 @@ def main(argv=None):
           f"{1e3 * stream_s:.2f} ms -> {fast[0] / stream_s:.2f}x the memory-traffic bound", flush=True)
 
     if args.package:
-        from meshprep.manifest import load_scene
+        from meshprep.formats.manifest import load_scene
         from meshprep.pipelines.render import SkyImages, compose
-        from meshprep.shading.runtime import BakedPackage, Renderer
+        from meshprep.runtime.renderer import BakedPackage, Renderer
 
         pkg = BakedPackage.load(args.package)
         scene = load_scene(args.scene)

@@ -12,7 +12,7 @@ sun, sky and exposure (blended between entries, as the continuous runtime draws 
 
 - **mask**: the seed's runtime — each frame drawn at its entry (the sun, the sky and the
   shadow bit of the entry below the frame's position), so the shadows jump at the steps;
-- **continuous**: the package's change times (:mod:`meshprep.shading.shadowtimes`);
+- **continuous**: the package's change times (:mod:`meshprep.bake.shadowtimes`);
 - **reference**: every vertex's shadow ray cast at the frame's own sun direction against the
   full-resolution occluders (the chunks, the ground, the repaired filler) — the exact
   per-vertex shadow at that instant.
@@ -97,8 +97,8 @@ def mitsuba_pairs(args, pkg, P, faces, albedo, normal, mask, times, window, size
     seed's mask and continuous shadows (see the module's text)."""
     from validate_bake import mitsuba_render
 
-    from meshprep.mesh import Mesh
-    from meshprep.shading.evaluate import display, shadow_state, step_constants
+    from meshprep.core.mesh import Mesh
+    from meshprep.runtime.evaluate import display, shadow_state, step_constants
 
     entries = pkg.lapse["entries"]
     per = pkg.lapse["sky_per_step"]
@@ -163,12 +163,12 @@ def main(argv=None):
 
     import dataclasses
 
-    from meshprep.manifest import load_scene
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.manifest import load_scene
+    from meshprep.formats.meshio import load_mesh
     from meshprep.pipelines.artefacts import load_scene_meshes
-    from meshprep.rays import EmbreeRays
-    from meshprep.shading.evaluate import evaluate, step_constants
-    from meshprep.shading.runtime import BakedPackage
+    from meshprep.core.rays import EmbreeRays
+    from meshprep.runtime.evaluate import evaluate, step_constants
+    from meshprep.runtime.renderer import BakedPackage
 
     folder = scene_folder(args.scene, "small")
     run = Path(args.run)

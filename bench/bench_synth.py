@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from meshprep.synthetic.scales import SCALES
-from meshprep.pipelines.synth import synth
+from meshprep.pipelines.command import synth
 
 LIMITS_S = {"small": 20.0, "medium": 180.0, "large": None}
 

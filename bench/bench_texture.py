@@ -37,9 +37,9 @@ def meshprep_run(scene, out):
 
 def untextured_scene(work):
     """The scan without its atlas (vertex albedo kept), and a scene naming it."""
-    from meshprep.manifest import load_scene
-    from meshprep.mesh import Mesh
-    from meshprep.meshio import load_mesh, write_ply
+    from meshprep.formats.manifest import load_scene
+    from meshprep.core.mesh import Mesh
+    from meshprep.formats.meshio import load_mesh, write_ply
 
     scene = load_scene(SCENE)
     mesh = load_mesh(scene.model.chunks[0])
@@ -53,8 +53,8 @@ def untextured_scene(work):
 def full_model(scene, run):
     """The full-resolution model the run started from: its chunks, the ground and the
     repaired filler (split's output), as the scene's files hold them."""
-    from meshprep.mesh import concatenate
-    from meshprep.meshio import load_mesh
+    from meshprep.core.mesh import concatenate
+    from meshprep.formats.meshio import load_mesh
 
     parts = [load_mesh(p, units=scene.model.units) for p in scene.model.chunks]
     if scene.model.ground is not None:
@@ -68,8 +68,8 @@ def full_model(scene, run):
 def albedo_error(scene, run):
     """The full-resolution model against cull's output, drawn as albedo (trilinear) through
     every window from the room's centre at 1024x768; over the pixels both cover."""
-    from meshprep.meshio import load_mesh
-    from meshprep.shading.raster import render_albedo
+    from meshprep.formats.meshio import load_mesh
+    from meshprep.runtime.raster import render_albedo
 
     full = full_model(scene, run)
     out = load_mesh(run / "cull" / "cull.ply")
@@ -91,9 +91,9 @@ def albedo_error(scene, run):
 
 
 def glsl_vs_cpu(scene, run, picture=None):
-    from meshprep.shading.evaluate import step_constants
-    from meshprep.shading.raster import render_package
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.runtime.evaluate import step_constants
+    from meshprep.runtime.raster import render_package
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     pkg = BakedPackage.load(run / "bake")
     out = {}
@@ -135,7 +135,7 @@ def main(argv=None):
     ap.add_argument("--synthetic", default=None, metavar="SCALE",
                     help="the synthetic scene with atlases (synth --textures) at SCALE, against the untextured one")
     args = ap.parse_args(argv)
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
 
     work = Path(tempfile.mkdtemp(prefix="meshprep-bench-texture-"))
     if args.synthetic:

@@ -41,7 +41,7 @@ def render_vertex_radiance(mesh, radiance, window, eye, size, supersample=1):
     """The per-vertex radiance rasterised (float32), and the coverage; with ``supersample``
     k, rendered at k x k samples a pixel and box-filtered as Mitsuba's film filters its
     samples (the coverage: pixels all of whose samples are covered)."""
-    from meshprep.shading.raster import render_vertex_values
+    from meshprep.runtime.raster import render_vertex_values
 
     k = int(supersample)
     img, cover = render_vertex_values(mesh.vertices, mesh.faces, radiance, window, eye, (size[0] * k, size[1] * k))
@@ -100,17 +100,17 @@ def main(argv=None):
                     help="refine the mesh where the light changes first (bake --refine), this share more triangles")
     args = ap.parse_args(argv)
 
-    from meshprep.manifest import load_scene
-    from meshprep.mesh import concatenate, weld
-    from meshprep.meshio import load_mesh
-    from meshprep.normals import vertex_normals
-    from meshprep.rays import EmbreeRays
+    from meshprep.formats.manifest import load_scene
+    from meshprep.core.mesh import concatenate, weld
+    from meshprep.formats.meshio import load_mesh
+    from meshprep.core.normals import vertex_normals
+    from meshprep.core.rays import EmbreeRays
     from meshprep.pipelines.command import run_files
-    from meshprep.shading.probes import read_probe
-    from meshprep.shading.shadows import shadow_bits
-    from meshprep.shading.sky import encode_probe, mask_sun
-    from meshprep.shading.probes import probe_geometry
-    from meshprep.shading.transfer import sh_transfer
+    from meshprep.formats.probes import read_probe
+    from meshprep.bake.shadows import shadow_bits
+    from meshprep.sky.encode import encode_probe, mask_sun
+    from meshprep.formats.probes import probe_geometry
+    from meshprep.bake.transfer import sh_transfer
 
     folder = scene_folder(args.scene, "small")
     out = Path(args.out)
@@ -132,7 +132,7 @@ def main(argv=None):
     rays = EmbreeRays([mesh])
     refined = None
     if args.refine > 0:  # bake --refine's refinement, against the mesh itself
-        from meshprep.shading.refine import refine
+        from meshprep.bake.refine import refine
 
         sun_rgb = np.array([e["sun_irradiance_rgb"] for e in lapse["entries"][::lapse["sky_per_step"]]])
         triangles = mesh.n_faces
@@ -155,7 +155,7 @@ def main(argv=None):
     # the options: bounced sunlight (exact at the step, and its rank-4 fit over the day's
     # steps, as bake stores it) and a soft sun (8 rays over the disc)
     from meshprep.pipelines.bake import _sun_shadows
-    from meshprep.shading import softsun, sunbounce
+    from meshprep.bake import softsun, sunbounce
 
     day_bits, _ = shadow_bits(mesh.vertices, N, steps, rays)
     G = sunbounce.bounced(M, sunbounce.direct_light(N, steps, day_bits), 4)
@@ -171,7 +171,7 @@ def main(argv=None):
 
     # a virtual window in the room facing the temple (so the comparison sees the temple), the
     # eye on its axis: a symmetric frustum that Mitsuba's pinhole reproduces exactly
-    from meshprep.room import Window
+    from meshprep.core.room import Window
 
     look = temple.bounds().mean(axis=0) - scene.room.center
     look[2] = 0.0

@@ -1,3 +1,3 @@
-from .cli import entry
+from meshprep.cli import entry
 
 entry()

@@ -13,9 +13,9 @@ import traceback
 
 import click
 
-from . import __version__
-from .atomic import write_text
-from .errors import InputError
+from meshprep import __version__
+from meshprep.infra.atomic import write_text
+from meshprep.infra.errors import InputError
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
 
@@ -41,7 +41,7 @@ def _say(line, report=None):
 
 
 def _bars():
-    from .progress import Bars, Silent
+    from meshprep.infra.progress import Bars, Silent
 
     return Silent() if _STATE["quiet"] else Bars()
 
@@ -101,7 +101,7 @@ def _param_option(dest, p, flag, aliases=(), run=False):
 def _port_param(dest, ports, required):
     """A click argument or option for the artefact ``ports`` (one port, or the ports of
     several variants that share a spelling)."""
-    from .pipelines.artefacts import KINDS
+    from meshprep.pipelines.artefacts import KINDS
 
     port = ports[0]
     folder = KINDS[port.kind].folder
@@ -119,7 +119,7 @@ def stage_command(records, registry):
     """The click command of one stage (or of several variants of one, as ``sky`` is of the
     ``sky`` and ``probe`` records): its artefacts, its parameters, the parameters it
     exposes of the upstream stages it may run, and ``--report``."""
-    from .pipelines.command import run_command
+    from meshprep.pipelines.command import run_command
 
     main = records[-1]
     params, seen_ports, seen_params = [], {}, {}
@@ -181,7 +181,7 @@ def _choose(records, ports, kw):
 
 def run_command_options(registry):
     """``meshprep run``'s options, from every parameter of every stage it runs."""
-    from .pipelines.registry import run_params
+    from meshprep.pipelines.registry import run_params
 
     out = []
     for k, (flag, p, stages) in enumerate(run_params(registry)):
@@ -193,7 +193,7 @@ def run_command_options(registry):
 
 def build_cli(registry=None, variants=None):
     """The ``meshprep`` command group for ``registry`` (default: the project's stages)."""
-    from .pipelines.stages import REGISTRY, VARIANTS
+    from meshprep.pipelines.stages import REGISTRY, VARIANTS
 
     registry = REGISTRY if registry is None else registry
     variants = VARIANTS if variants is None else variants
@@ -233,7 +233,7 @@ def _run_command(registry):
     params += [opt for opt, _ in options] + [_report_option()]
 
     def callback(scene, outdir, report=None, force=False, **kw):
-        from .pipelines.run import run_pipeline
+        from meshprep.pipelines.run import run_pipeline
 
         given = {p.name: kw[opt.name] for opt, p in options if kw[opt.name] is not None}
         with _bars() as bars:
@@ -293,8 +293,8 @@ def _demo_command():
     def callback(outdir, report=None):
         from rich.console import Console
 
-        from .pipelines.demo import demo as run_demo
-        from .progress import Bars
+        from meshprep.pipelines.demo import demo as run_demo
+        from meshprep.infra.progress import Bars
 
         with Bars() as bars:
             rep = run_demo(outdir, bars)
@@ -318,7 +318,7 @@ def _fail(message, code):
 def greedy_options(registry=None):
     """Options that take several values, as in ``--scan a.ply b.ply``: the command-line
     spelling of every artefact a stage takes several of."""
-    from .pipelines.stages import REGISTRY
+    from meshprep.pipelines.stages import REGISTRY
 
     registry = REGISTRY if registry is None else registry
     return tuple(sorted({p.cli for s in registry.values() for p in s.takes if p.multiple and p.cli
@@ -327,7 +327,7 @@ def greedy_options(registry=None):
 
 def positional_counts(registry=None):
     """Per command, how many positional arguments it requires (``split``: FILLER)."""
-    from .pipelines.stages import REGISTRY, VARIANTS
+    from meshprep.pipelines.stages import REGISTRY, VARIANTS
 
     registry = REGISTRY if registry is None else registry
     out = {"run": 1}

@@ -21,7 +21,7 @@ def shared(*parts):
 @pytest.fixture(scope="session")
 def small_scene(tmp_path_factory):
     """The small synthetic scene (seed 0), written once per test session."""
-    from meshprep.pipelines.synth import synth
+    from meshprep.pipelines.command import synth
 
     out = tmp_path_factory.mktemp("synth") / "small"
     report = synth(out, "small", 0)

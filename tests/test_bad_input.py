@@ -158,7 +158,7 @@ def hdr_cases():
             # a probe from the day, cut to another size with meshprep's own writer
             import numpy as np
 
-            from meshprep.shading.probes import read_hdr, write_hdr
+            from meshprep.formats.probes import read_hdr, write_hdr
 
             img = read_hdr(small[0])
             write_hdr(small[3], np.ascontiguousarray(img[::2, ::2]))

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from conftest import shared
-from meshprep.buffers import acmr, make_buffers, partition_faces
-from meshprep.mesh import Mesh, concatenate
-from meshprep.meshio import load_mesh
+from meshprep.buffers.cut import acmr, make_buffers, partition_faces
+from meshprep.core.mesh import Mesh, concatenate
+from meshprep.formats.meshio import load_mesh
 
 
 def _check_exact(mesh, buffers, max_triangles, max_vertices=65535):
@@ -37,7 +37,7 @@ def test_buffers_respect_vertex_limit():
 
 
 def test_vertex_cache_optimisation_helps(small_scene):
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
 
     out, _ = small_scene
     mesh = concatenate([load_mesh(p) for p in load_scene(out / "scene.toml").model.chunks])
@@ -94,7 +94,7 @@ def test_a_layout_matches_its_mesh_whatever_corner_its_triangles_start_at(rng):
     """bake lays its data out by the buffers stage's layout and refuses one cut from another
     mesh; a triangle the vertex-cache optimiser starts at another corner is the same one, a
     flipped or another triangle is not."""
-    from meshprep.buffers import BufferLayout
+    from meshprep.buffers.cut import BufferLayout
 
     V = rng.random((30, 3))
     F = np.array([[0, 1, 2], [2, 1, 3], [3, 4, 2], [5, 6, 7]])

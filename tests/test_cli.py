@@ -61,13 +61,14 @@ def test_synth_cli_report_and_check(tmp_path):
 
 def test_failed_synth_leaves_nothing(tmp_path, monkeypatch):
     import meshprep.pipelines.synth as synth_mod
+    from meshprep.pipelines.command import synth
 
     def boom(*a, **k):
         raise RuntimeError("sky failed")
 
     monkeypatch.setattr(synth_mod, "sky_day", boom)
     with pytest.raises(RuntimeError):
-        synth_mod.synth(tmp_path / "out", "small", 0)
+        synth(tmp_path / "out", "small", 0)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -95,7 +96,7 @@ def test_outputs_have_ordinary_permissions(tmp_path):
     import os
     import stat
 
-    from meshprep.atomic import atomic_dir, write_text
+    from meshprep.infra.atomic import atomic_dir, write_text
 
     mask = os.umask(0o022)
     try:
@@ -149,7 +150,7 @@ def test_threads_give_libigl_as_many_threads_unless_the_environment_says(tmp_pat
     stage's thread count before any work; a count the environment sets stays."""
     import os
 
-    from meshprep.errors import InputError
+    from meshprep.infra.errors import InputError
     from meshprep.pipelines.command import run_files
 
     monkeypatch.setenv("IGL_NUM_THREADS", "x")  # restored at teardown, whatever the code sets
@@ -159,7 +160,7 @@ def test_threads_give_libigl_as_many_threads_unless_the_environment_says(tmp_pat
         run_files("cull", missing, threads=1)
     assert os.environ.get("IGL_NUM_THREADS") == "1"
     monkeypatch.setenv("IGL_NUM_THREADS", "2")  # a worker process of lod's pool is one thread whatever it inherits
-    from meshprep.lod import Task, _Processes
+    from meshprep.lod.bands import Task, _Processes
 
     pool = _Processes(1)
     try:

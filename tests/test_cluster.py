@@ -1,4 +1,4 @@
-"""bake's shadow rays on a Dask cluster (meshprep/cluster.py): the same bits as the single
+"""bake's shadow rays on a Dask cluster (meshprep/infra/cluster.py, meshprep/bake/tasks.py): the same bits as the single
 process, a worker killed mid-stage changes nothing, an unreachable scheduler is one line."""
 
 import os
@@ -8,14 +8,16 @@ import time
 import numpy as np
 import pytest
 
-from meshprep.errors import InputError
+from meshprep.bake import tasks as bake_tasks
+from meshprep.infra.errors import InputError
+from meshprep.lod.tasks import PieceTasks
 
 
 @pytest.fixture(scope="module")
 def occluders(small_scene):
-    from meshprep.manifest import load_scene
-    from meshprep.mesh import concatenate
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.manifest import load_scene
+    from meshprep.core.mesh import concatenate
+    from meshprep.formats.meshio import load_mesh
 
     folder, _ = small_scene
     scene = load_scene(folder / "scene.toml")
@@ -25,7 +27,7 @@ def occluders(small_scene):
 
 
 def receivers(chunks):
-    from meshprep.normals import vertex_normals
+    from meshprep.core.normals import vertex_normals
 
     N = vertex_normals(chunks.vertices, chunks.faces)
     rng = np.random.default_rng(2)
@@ -37,8 +39,8 @@ def receivers(chunks):
 
 
 def single(occluders, V, N, L):
-    from meshprep.rays import EmbreeRays
-    from meshprep.shading.shadows import shadow_bits
+    from meshprep.core.rays import EmbreeRays
+    from meshprep.bake.shadows import shadow_bits
 
     rays = EmbreeRays(list(occluders), threads=1)
     try:
@@ -48,12 +50,12 @@ def single(occluders, V, N, L):
 
 
 def test_a_local_cluster_gives_the_single_process_bits(occluders):
-    from meshprep import cluster
+    from meshprep.infra import cluster
 
     V, N, L = receivers(occluders[0])
     want, rep = single(occluders, V, N, L)
     with cluster.Cluster("local:2") as c:
-        got, crep = cluster.shadow_bits(c, V, N, L, list(occluders), block=4000)
+        got, crep = bake_tasks.shadow_bits(c, V, N, L, list(occluders), block=4000)
     assert np.array_equal(got, want)
     assert 0.05 < want.mean() < 0.95  # some lit, some shadowed: the comparison means something
     assert crep["shadow_rays"] == rep["shadow_rays"] and crep["ray_offset_m"] == rep["ray_offset_m"]
@@ -65,7 +67,7 @@ def test_a_local_cluster_gives_the_single_process_bits(occluders):
 def test_a_worker_killed_mid_stage_changes_nothing(occluders):
     """One of two worker processes is killed while its tasks run: Dask runs them again on the
     worker the nanny restarts (or the other), and the bits are the same."""
-    from meshprep import cluster
+    from meshprep.infra import cluster
 
     V, N, L = receivers(occluders[0])
     want, _ = single(occluders, V, N, L)
@@ -79,7 +81,7 @@ def test_a_worker_killed_mid_stage_changes_nothing(occluders):
                 os.kill(victim, signal.SIGKILL)
                 killed.append(time.perf_counter())
 
-        got, _ = cluster.shadow_bits(c, V, N, L, list(occluders), progress=kill_at_the_first_result, block=1000)
+        got, _ = bake_tasks.shadow_bits(c, V, N, L, list(occluders), progress=kill_at_the_first_result, block=1000)
         done = time.perf_counter()
         after = c.client.run(os.getpid, on_error="ignore")  # the live workers (the dead one may still be listed)
     assert killed and killed[0] < done  # killed before the stage finished
@@ -88,7 +90,7 @@ def test_a_worker_killed_mid_stage_changes_nothing(occluders):
 
 
 def test_an_unreachable_scheduler_is_one_line_naming_it():
-    from meshprep import cluster
+    from meshprep.infra import cluster
 
     t = time.perf_counter()
     with pytest.raises(InputError, match=r"--scheduler tcp://127\.0\.0\.1:9: cannot reach the scheduler"):
@@ -101,10 +103,10 @@ def test_an_unreachable_scheduler_is_one_line_naming_it():
 def test_the_transfer_on_a_cluster_is_the_single_process_one(occluders):
     """sh_transfer's first pass as cluster tasks (the random turns drawn on the client in block
     order): the same transfer, bit for bit, bounces included."""
-    from meshprep import cluster
-    from meshprep.normals import vertex_normals
-    from meshprep.rays import EmbreeRays
-    from meshprep.shading.transfer import sh_transfer
+    from meshprep.infra import cluster
+    from meshprep.core.normals import vertex_normals
+    from meshprep.core.rays import EmbreeRays
+    from meshprep.bake.transfer import sh_transfer
 
     chunks = occluders[0]
     sub = chunks.submesh(np.arange(chunks.n_faces) < 20_000)[0]
@@ -113,7 +115,7 @@ def test_the_transfer_on_a_cluster_is_the_single_process_one(occluders):
     try:
         want, rep = sh_transfer(sub.vertices, N, sub.faces, sub.albedo, rays, 1, 16, 2, seed=5, block=1500)
         with cluster.Cluster("local:2") as c:
-            runner = cluster.transfer_blocks(c)
+            runner = bake_tasks.transfer_blocks(c)
             got, crep = sh_transfer(sub.vertices, N, sub.faces, sub.albedo, rays, 1, 16, 2, seed=5, block=1500,
                                     map_blocks=runner)
     finally:
@@ -140,7 +142,7 @@ def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp
                               timeout=600)
 
     mesh = tmp_path / "ground.ply"  # a runtime mesh of its own: the ground, cut to the room's side
-    from meshprep.meshio import load_mesh, write_ply
+    from meshprep.formats.meshio import load_mesh, write_ply
 
     ground = load_mesh(folder / "ground.ply")
     near = np.linalg.norm(ground.triangles().mean(axis=1)[:, :2] - [-55, 52], axis=1) < 60
@@ -163,7 +165,7 @@ def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp
 def test_a_scheduler_without_workers_is_refused():
     from distributed import LocalCluster
 
-    from meshprep import cluster
+    from meshprep.infra import cluster
 
     empty = LocalCluster(n_workers=0, dashboard_address=None)
     try:
@@ -179,7 +181,7 @@ def test_a_scheduler_without_workers_is_refused():
 def cull_case(occluders, small_scene):
     """The small scene's scan culled on one process (cheap settings): the reference."""
     from meshprep.cull import cull
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
 
     folder, _ = small_scene
     scene = load_scene(folder / "scene.toml")
@@ -192,7 +194,7 @@ def test_cull_on_a_cluster_keeps_the_single_process_faces(cull_case):
     """The sampler's batches as tasks on two worker processes: the same kept faces, the same
     hit count on every face, the same phases (rays and new faces each); the report says what
     the cluster did."""
-    from meshprep import cluster
+    from meshprep.infra import cluster
     from meshprep.cull import cull
 
     scene, mesh, occ, kw, want = cull_case
@@ -214,7 +216,7 @@ def test_cull_on_a_cluster_keeps_the_single_process_faces(cull_case):
 def test_a_worker_killed_mid_cull_changes_nothing(cull_case):
     """A worker process killed at the first task result of the first phases: its tasks run
     again, and the kept faces and hit counts are those of the single process."""
-    from meshprep import cluster
+    from meshprep.infra import cluster
     from meshprep.cull import cull
 
     scene, mesh, occ, kw, want = cull_case
@@ -238,8 +240,8 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
     piece of the second pass over their seams, the measure on the workers): the faces the
     worker processes give; a worker killed after the first task: its tasks run elsewhere,
     the same faces. Not enforced: a task a tile, the same faces as the threads'."""
-    from meshprep import cluster
-    from meshprep.lod import simplify_bands
+    from meshprep.infra import cluster
+    from meshprep.lod.bands import simplify_bands
 
     from test_lod import BOX, WINDOW, grid
 
@@ -249,7 +251,7 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
     assert bands[-1]["tiles"] >= 8 and len(want) < 0.5 * wall.n_faces
     assert bands[-1]["rounds"] >= 2 and bands[-1]["seam_pass"]["pieces"] >= 2
     with cluster.Cluster("local:2") as c:
-        runner = cluster.PieceTasks(c)
+        runner = PieceTasks(c)
         got, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600, runner=runner)
         report = runner.report()
         assert report["tasks"] == bands[-1]["tiles"] + bands[-1]["seam_pass"]["pieces"]
@@ -262,10 +264,10 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
             done.append(1)
 
         again, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600,
-                                           runner=cluster.PieceTasks(c, kill_after_the_first_task))
+                                           runner=PieceTasks(c, kill_after_the_first_task))
         assert victim not in c.client.run(os.getpid, on_error="ignore").values()
         tiled, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], threads=1, max_faces=600,
-                                           runner=cluster.PieceTasks(c))
+                                           runner=PieceTasks(c))
     assert np.array_equal(got, want) and np.array_equal(again, want) and np.array_equal(tiled, plain)
     assert len(done) == report["tasks"]
 
@@ -275,8 +277,8 @@ def test_the_sky_probes_on_a_cluster(small_scene, tmp_path):
     the client's file, not the worker's copy."""
     import shutil
 
-    from meshprep import cluster
-    from meshprep.manifest import load_scene
+    from meshprep.infra import cluster
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.sky import analyse_probes
 
     folder, _ = small_scene

@@ -12,8 +12,8 @@ from meshprep.cull.adjacency import face_neighbours, ring
 from meshprep.cull.caster import VisibilityCaster, window_in_frame
 from meshprep.cull.exact import backfacing, scale_epsilon
 from meshprep.cull.validation import validate
-from meshprep.mesh import Mesh, concatenate
-from meshprep.room import RoomBox, Window
+from meshprep.core.mesh import Mesh, concatenate
+from meshprep.core.room import RoomBox, Window
 
 BACKFACE, SHAFT, OCCLUDED = range(3)
 
@@ -291,7 +291,7 @@ def test_neighbours_and_ring_on_a_grid():
 
 
 def test_same_seed_same_result_and_offset_by_a_million_metres(small_scene):
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.artefacts import load_scene_meshes
 
     folder, _ = small_scene
@@ -370,7 +370,7 @@ def test_the_exact_passes_remove_only_faces_no_eye_can_see(small_scene):
     face the back-face pass removed has the 8 box corners behind its plane, and rays from
     random eyes through the windows meet it from behind only; no such ray meets a face the
     shaft pass removed at all."""
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.artefacts import load_scene_meshes
 
     folder, _ = small_scene
@@ -407,7 +407,7 @@ def test_the_exact_passes_remove_only_faces_no_eye_can_see(small_scene):
 def test_small_scene_cull_meets_its_error_targets(small_scene):
     """mean <= 1 and max <= 50 missing pixels a view (docs/design.md's measure), with the
     validation's counts recomputed for some views by the test's own single-sided render."""
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.artefacts import load_scene_meshes
 
     folder, _ = small_scene
@@ -445,7 +445,7 @@ def test_small_scene_cull_meets_its_error_targets(small_scene):
 
 
 def test_zurich_buildings_from_a_room_in_a_street():
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     city = load_mesh(shared("meshes", "zurich_subset_lod2.json"))
     centre = np.array([2682080.25, 1246050.66, 434.0])  # an open spot among sheds and houses
@@ -473,7 +473,7 @@ def test_zurich_buildings_from_a_room_in_a_street():
 
 def test_cull_command(small_scene, tmp_path):
     from meshprep.cli import main
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     folder, _ = small_scene
     scene = folder / "scene.toml"

@@ -1,4 +1,4 @@
-"""A day of light for every scene (meshprep/pipelines/sky.py, meshprep/shading/skymodel.py):
+"""A day of light for every scene (meshprep/pipelines/sky.py, meshprep/sky/skymodel.py):
 no probes, three probes, probes of another day — each checked against pvlib, the model's
 published formulas, and the probes themselves; and a run that will fail at the sky stage
 fails before any geometry work."""
@@ -11,10 +11,10 @@ import re
 import numpy as np
 import pytest
 
-from meshprep.errors import InputError
-from meshprep.manifest import load_scene
+from meshprep.infra.errors import InputError
+from meshprep.formats.manifest import load_scene
 from meshprep.pipelines.sky import DayLight, analyse_probes, sky_stage
-from meshprep.progress import Silent
+from meshprep.infra.progress import Silent
 
 THREE = ("09:00", "12:00", "15:00")
 
@@ -71,8 +71,8 @@ def angles_deg(a, b):
 def test_the_clear_sky_at_the_zenith_is_preetham_s_formula():
     """Preetham, Shirley & Smits (1999), eq. in appendix A.2: Y_z = (4.0453 T - 4.9710) tan chi
     - 0.2155 T + 2.4192 [kcd/m²], chi = (4/9 - T/120)(pi - 2 theta_s)."""
-    from meshprep.colour import REC709_Y
-    from meshprep.shading.skymodel import EFFICACY, preetham_sky
+    from meshprep.core.colour import REC709_Y
+    from meshprep.sky.skymodel import EFFICACY, preetham_sky
 
     for T in (2.0, 3.0, 6.0):
         for theta_s in (10.0, 35.0, 60.0, 80.0):
@@ -85,7 +85,7 @@ def test_the_clear_sky_at_the_zenith_is_preetham_s_formula():
 
 
 def test_a_scene_without_probes_gets_its_day_from_the_ephemeris_and_the_model(small_scene, tmp_path):
-    from meshprep.shading.ephemeris import sunrise_sunset
+    from meshprep.sky.ephemeris import sunrise_sunset
 
     path = variant(small_scene, tmp_path / "none", "none")
     scene = load_scene(path)
@@ -141,8 +141,8 @@ def test_three_probes_give_the_ephemeris_sun_and_a_day_continuous_at_each_probe(
 
 
 def test_probes_of_another_day_are_matched_by_the_sun_s_zenith_angle(small_scene, tmp_path):
-    from meshprep.shading import sh
-    from meshprep.shading.ephemeris import sun_positions
+    from meshprep.sky import sh
+    from meshprep.sky.ephemeris import sun_positions
 
     path = variant(small_scene, tmp_path / "winter", "winter")
     scene = load_scene(path)
@@ -180,8 +180,8 @@ def test_probes_of_another_day_are_matched_by_the_sun_s_zenith_angle(small_scene
 
 def test_the_sky_turns_with_rotate_z():
     """sh.rotate_z against the projection of a turned environment."""
-    from meshprep.shading import sh
-    from meshprep.shading.probes import equirect_directions, equirect_solid_angles
+    from meshprep.sky import sh
+    from meshprep.formats.probes import equirect_directions, equirect_solid_angles
 
     d, w = equirect_directions(256, 128), equirect_solid_angles(256, 128)
 

@@ -7,9 +7,8 @@ import itertools
 import numpy as np
 import pytest
 
-from meshprep.distance import (BandDistance, RowIndex, SurfaceIndex, corner_certificate, grid_samples, match_rows,
-                               point_triangle_distances)
-from meshprep.geometry import closest_point_on_triangles
+from meshprep.core.distance import (BandDistance, RowIndex, SurfaceIndex, corner_certificate, grid_samples, match_rows, point_triangle_distances)
+from meshprep.core.geometry import closest_point_on_triangles
 
 
 def brute_distance(P, V, F):
@@ -134,7 +133,7 @@ def test_certify_finds_what_lies_between_samples_and_proves_only_what_holds(rng)
     corner: no sample there sees the pit): beyond the bound somewhere inside, certify fails
     it or leaves it unproven; proven, the brute-force distance at 2,000 points of it is
     within the bound. And a triangle that is the surface itself is proven at once."""
-    from meshprep.distance import certify
+    from meshprep.core.distance import certify
 
     T = np.array([[[-1, -1, 0], [1, -1, 0], [0, 1, 0]]], float)
     w = rng.dirichlet(np.ones(3), 2000)

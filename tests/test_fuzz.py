@@ -25,7 +25,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from meshprep.errors import InputError
+from meshprep.infra.errors import InputError
 
 CORPUS = Path(__file__).parent / "fuzz_corpus"
 MEMORY_BOUND = 256 * 2**20  # bytes a case may allocate (the seeds are a few kB)
@@ -59,7 +59,7 @@ def _cityjson():
 
 
 def _hdr():
-    from meshprep.shading.probes import write_hdr
+    from meshprep.formats.probes import write_hdr
 
     rng = np.random.default_rng(0)
     image = (rng.random((8, 16, 3)) * 4).astype(np.float32)
@@ -100,7 +100,7 @@ def _lapse():
 # -- readers: (name, suffix, seed, call) -------------------------------------------------------
 
 def _read_mesh(path):
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     mesh = load_mesh(path)
     # a correct result: finite float64 vertices, faces indexing them
@@ -111,7 +111,7 @@ def _read_mesh(path):
 
 
 def _read_probe(path):
-    from meshprep.shading.probes import read_probe
+    from meshprep.formats.probes import read_probe
 
     image = read_probe(path)
     assert image.ndim == 3 and image.shape[2] == 3 and np.isfinite(image).all() and (image >= 0).all()
@@ -133,7 +133,7 @@ def _read_heads(path):
 
 
 def _read_manifest(path):
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
 
     return load_scene(path)
 

@@ -1,4 +1,4 @@
-"""The GLB files meshprep writes (meshprep/gltf.py): upright as glTF requires, georeferenced
+"""The GLB files meshprep writes (meshprep/formats/gltf.py): upright as glTF requires, georeferenced
 without loss, valid for the Khronos validator, no index 65535; glTF input turned to z-up."""
 
 import json
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshprep.gltf import read_glb, write_glb
+from meshprep.formats.gltf import read_glb, write_glb
 
 from conftest import ROOT, shared
 
@@ -64,13 +64,13 @@ def test_meshprep_s_glb_is_y_up_and_reads_back_in_its_frame(tmp_path):
     # meshprep's reader and the mesh reader give the ENU coordinates back
     np.testing.assert_allclose(read_glb(path)[0]["attributes"]["POSITION"], V, atol=1e-5)
     np.testing.assert_allclose(stored[0]["attributes"]["POSITION"], V, atol=1e-5)
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     np.testing.assert_allclose(np.sort(load_mesh(path).vertices, axis=0), np.sort(V, axis=0), atol=1e-5)
 
 
 def test_georeferenced_positions_keep_sub_millimetre_precision(small_scene, tmp_path):
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     ground = load_mesh(small_scene[0] / "ground.ply")
     shift = np.array([4.2e6, 4.5e5, 0.0])  # UTM-sized: float32's step there is 0.5 m
@@ -105,7 +105,7 @@ def test_gltf_input_is_turned_to_z_up():
     export) is read with glTF's +y as up."""
     import trimesh
 
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     for path in (shared("meshes", "no_indices_3storybuilding.glb"),
                  shared("meshes", "textured", "bali_mask", "mask-gltf-2.0_separated-valid.gltf")):
@@ -132,7 +132,7 @@ def test_every_glb_meshprep_writes_passes_the_khronos_validator(small_scene, tmp
         issues = validate(path)
         assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, (path.name, issues["messages"])
     # the run's package reads back in the scene's frame: the same positions as the culled mesh
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     cull = load_mesh(out / "cull" / "cull.ply")
     baked = np.concatenate([m["attributes"]["POSITION"] for m in read_glb(out / "bake" / "baked.glb")])
@@ -250,8 +250,8 @@ def test_a_georeferenced_package_renders_as_the_local_one(small_scene, tmp_path)
 
 
 def test_the_reference_system_comes_from_the_manifest_or_the_cityjson(small_scene):
-    from meshprep.manifest import load_scene
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.manifest import load_scene
+    from meshprep.formats.meshio import load_mesh
     from meshprep.pipelines.bake import reference_system
 
     zurich = load_mesh(shared("meshes", "zurich_subset_lod2.json"))

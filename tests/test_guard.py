@@ -1,4 +1,4 @@
-"""Outputs never touch inputs (meshprep/guard.py): every input kind against the outputs that
+"""Outputs never touch inputs (meshprep/infra/guard.py): every input kind against the outputs that
 could overwrite it, the scene's own folder as a run folder, folders meshprep did not write,
 and the lock that keeps two runs out of one folder."""
 
@@ -12,8 +12,8 @@ import sys
 import pytest
 
 from meshprep.cli import main
-from meshprep.guard import LOCK_NAME, MARKER, RunLock, check_overlap
-from meshprep.errors import InputError
+from meshprep.infra.guard import LOCK_NAME, MARKER, RunLock, check_overlap
+from meshprep.infra.errors import InputError
 
 
 def digest(folder):
@@ -148,7 +148,7 @@ def test_a_second_run_into_a_locked_folder_exits_2_naming_the_holder(small_scene
 def test_a_killed_runs_lock_is_stale_and_taken_over(tmp_path):
     out = tmp_path / "run"
     # a process that takes the lock and is killed: the kernel drops its flock, its pid stays in the file
-    code = ("import os, sys; from meshprep.guard import RunLock; l = RunLock(sys.argv[1]).__enter__(); "
+    code = ("import os, sys; from meshprep.infra.guard import RunLock; l = RunLock(sys.argv[1]).__enter__(); "
             "print(os.getpid(), flush=True); import time; time.sleep(60)")
     p = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True)
     pid = int(p.stdout.readline())

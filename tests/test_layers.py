@@ -1,13 +1,20 @@
-"""The layers point one way: the command line on top, the pipeline below it, the geometry,
-shading and synthetic packages below that — nothing imports a layer above its own.
+"""The layers point one way and the modules form no cycle.
 
-Run as a script, it prints what each layer imports from the project:
+From the top down: the command line (``cli``, ``__main__``), the pipelines (registry, stages,
+run), the stage packages, the formats, the shared core, the infrastructure. Nothing imports a
+layer above its own; a stage imports only the stages before it in the pipeline (split → lod →
+cull → buffers → sky → bake → runtime, then the synthetic scene, which draws its skies with
+sky's model); no stage, format or core module imports Dask or the cluster module; and no module
+imports itself back through others. A function's lazy import counts as much as a top-level one.
+
+Run as a script, it prints what each module imports from the project and any violation:
 
     python tests/test_layers.py
 """
 
 import ast
 import importlib.metadata
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -18,40 +25,62 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "meshprep"
 
-#: the layers from the top down; a module's layer is the first prefix that names it
-LAYERS = [("cli", ("meshprep.cli", "meshprep.__main__")), ("pipelines", ("meshprep.pipelines",)),
-          ("geometry, shading, synthetic", ("meshprep",))]
+#: the stage packages in pipeline order; a stage may import only those before it
+STAGES = ("split", "lod", "cull", "buffers", "sky", "bake", "runtime", "synthetic")
+
+#: the layers from the top down: (name, module prefixes); a module's layer is the first that names it
+LAYERS = [("cli", ("meshprep.cli", "meshprep.__main__")),
+          ("pipelines", ("meshprep.pipelines",)),
+          ("stages", tuple(f"meshprep.{s}" for s in STAGES)),
+          ("formats", ("meshprep.formats",)),
+          ("core", ("meshprep.core",)),
+          ("infra", ("meshprep.infra", "meshprep"))]
+
+#: what only the infrastructure's cluster module and the layers above the stages may import
+SCHEDULER = ("distributed", "dask", "meshprep.infra.cluster")
 
 
-def module_name(path):
-    rel = path.relative_to(ROOT).with_suffix("")
-    parts = list(rel.parts)
+def _named(name, prefixes):
+    return any(name == p or name.startswith(p + ".") for p in prefixes)
+
+
+def layer_of(name):
+    for k, (_, prefixes) in enumerate(LAYERS):
+        if _named(name, prefixes):
+            return k
+    return None
+
+
+def stage_of(name):
+    for k, stage in enumerate(STAGES):
+        if _named(name, (f"meshprep.{stage}",)):
+            return k
+    return None
+
+
+def module_name(path, root=ROOT):
+    parts = list(path.relative_to(root).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts = parts[:-1]
     return ".".join(parts)
 
 
-def layer_of(name):
-    for k, (_, prefixes) in enumerate(LAYERS):
-        if any(name == p or name.startswith(p + ".") for p in prefixes):
-            return k
-    return None
+def modules(root=ROOT):
+    """{module name: path} of every module of the package under ``root``."""
+    return {module_name(p, root): p for p in sorted((root / "meshprep").rglob("*.py"))}
 
 
-def is_module(name):
-    path = ROOT.joinpath(*name.split("."))
-    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
-
-
-def project_imports(path):
-    """The project modules ``path`` imports (absolute names), wherever in the file (a
-    function's lazy import counts as much as a top-level one)."""
-    name = module_name(path)
+def imports(path, root=ROOT, known=None):
+    """The modules ``path`` imports (absolute names), the project's and others' top-level
+    packages, wherever in the file. ``from package import module`` imports the module (not the
+    package's own code, which Python runs anyway but which then names nothing of its own)."""
+    known = modules(root) if known is None else known
+    name = module_name(path, root)
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     out = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
-            out |= {a.name for a in node.names if a.name.split(".")[0] == "meshprep"}
+            out |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split(".")
@@ -59,39 +88,139 @@ def project_imports(path):
                 target = ".".join(base + ([node.module] if node.module else []))
             else:
                 target = node.module or ""
-            if target.split(".")[0] != "meshprep":
-                continue
-            out.add(target)
-            # ``from meshprep import pipelines`` imports the sub-package, ``from . import sh`` a module
-            out |= {f"{target}.{a.name}" for a in node.names if is_module(f"{target}.{a.name}")}
+            subs = {f"{target}.{a.name}" for a in node.names if f"{target}.{a.name}" in known}
+            out |= subs
+            if len(subs) < len(node.names):  # names the module itself defines
+                out.add(target)
     return out
 
 
-def upward_imports():
-    """(module, imported module) pairs where a module imports a layer above its own."""
+def graph(root=ROOT):
+    """{module: the project modules it imports}, and {module: every name it imports}."""
+    known = modules(root)
+    every = {name: imports(path, root, known) for name, path in known.items()}
+    project = {name: {t for t in deps if t in known and t != name} for name, deps in every.items()}
+    return project, every
+
+
+def violations(root=ROOT):
+    """Every broken rule, as (rule, module, imported module) triples."""
+    project, every = graph(root)
     bad = []
-    for path in sorted(PACKAGE.rglob("*.py")):
-        name = module_name(path)
-        mine = layer_of(name)
-        for target in sorted(project_imports(path)):
-            theirs = layer_of(target)
+    for name, deps in project.items():
+        mine, my_stage = layer_of(name), stage_of(name)
+        for target in sorted(deps):
+            theirs, their_stage = layer_of(target), stage_of(target)
             if theirs is not None and theirs < mine:
-                bad.append((name, target))
+                bad.append(("imports a layer above its own", name, target))
+            elif my_stage is not None and their_stage is not None and their_stage > my_stage:
+                bad.append(("imports a later stage", name, target))
+    for name, deps in every.items():
+        if layer_of(name) >= layer_of("meshprep.split") and name != "meshprep.infra.cluster":
+            for target in sorted(deps):
+                if _named(target, SCHEDULER):
+                    bad.append(("imports the scheduler", name, target))
+    bad += [("is part of an import cycle", *pair) for pair in cycles(project)]
     return bad
 
 
-def test_no_module_imports_a_layer_above_its_own():
-    assert upward_imports() == []
+def cycles(project):
+    """(module, imported module) edges that lie on a cycle: the edges inside each strongly
+    connected component of more than one module (Tarjan's algorithm)."""
+    index, low, on, stack, comps = {}, {}, set(), [], []
 
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in project.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                comps.append(comp)
 
-def test_the_layer_check_finds_an_upward_import(tmp_path, monkeypatch):
-    # the check itself can fail: a shading module that imports the pipeline package
-    fake = PACKAGE / "shading" / "_layer_probe.py"
-    fake.write_text("def f():\n    from ..pipelines import run\n    return run\n")
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(max(limit, 10_000))
     try:
-        assert ("meshprep.shading._layer_probe", "meshprep.pipelines.run") in upward_imports()
+        for v in sorted(project):
+            if v not in index:
+                visit(v)
     finally:
-        fake.unlink()
+        sys.setrecursionlimit(limit)
+    return sorted((v, w) for comp in comps for v in comp for w in project[v] if w in comp)
+
+
+def test_the_package_keeps_every_rule():
+    assert violations() == []
+
+
+def test_every_module_has_a_layer_and_every_stage_package_exists():
+    names = modules()
+    assert all(layer_of(n) is not None for n in names)
+    for stage in STAGES:
+        assert f"meshprep.{stage}" in names, stage
+    # the pipeline shows in the folder listing: a package per stage
+    listing = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").is_file()}
+    assert set(STAGES) | {"pipelines", "formats", "core", "infra"} <= listing, listing
+
+
+@pytest.fixture
+def copy(tmp_path):
+    """The package copied to a folder of its own, where violations are planted (the checkout
+    is never written)."""
+    shutil.copytree(PACKAGE, tmp_path / "meshprep", ignore=shutil.ignore_patterns("__pycache__"))
+    assert violations(tmp_path) == []
+    return tmp_path
+
+
+PLANTED = {
+    "core imports a stage": ("core/_probe.py", "from meshprep.lod import bands\n",
+                             ("imports a layer above its own", "meshprep.core._probe", "meshprep.lod.bands")),
+    "formats import the pipelines": ("formats/_probe.py", "def f():\n    from meshprep.pipelines import run\n",
+                                     ("imports a layer above its own", "meshprep.formats._probe",
+                                      "meshprep.pipelines.run")),
+    "a stage imports the pipelines": ("bake/_probe.py", "from ..pipelines.artefacts import KINDS\n",
+                                      ("imports a layer above its own", "meshprep.bake._probe",
+                                       "meshprep.pipelines.artefacts")),
+    "a stage imports the command line": ("cull/_probe.py", "import meshprep.cli\n",
+                                         ("imports a layer above its own", "meshprep.cull._probe", "meshprep.cli")),
+    "a stage imports a later stage": ("sky/_probe.py", "from meshprep.bake.shadows import shadow_bits\n",
+                                      ("imports a later stage", "meshprep.sky._probe", "meshprep.bake.shadows")),
+    "a stage imports Dask": ("lod/_probe.py", "def f():\n    from distributed import get_worker\n",
+                             ("imports the scheduler", "meshprep.lod._probe", "distributed")),
+    "a stage imports the cluster module": ("cull/_probe.py", "from meshprep.infra import cluster\n",
+                                           ("imports the scheduler", "meshprep.cull._probe",
+                                            "meshprep.infra.cluster")),
+    "core imports the cluster module": ("core/_probe.py", "from meshprep.infra.cluster import Cluster\n",
+                                        ("imports the scheduler", "meshprep.core._probe", "meshprep.infra.cluster")),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PLANTED))
+def test_a_planted_violation_is_found(copy, case):
+    where, text, found = PLANTED[case]
+    (copy / "meshprep" / where).write_text(text)
+    assert found in violations(copy)
+
+
+def test_a_planted_cycle_is_found(copy):
+    # infra's errors importing the atomic writes, which import the errors: a cycle inside one layer
+    errors = copy / "meshprep" / "infra" / "errors.py"
+    errors.write_text(errors.read_text() + "\n\ndef _probe():\n    from meshprep.infra import atomic\n")
+    bad = violations(copy)
+    assert ("is part of an import cycle", "meshprep.infra.errors", "meshprep.infra.atomic") in bad
+    assert ("is part of an import cycle", "meshprep.infra.atomic", "meshprep.infra.errors") in bad
 
 
 def test_the_installed_distribution_holds_only_meshprep():
@@ -101,8 +230,6 @@ def test_the_installed_distribution_holds_only_meshprep():
 
 
 def test_a_built_wheel_puts_only_meshprep_in_site_packages(tmp_path):
-    import shutil
-
     # build from a copy of the sources, so the build leaves nothing in the checkout
     src = tmp_path / "src"
     src.mkdir()
@@ -111,23 +238,23 @@ def test_a_built_wheel_puts_only_meshprep_in_site_packages(tmp_path):
     shutil.copytree(PACKAGE, src / "meshprep", ignore=shutil.ignore_patterns("__pycache__"))
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(src)],
                        capture_output=True, text=True, timeout=600)
-    if r.returncode != 0 and "Could not" in r.stderr:
-        pytest.skip(f"cannot build a wheel here: {r.stderr.strip().splitlines()[-1]}")
     assert r.returncode == 0, r.stderr
     wheel = next(tmp_path.glob("meshprep-*.whl"))
-    tops = {n.split("/")[0] for n in zipfile.ZipFile(wheel).namelist()}
-    assert {t for t in tops if not t.endswith(".dist-info")} == {"meshprep"}, tops
     names = zipfile.ZipFile(wheel).namelist()
-    for sub in ("meshprep/shading/sh.py", "meshprep/pipelines/stages.py", "meshprep/synthetic/temple.py",
-                "meshprep/cull/sampler.py"):
+    tops = {n.split("/")[0] for n in names}
+    assert {t for t in tops if not t.endswith(".dist-info")} == {"meshprep"}, tops
+    for sub in ("meshprep/sky/sh.py", "meshprep/pipelines/stages.py", "meshprep/synthetic/temple.py",
+                "meshprep/cull/sampler.py", "meshprep/lod/stream.py", "meshprep/runtime/web/viewer.js",
+                "meshprep/runtime/web/index.html", "meshprep/infra/executors.py"):
         assert sub in names, sub
 
 
 if __name__ == "__main__":
-    for path in sorted(PACKAGE.rglob("*.py")):
-        name = module_name(path)
-        deps = sorted({t for t in project_imports(path) if t != name})
-        print(f"{LAYERS[layer_of(name)][0]:>30}  {name}: {', '.join(deps) or '-'}")
-    bad = upward_imports()
-    print("upward imports:", bad or "none")
+    project, _ = graph()
+    for name in sorted(project):
+        print(f"{LAYERS[layer_of(name)][0]:>10}  {name}: {', '.join(sorted(project[name])) or '-'}")
+    bad = violations()
+    for rule, a, b in bad:
+        print(f"{a} {rule}: {b}")
+    print(f"{len(bad)} violation(s)")
     sys.exit(1 if bad else 0)

@@ -1,11 +1,11 @@
-"""Limits that protect the machine (meshprep/limits.py, meshprep/claims.py): work that would
+"""Limits that protect the machine (meshprep/infra/limits.py, meshprep/infra/claims.py): work that would
 not fit in memory is refused before it starts, with the estimate, the limit and the way out."""
 
 import numpy as np
 import pytest
 
 from meshprep.cli import main
-from meshprep.errors import InputError
+from meshprep.infra.errors import InputError
 
 
 def one_line(capfd, args):
@@ -27,7 +27,7 @@ def test_a_mesh_too_large_for_the_memory_limit_is_refused_before_reading(small_s
 
 
 def test_a_transfer_bake_beyond_memory_is_refused_before_the_shadow_rays(tmp_path, monkeypatch):
-    from meshprep.shading.transfer import check_transfer_memory
+    from meshprep.bake.transfer import check_transfer_memory
 
     monkeypatch.setenv("MESHPREP_MEMORY_GB", "1")
     check_transfer_memory(100_000, 256)  # 100k vertices x 256 rays x 36 bytes: 0.92e9 bytes, under 2^30
@@ -39,7 +39,7 @@ def test_a_transfer_bake_beyond_memory_is_refused_before_the_shadow_rays(tmp_pat
 
 
 def test_the_memory_limit_setting_is_checked(monkeypatch):
-    from meshprep.limits import memory_limit
+    from meshprep.infra.limits import memory_limit
 
     monkeypatch.setenv("MESHPREP_MEMORY_GB", "lots")
     with pytest.raises(InputError, match="MESHPREP_MEMORY_GB='lots' is not a number"):
@@ -53,8 +53,8 @@ def test_the_memory_limit_setting_is_checked(monkeypatch):
 
 
 def test_window_and_image_pixels_beyond_the_limit_are_refused(small_scene, tmp_path, monkeypatch):
-    from meshprep.manifest import load_scene
-    from meshprep.shading.probes import read_probe, write_hdr
+    from meshprep.formats.manifest import load_scene
+    from meshprep.formats.probes import read_probe, write_hdr
 
     text = (small_scene[0] / "scene.toml").read_text()
     folder = small_scene[0]

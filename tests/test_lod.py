@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from conftest import shared
-from meshprep.geometry import boundary_edges
-from meshprep.lod import band_limits, lod, new_boundary_edges, pixel_angle, room_distance, simplify_bands
-from meshprep.mesh import Mesh
-from meshprep.meshio import load_mesh
-from meshprep.room import RoomBox, Window
+from meshprep.core.geometry import boundary_edges
+from meshprep.lod.bands import (band_limits, lod, new_boundary_edges, pixel_angle, room_distance, simplify_bands)
+from meshprep.core.mesh import Mesh
+from meshprep.formats.meshio import load_mesh
+from meshprep.core.room import RoomBox, Window
 
 BOX = RoomBox(np.array([0.0, 0.0, 0.0]), np.array([4.0, 4.0, 2.5]))
 WINDOW = Window(np.array([4.0, 3.0, 0.5]), np.array([0.0, -2.0, 0.0]), np.array([0.0, 0.0, 1.5]), (1024, 768))
@@ -93,7 +93,7 @@ def test_tiles_simplify_alike_on_any_thread_count_without_cracks(rng):
     own border kept edge for edge, a reduction like the one-tile result's with a few tiles
     and still a large one with many (the second pass simplifies the seams), the bound met
     (re-measured), and the same faces on 1 and 2 threads."""
-    from meshprep.geometry import boundary_edges
+    from meshprep.core.geometry import boundary_edges
 
     wall = grid(80, 40.0, 300.0, noise=0.002, rng=rng)  # 12,800 faces, one band
     runs = {}
@@ -132,7 +132,7 @@ def test_bands_in_worker_processes_give_the_one_process_faces(rng):
 def test_a_non_manifold_edge_cut_by_tiles_opens_no_crack(rng):
     """Three noisy pages sharing their spine (each spine edge has three faces), far from the
     room, two pages in one tile and the third in another: the spine stays closed."""
-    from meshprep.mesh import concatenate
+    from meshprep.core.mesh import concatenate
 
     pages = []
     for angle in (0.0, 2.1, 4.2):
@@ -146,14 +146,14 @@ def test_a_non_manifold_edge_cut_by_tiles_opens_no_crack(rng):
     # manifold edge (two opposite half-edges) that a simplifier may collapse
     pages[1].faces = pages[1].faces[:, ::-1].copy()
     book = concatenate(pages)
-    from meshprep.mesh import weld
+    from meshprep.core.mesh import weld
 
     book, _ = weld(book)  # the spines' vertices coincide: one spine
-    from meshprep.geometry import _edge_keys
+    from meshprep.core.geometry import _edge_keys
 
     keys, _ = _edge_keys(book.faces)
     assert (np.unique(keys, return_counts=True)[1] == 3).sum() >= 30  # a non-manifold spine
-    from meshprep.lod import BandSimplifier
+    from meshprep.lod.bands import BandSimplifier
 
     n = pages[0].n_faces
     V32 = book.vertices.astype(np.float32)
@@ -230,7 +230,7 @@ def test_lod_on_the_synthetic_scene(small_scene, tmp_path):
     # band's bound of the output; samples of the output within the bound of the band its face
     # falls in by its nearest corner (its source band or a farther one: a lenient but
     # independent assignment), of the input
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.artefacts import load_scene_meshes
     from meshprep.pipelines.lod import scene_model
     from meshprep.pipelines.stages import REGISTRY
@@ -252,7 +252,7 @@ def test_seam_pieces_that_each_lean_on_the_others_old_faces_are_taken_back():
     a gap a column wide on each side of the border. Joining them must find it and take a
     piece back to its tiles' faces; the joined faces then keep every input point within the
     bound (re-measured with pymeshlab)."""
-    from meshprep.lod import join_seams
+    from meshprep.lod.bands import join_seams
 
     c = 0.1  # column width [m]
     wall = grid(8, 8 * c, 0.0)  # x = 0 plane, y from -0.4 + 2 to 0.4 + 2 (the grid's own frame)

@@ -4,13 +4,13 @@ import math
 import numpy as np
 import pytest
 
-from meshprep.errors import ManifestError
-from meshprep.manifest import load_scene, parse_scene
+from meshprep.infra.errors import ManifestError
+from meshprep.formats.manifest import load_scene, parse_scene
 
 
 def _tetra_ply(path):
-    from meshprep.mesh import Mesh
-    from meshprep.meshio import write_ply
+    from meshprep.core.mesh import Mesh
+    from meshprep.formats.meshio import write_ply
 
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float) + [20, 0, 0]
     F = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])

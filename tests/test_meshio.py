@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from conftest import SHARED_DATA, shared
-from meshprep.errors import MeshError
-from meshprep.mesh import Mesh
-from meshprep.meshio import load_mesh, write_ply
+from meshprep.infra.errors import MeshError
+from meshprep.core.mesh import Mesh
+from meshprep.formats.meshio import load_mesh, write_ply
 
 MESH_FILES = sorted(p.name for p in SHARED_DATA.joinpath("meshes").glob("*")) if SHARED_DATA.exists() else []
 
@@ -133,7 +133,7 @@ def test_gltf_vertex_colours_kept(tmp_path):
     mesh = load_mesh(tmp_path / "t.glb")
     assert mesh.n_faces == 4 and mesh.albedo is not None
     # glTF may reorder vertices: match colours by position (glTF is y-up: read as z-up)
-    from meshprep.gltf import gltf_to_enu
+    from meshprep.formats.gltf import gltf_to_enu
 
     for v, c in zip(gltf_to_enu(V), colours):
         k = np.flatnonzero(np.all(np.isclose(mesh.vertices, v), axis=1))[0]

@@ -1,4 +1,4 @@
-"""Refinement where the light changes (meshprep/shading/refine.py, bake --refine): the split
+"""Refinement where the light changes (meshprep/bake/refine.py, bake --refine): the split
 is conforming (no cracks, no new borders, the same surface), it goes where the light
 changes, within its budget, and bake's package from it keeps its buffers within their limit."""
 
@@ -8,9 +8,9 @@ import sys
 
 import numpy as np
 
-from meshprep.geometry import unique_edges
-from meshprep.mesh import concatenate
-from meshprep.shading import refine as rf
+from meshprep.core.geometry import unique_edges
+from meshprep.core.mesh import concatenate
+from meshprep.bake import refine as rf
 
 from test_cull import cube_walls, grid
 
@@ -34,7 +34,7 @@ def test_splitting_edges_is_conforming(rng):
     box, _ = cube_walls([0, 0, 0], [2, 1, 1], 5)
     sheet = grid([3, 0, 0], [2, 0, 0], [0, 2, 0], 7, 7)  # an open sheet: its border must stay as it is
     mesh = concatenate([box, sheet])
-    from meshprep.mesh import weld
+    from meshprep.core.mesh import weld
 
     mesh, _ = weld(mesh)
     mesh.albedo = rng.uniform(0, 1, (mesh.n_verts, 3)).astype(np.float32)
@@ -83,7 +83,7 @@ def test_refinement_goes_where_the_light_changes():
     # every new vertex lies on an edge crossing the shadow line: within a cell of it
     assert np.abs(new[:, 0] - line).max() < 0.5 + 1e-9
     # the predicted error, recomputed: the area of faces whose corners straddle the line, times the light
-    from meshprep.normals import vertex_normals
+    from meshprep.core.normals import vertex_normals
 
     def straddle_area(m):
         x = m.vertices[m.faces][:, :, 0]
@@ -109,8 +109,8 @@ def test_refinement_goes_where_the_light_changes():
 def test_bake_refine_keeps_buffers_within_their_limit(small_scene, tmp_path):
     """`bake --refine` on a scanned chunk: more triangles within the budget, buffers within the
     limit the given ones were cut to, the same border length (no crack opened) and area."""
-    from meshprep.gltf import read_glb
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.gltf import read_glb
+    from meshprep.formats.meshio import load_mesh
 
     out, _ = small_scene
     chunk = max((out / "temple").glob("*.ply"), key=lambda p: p.stat().st_size)
@@ -135,7 +135,7 @@ def test_bake_refine_keeps_buffers_within_their_limit(small_scene, tmp_path):
     F = np.concatenate([np.asarray(m["indices"]).reshape(-1, 3) + o for m, o in zip(meshes, offsets)])
     _, first, inverse = np.unique(np.round(P, 5), axis=0, return_index=True, return_inverse=True)
     V, F = P[first], inverse.reshape(-1)[F]
-    from meshprep.mesh import weld
+    from meshprep.core.mesh import weld
 
     src, _ = weld(mesh)
     got, bad = border_length(V, F)

@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from meshprep.cli import build_cli
-from meshprep.errors import InputError
-from meshprep.mesh import Mesh
+from meshprep.infra.errors import InputError
+from meshprep.core.mesh import Mesh
 from meshprep.pipelines import artefacts
 from meshprep.pipelines.registry import Param, run_params, stage_key
 from meshprep.pipelines.run import CODE_VERSION, run_pipeline, stage_params
@@ -141,7 +141,7 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
     import meshprep.pipelines.lod as lod_mod
     import meshprep.pipelines.sky as sky_mod
     import meshprep.pipelines.split as split_mod
-    import meshprep.stream as stream_mod
+    import meshprep.lod.stream as stream_mod
     from dataclasses import replace
 
     calls = {}
@@ -165,7 +165,7 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
     # bake laid its vertices out in the buffers stage's buffers, and took the sky stage's table
     out = tmp_path / "run"
     assert (out / "bake" / "lapse.json").read_bytes() == (out / "sky" / "lapse.json").read_bytes()
-    from meshprep.gltf import read_glb
+    from meshprep.formats.gltf import read_glb
 
     ours = read_glb(out / "bake" / "baked.glb")
     theirs = read_glb(out / "buffers" / "buffers.glb")
@@ -194,12 +194,12 @@ def test_threads_change_nothing_but_the_time(small_scene):
     """cull with 1 and 2 threads keeps the same faces (and counts the same hits); bake's
     shadow bits and transfer are the same bits."""
     from meshprep.cull import cull
-    from meshprep.manifest import load_scene
-    from meshprep.mesh import concatenate
-    from meshprep.normals import vertex_normals
-    from meshprep.rays import EmbreeRays
-    from meshprep.shading.shadows import shadow_bits
-    from meshprep.shading.transfer import sh_transfer
+    from meshprep.formats.manifest import load_scene
+    from meshprep.core.mesh import concatenate
+    from meshprep.core.normals import vertex_normals
+    from meshprep.core.rays import EmbreeRays
+    from meshprep.bake.shadows import shadow_bits
+    from meshprep.bake.transfer import sh_transfer
 
     folder, _ = small_scene
     scene = load_scene(folder / "scene.toml")
@@ -231,7 +231,7 @@ def test_threads_change_nothing_but_the_time(small_scene):
 def test_peak_memory_sees_an_allocation_that_is_gone_by_the_end():
     import time
 
-    from meshprep.memory import PeakMemory, resident_bytes
+    from meshprep.infra.memory import PeakMemory, resident_bytes
 
     if resident_bytes() is None:
         pytest.skip("no /proc/self/statm on this system")

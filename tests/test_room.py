@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from meshprep.room import RoomBox, Window, shaft
+from meshprep.core.room import RoomBox, Window, shaft
 
 BOX = RoomBox(np.array([-57.0, 50.0, 0.0]), np.array([-53.0, 54.0, 2.5]))
 EAST = Window(np.array([-53.0, 52.1, 0.5]), np.array([0.0, -2.0, 0.0]), np.array([0.0, 0.0, 1.5]), (1024, 768), "east")

@@ -9,13 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from meshprep.errors import InputError
-from meshprep.gltf import write_glb
-from meshprep.room import Window
-from meshprep.shading.evaluate import evaluate, evaluate_reference, srgb, step_constants
-from meshprep.shading.navigator import NavigatorConfig, TimeLapseNavigator
-from meshprep.shading.runtime import BakedPackage, Renderer, read_head_positions, stereo_eyes
-from meshprep.shading.shadows import BITS_PER_FLOAT, decode_float23, pack_float23
+from meshprep.infra.errors import InputError
+from meshprep.formats.gltf import write_glb
+from meshprep.core.room import Window
+from meshprep.runtime.evaluate import evaluate, evaluate_reference, srgb, step_constants
+from meshprep.runtime.navigator import NavigatorConfig, TimeLapseNavigator
+from meshprep.runtime.renderer import BakedPackage, Renderer, read_head_positions, stereo_eyes
+from meshprep.bake.shadows import BITS_PER_FLOAT, decode_float23, pack_float23
 
 
 def entry(index, hhmm, step, elevation_deg=40.0, azimuth_deg=120.0, stops=-4.0, sky_index=0):
@@ -251,7 +251,7 @@ def test_navigator_configuration_from_toml(tmp_path):
 
 def test_render_and_timelapse_commands(package, small_scene, tmp_path):
     from meshprep.cli import main
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
 
     folder, _ = small_scene
     scene_path = folder / "scene.toml"

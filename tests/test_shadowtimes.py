@@ -1,14 +1,14 @@
-"""Continuous shadows (meshprep/shading/shadowtimes.py): the change times found by bisection
+"""Continuous shadows (meshprep/bake/shadowtimes.py): the change times found by bisection
 against an analytic wall shadow and against dense rays; the codes' packing; the runtime's
 state between steps (numpy, compiled, GLSL) against the analytic shadow."""
 
 import numpy as np
 import pytest
 
-from meshprep.rays import EmbreeRays
-from meshprep.shading import shadowtimes as st
-from meshprep.shading.evaluate import constants_at, evaluate, evaluate_reference, shadow_state
-from meshprep.shading.shadows import pack_float23, shadow_bits
+from meshprep.core.rays import EmbreeRays
+from meshprep.bake import shadowtimes as st
+from meshprep.runtime.evaluate import constants_at, evaluate, evaluate_reference, shadow_state
+from meshprep.bake.shadows import pack_float23, shadow_bits
 
 from test_cull import cube_walls, grid
 
@@ -135,7 +135,7 @@ def test_change_times_match_dense_rays_among_columns():
     the dense rays see it."""
     wall, ground, normals = wall_scene()
     cols = [cube_walls([x, y, 0], [x + 0.4, y + 0.4, 4.0], 2)[0] for x, y in ((-6, -3), (-1, -2.5), (4, -4))]
-    from meshprep.mesh import concatenate
+    from meshprep.core.mesh import concatenate
 
     lapse = day_lapse(n_steps=92)
     path = st.SunPath(lapse)
@@ -204,7 +204,7 @@ def test_the_runtime_state_between_steps_is_the_analytic_shadow(baked, rng):
 
 
 def test_numpy_compiled_and_glsl_agree_between_steps(baked, rng):
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     b = baked
     A = package_arrays(b, rng)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import shared
-from meshprep.shading import sh
-from meshprep.shading.probes import angular_directions, equirect_directions, equirect_solid_angles, probe_geometry, read_hdr
-from meshprep.shading.sky import encode_probe
-from meshprep.shading.sun import REC709_Y, angle_deg, find_sun, fit_sun_path, refraction_deg
+from meshprep.sky import sh
+from meshprep.formats.probes import (angular_directions, equirect_directions, equirect_solid_angles, probe_geometry, read_hdr)
+from meshprep.sky.encode import encode_probe
+from meshprep.sky.sun import REC709_Y, angle_deg, find_sun, fit_sun_path, refraction_deg
 
 # Ramamoorthi & Hanrahan, "An Efficient Representation for Irradiance Environment Maps",
 # SIGGRAPH 2001, figure 3: lighting coefficients L_lm of the Funston Beach sunset probe (RGB)
@@ -75,7 +75,7 @@ def test_no_sun_is_invented():
 
 def test_sun_mask_removes_the_sun_from_the_sky_sh():
     from meshprep.synthetic.sky import render_probe, sun_irradiance
-    from meshprep.shading.ephemeris import sun_direction
+    from meshprep.sky.ephemeris import sun_direction
 
     class Clear:  # no clouds: nothing but the sun depends on the sun's strength
         def density(self, d, hour):
@@ -103,7 +103,7 @@ def test_sun_path_fit_rejects_cloud_outliers(rng):
 
     import pandas as pd
 
-    from meshprep.shading.ephemeris import sun_positions
+    from meshprep.sky.ephemeris import sun_positions
 
     times = pd.date_range("2026-03-20 07:00", "2026-03-20 17:30", freq="15min", tz="Europe/Athens")
     pos = sun_positions(times, 37.97, 23.73, 150.0)
@@ -187,7 +187,7 @@ def test_sky_cli_probe_and_bad_input(tmp_path):
 def test_exr_probes_read_like_hdr(tmp_path):
     import OpenEXR
 
-    from meshprep.shading.probes import read_probe
+    from meshprep.formats.probes import read_probe
 
     image = read_hdr(shared("sky", "pisa.hdr"))
     with OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
@@ -196,7 +196,7 @@ def test_exr_probes_read_like_hdr(tmp_path):
     back = read_probe(tmp_path / "pisa.exr")
     assert np.array_equal(back, image)
     (tmp_path / "bad.exr").write_bytes(b"not an exr")
-    from meshprep.errors import InputError
+    from meshprep.infra.errors import InputError
 
     with pytest.raises(InputError, match="bad.exr"):
         read_probe(tmp_path / "bad.exr")

@@ -1,4 +1,4 @@
-"""A soft sun (meshprep/shading/softsun.py, bake --sun-samples): the disc's sample pattern,
+"""A soft sun (meshprep/bake/softsun.py, bake --sun-samples): the disc's sample pattern,
 the penumbra behind a wall against the analytic one, the runtimes' decoding (numpy,
 compiled, GLSL), and the bake command's package."""
 
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from meshprep.pipelines.bake import _sun_shadows
-from meshprep.rays import EmbreeRays
-from meshprep.shading import softsun
-from meshprep.shading.evaluate import evaluate, evaluate_reference, shadow_state, step_constants
-from meshprep.shading.shadows import decode_float23, pack_float23, shadow_bits
+from meshprep.core.rays import EmbreeRays
+from meshprep.bake import softsun
+from meshprep.runtime.evaluate import evaluate, evaluate_reference, shadow_state, step_constants
+from meshprep.bake.shadows import decode_float23, pack_float23, shadow_bits
 
 from test_cull import cube_walls, grid
 
@@ -108,7 +108,7 @@ def soft_arrays(rng, n=3000, steps=24):
 def test_the_runtimes_decode_the_share(rng):
     """numpy, compiled and GLSL: the decoded state is level / 3 at every step, and the
     colours agree; a continuous package with a soft sun blends between the steps' shares."""
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.runtime.renderer import BakedPackage, Renderer
     from test_shadowtimes import day_lapse
 
     A = soft_arrays(rng)
@@ -137,7 +137,7 @@ def test_the_runtimes_decode_the_share(rng):
         r.release()
     # with continuous shadows: between steps t and t + 1 the share of t, then of t + 1 — at the
     # stored change where the hard bit changes, at the middle of the step where only the share does
-    from meshprep.shading import shadowtimes as st
+    from meshprep.bake import shadowtimes as st
 
     hard = A["level"] >= 2
     v, t = np.nonzero(hard[:, 1:] != hard[:, :-1])
@@ -176,7 +176,7 @@ def test_bake_sun_samples_writes_the_second_plane(small_scene, tmp_path):
                             "--report", str(tmp_path / f"r{k}.json")], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         runs[k] = json.loads((tmp_path / f"r{k}.json").read_text())
-    from meshprep.gltf import read_glb
+    from meshprep.formats.gltf import read_glb
 
     def planes(folder, name):
         return np.concatenate([np.asarray(m["attributes"][name], np.float32) for m in read_glb(folder / "baked.glb")

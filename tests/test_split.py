@@ -6,11 +6,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import shared
-from meshprep.geometry import boundary_edges, closest_point_on_triangles, triangles_intersect, unique_edges
-from meshprep.mesh import Mesh, concatenate
-from meshprep.meshio import load_mesh
-from meshprep.split import (cover_pairs, duplicate_faces, intersecting_pairs, scan_resolution, split_filler,
-                            subdivide)
+from meshprep.core.geometry import (boundary_edges, closest_point_on_triangles, triangles_intersect, unique_edges)
+from meshprep.core.mesh import Mesh, concatenate
+from meshprep.formats.meshio import load_mesh
+from meshprep.split.repair import (cover_pairs, duplicate_faces, intersecting_pairs, scan_resolution, split_filler, subdivide)
 
 
 def pymeshlab_self_intersections(mesh):
@@ -132,7 +131,7 @@ def test_self_intersecting_meshes_repaired(name):
 
 
 def test_synthetic_filler_repaired_against_the_scan(small_scene):
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
 
     out_dir, _ = small_scene
     scene = load_scene(out_dir / "scene.toml")
@@ -154,7 +153,7 @@ def test_synthetic_filler_repaired_against_the_scan(small_scene):
     assert blocks.sum() > 1000  # the blocks themselves stay, less their intersection and their bases
     assert rep["duplicate_faces_removed"] == 2
     # patch faces left are off the scanned surface: they cover holes
-    from meshprep.split import ScanSurface
+    from meshprep.split.repair import ScanSurface
 
     patches = out.triangles()[kind == names.index("hole_patch")]
     surface = ScanSurface(scan)
@@ -170,8 +169,8 @@ def test_the_scan_in_groups_of_chunks_answers_as_the_joined_scan(small_scene):
     wherever they decide (within the tolerance), the same first hits, the same repair as
     against the joined scan, with the groups a few chunks each; its box culling of rays and
     points is what lets a group be skipped, so a cull that drops a needed group shows here."""
-    from meshprep.manifest import load_scene
-    from meshprep.split import INSIDE_DIRECTIONS, ChunkedScan, ScanSurface
+    from meshprep.formats.manifest import load_scene
+    from meshprep.split.repair import INSIDE_DIRECTIONS, ChunkedScan, ScanSurface
 
     out_dir, _ = small_scene
     scene = load_scene(out_dir / "scene.toml")

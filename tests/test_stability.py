@@ -6,16 +6,16 @@ import pytest
 from test_cull import BOX, cube_walls, grid, small_window
 
 from meshprep.cull import cull
-from meshprep.mesh import Mesh, concatenate
-from meshprep.rays import EmbreeRays
-from meshprep.room import RoomBox, Window
-from meshprep.shading.shadows import shadow_bits
+from meshprep.core.mesh import Mesh, concatenate
+from meshprep.core.rays import EmbreeRays
+from meshprep.core.room import RoomBox, Window
+from meshprep.bake.shadows import shadow_bits
 
 UTM = np.array([4.2e6, 4.5e5, 0.0])  # a UTM-sized offset
 
 
 def small_model(small_scene):
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.artefacts import load_scene_meshes
 
     folder, _ = small_scene
@@ -42,7 +42,7 @@ def test_cull_faces_survive_a_utm_offset(small_scene):
 
 
 def test_shadow_masks_survive_a_utm_offset(small_scene):
-    from meshprep.normals import vertex_normals
+    from meshprep.core.normals import vertex_normals
 
     _, chunks, ground = small_model(small_scene)
     N = vertex_normals(chunks.vertices, chunks.faces)
@@ -75,7 +75,7 @@ def test_grazing_sun_shadow_length_is_analytic():
 def test_float32_evaluator_against_float64_reference(rng):
     from test_runtime import lapse, random_vertices
 
-    from meshprep.shading.evaluate import evaluate, evaluate_reference, step_constants
+    from meshprep.runtime.evaluate import evaluate, evaluate_reference, step_constants
 
     v = random_vertices(rng, 20000)
     worst = 0.0

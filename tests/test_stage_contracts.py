@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from conftest import shared
-from meshprep.buffers import make_buffers
-from meshprep.lod import lod
-from meshprep.mesh import Mesh
-from meshprep.meshio import load_mesh
-from meshprep.room import RoomBox, Window
-from meshprep.split import split_filler
+from meshprep.buffers.cut import make_buffers
+from meshprep.lod.bands import lod
+from meshprep.core.mesh import Mesh
+from meshprep.formats.meshio import load_mesh
+from meshprep.core.room import RoomBox, Window
+from meshprep.split.repair import split_filler
 
 BOX = RoomBox(np.array([0.0, 0.0, 0.0]), np.array([4.0, 4.0, 2.5]))
 WINDOW = Window(np.array([4.0, 3.0, 0.5]), np.array([0.0, -2.0, 0.0]), np.array([0.0, 0.0, 1.5]), (1024, 768))

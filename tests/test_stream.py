@@ -1,16 +1,16 @@
-"""The streamed lod (meshprep.stream): chunks read one at a time, welded across their
+"""The streamed lod (meshprep.lod.stream): chunks read one at a time, welded across their
 borders, simplified a tile at a time within the bound, without holding the model."""
 
 import tracemalloc
 
 import numpy as np
 
-from meshprep.chunks import voxel_chunks
-from meshprep.colour import FILLER_ALBEDO
-from meshprep.geometry import boundary_edges
-from meshprep.lod import lod, new_boundary_edges, pixel_angle
-from meshprep.mesh import Mesh, concatenate, weld
-from meshprep.stream import lod_streamed, read_model
+from meshprep.core.chunks import voxel_chunks
+from meshprep.core.colour import FILLER_ALBEDO
+from meshprep.core.geometry import boundary_edges
+from meshprep.lod.bands import lod, new_boundary_edges, pixel_angle
+from meshprep.core.mesh import Mesh, concatenate, weld
+from meshprep.lod.stream import lod_streamed, read_model
 from test_lod import BOX, WINDOW, bands_within
 
 
@@ -35,7 +35,7 @@ def chunked(mesh, size):
 def streamed(chunks, ground=None, threads=1, max_faces=1500, cache_tiles=2):
     """The streamed lod as the stage runs it: on ``threads`` > 1, the same worker processes
     read the chunks and simplify the tiles."""
-    from meshprep.stream import worker_processes
+    from meshprep.lod.stream import worker_processes
 
     with worker_processes(threads) as workers, read_model(BOX, iter(chunks), None, ground, max_faces=max_faces,
                                                           cache_tiles=cache_tiles, workers=workers) as store:
@@ -64,10 +64,10 @@ def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path,
     one of them on two chunks) send their atlases back. The store is the one this process
     makes alone: every chunk's numbers, bands, spooled arrays and atlases, the weld across
     chunks, the boundary; and each textured chunk reads back on its own atlas."""
-    from meshprep.meshio import write_mesh
+    from meshprep.formats.meshio import write_mesh
     from meshprep.pipelines.artefacts import MeshFiles
-    from meshprep.stream import worker_processes
-    from meshprep.texture import Texture
+    from meshprep.lod.stream import worker_processes
+    from meshprep.core.texture import Texture
 
     chunks = chunked(wall(40, 20.0, 10.0, 14.0, rng), 4.0)
     atlases = [Texture(name, rng.integers(0, 255, (4, 4, 3), dtype=np.uint8)) for name in "AB"]
@@ -76,7 +76,7 @@ def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path,
         m = chunks[k]
         chunks[k] = Mesh(m.vertices, m.faces, m.albedo, m.name, uv=rng.random((m.n_verts, 2)).astype(np.float32),
                          material=np.zeros(m.n_verts, np.int32), textures=[atlases[a]])
-    import meshprep.stream as stream
+    import meshprep.lod.stream as stream
 
     monkeypatch.setattr(stream, "PART_CHUNK_FACES", 200)  # the ground in nine voxel chunks or so
     x, y = np.meshgrid(np.linspace(-30, 30, 31), np.linspace(-30, 30, 31), indexing="ij")
@@ -121,7 +121,7 @@ def test_chunks_are_welded_across_their_borders_as_the_joined_model_is(rng):
         assert len(numbers) == joined.n_verts == scan.n_verts  # every border copy is one vertex
         assert len(store.boundary) == len(boundary_edges(joined.faces)) == len(boundary_edges(scan.faces))
         # a vertex's normal is the joined model's, border vertices included
-        from meshprep.normals import vertex_normals
+        from meshprep.core.normals import vertex_normals
 
         N = vertex_normals(scan.vertices, scan.faces)
         for c in (0, len(chunks) // 2):
@@ -244,12 +244,13 @@ def test_streamed_lod_memory_grows_with_the_tile_not_the_input():
 def test_streamed_lod_on_a_cluster_is_the_one_process_lod(rng):
     """The streamed tiles and seam pieces as a cluster's tasks (read from the spool here, the
     enforcement on the workers): the faces of one process, a task a tile or piece."""
-    from meshprep import cluster
+    from meshprep.infra import cluster
+    from meshprep.lod.tasks import PieceTasks
 
     chunks = chunked(wall(50, 20.0, 10.0, 14.0, rng), 4.0)
     want, _, rep, _ = streamed(chunks)
     with cluster.Cluster("local:2") as c, read_model(BOX, iter(chunks), max_faces=1500) as store:
-        got, _, _, crep = lod_streamed(store, [WINDOW], 1.0, cluster=c)
+        got, _, _, crep = lod_streamed(store, [WINDOW], 1.0, tasks=PieceTasks(c))
     assert np.array_equal(got.vertices, want.vertices) and np.array_equal(got.faces, want.faces)
     tasks = sum(b.get("tiles", 0) + b.get("seam_pass", {}).get("pieces", 0) for b in rep["bands"] if b.get("tiles"))
     assert crep["cluster"]["tasks"] == tasks >= 4

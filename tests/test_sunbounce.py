@@ -1,4 +1,4 @@
-"""Bounced sunlight (meshprep/shading/sunbounce.py, bake --bounced-sun): one bounce off a
+"""Bounced sunlight (meshprep/bake/sunbounce.py, bake --bounced-sun): one bounce off a
 sunlit wall against the analytic view factor; the rank-4 fit against numpy's SVD; the
 runtimes (numpy, compiled, GLSL) adding it alike."""
 
@@ -6,12 +6,12 @@ import math
 
 import numpy as np
 
-from meshprep.mesh import Mesh, concatenate
-from meshprep.normals import vertex_normals
-from meshprep.rays import EmbreeRays
-from meshprep.shading import sunbounce
-from meshprep.shading.evaluate import evaluate, evaluate_reference, step_constants
-from meshprep.shading.transfer import sh_transfer
+from meshprep.core.mesh import Mesh, concatenate
+from meshprep.core.normals import vertex_normals
+from meshprep.core.rays import EmbreeRays
+from meshprep.bake import sunbounce
+from meshprep.runtime.evaluate import evaluate, evaluate_reference, step_constants
+from meshprep.bake.transfer import sh_transfer
 
 from test_cull import grid
 
@@ -70,14 +70,14 @@ def test_the_fit_is_the_truncated_svd(rng):
 
 
 def test_the_runtimes_add_the_bounced_sunlight(rng):
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.runtime.renderer import BakedPackage, Renderer
     from test_shadowtimes import day_lapse
 
     n = 2400
     normals = rng.normal(size=(n, 3))
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     bits = rng.random((n, 24)) < 0.5
-    from meshprep.shading.shadows import pack_float23
+    from meshprep.bake.shadows import pack_float23
 
     mask = np.zeros((n, 4), np.float32)
     mask[:, :2] = pack_float23(bits)
@@ -101,7 +101,7 @@ def test_the_runtimes_add_the_bounced_sunlight(rng):
             out = evaluate(A["albedo"], A["normal"], A["mask"], A["transfer"], c, bounce=A["bounce"])
             assert np.abs(out - ref).max() < 1e-4 and np.abs(r.vertex_colours(c) - ref).max() < 2e-3, p
             # the bounce term, recomputed: albedo / pi (U . w) E_sun, exposed, added before the display curve
-            from meshprep.shading.evaluate import display, radiance, shadow_state
+            from meshprep.runtime.evaluate import display, radiance, shadow_state
 
             bit = shadow_state(A["mask"], None, c)
             g = A["bounce"].astype(np.float64) @ np.asarray(c.bounce_weights, np.float64)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from meshprep.synthetic.scales import SCALES
-from meshprep.manifest import load_scene
-from meshprep.mesh import concatenate
-from meshprep.meshio import load_mesh
+from meshprep.formats.manifest import load_scene
+from meshprep.core.mesh import concatenate
+from meshprep.formats.meshio import load_mesh
 
 
 def _digest(folder):
@@ -32,7 +32,7 @@ def test_small_scene_triangle_counts_and_time(small_scene):
 
 
 def test_determinism_same_seed_same_bytes(small_scene, tmp_path):
-    from meshprep.pipelines.synth import synth
+    from meshprep.pipelines.command import synth
 
     out, _ = small_scene
     synth(tmp_path / "again", "small", 0)
@@ -40,7 +40,7 @@ def test_determinism_same_seed_same_bytes(small_scene, tmp_path):
 
 
 def test_other_seed_other_scene(small_scene, tmp_path):
-    from meshprep.pipelines.synth import synth
+    from meshprep.pipelines.command import synth
 
     out, _ = small_scene
     synth(tmp_path / "seed1", "small", 1)
@@ -140,7 +140,7 @@ def test_sun_agrees_with_pvlib_and_astronomy(small_scene):
 
 
 def test_sun_in_images_where_the_table_says(small_scene):
-    from meshprep.shading.probes import equirect_directions, equirect_solid_angles, read_hdr
+    from meshprep.formats.probes import equirect_directions, equirect_solid_angles, read_hdr
 
     out, _ = small_scene
     rows = _sun_table(out)

@@ -1,4 +1,4 @@
-"""Textured scans (meshprep/texture.py and the stages that carry atlases): read from OBJ + MTL,
+"""Textured scans (meshprep/core/texture.py and the stages that carry atlases): read from OBJ + MTL,
 glTF and PLY, kept through the stages, written into baked.glb, drawn per fragment — the
 GLSL runtime against a CPU reference, the output's albedo against the full-resolution
 scan's; bad texture input refused with one line."""
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from conftest import ROOT, shared
-from meshprep.errors import MeshError
-from meshprep.mesh import Mesh, check_mesh
-from meshprep.meshio import load_mesh, write_ply
-from meshprep.texture import Texture, bilinear, mean_albedo, sample
+from meshprep.infra.errors import MeshError
+from meshprep.core.mesh import Mesh, check_mesh
+from meshprep.formats.meshio import load_mesh, write_ply
+from meshprep.core.texture import Texture, bilinear, mean_albedo, sample
 
 MASK = ("meshes", "textured", "bali_mask", "mask-gltf-2.0_separated-valid.gltf")
 
@@ -224,8 +224,8 @@ def mask_run(tmp_path_factory):
 
 def test_a_textured_scan_runs_through_every_stage_in_colour(mask_run):
     import imagecodecs
-    from meshprep.manifest import load_scene
-    from meshprep.shading.raster import render_albedo
+    from meshprep.formats.manifest import load_scene
+    from meshprep.runtime.raster import render_albedo
 
     scene_path, run = mask_run
     scene = load_scene(scene_path)
@@ -246,7 +246,7 @@ def test_a_textured_scan_runs_through_every_stage_in_colour(mask_run):
 
 
 def test_the_atlas_is_embedded_in_baked_glb_with_texcoords(mask_run):
-    from meshprep.gltf import read_glb
+    from meshprep.formats.gltf import read_glb
 
     _, run = mask_run
     data = (run / "bake" / "baked.glb").read_bytes()
@@ -271,10 +271,10 @@ def test_glsl_and_the_cpu_reference_agree_on_a_textured_model(mask_run):
     the CPU reference (numpy evaluator, atlas read by numpy bilinearly): per pixel, at the
     automatic exposure and 7 stops over it (light above 1 magnifies the GPU's 8-bit filter
     weights: a few hundred pixels then differ by 3/255)."""
-    from meshprep.manifest import load_scene
-    from meshprep.shading.evaluate import step_constants
-    from meshprep.shading.raster import render_package
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.formats.manifest import load_scene
+    from meshprep.runtime.evaluate import step_constants
+    from meshprep.runtime.raster import render_package
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     scene_path, run = mask_run
     scene = load_scene(scene_path)
@@ -300,10 +300,10 @@ def test_the_albedo_error_of_lod_and_cull_through_the_window(mask_run):
     1024x768 from the room's centre: mean absolute difference per channel <= 2/255, 99th
     percentile <= 16/255, over the pixels both cover; and seams stay welded (no crack:
     boundary edges by position, recomputed here)."""
-    from meshprep.geometry import boundary_edges
-    from meshprep.manifest import load_scene
-    from meshprep.mesh import weld_arrays
-    from meshprep.shading.raster import render_albedo
+    from meshprep.core.geometry import boundary_edges
+    from meshprep.formats.manifest import load_scene
+    from meshprep.core.mesh import weld_arrays
+    from meshprep.runtime.raster import render_albedo
 
     scene_path, run = mask_run
     scene = load_scene(scene_path)
@@ -332,7 +332,7 @@ def test_synth_textures_the_facades_per_chunk_and_the_ground(tmp_path):
     the marble function on the facade plane, recomputed here), planar UVs in [0, 1], its
     facade faces on their own vertex copies at the very same positions (no crack); other
     faces keep their vertex colour; the ground has one atlas."""
-    from meshprep.mesh import weld_arrays
+    from meshprep.core.mesh import weld_arrays
     from meshprep.synthetic.temple import DEFAULT_ALBEDO, facade_mask, marble_colour
 
     r = cli("synth", tmp_path / "s", "--scale", "small", "--minutes", "180", "--textures", "--texel-mm", "40")
@@ -402,7 +402,7 @@ def test_factor_and_obj_output_survive_the_round_trip(tmp_path):
     """A textured mesh written as PLY keeps its atlases' base-colour factors (what the next
     stage reads is what it would get in memory); written as OBJ it is OBJ + MTL + atlases,
     read back textured with the same texture coordinates."""
-    from meshprep.meshio import ply_stored, write_mesh
+    from meshprep.formats.meshio import ply_stored, write_mesh
 
     mesh = load_mesh(two_material_obj(tmp_path))
     mesh.textures[0].factor = np.array([0.5, 0.25, 1.0], np.float32)
@@ -422,7 +422,7 @@ def test_factor_and_obj_output_survive_the_round_trip(tmp_path):
 def test_the_run_cache_and_the_overlap_check_see_the_atlases():
     """A scene's files include what its meshes name (atlases, MTL libraries, glTF buffers):
     an edited atlas is a new input to the run's cache."""
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.artefacts import scene_files
 
     shared(*MASK)

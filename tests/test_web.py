@@ -79,11 +79,11 @@ def test_the_page_equals_meshprep_render(browser, site):
     """Two implementations of one equation (WebGL 2 in Chromium, GLSL through moderngl) at the
     same time, eye and exposure: over the model's pixels, mean <= 2/255, p99 <= 8/255 per
     channel; the sky dome's pixels too."""
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.render import SkyImages
-    from meshprep.shading.evaluate import step_constants
-    from meshprep.shading.raster import render_package
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.runtime.evaluate import step_constants
+    from meshprep.runtime.raster import render_package
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     scene = load_scene(site["scene"])
     pkg = BakedPackage.load(site["package"])
@@ -123,9 +123,9 @@ def test_the_page_equals_meshprep_render(browser, site):
 
 
 def test_the_navigator_is_the_python_one_on_a_fake_clock(browser, site):
-    """viewer.js's Navigator and meshprep.shading.navigator's, driven by the same fake clock
+    """viewer.js's Navigator and meshprep.runtime.navigator's, driven by the same fake clock
     and moves, give the same entry and exposure at every step."""
-    from meshprep.shading.navigator import NavigatorConfig, TimeLapseNavigator
+    from meshprep.runtime.navigator import NavigatorConfig, TimeLapseNavigator
 
     lapse = json.loads((site["site"] / "lapse.json").read_text())
     moves = [("step", -1), ("step", 2), ("play", None), ("advance", 7.3), ("index", None), ("step", 1), ("advance", 2.0), ("pause", None),
@@ -202,7 +202,7 @@ def test_keys_pause_step_and_change_exposure(browser, site):
 
 
 def test_the_eye_stays_in_the_room_and_stereo_is_the_separation_apart(browser, site):
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
 
     from meshprep.pipelines.web import EYE_MARGIN_M
 
@@ -250,7 +250,7 @@ def test_the_eye_stays_in_the_room_and_stereo_is_the_separation_apart(browser, s
 
 
 def test_head_positions_move_the_eye_within_the_room(browser, site):
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.web import EYE_MARGIN_M
 
     scene = load_scene(site["scene"])
@@ -379,11 +379,11 @@ def test_a_textured_package_in_the_browser(browser, tmp_path):
     """The real textured scan baked, in the page: its atlas per fragment, as the GLSL runtime
     draws it (mean <= 2/255, p99 <= 8/255 over the model's pixels)."""
     from conftest import ROOT, shared
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.web import make_server
-    from meshprep.shading.evaluate import step_constants
-    from meshprep.shading.raster import render_package
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.runtime.evaluate import step_constants
+    from meshprep.runtime.raster import render_package
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     shared("meshes", "textured", "bali_mask")
     scene_path = ROOT / "tests" / "data" / "textured_scan.toml"
@@ -457,8 +457,8 @@ def test_continuous_shadows_bake_and_render_between_steps(continuous, site):
     """`bake --continuous-shadows`: the same mask as the plain bake, the changes it reports
     recounted from the mask itself (shadow_uint32.npz), and `render` at a time between two
     steps differs from the plain package's (shadows moved) but not at a step's own entry."""
-    from meshprep.manifest import load_scene
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.formats.manifest import load_scene
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     rep = continuous["report"]["continuous_shadows"]
     steps = continuous["report"]["shadow_steps"]
@@ -525,9 +525,9 @@ def side_by_side(scene, draw, gap_value=255):
 def test_continuous_shadows_in_the_browser(browser, continuous, site):
     """The page of a package with continuous shadows, at a time between two steps, against
     the GLSL runtime at the same position (the same bounds as the plain page)."""
-    from meshprep.manifest import load_scene
-    from meshprep.shading.raster import render_package
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.formats.manifest import load_scene
+    from meshprep.runtime.raster import render_package
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     scene = load_scene(site["scene"])
     pkg = BakedPackage.load(continuous["package"])
@@ -560,8 +560,8 @@ def test_a_soft_sun_and_bounced_sunlight_in_the_browser(browser, soft, site):
     entries: the page against the GLSL runtime; where the penumbra's shares change the
     picture (against the same package drawn with the bits alone) and where the bounced
     sunlight does (drawn without it), the page shows them."""
-    from meshprep.manifest import load_scene
-    from meshprep.shading.runtime import BakedPackage, Renderer
+    from meshprep.formats.manifest import load_scene
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     scene = load_scene(site["scene"])
     pkg = BakedPackage.load(soft["package"])

@@ -35,13 +35,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mesh import weld_arrays
-from ..room import RoomBox, shaft
-from . import adjacency, validation
-from .adjacency import face_neighbours
-from .caster import VisibilityCaster, window_in_frame
-from .exact import backfacing, outside_shafts, scale_epsilon
-from .sampler import RAYS_PER_PIXEL, VisibilitySampler
+from meshprep.core.mesh import weld_arrays
+from meshprep.core.room import RoomBox, shaft
+from meshprep.cull import adjacency, validation
+from meshprep.cull.adjacency import face_neighbours
+from meshprep.cull.caster import VisibilityCaster, window_in_frame
+from meshprep.cull.exact import backfacing, outside_shafts, scale_epsilon
+from meshprep.cull.sampler import RAYS_PER_PIXEL, VisibilitySampler
 
 #: passes that remove faces, in order; the report and the pictures use these names
 PASSES = ("backface", "shaft", "occluded")
@@ -76,8 +76,8 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
     curve : also validate the result as it stood after each phase (rays vs missing pixels)
     record : a list to receive every sampling batch as (origins, directions) float32 in the
         local frame (benchmarks re-cast them with raw Embree)
-    cluster : a :class:`meshprep.cluster.Cluster`: the sampling batches run as its tasks
-        (:class:`meshprep.cluster.SamplerTasks`), with the same kept faces; the exact passes,
+    cluster : a :class:`meshprep.infra.cluster.Cluster`: the sampling batches run as its tasks
+        (:class:`meshprep.cull.tasks.SamplerTasks`), with the same kept faces; the exact passes,
         the ring and the validation stay here
 
     Returns
@@ -128,7 +128,7 @@ def cull(mesh, box, windows, occluders=(), double_sided=False, random_rays=None,
     remote = None
     try:
         if cluster is not None:
-            from ..cluster import SamplerTasks
+            from meshprep.cull.tasks import SamplerTasks
 
             remote = SamplerTasks(cluster, all_V, all_F, n, len(V), extent, double_sided, box_l, frames, neighbours,
                                   seed, progress)

@@ -12,18 +12,18 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .. import tolerance
-from ..rays import embree_scene, resolve_threads
-from . import kernels as rk
-from .exact import face_planes, facing_classes
+from meshprep.core import tolerance
+from meshprep.core.rays import embree_scene, resolve_threads
+from meshprep.cull import kernels as rk
+from meshprep.cull.exact import face_planes, facing_classes
 
 #: rays per Embree call (one task on the thread pool)
 BATCH = 262_144  # = 64 x kernels.STRATA², one stratified random batch
 
 
 def window_in_frame(window, shift):
-    """The :class:`~meshprep.room.Window` moved into the local frame (origin - ``shift``)."""
-    from ..room import Window
+    """The :class:`~meshprep.core.room.Window` moved into the local frame (origin - ``shift``)."""
+    from meshprep.core.room import Window
 
     return Window(np.asarray(window.origin, np.float64) - shift, np.asarray(window.u, np.float64),
                   np.asarray(window.v, np.float64), tuple(window.pixels), window.name)

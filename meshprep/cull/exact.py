@@ -2,10 +2,10 @@
 they remove can be seen (no sampling error).
 
 - **back-facing**: a face whose plane has all 8 box corners behind it (by more than a
-  scale-aware epsilon, :data:`meshprep.tolerance.EXACT` of the scene's extent) is
+  scale-aware epsilon, :data:`meshprep.core.tolerance.EXACT` of the scene's extent) is
   back-facing from every eye in the box;
 - **outside the shafts**: a face with all three corners behind one bounding plane of the
-  shaft from the box through each window (:func:`meshprep.room.shaft`) cannot be reached
+  shaft from the box through each window (:func:`meshprep.core.room.shaft`) cannot be reached
   by any segment from the box through a window;
 - **facing classes**: which faces every box point sees from the front, from behind, or
   either (the sampler's and the validation's per-ray test needs only the last).
@@ -13,11 +13,11 @@ they remove can be seen (no sampling error).
 
 import numpy as np
 
-from .. import tolerance
+from meshprep.core import tolerance
 
 
 def scale_epsilon(box, vertices):
-    """Distance tolerance [m] for the exact tests: :data:`~meshprep.tolerance.EXACT` of the
+    """Distance tolerance [m] for the exact tests: :data:`~meshprep.core.tolerance.EXACT` of the
     scene's extent (box and mesh)."""
     lo = np.minimum(np.min(vertices, axis=0), box.min)
     hi = np.maximum(np.max(vertices, axis=0), box.max)
@@ -85,7 +85,7 @@ def room_inside_model(mesh, box, threads=None):
     """Whether the room box's centre lies inside the model: rays from it in 26 directions
     all meet a face, and nearly all (24 or more) from behind. A room inside a closed
     building or rock sees nothing through its windows: bad input, not a cull."""
-    from ..rays import EmbreeRays
+    from meshprep.core.rays import EmbreeRays
 
     d = np.array([(x, y, z) for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)],
                  np.float64)

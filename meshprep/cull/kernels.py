@@ -1,4 +1,4 @@
-"""Compiled loops around Embree calls for visibility sampling (:mod:`meshprep.compiled`
+"""Compiled loops around Embree calls for visibility sampling (:mod:`meshprep.infra.compiled`
 says how they are compiled): they build rays through the windows and reduce the hits.
 Every kernel is deterministic for its inputs (the random ones draw from a splitmix64
 stream started at their ``seed`` argument).
@@ -9,8 +9,8 @@ pointing into the room, 1/|u|² and 1/|v|², in the local frame (see :mod:`meshp
 
 import numpy as np
 
-from ..compiled import helper, jit
-from ..tolerance import ADVANCE, EXACT
+from meshprep.infra.compiled import helper, jit
+from meshprep.core.tolerance import ADVANCE, EXACT
 
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 LN10 = float(np.log(10.0))
@@ -20,7 +20,7 @@ STRATA = 64
 
 def window_table(frames):
     """(n, 14) float64 rows origin, u, v, normal, 1/|u|², 1/|v|² for a list of windows
-    (:class:`meshprep.room.Window`)."""
+    (:class:`meshprep.core.room.Window`)."""
     rows = [np.concatenate([w.origin, w.u, w.v, w.normal, [1.0 / (w.u @ w.u), 1.0 / (w.v @ w.v)]]) for w in frames]
     return np.array(rows, np.float64).reshape(-1, 14)
 
@@ -234,7 +234,7 @@ def random_window_rays(seed, first, n, size, box_min, box_size, W, wi, eps, tol,
 def pixel_rays(W, wi, width, height, stride, start, count, eye, eps, R):
     """Rays from ``eye`` through pixels ``start .. start+count-1`` of window ``wi``'s grid of
     every ``stride``-th pixel centre (row-major, row 0 at the top, the same float64
-    arithmetic as :meth:`meshprep.room.Window.pixel_centers`), origins backed off by eps.
+    arithmetic as :meth:`meshprep.core.room.Window.pixel_centers`), origins backed off by eps.
     Fills ``R`` as :func:`random_window_rays` does (origin 0-2, direction 4-6; 3 and 7 are
     0), a pixel row at a time: the inner loop has no division and runs vectorised."""
     ncols = (width + stride - 1) // stride

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import tolerance
-from . import kernels as rk
-from .caster import BATCH, view_pixels
+from meshprep.core import tolerance
+from meshprep.cull import kernels as rk
+from meshprep.cull.caster import BATCH, view_pixels
 
 #: rays of the random phase per window pixel (the default budget)
 RAYS_PER_PIXEL = 40
@@ -72,7 +72,7 @@ class VisibilitySampler:
         if remote is not None and record is not None:
             raise ValueError("record: the rays of a cluster's tasks are cast on its workers, not recorded here")
         self.caster = caster
-        self.remote = remote  # a cluster's tasks (meshprep.cluster.SamplerTasks) instead of the caster's pool
+        self.remote = remote  # a cluster's tasks (meshprep.cull.tasks.SamplerTasks) instead of the caster's pool
         self.box = box_local
         self.windows = windows
         self.W = rk.window_table(windows)

@@ -6,9 +6,9 @@ shows a surface the culled model does not.
 
 import numpy as np
 
-from .. import tolerance
-from . import kernels as rk
-from .caster import view_pixels
+from meshprep.core import tolerance
+from meshprep.cull import kernels as rk
+from meshprep.cull.caster import view_pixels
 
 
 def validate(caster, masks, windows, eyes_local, stride=1, progress=None):

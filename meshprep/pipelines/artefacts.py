@@ -26,8 +26,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from meshprep.atomic import atomic_path, output_dir, write_npz, write_text
-from meshprep.errors import InputError, require_files
+from meshprep.infra.atomic import atomic_path, output_dir, write_npz, write_text
+from meshprep.formats.video import write_video
+from meshprep.infra.errors import InputError, require_files
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ class Frames:
 
 @dataclass
 class Video:
-    """Frames of one size and their rate, for :func:`meshprep.pipelines.render.write_video`."""
+    """Frames of one size and their rate, for :func:`meshprep.formats.video.write_video`."""
 
     frames: list
     fps: float
@@ -97,19 +98,19 @@ class FolderContent:
 # -- readers and writers ---------------------------------------------------------------------
 
 def _load_scene(path):
-    from meshprep.manifest import load_scene
+    from meshprep.formats.manifest import load_scene
 
     return load_scene(path)
 
 
 def _load_mesh(path, units="m"):
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     return load_mesh(path, units)
 
 
 def _save_mesh(mesh, path, double=None):
-    from meshprep.meshio import ply_stored, write_mesh
+    from meshprep.formats.meshio import ply_stored, write_mesh
 
     write_mesh(path, mesh, double)
     if Path(path).suffix.lower() == ".ply":
@@ -118,7 +119,7 @@ def _save_mesh(mesh, path, double=None):
 
 
 def _stored_mesh(mesh, double=None):
-    from meshprep.meshio import ply_stored
+    from meshprep.formats.meshio import ply_stored
 
     return ply_stored(mesh, double)
 
@@ -211,16 +212,16 @@ def _save_json(doc, path):
 
 
 def _buffer_layout(buffers):
-    from meshprep.buffers import BufferLayout
+    from meshprep.buffers.cut import BufferLayout
 
     return [BufferLayout(f"buffer_{k:04d}", b.mesh.faces, b.face_src, b.vert_src) for k, b in enumerate(buffers)]
 
 
 def _save_buffers(buffers, folder):
-    from meshprep.gltf import write_glb
-    from meshprep.meshio import write_obj
+    from meshprep.formats.gltf import write_glb
+    from meshprep.formats.meshio import write_obj
 
-    from .pictures import buffers_picture
+    from meshprep.pipelines.pictures import buffers_picture
 
     folder = Path(folder)
     gl = []
@@ -244,8 +245,8 @@ def _save_buffers(buffers, folder):
 def _load_buffers(folder):
     """The buffer layout of a folder ``meshprep buffers`` wrote: per buffer its faces (the
     glTF's indices), source faces and source vertices (index_maps.npz)."""
-    from meshprep.buffers import BufferLayout
-    from meshprep.gltf import read_glb
+    from meshprep.buffers.cut import BufferLayout
+    from meshprep.formats.gltf import read_glb
 
     glb, maps = require_files(folder, ("buffers.glb", "index_maps.npz"), "meshprep buffers")
     try:
@@ -270,14 +271,23 @@ def _save_package(result, folder):
     return result.write(Path(folder))
 
 
-def _load_site(folder):
-    from .web import check_site
+def check_site(site):
+    """Refuse a folder that is not a site ``meshprep web`` wrote."""
+    site = Path(site)
+    if not site.is_dir():
+        raise InputError(f"{site}: no such folder; write the site with `meshprep web PACKAGE --scene SCENE -o {site}`")
+    missing = [n for n in ("index.html", "viewer.js", "baked.glb", "lapse.json", "scene.json") if not (site / n).is_file()]
+    if missing:
+        raise InputError(f"{site}: not a site meshprep web wrote (it lacks {', '.join(missing)})")
+    return site
 
+
+def _load_site(folder):
     return check_site(folder)
 
 
 def _load_package(folder):
-    from meshprep.shading.runtime import BakedPackage
+    from meshprep.runtime.renderer import BakedPackage
 
     return BakedPackage.load(folder)
 
@@ -309,8 +319,6 @@ def _save_frames(frames, path):
 
 
 def _save_video(video, path):
-    from .render import write_video
-
     write_video(path, video.frames, video.fps)
     return path
 
@@ -376,7 +384,7 @@ def scene_files(scene, part):
     """Every file behind ``scene.<part>``: :func:`part_files` and, for meshes, the files each
     names (MTL libraries, atlases, glTF buffers) — what the run's cache key hashes and what no
     output may overwrite."""
-    from meshprep.meshio import companion_files
+    from meshprep.formats.meshio import companion_files
 
     files = part_files(scene, part)
     if part == "probes":
@@ -397,16 +405,16 @@ class MeshFiles(Sequence):
         return len(self.paths)
 
     def __getitem__(self, i):
-        from meshprep.meshio import load_mesh
+        from meshprep.formats.meshio import load_mesh
 
         if isinstance(i, slice):
             return [load_mesh(p, self.units) for p in self.paths[i]]
         return load_mesh(self.paths[i], self.units)
 
     def __iter__(self):
-        from meshprep.meshio import load_mesh
+        from meshprep.formats.meshio import load_mesh
 
-        from ..progress import Silent
+        from meshprep.infra.progress import Silent
 
         with (self.progress or Silent()).task(self.label, total=len(self.paths)) as advance:
             for path in self.paths:
@@ -419,7 +427,7 @@ def scene_part(scene, part, progress=None):
     chunk file, each read when it is asked for), ``ground`` and ``filler`` a Mesh or None,
     ``probes`` the list of probe paths (the sky stage reads them one at a time). Meshes are
     read in the manifest's ``[model] units``."""
-    from meshprep.meshio import load_mesh
+    from meshprep.formats.meshio import load_mesh
 
     files = part_files(scene, part)
     if part == "probes":
@@ -432,7 +440,7 @@ def scene_part(scene, part, progress=None):
 
 def load_scene_meshes(scene, progress=None):
     """The scene's chunks (one Mesh, concatenated), ground and filler (Mesh or None), checked."""
-    from meshprep.mesh import concatenate
+    from meshprep.core.mesh import concatenate
 
     return (concatenate(scene_part(scene, "chunks", progress), name="chunks"), scene_part(scene, "ground"),
             scene_part(scene, "filler"))

@@ -6,14 +6,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshprep.colour import DEFAULT_ALBEDO
-from meshprep.errors import InputError
-from meshprep.mesh import Mesh
-from meshprep.normals import vertex_normals
-from meshprep.rays import EmbreeRays
-from meshprep.shading import sh
-from meshprep.shading.shadows import pack_float23, pack_uint32, shadow_bits
-from meshprep.shading.transfer import sh_transfer
+from meshprep.core.colour import DEFAULT_ALBEDO
+from meshprep.infra.errors import InputError
+from meshprep.core.mesh import Mesh
+from meshprep.core.normals import vertex_normals
+from meshprep.core.rays import EmbreeRays
+from meshprep.sky import sh
+from meshprep.bake import tasks as bake_tasks
+from meshprep.bake.shadows import pack_float23, pack_uint32, shadow_bits
+from meshprep.bake.transfer import sh_transfer
 
 
 def vec4_attributes(name, values):
@@ -30,9 +31,9 @@ def vec4_attributes(name, values):
 
 def shade(albedo, normals, bits_t, transfer, entry, bounce=None):
     """Linear radiance (n_verts, 3) of the shading equation (docs/design.md) for one lapse entry
-    (:func:`meshprep.shading.evaluate.radiance` with the entry's sun and sky; ``bounce`` the
+    (:func:`meshprep.runtime.evaluate.radiance` with the entry's sun and sky; ``bounce`` the
     ``_SUNBOUNCE`` basis where the entry has ``sun_bounce_weights``)."""
-    from meshprep.shading.evaluate import radiance
+    from meshprep.runtime.evaluate import radiance
 
     g = None
     if bounce is not None and "sun_bounce_weights" in entry:
@@ -48,7 +49,7 @@ def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 
     sunlight's basis where there is one."""
     import imagecodecs
 
-    from meshprep.shading.raster import render_vertex_values, tone_map
+    from meshprep.runtime.raster import render_vertex_values, tone_map
 
     entries = lapse["entries"]
     entry = entries[int(np.argmax([e["sun_elevation_deg"] for e in entries]))]
@@ -64,7 +65,7 @@ def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 
 class BakeResult:
     """What bake computed, ready to be written as a package (:meth:`write`)."""
 
-    meshes: list  # glTF meshes for :func:`meshprep.gltf.write_glb`
+    meshes: list  # glTF meshes for :func:`meshprep.formats.gltf.write_glb`
     lapse: dict
     words: dict  # buffer name -> (n_verts, n_words) uint32 shadow words
     picture: object  # Picture of the baked view
@@ -73,12 +74,12 @@ class BakeResult:
 
     def write(self, folder):
         """baked.glb, lapse.json, shadow_uint32.npz and baked_view.png into ``folder``;
-        returns the package as :class:`~meshprep.shading.runtime.BakedPackage` reads it."""
-        from meshprep.atomic import write_npz, write_text
-        from meshprep.gltf import write_glb
-        from meshprep.shading.runtime import BakedPackage
+        returns the package as :class:`~meshprep.runtime.renderer.BakedPackage` reads it."""
+        from meshprep.infra.atomic import write_npz, write_text
+        from meshprep.formats.gltf import write_glb
+        from meshprep.runtime.renderer import BakedPackage
 
-        from .artefacts import lapse_text
+        from meshprep.pipelines.artefacts import lapse_text
 
         stored = write_glb(folder / "baked.glb", self.meshes, compress=self.compress,
                            extras={"crs": self.crs} if self.crs else None)
@@ -90,10 +91,10 @@ class BakeResult:
 
 
 def _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress):
-    """The mesh refined where its direct light changes (:mod:`meshprep.shading.refine`), its
+    """The mesh refined where its direct light changes (:mod:`meshprep.bake.refine`), its
     buffers cut again (no larger than the given ones' limit), and the refinement's report."""
-    from meshprep.buffers import make_buffers
-    from meshprep.shading.refine import refine
+    from meshprep.buffers.cut import make_buffers
+    from meshprep.bake.refine import refine
 
     per = lapse["sky_per_step"]
     sun_rgb = np.array([e["sun_irradiance_rgb"] for e in lapse["entries"][::per]], np.float64)
@@ -108,7 +109,7 @@ def _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress):
             rays.close()
     limit = params.get("max_triangles") or max(len(b.face_src) for b in layout)
     buffers, cut = make_buffers(refined, limit)
-    from .artefacts import _buffer_layout
+    from meshprep.pipelines.artefacts import _buffer_layout
 
     layout = _buffer_layout(buffers)
     report["buffers"] = cut["buffers"]
@@ -119,12 +120,12 @@ def _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress):
 def _sun_shadows(cast, steps, samples):
     """The shadow bits per vertex and step — ``cast(directions)`` gives (bits, report) for one
     direction a step — and, with ``samples`` > 1, a soft sun's second bit-plane: the bits are
-    then whether at least half of the disc is visible (:mod:`meshprep.shading.softsun`).
+    then whether at least half of the disc is visible (:mod:`meshprep.bake.softsun`).
     Returns (bits, report, soft or None)."""
     if samples <= 1:
         bits, report = cast(steps)
         return bits, report, None
-    from meshprep.shading import softsun
+    from meshprep.bake import softsun
 
     seen = None
     totals = {}
@@ -150,8 +151,8 @@ def _sun_shadows(cast, steps, samples):
 
 
 def _change_times(mesh, normals, bits, lapse, rays, shadow_report, progress):
-    """The ``_SHADOWTIME`` words (:mod:`meshprep.shading.shadowtimes`) and their figures."""
-    from meshprep.shading import shadowtimes as st
+    """The ``_SHADOWTIME`` words (:mod:`meshprep.bake.shadowtimes`) and their figures."""
+    from meshprep.bake import shadowtimes as st
 
     with progress.task("shadow change times", total=1) as advance:
         path = st.SunPath(lapse)
@@ -179,7 +180,7 @@ def bake_stage(inputs, params, progress):
     (:class:`BakeResult`)."""
     t0 = time.perf_counter()
     scene, mesh, lapse, layout = inputs["scene"], inputs["mesh"], inputs["lapse"], inputs["buffers"]
-    from meshprep.shading.transfer import check_transfer_memory
+    from meshprep.bake.transfer import check_transfer_memory
 
     check_transfer_memory(mesh.n_verts, params["transfer_rays"])  # before the shadow rays
     scene.check_model_bounds(mesh.bounds(), name=mesh.name)
@@ -209,7 +210,7 @@ def bake_stage(inputs, params, progress):
         mesh, layout, refine_report = _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress)
     normals = vertex_normals(mesh.vertices, mesh.faces)
     if mesh.textured:  # the interreflections see each vertex's mean albedo over its own footprint
-        from meshprep.texture import vertex_albedo
+        from meshprep.core.texture import vertex_albedo
 
         mesh = Mesh(mesh.vertices, mesh.faces, vertex_albedo(mesh), mesh.name, dict(mesh.meta),
                     **mesh.texture_fields(slice(None)))
@@ -218,14 +219,14 @@ def bake_stage(inputs, params, progress):
     with contextlib.ExitStack() as stack:  # the rays as tasks on a Dask cluster where asked: the same results
         runner = None
         if scheduler:
-            from meshprep import cluster
+            from meshprep.infra import cluster
 
             c = stack.enter_context(cluster.connect(scheduler))
-            blocks = -(-mesh.n_verts // cluster.SHADOW_BLOCK)
+            blocks = -(-mesh.n_verts // bake_tasks.SHADOW_BLOCK)
             with progress.task(f"shadow rays on {c.workers} workers", total=blocks * params["sun_samples"]) \
                     as advance:
                 bits, shadow_report, soft = _sun_shadows(
-                    lambda d: cluster.shadow_bits(c, mesh.vertices, normals, d, occluding, advance), steps,
+                    lambda d: bake_tasks.shadow_bits(c, mesh.vertices, normals, d, occluding, advance), steps,
                     params["sun_samples"])
             if params.get("continuous_shadows"):  # a few rays a change: on this machine
                 local = EmbreeRays(occluding, threads)
@@ -253,7 +254,7 @@ def bake_stage(inputs, params, progress):
             label = f"SH transfer on {c.workers} workers" if scheduler else "SH transfer"
             with progress.task(label, total=-(-mesh.n_verts // 4096) if scheduler else 1) as advance:
                 if scheduler:
-                    runner = cluster.transfer_blocks(c, advance)
+                    runner = bake_tasks.transfer_blocks(c, advance)
                 transfer, transfer_report, *matrix = sh_transfer(
                     mesh.vertices, normals, mesh.faces, mesh.albedo, receivers, order,
                     transfer_rays=params["transfer_rays"], bounces=params["bounces"], seed=params["seed"],
@@ -266,7 +267,7 @@ def bake_stage(inputs, params, progress):
             transfer_report["transfer_cluster"] = runner.report
     bounce = None
     if params.get("bounced_sun"):  # the sunlight after the bounces, per step, fitted by four functions of the day
-        from meshprep.shading import softsun, sunbounce
+        from meshprep.bake import softsun, sunbounce
 
         with progress.task("bounced sunlight", total=1) as advance:
             state = softsun.visible_share(bits, soft) if soft is not None else bits
@@ -299,9 +300,9 @@ def bake_stage(inputs, params, progress):
         gl.append({"name": b.name, "indices": b.faces, "attributes": attrs,
                    "texture": mesh.textures[atlas] if atlas >= 0 else None})
         shadow_words[b.name] = words[v]
-    from .artefacts import Picture
+    from meshprep.pipelines.artefacts import Picture
 
-    from meshprep.shading import softsun
+    from meshprep.bake import softsun
 
     state = softsun.visible_share(bits, soft) if soft is not None else bits
     picture = Picture(baked_picture, (scene, mesh, normals, state, transfer, lapse, (512, 384), bounce))

@@ -1,13 +1,13 @@
 """The buffers stage: a mesh cut into ≤ 20k-triangle, vertex-cache-optimised buffers
-(:mod:`meshprep.buffers`), written as numbered OBJ files and one glTF."""
+(:mod:`meshprep.buffers.cut`), written as numbered OBJ files and one glTF."""
 
 import time
 
-from meshprep.buffers import make_buffers
+from meshprep.buffers.cut import make_buffers
 
 
 class Buffers(list):
-    """The buffers (a list of :class:`~meshprep.buffers.Buffer`) and how buffers.glb is
+    """The buffers (a list of :class:`~meshprep.buffers.cut.Buffer`) and how buffers.glb is
     written (``compress``: EXT_meshopt_compression)."""
 
     compress = False

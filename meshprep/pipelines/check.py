@@ -4,7 +4,7 @@ import time
 
 import numpy as np
 
-from meshprep.mesh import concatenate
+from meshprep.core.mesh import concatenate
 
 
 def check_stage(inputs, params, progress):
@@ -18,7 +18,7 @@ def check_stage(inputs, params, progress):
     scene.check_model_bounds(chunks.bounds())
     probes = inputs["probes"] or []
     # everything the sky stage needs, checked by running it (it reads every probe)
-    from .sky import sky_stage, sky_summary
+    from meshprep.pipelines.sky import sky_stage, sky_summary
 
     _, sky_report = sky_stage({"scene": scene}, {"order": 1}, progress)
     degenerate = int(chunks.degenerate_faces().sum())

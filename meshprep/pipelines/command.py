@@ -7,11 +7,11 @@ the command line into a call of :func:`run_command`; nothing here knows about cl
 import logging
 from pathlib import Path
 
-from meshprep.errors import InputError
-from meshprep.progress import Silent
+from meshprep.infra.errors import InputError
+from meshprep.infra.progress import Silent
 
-from . import artefacts
-from .artefacts import KINDS
+from meshprep.pipelines import artefacts
+from meshprep.pipelines.artefacts import KINDS
 
 
 log = logging.getLogger("meshprep.command")
@@ -80,8 +80,8 @@ def _given(value):
 def check_outputs(stage, outputs, params):
     """Refuse, before any work, outputs that cannot be written: a wrong suffix, a folder
     where a file goes (or a file where a folder goes), a non-empty folder that meshprep did
-    not write, without ``force`` (:func:`meshprep.guard.check_replaceable`)."""
-    from meshprep.guard import check_replaceable
+    not write, without ``force`` (:func:`meshprep.infra.guard.check_replaceable`)."""
+    from meshprep.infra.guard import check_replaceable
 
     force = params.get("force", False)
     for port in stage.writes:
@@ -150,14 +150,14 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     if stage.precheck is not None:
         stage.precheck()
     params = stage.resolve({k: v for k, v in params.items() if v is not None})
-    from meshprep.rays import pin_library_threads
+    from meshprep.core.rays import pin_library_threads
 
     pin_library_threads(params.get("threads"))
     scene_port = next((p for p in stage.takes if p.kind == "scene"), None)
     scene = None
     if scene_port is not None and _given(inputs.get(scene_port.name)):
         scene = _load(scene_port, inputs[scene_port.name])
-    from meshprep.guard import check_overlap
+    from meshprep.infra.guard import check_overlap
 
     check_overlap(output_paths(stage, outputs) + [(label, p, False) for label, p in extra_outputs if p],
                   input_paths(stage, inputs, scene, params))
@@ -174,7 +174,7 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     for port in stage.takes:
         if port is not scene_port and not _given(inputs.get(port.name)):
             values[port.name] = resolver.source(port, stage.name)
-    from meshprep.memory import PeakMemory
+    from meshprep.infra.memory import PeakMemory
 
     log.info("%s: running with %s", stage.name, ", ".join(f"{k}={v}" for k, v in params.items()))
     with PeakMemory() as peak:
@@ -195,7 +195,7 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
 
 
 def _registry():
-    from .stages import REGISTRY
+    from meshprep.pipelines.stages import REGISTRY
 
     return REGISTRY
 
@@ -216,3 +216,19 @@ def run_files(name, inputs=None, outputs=None, progress=None, **params):
         else:
             own[key] = value
     return run_command(registry[name], inputs or {}, outputs or {}, own, upstream, registry, progress)
+
+
+def synth(outdir, scale="small", seed=0, date=None, minutes=None, force=False, progress=None, textures=False,
+          texel_mm=None):
+    """Write the synthetic scene to ``outdir`` (the ``synth`` stage and its writer); returns
+    the stage's report."""
+    stage = _registry()["synth"]
+    params = stage.resolve({"scale": scale, "seed": seed, "date": date, "minutes": minutes, "force": force,
+                            "textures": textures, "texel_mm": texel_mm})
+    out = Path(outdir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
+        raise InputError(f"{out} exists and is not empty (pass --force to replace it)")
+    outputs, report = stage.function({}, params, progress or Silent())
+    artefacts.save("folder", outputs["scene"], out, force=True)
+    report["output"] = str(outdir)
+    return report

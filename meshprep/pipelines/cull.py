@@ -5,9 +5,9 @@ import time
 
 from meshprep.cull import cull
 from meshprep.cull.exact import room_inside_model
-from meshprep.errors import InputError
+from meshprep.infra.errors import InputError
 
-from .artefacts import Picture
+from meshprep.pipelines.artefacts import Picture
 
 
 def cull_stage(inputs, params, progress):
@@ -26,7 +26,7 @@ def cull_stage(inputs, params, progress):
     with contextlib.ExitStack() as stack:
         label, c = "culling (passes, phases)", None
         if params.get("scheduler"):
-            from meshprep import cluster
+            from meshprep.infra import cluster
 
             c = stack.enter_context(cluster.connect(params["scheduler"]))
             label = f"culling on {c.workers} workers (tasks)"
@@ -41,7 +41,7 @@ def cull_stage(inputs, params, progress):
     if mesh.textured:
         report["textures"] = {"in": mesh.texture_summary(), "out": out_mesh.texture_summary()}
     report["seconds"] = round(time.perf_counter() - t0, 3)
-    from .pictures import cull_picture
+    from meshprep.pipelines.pictures import cull_picture
 
     return {"mesh": out_mesh, "result": result, "picture": Picture(cull_picture, (scene, mesh, result))}, report
 

@@ -4,14 +4,14 @@ import json
 import time
 from pathlib import Path
 
-from meshprep.errors import InputError
-from meshprep.manifest import load_scene
-from meshprep.progress import Silent
-from meshprep.shading.probes import read_probe
+from meshprep.infra.errors import InputError
+from meshprep.formats.manifest import load_scene
+from meshprep.infra.progress import Silent
+from meshprep.formats.probes import read_probe
 
-from . import pictures
-from .artefacts import load_scene_meshes
-from .synth import synth
+from meshprep.pipelines import pictures
+from meshprep.pipelines.artefacts import load_scene_meshes
+from meshprep.pipelines.command import synth
 
 MARKER = ".meshprep-demo"
 
@@ -41,8 +41,8 @@ def demo(outdir, progress=None):
     rows.append(("check", "done", f"manifest valid; {chunks.n_faces:,} chunk triangles loaded",
                  time.perf_counter() - t))
 
-    from .run import run_pipeline
-    from .stages import REGISTRY
+    from meshprep.pipelines.run import run_pipeline
+    from meshprep.pipelines.stages import REGISTRY
 
     run_report = run_pipeline(scene.path, out, progress, force=True, **DEMO_OPTIONS)  # a demo folder (checked above)
     for st in run_report["stages"]:

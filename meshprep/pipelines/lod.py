@@ -1,15 +1,16 @@
 """The lod stage: the scene's chunks, ground and repaired filler, banded and simplified
-(:mod:`meshprep.lod`)."""
+(:mod:`meshprep.lod.bands`)."""
 
 import time
 
 import numpy as np
 
-from meshprep.colour import FILLER_ALBEDO
-from meshprep.lod import lod, new_boundary_edges
-from meshprep.mesh import concatenate, weld
+from meshprep.core.colour import FILLER_ALBEDO
+from meshprep.lod.bands import lod, new_boundary_edges
+from meshprep.lod.tasks import PieceTasks
+from meshprep.core.mesh import concatenate, weld
 
-from .artefacts import Picture
+from meshprep.pipelines.artefacts import Picture
 
 
 def scene_model(scene, chunks, ground, filler):
@@ -34,8 +35,8 @@ def lod_stage(inputs, params, progress):
     """inputs: ``scene``, ``chunks`` (a sequence of Mesh), ``ground`` and ``filler`` (the
     repaired filler; Mesh or None); outputs: ``mesh``, ``picture``. Enforced without a
     budget and with ``stream`` (the default), the chunks are read one at a time into a spool
-    and simplified a tile at a time (:mod:`meshprep.stream`); otherwise the model is joined
-    in memory (:func:`meshprep.lod.lod`)."""
+    and simplified a tile at a time (:mod:`meshprep.lod.stream`); otherwise the model is joined
+    in memory (:func:`meshprep.lod.bands.lod`)."""
     t0 = time.perf_counter()
     scene = inputs["scene"]
     import contextlib
@@ -46,7 +47,7 @@ def lod_stage(inputs, params, progress):
         label, c = "simplifying bands", None
         scheduler = params.pop("scheduler", None)
         if scheduler:
-            from meshprep import cluster
+            from meshprep.infra import cluster
 
             c = stack.enter_context(cluster.connect(scheduler))
             label = f"simplifying bands on {c.workers} workers (tasks)"
@@ -55,8 +56,8 @@ def lod_stage(inputs, params, progress):
         else:
             mesh, names, labels = scene_model(scene, inputs["chunks"], inputs["ground"], inputs["filler"])
             advance = stack.enter_context(progress.task(label, total=None if c else 1))
-            out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows, cluster=c,
-                                                progress=advance if c else None, **params)
+            out_mesh, face_src, _, report = lod(mesh, scene.room, scene.windows,
+                                                tasks=PieceTasks(c, advance) if c else None, **params)
             if c is None:
                 advance()
             report["new_boundary_edges"] = int(len(new_boundary_edges(mesh, out_mesh)))
@@ -66,16 +67,16 @@ def lod_stage(inputs, params, progress):
                 report["textures"] = {"in": mesh.texture_summary(), "out": out_mesh.texture_summary()}
     report["streamed"] = bool(streamed)
     report["seconds"] = round(time.perf_counter() - t0, 3)
-    from .pictures import lod_picture
+    from meshprep.pipelines.pictures import lod_picture
 
     return {"mesh": out_mesh, "picture": Picture(lod_picture, (scene, out_mesh, report))}, report
 
 
 def _streamed(scene, inputs, params, c, label, progress, stack):
-    """The streamed lod (:mod:`meshprep.stream`): the chunks read one at a time into a spool
+    """The streamed lod (:mod:`meshprep.lod.stream`): the chunks read one at a time into a spool
     next to nothing else, then simplified a tile at a time. Returns (mesh, report)."""
-    from meshprep.rays import resolve_threads
-    from meshprep.stream import lod_streamed, read_model, worker_processes
+    from meshprep.core.rays import resolve_threads
+    from meshprep.lod.stream import lod_streamed, read_model, worker_processes
 
     threads = resolve_threads(params.get("threads"))
     workers = stack.enter_context(worker_processes(1 if c is not None else threads))
@@ -84,7 +85,7 @@ def _streamed(scene, inputs, params, c, label, progress, stack):
         check_scan=lambda bounds: scene.check_model_bounds(bounds), workers=workers))
     advance = stack.enter_context(progress.task(label, total=None if c else 1))
     out_mesh, part, _, report = lod_streamed(store, scene.windows, params.get("pixel_error", 1.0), threads,
-                                             cluster=c, progress=advance if c else None, workers=workers)
+                                             tasks=PieceTasks(c, advance) if c else None, workers=workers)
     if c is None:
         advance()
     names = [name for name, _, _ in store.parts]

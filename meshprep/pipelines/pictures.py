@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from meshprep.atomic import atomic_path
+from meshprep.infra.atomic import atomic_path
 
 if not os.environ.get("DISPLAY"):
     # offscreen through EGL (Mesa): no X server needed, and none is tried
@@ -18,7 +18,7 @@ def _pv_mesh(mesh):
     faces = np.hstack([np.full((mesh.n_faces, 1), 3), mesh.faces]).ravel()
     poly = pv.PolyData(mesh.vertices, faces)
     if mesh.albedo is not None:
-        from meshprep.shading.evaluate import display
+        from meshprep.runtime.evaluate import display
 
         poly.point_data["rgb"] = (display(mesh.albedo, 0.0) * 255).astype(np.uint8)  # linear albedo to sRGB
     return poly
@@ -111,7 +111,7 @@ def sky_contact_sheet(path, images, labels, columns=8, exposure_stops=-8.0):
     day's brightening and dimming shows; the sun disc clips)."""
     import imagecodecs
 
-    from meshprep.shading.evaluate import display
+    from meshprep.runtime.evaluate import display
 
     h, w = images[0].shape[:2]
     rows = (len(images) + columns - 1) // columns
@@ -171,7 +171,7 @@ def lod_picture(path, scene, out_mesh, report, size=(1600, 1000)):
     """The simplified scene as a wireframe coloured by band, with the room."""
     import pyvista as pv
 
-    from meshprep.lod import face_room_distance
+    from meshprep.lod.bands import face_room_distance
 
     dist = face_room_distance(out_mesh, scene.room)
     limits = np.array([b["distance_m"][0] for b in report["bands"]] + [np.inf])

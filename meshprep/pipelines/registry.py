@@ -25,8 +25,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from meshprep.errors import InputError
-from meshprep.progress import Silent
+from meshprep.infra.errors import InputError
+from meshprep.infra.progress import Silent
 
 #: a parameter whose ``meshprep run`` default is its own default
 SAME = object()

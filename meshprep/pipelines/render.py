@@ -6,12 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-from meshprep.atomic import atomic_path
-from meshprep.errors import InputError
-from meshprep.shading.navigator import parse_hhmm
-from meshprep.shading.runtime import Renderer, stereo_eyes
+from meshprep.infra.errors import InputError
+from meshprep.core.clock import parse_hhmm
+from meshprep.runtime.renderer import Renderer, stereo_eyes
 
-from .artefacts import Frames, Video
+from meshprep.pipelines.artefacts import Frames, Video
 
 
 def parse_eye(text):
@@ -38,7 +37,7 @@ def parse_size(text):
 class SkyImages:
     """The dome's image per lapse entry: the scene's probe (equirect only), decoded once
     each; where the scene has no probes, the clear-sky model's image at the entry's sun
-    (:func:`meshprep.shading.skymodel.clear_sky_image`, 512 x 256)."""
+    (:func:`meshprep.sky.skymodel.clear_sky_image`, 512 x 256)."""
 
     def __init__(self, scene):
         self.scene = scene
@@ -49,7 +48,7 @@ class SkyImages:
         if sky is None:
             key = ("model", entry["index"])
             if key not in self.cache:
-                from meshprep.shading.skymodel import clear_sky_image
+                from meshprep.sky.skymodel import clear_sky_image
 
                 image = clear_sky_image(entry["sun_direction_enu"], entry["sun_irradiance_rgb"], 512, 256,
                                         self.scene.clear_sky.turbidity)
@@ -61,7 +60,7 @@ class SkyImages:
         if not 0 <= k < len(sky.probes):
             return None
         if k not in self.cache:
-            from meshprep.shading.probes import read_probe
+            from meshprep.formats.probes import read_probe
 
             self.cache = {k: read_probe(sky.probes[k])}  # one at a time: a day of probes is large
         return self.cache[k]
@@ -205,37 +204,12 @@ def render_summary(r):
     return line
 
 
-def write_video(path, frames, fps):
-    """Frames (uint8 (H, W, 3), one size) to .mp4 (H.264 through imageio-ffmpeg's ffmpeg) or
-    .gif (Pillow), atomically."""
-    suffix = Path(path).suffix.lower()
-    with atomic_path(path) as tmp:
-        if suffix == ".gif":
-            from PIL import Image
-
-            images = [Image.fromarray(f) for f in frames]
-            images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps),
-                           loop=0)
-        else:
-            import imageio_ffmpeg
-
-            h, w = frames[0].shape[:2]
-            even = [f[: h - h % 2, : w - w % 2] for f in frames]  # yuv420p wants even sizes
-            writer = imageio_ffmpeg.write_frames(str(tmp), (w - w % 2, h - h % 2), fps=fps, codec="libx264",
-                                                 pix_fmt_out="yuv420p", macro_block_size=1,
-                                                 output_params=["-f", "mp4"], ffmpeg_log_level="error")
-            writer.send(None)
-            for f in even:
-                writer.send(np.ascontiguousarray(f))
-            writer.close()
-
-
 def day_frames(package, scene, size, windows, eye, exposure=None, every=1, heads=None, stereo=False,
                separation=0.064, progress=None):
     """The whole day through ``windows``, one frame per ``every``-th lapse entry; the eye
     fixed, or per frame from ``heads`` (a list of (3,) positions, cycled). Returns (frames,
     figures)."""
-    from meshprep.progress import Silent
+    from meshprep.infra.progress import Silent
 
     progress = progress or Silent()
     indices = list(range(0, len(package.lapse["entries"]), every))
@@ -265,7 +239,7 @@ def day_frames(package, scene, size, windows, eye, exposure=None, every=1, heads
 
 def read_heads(heads):
     """Head positions from ``heads``: a file of ``x y z`` lines, or ``-`` for standard input."""
-    from meshprep.shading.runtime import read_head_positions
+    from meshprep.runtime.renderer import read_head_positions
 
     if str(heads) == "-":
         import sys
@@ -331,8 +305,8 @@ def view_stage(inputs, params, progress):
     need_display()
     import pyvista as pv
 
-    from meshprep.shading.evaluate import evaluate
-    from meshprep.shading.navigator import TimeLapseNavigator
+    from meshprep.runtime.evaluate import evaluate
+    from meshprep.runtime.navigator import TimeLapseNavigator
 
     scene, package = inputs["scene"], inputs["package"]
     nav = TimeLapseNavigator(package.lapse, continuous=package.continuous)

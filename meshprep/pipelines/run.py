@@ -24,15 +24,15 @@ import shutil
 import time
 from pathlib import Path
 
-from meshprep.atomic import write_errors, write_text
-from meshprep.errors import InputError
-from meshprep.guard import LOCK_NAME, RUN_MARKER, RunLock, check_overlap, check_replaceable, write_marker
-from meshprep.manifest import load_scene
-from meshprep.progress import Silent
+from meshprep.infra.atomic import write_errors, write_text
+from meshprep.infra.errors import InputError
+from meshprep.infra.guard import (LOCK_NAME, RUN_MARKER, RunLock, check_overlap, check_replaceable, write_marker)
+from meshprep.formats.manifest import load_scene
+from meshprep.infra.progress import Silent
 
-from . import artefacts
-from .artefacts import KINDS
-from .registry import run_params, stage_key
+from meshprep.pipelines import artefacts
+from meshprep.pipelines.artefacts import KINDS
+from meshprep.pipelines.registry import run_params, stage_key
 
 log = logging.getLogger("meshprep.run")
 
@@ -131,7 +131,7 @@ def run_stage(stage, params, store, progress):
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    from meshprep.memory import PeakMemory
+    from meshprep.infra.memory import PeakMemory
 
     try:
         with PeakMemory() as peak:
@@ -197,19 +197,19 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
     parameter several stages share (``seed``, ``threads``) sets all of them. ``only`` stops
     after that stage.
 
-    ``outdir`` must be new, empty or a run folder (:data:`~meshprep.guard.RUN_MARKER`;
+    ``outdir`` must be new, empty or a run folder (:data:`~meshprep.infra.guard.RUN_MARKER`;
     ``force`` takes any folder), and no stage folder or file of the run may hold or be an
-    input (:func:`~meshprep.guard.check_overlap`), checked before any work; the folder is
-    locked while the run writes it (:class:`~meshprep.guard.RunLock`). ``extra_outputs``:
+    input (:func:`~meshprep.infra.guard.check_overlap`), checked before any work; the folder is
+    locked while the run writes it (:class:`~meshprep.infra.guard.RunLock`). ``extra_outputs``:
     (label, path) pairs the caller writes itself (``--report``), checked against the inputs too.
     """
-    from .stages import REGISTRY
+    from meshprep.pipelines.stages import REGISTRY
 
     registry = REGISTRY if registry is None else registry
     progress = progress or Silent()
     t0 = time.perf_counter()
     params = stage_params(registry, options)
-    from meshprep.rays import pin_library_threads
+    from meshprep.core.rays import pin_library_threads
 
     pin_library_threads(options.get("threads"))
     scene = load_scene(scene_path)
@@ -223,7 +223,7 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
     writes, reads = run_paths(scene, out, [s for s in registry.values() if s.in_run])
     check_overlap(writes + [(label, p, False) for label, p in extra_outputs if p], reads)
     out.mkdir(parents=True, exist_ok=True)
-    from meshprep.cluster import session
+    from meshprep.infra.cluster import session
 
     with RunLock(out) as lock, session(options.get("scheduler")):  # one cluster for every stage that asks
         write_marker(out, run=True)

@@ -9,14 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from meshprep.colour import REC709_Y
-from meshprep.errors import InputError
-from meshprep.progress import Silent
-from meshprep.shading import sh
-from meshprep.shading.ephemeris import sun_positions
-from meshprep.shading.probes import read_probe
-from meshprep.shading.sky import encode_probe
-from meshprep.shading.sun import angle_deg, fit_sun_path
+from meshprep.core.colour import REC709_Y
+from meshprep.infra.errors import InputError
+from meshprep.infra.progress import Silent
+from meshprep.sky import sh
+from meshprep.sky.tasks import probe_encodings
+from meshprep.sky.ephemeris import sun_positions
+from meshprep.formats.probes import read_probe
+from meshprep.sky.encode import encode_probe
+from meshprep.sky.sun import angle_deg, fit_sun_path
 
 TEMPERATURE_C = 12.0  # for refraction (pvlib's default as well)
 
@@ -33,7 +34,7 @@ def _pressure_hpa(elevation_m):
 
 def analyse_probes(scene, order=1, progress=None, cluster=None, figures=None):
     """Per probe: time, sun found (direction, irradiance) or why not, sky SH. ``cluster``
-    (a :class:`meshprep.cluster.Cluster`): a task a probe, the same results, its figures
+    (a :class:`meshprep.infra.cluster.Cluster`): a task a probe, the same results, its figures
     (workers, tasks, bytes, seconds) put in the dict ``figures`` where one is given."""
     if scene.sky is None:
         return []
@@ -43,8 +44,6 @@ def analyse_probes(scene, order=1, progress=None, cluster=None, figures=None):
     with progress.task("sky probes" + (f" on {cluster.workers} workers" if cluster else ""),
                        total=len(scene.sky.probes)) as advance:
         if cluster is not None:
-            from meshprep.cluster import probe_encodings
-
             encoded, tasks = probe_encodings(cluster, scene.sky.probes, scene.sky.mapping, order, advance)
             if figures is not None:
                 figures.update(tasks)
@@ -98,7 +97,7 @@ def _day_times(day, tz, hours):
 
 class DayLight:
     """The sun and the sky of one day at any local time: a physical clear-sky model
-    (:mod:`meshprep.shading.skymodel`), scaled to match the probes where there are any.
+    (:mod:`meshprep.sky.skymodel`), scaled to match the probes where there are any.
 
     Between probes the model's sun irradiance is multiplied by the probes' measured-to-model
     ratio (per channel, interpolated), and the model's sky SH by the ratio of the probes' and
@@ -150,12 +149,12 @@ class DayLight:
         return self._noons[date]
 
     def _model_sun(self, spa):
-        from meshprep.shading.skymodel import sun_irradiance
+        from meshprep.sky.skymodel import sun_irradiance
 
         return sun_irradiance(spa["zenith_deg"], self.turbidity)  # (n, 3) direct normal
 
     def _model_sky(self, spa, m_sun):
-        from meshprep.shading.skymodel import clear_sky_sh
+        from meshprep.sky.skymodel import clear_sky_sh
 
         return np.array([clear_sky_sh(d, e, self.order, self.turbidity) for d, e in zip(spa["direction"], m_sun)])
 
@@ -266,7 +265,7 @@ def sky_stage(inputs, params, progress):
     with contextlib.ExitStack() as stack:
         c = None
         if params.get("scheduler") and scene.sky is not None:
-            from meshprep import cluster
+            from meshprep.infra import cluster
 
             c = stack.enter_context(cluster.connect(params["scheduler"]))
         probe_cluster = {}

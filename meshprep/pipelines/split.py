@@ -1,11 +1,11 @@
-"""The split stage: a CAD filler mesh repaired against the scan (:mod:`meshprep.split`)."""
+"""The split stage: a CAD filler mesh repaired against the scan (:mod:`meshprep.split.repair`)."""
 
 import time
 
-from meshprep.errors import InputError
-from meshprep.split import ChunkedScan, repair_filler
+from meshprep.infra.errors import InputError
+from meshprep.split.repair import ChunkedScan, repair_filler
 
-from .artefacts import Picture
+from meshprep.pipelines.artefacts import Picture
 
 
 def split_stage(inputs, params, progress):
@@ -19,7 +19,7 @@ def split_stage(inputs, params, progress):
     if filler.textured:  # the seed's CAD filler was untextured; its vertex colour stays
         import logging
 
-        logging.getLogger("meshprep.split").warning(
+        logging.getLogger("meshprep.split.repair").warning(
             "%s: the filler's texture atlases are dropped (the filler is repaired untextured; its vertex colour, "
             "the mean of its texels, is kept)", filler.name)
     # the scan's chunks are read a group at a time, never joined (memory follows a group)
@@ -39,7 +39,7 @@ def split_stage(inputs, params, progress):
     report = r.report
     report["input"] = filler.name
     report["seconds"] = round(time.perf_counter() - t0, 3)
-    from .pictures import split_picture
+    from meshprep.pipelines.pictures import split_picture
 
     return {"filler": r.mesh, "picture": Picture(split_picture, (r.subdivided, r.labels, report))}, report
 

@@ -5,7 +5,6 @@ import io
 import json
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -14,13 +13,11 @@ from meshprep.synthetic.filler import LABELS as FILLER_LABELS
 from meshprep.synthetic.scales import SCALES
 from meshprep.synthetic.sky import sky_day
 from meshprep.synthetic.temple import PARTS
-from meshprep.chunks import voxel_chunks
-from meshprep.errors import InputError
-from meshprep.meshio import write_ply
-from meshprep.progress import Silent
-from meshprep.shading.probes import write_hdr
+from meshprep.core.chunks import voxel_chunks
+from meshprep.formats.meshio import write_ply
+from meshprep.formats.probes import write_hdr
 
-from .artefacts import FolderContent
+from meshprep.pipelines.artefacts import FolderContent
 
 
 #: the ground atlas's texel with --textures [m] (900 m square: 3600 texels a side)
@@ -76,25 +73,6 @@ def synth_stage(inputs, params, progress):
     files, report = _compute(s, seed, date, times, progress, texel)
     report["seconds"] = round(time.perf_counter() - t0, 3)
     return {"scene": FolderContent(files.write)}, report
-
-
-def synth(outdir, scale="small", seed=0, date=None, minutes=None, force=False, progress=None, textures=False,
-          texel_mm=None):
-    """Write the synthetic scene to ``outdir`` (the ``synth`` stage and its writer); returns
-    the stage's report."""
-    from .artefacts import save
-    from .stages import REGISTRY
-
-    stage = REGISTRY["synth"]
-    params = stage.resolve({"scale": scale, "seed": seed, "date": date, "minutes": minutes, "force": force,
-                            "textures": textures, "texel_mm": texel_mm})
-    out = Path(outdir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        raise InputError(f"{out} exists and is not empty (pass --force to replace it)")
-    outputs, report = stage.function({}, params, progress or Silent())
-    save("folder", outputs["scene"], out, force=True)
-    report["output"] = str(outdir)
-    return report
 
 
 def synth_summary(r):

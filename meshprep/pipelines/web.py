@@ -9,14 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from meshprep.errors import InputError
+from meshprep.infra.errors import InputError
 
-from meshprep.gltf import glb_json as _glb_json
+from meshprep.formats.gltf import glb_json as _glb_json
 
-from .artefacts import FolderContent
+from meshprep.pipelines.artefacts import FolderContent, check_site
 
 #: the viewer's own files, shipped with the package
-ASSETS = Path(__file__).resolve().parents[1] / "web"
+ASSETS = Path(__file__).resolve().parents[1] / "runtime" / "web"  # the viewer's files
 
 
 #: the eye is kept this far inside the room box's faces [m] (a window in a face needs the eye
@@ -57,7 +57,7 @@ def web_stage(inputs, params, progress):
     scene_doc["sky"] = names
 
     def write(folder):
-        from meshprep.atomic import write_bytes, write_text
+        from meshprep.infra.atomic import write_bytes, write_text
 
         for name in ("index.html", "viewer.js"):
             write_bytes(folder / name, (ASSETS / name).read_bytes())
@@ -66,7 +66,7 @@ def web_stage(inputs, params, progress):
         for name, data in skies.items():
             write_bytes(folder / name, data)
         if decoded:
-            from meshprep.gltf import read_glb, write_glb
+            from meshprep.formats.gltf import read_glb, write_glb
 
             meshes = read_glb(glb)
             extras = doc.get("asset", {}).get("extras", {}).get("meshprep", {})
@@ -115,7 +115,7 @@ def sky_images(scene, lapse, advance=None):
     share its file; images wider than :data:`SKY_WIDTH` are box-filtered down to it."""
     import imagecodecs
 
-    from .render import SkyImages
+    from meshprep.pipelines.render import SkyImages
 
     skies = SkyImages(scene)
     files, names, done = {}, [], {}
@@ -138,23 +138,12 @@ def sky_images(scene, lapse, advance=None):
     return files, names
 
 
-def check_site(site):
-    """Refuse a folder that is not a site ``meshprep web`` wrote."""
-    site = Path(site)
-    if not site.is_dir():
-        raise InputError(f"{site}: no such folder; write the site with `meshprep web PACKAGE --scene SCENE -o {site}`")
-    missing = [n for n in ("index.html", "viewer.js", "baked.glb", "lapse.json", "scene.json") if not (site / n).is_file()]
-    if missing:
-        raise InputError(f"{site}: not a site meshprep web wrote (it lacks {', '.join(missing)})")
-    return site
-
-
 def heads_lines(source):
     """The ``x y z`` lines of a head-tracker file or stream (``-``: standard input), checked
-    as :func:`meshprep.shading.runtime.read_head_positions` checks them."""
+    as :func:`meshprep.runtime.renderer.read_head_positions` checks them."""
     import sys
 
-    from meshprep.shading.runtime import read_head_positions
+    from meshprep.runtime.renderer import read_head_positions
 
     if source == "-":
         yield from read_head_positions(sys.stdin)

@@ -4,9 +4,9 @@ and parts lying on or buried inside the scanned surface."""
 
 import numpy as np
 
-from meshprep.mesh import Mesh
+from meshprep.core.mesh import Mesh
 
-from .temple import DIM
+from meshprep.synthetic.temple import DIM
 
 LABELS = ("hole_patch", "intersecting_block", "buried_block", "duplicate")
 

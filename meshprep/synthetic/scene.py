@@ -5,12 +5,12 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 
-from meshprep.shading.ephemeris import sunrise_sunset
+from meshprep.sky.ephemeris import sunrise_sunset
 
-from . import filler as filler_mod
-from . import temple as temple_mod
-from . import terrain
-from .scales import SCALES
+from meshprep.synthetic import filler as filler_mod
+from meshprep.synthetic import temple as temple_mod
+from meshprep.synthetic import terrain
+from meshprep.synthetic.scales import SCALES
 
 SITE = {"name": "Athens, Acropolis (synthetic)", "latitude_deg": 37.9715, "longitude_deg": 23.7267,
         "elevation_m": 150.0, "timezone": "Europe/Athens"}

@@ -1,4 +1,4 @@
-"""A day of HDR sky probes: Preetham clear sky (:mod:`meshprep.shading.skymodel`), an
+"""A day of HDR sky probes: Preetham clear sky (:mod:`meshprep.sky.skymodel`), an
 attenuated sun disc, drifting clouds.
 
 Clear sky: A. J. Preetham, P. Shirley, B. Smits, "A Practical Analytic Model for Daylight",
@@ -23,15 +23,13 @@ import math
 
 import numpy as np
 
-from meshprep.colour import REC709_Y  # noqa: F401  (part of this module's API)
-from meshprep.shading.ephemeris import sun_positions
-from meshprep.shading.probes import equirect_directions, equirect_solid_angles
+from meshprep.core.colour import REC709_Y
+from meshprep.sky.ephemeris import sun_positions
+from meshprep.formats.probes import equirect_directions, equirect_solid_angles
 
-from meshprep.shading.skymodel import (EFFICACY, GROUND_ALBEDO, SOLAR_ILLUMINANCE, SUN_RADIUS_DEG,  # noqa: F401
-                                      WAVELENGTH_UM, to_horizon, preetham_sky, relative_airmass,
-                                      sun_irradiance)
+from meshprep.sky.skymodel import (EFFICACY, GROUND_ALBEDO, SOLAR_ILLUMINANCE, SUN_RADIUS_DEG, WAVELENGTH_UM, to_horizon, preetham_sky, relative_airmass, sun_irradiance)
 
-from .noise import fbm
+from meshprep.synthetic.noise import fbm
 
 CLOUD_HEIGHT = 1500.0  # m
 

@@ -169,7 +169,7 @@ def _orient(P, F, outward):
 def weld(V, F, tol):
     """Merge vertices within about ``tol`` [m] (grid snapping); returns ``(V, F)``.
     Unused vertices are kept (the caller drops them)."""
-    from meshprep.mesh import weld_arrays
+    from meshprep.core.mesh import weld_arrays
 
     V, F, _ = weld_arrays(V, F, tol)
     return V, F

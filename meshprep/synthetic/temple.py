@@ -11,10 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshprep.mesh import Mesh
+from meshprep.core.mesh import Mesh
 
-from .noise import fbm
-from .surfaces import Builder, weld
+from meshprep.synthetic.noise import fbm
+from meshprep.synthetic.surfaces import Builder, weld
 
 STYLOBATE = (69.5, 30.9)  # length (x, east-west), width (y) [m]
 STEP_RISE, STEP_TREAD, N_STEPS = 0.55, 0.7, 3

@@ -6,9 +6,9 @@ the plateau's irregular rim, and slopes falling away to a plain about 70 m below
 
 import numpy as np
 
-from meshprep.mesh import Mesh
+from meshprep.core.mesh import Mesh
 
-from .noise import fbm
+from meshprep.synthetic.noise import fbm
 
 EXTENT = 450.0  # half-size of the terrain square [m]
 PLATEAU = (210.0, 120.0)  # semi-axes of the plateau's rim [m]

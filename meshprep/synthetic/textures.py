@@ -10,11 +10,11 @@ the vertices they share with its other faces (the same positions: a UV seam, no 
 
 import numpy as np
 
-from meshprep.mesh import Mesh
-from meshprep.texture import Texture, vertex_albedo
+from meshprep.core.mesh import Mesh
+from meshprep.core.texture import Texture, vertex_albedo
 
-from .noise import fbm
-from .temple import DIM, facade_mask, marble_colour
+from meshprep.synthetic.noise import fbm
+from meshprep.synthetic.temple import DIM, facade_mask, marble_colour
 
 #: the largest atlas side [texels]
 MAX_SIDE = 4096

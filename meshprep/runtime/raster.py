@@ -1,0 +1,199 @@
+"""Headless float rasterisation of per-vertex values through a window (moderngl, EGL)."""
+
+import numpy as np
+
+
+def render_vertex_values(vertices, faces, values, window, eye, size, near=0.05, far=5000.0, cull=False, origin=None):
+    """Float32 image (H, W, 3) of per-vertex ``values`` (n_verts, 3), interpolated across
+    faces, seen from ``eye`` through ``window`` with its off-axis projection; and the
+    (H, W) bool coverage. Row 0 is the top. Vertices are shifted to the eye before the
+    float32 conversion (georeferenced scenes keep their precision; ``origin`` shifts them
+    to another point instead: the runtime's, to rasterise the very same float32 triangles).
+    ``cull``: back faces (clockwise seen from the eye) are not drawn, as the runtime draws them."""
+    import moderngl
+
+    ctx = moderngl.create_standalone_context(backend="egl")
+    try:
+        prog = ctx.program(vertex_shader="""
+            #version 330
+            uniform mat4 mvp;
+            in vec3 in_pos; in vec3 in_val;
+            out vec3 val;
+            void main() { gl_Position = mvp * vec4(in_pos, 1.0); val = in_val; }""",
+                           fragment_shader="""
+            #version 330
+            in vec3 val; out vec4 colour;
+            void main() { colour = vec4(val, 1.0); }""")
+        eye = np.asarray(eye, np.float64)
+        P, V = window.off_axis_projection(eye, near=near, far=far)
+        origin = eye if origin is None else np.asarray(origin, np.float64)
+        shift = np.eye(4)
+        shift[:3, 3] = origin
+        prog["mvp"].write((P @ V @ shift).T.astype("f4").tobytes())
+        pos = (np.asarray(vertices, np.float64) - origin).astype("f4")
+        vbo = ctx.buffer(np.hstack([pos, np.asarray(values, np.float64).astype("f4")]).tobytes())
+        ibo = ctx.buffer(np.asarray(faces).astype("i4").tobytes())
+        vao = ctx.vertex_array(prog, [(vbo, "3f 3f", "in_pos", "in_val")], ibo)
+        fbo = ctx.framebuffer(color_attachments=[ctx.texture(size, 4, dtype="f4")],
+                              depth_attachment=ctx.depth_renderbuffer(size))
+        fbo.use()
+        ctx.enable(moderngl.DEPTH_TEST | (moderngl.CULL_FACE if cull else 0))
+        ctx.front_face = "ccw"
+        ctx.clear(0.0, 0.0, 0.0, 0.0)
+        vao.render()
+        data = np.frombuffer(fbo.read(components=4, dtype="f4"), "f4").reshape(size[1], size[0], 4)[::-1]
+        return data[..., :3].copy(), data[..., 3] > 0.5
+    finally:
+        ctx.release()
+
+
+def vertex_light(buffer, c):
+    """(n, 3) float64: a package buffer's exposed linear light per vertex, before the albedo —
+    2**stops/π · (bit · E_sun · max(0, n·l) + Σ T_i S_i), the numpy evaluator's equation."""
+    from meshprep.runtime.evaluate import bounce_light, radiance, shadow_state
+
+    bit = shadow_state(buffer["mask"], buffer.get("times"), c, buffer.get("soft"))  # the bit, a share, between steps
+    ones = np.ones((len(bit), 3))
+    return c.exposure * radiance(ones, buffer["normal"], bit, buffer["transfer"], c.sun_direction, c.sun_rgb, c.sky_sh,
+                                 bounce_light(buffer.get("bounce"), c))
+
+
+def render_package(package, c, window, eye, size):
+    """uint8 (H, W, 3) sRGB and (H, W) bool coverage: a baked package shaded on the CPU —
+    the light per vertex from the numpy evaluator, interpolated across faces; where a buffer
+    is textured, its atlas read per pixel bilinearly (texels decoded from sRGB first) and
+    multiplied in, then clamped and encoded: the same equation as the GLSL runtime's
+    fragment shader, evaluated by other code."""
+    from meshprep.runtime.evaluate import srgb
+
+    parts = []
+    for b in package.buffers:
+        lit = vertex_light(b, c)
+        if b.get("texture") is None:  # the seed's vertex shader: the display colour per vertex, interpolated
+            colour = srgb(np.clip(lit * np.asarray(b["albedo"], np.float64), 0.0, 1.0))
+            parts.append((b["position"], b["indices"], colour, None, None, True))
+        else:
+            parts.append((b["position"], b["indices"], lit, b["texture"], b["texcoord"]))
+    return render_parts(parts, window, eye, size)
+
+
+def render_albedo(mesh, window, eye, size, mip=True):
+    """uint8 (H, W, 3) sRGB of ``mesh``'s albedo alone (no light) seen through ``window``,
+    and the (H, W) coverage: its atlases read per pixel where it is textured, its vertex
+    albedo elsewhere — what the albedo error of lod and cull is measured on. ``mip``: the
+    atlases filtered trilinearly (the mip level from each pixel's footprint in texels), so
+    that two renders differ by what the meshes change, not by the aliasing of a minified
+    atlas."""
+    from meshprep.core.colour import DEFAULT_ALBEDO
+
+    fm = mesh.face_material()
+    parts = []
+    for k in np.unique(fm):
+        sub, _, _ = mesh.submesh(fm == k)
+        if k < 0:
+            albedo = sub.albedo if sub.albedo is not None else np.full((sub.n_verts, 3), DEFAULT_ALBEDO)
+            parts.append((sub.vertices, sub.faces, albedo, None, None))
+        else:
+            tc = np.stack([sub.uv[:, 0], 1.0 - sub.uv[:, 1]], axis=1)
+            parts.append((sub.vertices, sub.faces, np.ones((sub.n_verts, 3)), mesh.textures[k], tc))
+    return render_parts(parts, window, eye, size, mip=mip)
+
+
+def render_parts(parts, window, eye, size, mip=False):
+    """uint8 (H, W, 3) sRGB and (H, W) coverage of ``parts``, each ``(positions, faces,
+    light (n, 3) linear, texture or None, texcoord (n, 2) v-down or None[, encoded])``: the
+    light interpolated, times the atlas read bilinearly per pixel, clamped, sRGB — or, where
+    ``encoded``, the values are display colours already, interpolated as they are. Back faces are
+    not drawn; depth is resolved across parts by one float raster of every part's light
+    and one of its texture coordinates and part index. ``mip``: trilinear filtering, the
+    level from the pixel's footprint (the larger screen-space step of the texel coordinates
+    to the next pixel of the same part), as a GPU's mipmapped sampler chooses it."""
+    from meshprep.core.texture import SRGB_TO_LINEAR, bilinear
+
+    from meshprep.runtime.evaluate import srgb
+
+    verts, faces, light, extra, off = [], [], [], [], 0
+    for k, (pos, idx, lit, tex, tc, *_) in enumerate(parts):
+        n = len(pos)
+        tc = np.zeros((n, 2)) if tc is None else np.asarray(tc, np.float64)
+        verts.append(np.asarray(pos, np.float64))
+        faces.append(np.asarray(idx) + off)
+        light.append(np.asarray(lit, np.float64))
+        extra.append(np.hstack([tc, np.full((n, 1), k + 0.5)]))
+        off += n
+    V, F = np.concatenate(verts), np.concatenate(faces)
+    origin = 0.5 * (V.min(axis=0) + V.max(axis=0))  # the runtime's (Renderer): the same float32 triangles
+    kw = {"near": 0.05, "far": 20000.0, "cull": True, "origin": origin}
+    L, cover = render_vertex_values(V, F, np.concatenate(light), window, eye, size, **kw)
+    X, _ = render_vertex_values(V, F, np.concatenate(extra), window, eye, size, **kw)
+    out = np.maximum(L.astype(np.float64), 0.0)
+    which = np.floor(X[..., 2]).astype(int)
+    encoded = np.zeros(L.shape[:2], bool)
+    for k, part in enumerate(parts):
+        if len(part) > 5 and part[5]:
+            encoded |= cover & (which == k)
+    for k, (_, _, _, tex, _, *_) in enumerate(parts):
+        sel = cover & (which == k)
+        if tex is None or not sel.any():
+            continue
+        uv = X[sel][:, :2].astype(np.float64)
+        vup = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)
+        if mip:
+            albedo = _trilinear(tex, vup, _footprint(X, which == k, tex.size)[sel])
+        else:
+            albedo = bilinear(tex.image, vup, SRGB_TO_LINEAR) * tex.factor
+        out[sel] = out[sel] * albedo
+    shown = srgb(np.clip(out, 0.0, 1.0))
+    shown[encoded] = np.clip(out[encoded], 0.0, 1.0)
+    colour = (shown * 255 + 0.5).astype(np.uint8)
+    colour[~cover] = 0
+    return colour, cover
+
+
+def _footprint(X, same, size):
+    """(H, W) texels per pixel: the larger of the texel-coordinate steps to the next pixel
+    across and down (to the previous one where the next is not of the same part; 1 where
+    neither is)."""
+    T = X[..., :2].astype(np.float64) * np.asarray(size, np.float64)
+    steps = []
+    for axis in (0, 1):
+        d = np.linalg.norm(np.diff(T, axis=axis), axis=-1)
+        both = np.diff(same.astype(np.int8), axis=axis) == 0
+        both &= np.delete(same, 0, axis=axis)
+        d = np.where(both, d, np.nan)
+        widths = [(0, 0), (0, 0)]
+        widths[axis] = (0, 1)
+        nxt = np.pad(d, widths, constant_values=np.nan)
+        widths[axis] = (1, 0)
+        prev = np.pad(d, widths, constant_values=np.nan)
+        steps.append(np.nan_to_num(np.where(np.isfinite(nxt), nxt, prev), nan=1.0))
+    return np.maximum(steps[0], steps[1])
+
+
+def _trilinear(texture, uv, texels):
+    """(n, 3) linear albedo: ``texture`` at ``uv`` (v up) between the two mip levels around
+    log2 of ``texels`` (n,) per pixel, each read bilinearly."""
+    from meshprep.core.texture import bilinear, sample
+
+    levels = texture.levels()
+    lam = np.clip(np.log2(np.maximum(texels, 1.0)), 0.0, len(levels))
+    lo = np.floor(lam).astype(int)
+    out = np.zeros((len(uv), 3))
+
+    def read(k, sel):
+        return sample(texture, uv[sel]) if k == 0 else bilinear(levels[k - 1], uv[sel])
+
+    for k in np.unique(lo):
+        sel = lo == k
+        t = (lam[sel] - k)[:, None]
+        a = read(k, sel)
+        b = read(min(k + 1, len(levels)), sel) if k < len(levels) else a
+        out[sel] = (1 - t) * a + t * b
+    return out.astype(np.float32)
+
+
+def tone_map(radiance, stops):
+    """uint8 sRGB of linear ``radiance`` x 2**stops, clamped (the shader's last step)."""
+    from meshprep.runtime.evaluate import display
+
+    return (display(radiance, stops) * 255 + 0.5).astype(np.uint8)

@@ -1,0 +1,1 @@
+"""Stage 1, ``split``: CAD filler geometry repaired against the scan (:mod:`.repair`)."""
