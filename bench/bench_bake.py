@@ -33,16 +33,16 @@ def main(argv=None):
     ap.add_argument("--out", default="bench_bake.json")
     args = ap.parse_args(argv)
 
-    from meshprep.lod.bands import _compact, simplify_bands
-    from meshprep.formats.manifest import load_scene
-    from meshprep.core.mesh import weld
-    from meshprep.formats.meshio import load_mesh
-    from meshprep.core.normals import vertex_normals
-    from meshprep.core.rays import CHUNK, EmbreeRays
-    from meshprep.pipelines.artefacts import load_scene_meshes
-    from meshprep.pipelines.command import run_files
     from meshprep.bake.shadows import shadow_bits
     from meshprep.bake.transfer import sh_transfer
+    from meshprep.core.mesh import weld
+    from meshprep.core.normals import vertex_normals
+    from meshprep.core.rays import CHUNK, EmbreeRays
+    from meshprep.formats.manifest import load_scene
+    from meshprep.formats.meshio import load_mesh
+    from meshprep.lod.bands import _compact, simplify_bands
+    from meshprep.pipelines.artefacts import load_scene_meshes
+    from meshprep.pipelines.command import run_files
 
     folder = scene_folder(args.scene, "medium")
     scene = load_scene(folder / "scene.toml")

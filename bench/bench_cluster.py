@@ -18,7 +18,6 @@ import tempfile
 import time
 from pathlib import Path
 
-
 #: runs a command and prints the largest peak resident memory [kB] of it and its descendants
 _WRAP = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True); "
          "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")

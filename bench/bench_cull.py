@@ -74,13 +74,13 @@ def main(argv=None):
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
+    from meshprep.core.room import RoomBox
     from meshprep.cull import cull
     from meshprep.cull.caster import VisibilityCaster, window_in_frame
     from meshprep.cull.sampler import RAYS_PER_PIXEL
     from meshprep.cull.validation import summarise_validation, validate, validation_eyes
     from meshprep.formats.manifest import load_scene
     from meshprep.formats.meshio import load_mesh
-    from meshprep.core.room import RoomBox
 
     folder = scene_folder(args.scene, "medium")
     scene = load_scene(folder / "scene.toml")

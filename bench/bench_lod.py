@@ -46,14 +46,14 @@ def scene_targets(folder, repeat=1, whole=True):
     os.environ.setdefault("IGL_NUM_THREADS", "1")
     import meshoptimizer
 
-    from meshprep.lod.bands import _compact, face_room_distance, hausdorff, lod
-    from meshprep.formats.manifest import load_scene
-    from meshprep.lod.meshopt import simplify
     from meshprep.core.normals import vertex_normals
+    from meshprep.formats.manifest import load_scene
+    from meshprep.lod.bands import _compact, face_room_distance, hausdorff, lod
+    from meshprep.lod.meshopt import simplify
+    from meshprep.lod.stream import lod_streamed, read_model, worker_processes
     from meshprep.pipelines.artefacts import scene_part
     from meshprep.pipelines.lod import scene_model
     from meshprep.pipelines.stages import REGISTRY
-    from meshprep.lod.stream import lod_streamed, read_model, worker_processes
 
     scene = load_scene(folder / "scene.toml")
     chunks = scene_part(scene, "chunks")
@@ -136,12 +136,12 @@ def main(argv=None):
 
     import meshoptimizer
 
-    from meshprep.lod.bands import _compact, hausdorff, lod, pixel_angle, simplify_bands
-    from meshprep.formats.manifest import load_scene
     from meshprep.core.mesh import Mesh, concatenate
-    from meshprep.formats.meshio import load_mesh
-    from meshprep.lod.meshopt import simplify
     from meshprep.core.normals import vertex_normals
+    from meshprep.formats.manifest import load_scene
+    from meshprep.formats.meshio import load_mesh
+    from meshprep.lod.bands import _compact, hausdorff, lod, pixel_angle, simplify_bands
+    from meshprep.lod.meshopt import simplify
     from meshprep.split.repair import weld
 
     folder = scene_folder(args.scene, "medium")

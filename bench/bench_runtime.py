@@ -42,8 +42,8 @@ def main(argv=None):
     ap.add_argument("--out", default="bench_runtime.json")
     args = ap.parse_args(argv)
 
-    from meshprep.runtime.evaluate import evaluate, evaluate_reference, step_constants
     from meshprep.bake.shadows import pack_float23
+    from meshprep.runtime.evaluate import evaluate, evaluate_reference, step_constants
 
     rng = np.random.default_rng(0)
     n = args.vertices

@@ -163,10 +163,10 @@ def main(argv=None):
 
     import dataclasses
 
+    from meshprep.core.rays import EmbreeRays
     from meshprep.formats.manifest import load_scene
     from meshprep.formats.meshio import load_mesh
     from meshprep.pipelines.artefacts import load_scene_meshes
-    from meshprep.core.rays import EmbreeRays
     from meshprep.runtime.evaluate import evaluate, step_constants
     from meshprep.runtime.renderer import BakedPackage
 

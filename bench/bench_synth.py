@@ -14,8 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from meshprep.synthetic.scales import SCALES
 from meshprep.pipelines.command import synth
+from meshprep.synthetic.scales import SCALES
 
 LIMITS_S = {"small": 20.0, "medium": 180.0, "large": None}
 

@@ -37,8 +37,8 @@ def meshprep_run(scene, out):
 
 def untextured_scene(work):
     """The scan without its atlas (vertex albedo kept), and a scene naming it."""
-    from meshprep.formats.manifest import load_scene
     from meshprep.core.mesh import Mesh
+    from meshprep.formats.manifest import load_scene
     from meshprep.formats.meshio import load_mesh, write_ply
 
     scene = load_scene(SCENE)

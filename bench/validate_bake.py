@@ -100,17 +100,16 @@ def main(argv=None):
                     help="refine the mesh where the light changes first (bake --refine), this share more triangles")
     args = ap.parse_args(argv)
 
-    from meshprep.formats.manifest import load_scene
+    from meshprep.bake.shadows import shadow_bits
+    from meshprep.bake.transfer import sh_transfer
     from meshprep.core.mesh import concatenate, weld
-    from meshprep.formats.meshio import load_mesh
     from meshprep.core.normals import vertex_normals
     from meshprep.core.rays import EmbreeRays
+    from meshprep.formats.manifest import load_scene
+    from meshprep.formats.meshio import load_mesh
+    from meshprep.formats.probes import probe_geometry, read_probe
     from meshprep.pipelines.command import run_files
-    from meshprep.formats.probes import read_probe
-    from meshprep.bake.shadows import shadow_bits
     from meshprep.sky.encode import encode_probe, mask_sun
-    from meshprep.formats.probes import probe_geometry
-    from meshprep.bake.transfer import sh_transfer
 
     folder = scene_folder(args.scene, "small")
     out = Path(args.out)
@@ -154,8 +153,8 @@ def main(argv=None):
 
     # the options: bounced sunlight (exact at the step, and its rank-4 fit over the day's
     # steps, as bake stores it) and a soft sun (8 rays over the disc)
-    from meshprep.pipelines.bake import _sun_shadows
     from meshprep.bake import softsun, sunbounce
+    from meshprep.pipelines.bake import _sun_shadows
 
     day_bits, _ = shadow_bits(mesh.vertices, N, steps, rays)
     G = sunbounce.bounced(M, sunbounce.direct_light(N, steps, day_bits), 4)

@@ -293,8 +293,8 @@ def _demo_command():
     def callback(outdir, report=None):
         from rich.console import Console
 
-        from meshprep.pipelines.demo import demo as run_demo
         from meshprep.infra.progress import Bars
+        from meshprep.pipelines.demo import demo as run_demo
 
         with Bars() as bars:
             rep = run_demo(outdir, bars)

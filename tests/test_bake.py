@@ -5,8 +5,8 @@ import sys
 
 import numpy as np
 
-from meshprep.formats.meshio import load_mesh
 from meshprep.bake.shadows import decode_float23
+from meshprep.formats.meshio import load_mesh
 
 
 def read_glb(path):

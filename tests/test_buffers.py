@@ -2,8 +2,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import shared
+
 from meshprep.buffers.cut import acmr, make_buffers, partition_faces
 from meshprep.core.mesh import Mesh, concatenate
 from meshprep.formats.meshio import load_mesh

@@ -15,8 +15,8 @@ from meshprep.lod.tasks import PieceTasks
 
 @pytest.fixture(scope="module")
 def occluders(small_scene):
-    from meshprep.formats.manifest import load_scene
     from meshprep.core.mesh import concatenate
+    from meshprep.formats.manifest import load_scene
     from meshprep.formats.meshio import load_mesh
 
     folder, _ = small_scene
@@ -39,8 +39,8 @@ def receivers(chunks):
 
 
 def single(occluders, V, N, L):
-    from meshprep.core.rays import EmbreeRays
     from meshprep.bake.shadows import shadow_bits
+    from meshprep.core.rays import EmbreeRays
 
     rays = EmbreeRays(list(occluders), threads=1)
     try:
@@ -103,10 +103,10 @@ def test_an_unreachable_scheduler_is_one_line_naming_it():
 def test_the_transfer_on_a_cluster_is_the_single_process_one(occluders):
     """sh_transfer's first pass as cluster tasks (the random turns drawn on the client in block
     order): the same transfer, bit for bit, bounces included."""
-    from meshprep.infra import cluster
+    from meshprep.bake.transfer import sh_transfer
     from meshprep.core.normals import vertex_normals
     from meshprep.core.rays import EmbreeRays
-    from meshprep.bake.transfer import sh_transfer
+    from meshprep.infra import cluster
 
     chunks = occluders[0]
     sub = chunks.submesh(np.arange(chunks.n_faces) < 20_000)[0]
@@ -194,8 +194,8 @@ def test_cull_on_a_cluster_keeps_the_single_process_faces(cull_case):
     """The sampler's batches as tasks on two worker processes: the same kept faces, the same
     hit count on every face, the same phases (rays and new faces each); the report says what
     the cluster did."""
-    from meshprep.infra import cluster
     from meshprep.cull import cull
+    from meshprep.infra import cluster
 
     scene, mesh, occ, kw, want = cull_case
     with cluster.Cluster("local:2") as c:
@@ -216,8 +216,8 @@ def test_cull_on_a_cluster_keeps_the_single_process_faces(cull_case):
 def test_a_worker_killed_mid_cull_changes_nothing(cull_case):
     """A worker process killed at the first task result of the first phases: its tasks run
     again, and the kept faces and hit counts are those of the single process."""
-    from meshprep.infra import cluster
     from meshprep.cull import cull
+    from meshprep.infra import cluster
 
     scene, mesh, occ, kw, want = cull_case
     with cluster.Cluster("local:2") as c:
@@ -240,10 +240,10 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
     piece of the second pass over their seams, the measure on the workers): the faces the
     worker processes give; a worker killed after the first task: its tasks run elsewhere,
     the same faces. Not enforced: a task a tile, the same faces as the threads'."""
+    from test_lod import BOX, WINDOW, grid
+
     from meshprep.infra import cluster
     from meshprep.lod.bands import simplify_bands
-
-    from test_lod import BOX, WINDOW, grid
 
     wall = grid(60, 40.0, 100.0, noise=0.01, rng=rng)  # rough enough to need several rounds
     want, _, bands, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=2, max_faces=600)
@@ -277,8 +277,8 @@ def test_the_sky_probes_on_a_cluster(small_scene, tmp_path):
     the client's file, not the worker's copy."""
     import shutil
 
-    from meshprep.infra import cluster
     from meshprep.formats.manifest import load_scene
+    from meshprep.infra import cluster
     from meshprep.pipelines.sky import analyse_probes
 
     folder, _ = small_scene
@@ -302,9 +302,9 @@ def test_the_sky_probes_on_a_cluster(small_scene, tmp_path):
 def test_meshprep_run_on_a_local_cluster_writes_the_same_files(small_scene, tmp_path):
     """`meshprep run --scheduler local:2` (one cluster for every stage): every output file byte
     for byte as the single-process run's — kept faces, shadow bits, transfer, pictures."""
-    from meshprep.pipelines.run import run_pipeline
-
     from test_run import CHEAP, outputs
+
+    from meshprep.pipelines.run import run_pipeline
 
     folder, _ = small_scene
     one = run_pipeline(folder / "scene.toml", tmp_path / "one", **CHEAP)

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 from conftest import shared
 
+from meshprep.core.mesh import Mesh, concatenate
+from meshprep.core.room import RoomBox, Window
 from meshprep.cull import PASSES, cull
 from meshprep.cull import kernels as rk
 from meshprep.cull.adjacency import face_neighbours, ring
 from meshprep.cull.caster import VisibilityCaster, window_in_frame
 from meshprep.cull.exact import backfacing, scale_epsilon
 from meshprep.cull.validation import validate
-from meshprep.core.mesh import Mesh, concatenate
-from meshprep.core.room import RoomBox, Window
 
 BACKFACE, SHAFT, OCCLUDED = range(3)
 

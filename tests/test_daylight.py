@@ -11,10 +11,10 @@ import re
 import numpy as np
 import pytest
 
-from meshprep.infra.errors import InputError
 from meshprep.formats.manifest import load_scene
-from meshprep.pipelines.sky import DayLight, analyse_probes, sky_stage
+from meshprep.infra.errors import InputError
 from meshprep.infra.progress import Silent
+from meshprep.pipelines.sky import DayLight, analyse_probes, sky_stage
 
 THREE = ("09:00", "12:00", "15:00")
 
@@ -180,8 +180,8 @@ def test_probes_of_another_day_are_matched_by_the_sun_s_zenith_angle(small_scene
 
 def test_the_sky_turns_with_rotate_z():
     """sh.rotate_z against the projection of a turned environment."""
-    from meshprep.sky import sh
     from meshprep.formats.probes import equirect_directions, equirect_solid_angles
+    from meshprep.sky import sh
 
     d, w = equirect_directions(256, 128), equirect_solid_angles(256, 128)
 

@@ -7,7 +7,15 @@ import itertools
 import numpy as np
 import pytest
 
-from meshprep.core.distance import (BandDistance, RowIndex, SurfaceIndex, corner_certificate, grid_samples, match_rows, point_triangle_distances)
+from meshprep.core.distance import (
+    BandDistance,
+    RowIndex,
+    SurfaceIndex,
+    corner_certificate,
+    grid_samples,
+    match_rows,
+    point_triangle_distances,
+)
 from meshprep.core.geometry import closest_point_on_triangles
 
 

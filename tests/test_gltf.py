@@ -9,10 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT, shared
 
 from meshprep.formats.gltf import read_glb, write_glb
-
-from conftest import ROOT, shared
 
 VALIDATOR = ROOT / "tools" / "gltf"
 

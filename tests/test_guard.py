@@ -12,8 +12,8 @@ import sys
 import pytest
 
 from meshprep.cli import main
-from meshprep.infra.guard import LOCK_NAME, MARKER, RunLock, check_overlap
 from meshprep.infra.errors import InputError
+from meshprep.infra.guard import LOCK_NAME, MARKER, RunLock, check_overlap
 
 
 def digest(folder):

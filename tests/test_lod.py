@@ -2,13 +2,20 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import shared
+
 from meshprep.core.geometry import boundary_edges
-from meshprep.lod.bands import (band_limits, lod, new_boundary_edges, pixel_angle, room_distance, simplify_bands)
 from meshprep.core.mesh import Mesh
-from meshprep.formats.meshio import load_mesh
 from meshprep.core.room import RoomBox, Window
+from meshprep.formats.meshio import load_mesh
+from meshprep.lod.bands import (
+    band_limits,
+    lod,
+    new_boundary_edges,
+    pixel_angle,
+    room_distance,
+    simplify_bands,
+)
 
 BOX = RoomBox(np.array([0.0, 0.0, 0.0]), np.array([4.0, 4.0, 2.5]))
 WINDOW = Window(np.array([4.0, 3.0, 0.5]), np.array([0.0, -2.0, 0.0]), np.array([0.0, 0.0, 1.5]), (1024, 768))

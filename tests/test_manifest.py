@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from meshprep.infra.errors import ManifestError
 from meshprep.formats.manifest import load_scene, parse_scene
+from meshprep.infra.errors import ManifestError
 
 
 def _tetra_ply(path):

@@ -2,11 +2,11 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import SHARED_DATA, shared
-from meshprep.infra.errors import MeshError
+
 from meshprep.core.mesh import Mesh
 from meshprep.formats.meshio import load_mesh, write_ply
+from meshprep.infra.errors import MeshError
 
 MESH_FILES = sorted(p.name for p in SHARED_DATA.joinpath("meshes").glob("*")) if SHARED_DATA.exists() else []
 

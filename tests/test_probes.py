@@ -1,9 +1,15 @@
 import numpy as np
 import pytest
-
 from conftest import shared
+
+from meshprep.formats.probes import (
+    direction_to_equirect,
+    equirect_directions,
+    equirect_solid_angles,
+    read_hdr,
+    write_hdr,
+)
 from meshprep.infra.errors import InputError
-from meshprep.formats.probes import (direction_to_equirect, equirect_directions, equirect_solid_angles, read_hdr, write_hdr)
 
 
 def test_hdr_round_trip(tmp_path, rng):

@@ -7,12 +7,11 @@ import subprocess
 import sys
 
 import numpy as np
+from test_cull import cube_walls, grid
 
+from meshprep.bake import refine as rf
 from meshprep.core.geometry import unique_edges
 from meshprep.core.mesh import concatenate
-from meshprep.bake import refine as rf
-
-from test_cull import cube_walls, grid
 
 
 def border_length(V, F):

@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from meshprep.cli import build_cli
-from meshprep.infra.errors import InputError
 from meshprep.core.mesh import Mesh
+from meshprep.infra.errors import InputError
 from meshprep.pipelines import artefacts
 from meshprep.pipelines.registry import Param, run_params, stage_key
 from meshprep.pipelines.run import CODE_VERSION, run_pipeline, stage_params
@@ -136,13 +136,14 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
     """``meshprep run`` on the small scene: each stage function once; split, the sky's probe
     analysis and the buffer cutting once each too (lod used to split again, bake to run the
     sky and the buffers again)."""
+    from dataclasses import replace
+
+    import meshprep.lod.stream as stream_mod
     import meshprep.pipelines.bake as bake_mod
     import meshprep.pipelines.buffers as buffers_mod
     import meshprep.pipelines.lod as lod_mod
     import meshprep.pipelines.sky as sky_mod
     import meshprep.pipelines.split as split_mod
-    import meshprep.lod.stream as stream_mod
-    from dataclasses import replace
 
     calls = {}
 
@@ -193,13 +194,13 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
 def test_threads_change_nothing_but_the_time(small_scene):
     """cull with 1 and 2 threads keeps the same faces (and counts the same hits); bake's
     shadow bits and transfer are the same bits."""
-    from meshprep.cull import cull
-    from meshprep.formats.manifest import load_scene
+    from meshprep.bake.shadows import shadow_bits
+    from meshprep.bake.transfer import sh_transfer
     from meshprep.core.mesh import concatenate
     from meshprep.core.normals import vertex_normals
     from meshprep.core.rays import EmbreeRays
-    from meshprep.bake.shadows import shadow_bits
-    from meshprep.bake.transfer import sh_transfer
+    from meshprep.cull import cull
+    from meshprep.formats.manifest import load_scene
 
     folder, _ = small_scene
     scene = load_scene(folder / "scene.toml")

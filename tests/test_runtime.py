@@ -9,13 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from meshprep.infra.errors import InputError
-from meshprep.formats.gltf import write_glb
+from meshprep.bake.shadows import BITS_PER_FLOAT, decode_float23, pack_float23
 from meshprep.core.room import Window
+from meshprep.formats.gltf import write_glb
+from meshprep.infra.errors import InputError
 from meshprep.runtime.evaluate import evaluate, evaluate_reference, srgb, step_constants
 from meshprep.runtime.navigator import NavigatorConfig, TimeLapseNavigator
-from meshprep.runtime.renderer import BakedPackage, Renderer, read_head_positions, stereo_eyes
-from meshprep.bake.shadows import BITS_PER_FLOAT, decode_float23, pack_float23
+from meshprep.runtime.renderer import (
+    BakedPackage,
+    Renderer,
+    read_head_positions,
+    stereo_eyes,
+)
 
 
 def entry(index, hhmm, step, elevation_deg=40.0, azimuth_deg=120.0, stops=-4.0, sky_index=0):

@@ -3,9 +3,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from meshprep.bake.shadows import (
+    BITS_PER_FLOAT,
+    decode_float23,
+    pack_float23,
+    pack_uint32,
+    shadow_bits,
+)
 from meshprep.core.mesh import Mesh
 from meshprep.core.rays import EmbreeRays, NumpyRays
-from meshprep.bake.shadows import BITS_PER_FLOAT, decode_float23, pack_float23, pack_uint32, shadow_bits
 
 
 @settings(max_examples=300, deadline=None)

@@ -4,13 +4,17 @@ state between steps (numpy, compiled, GLSL) against the analytic shadow."""
 
 import numpy as np
 import pytest
-
-from meshprep.core.rays import EmbreeRays
-from meshprep.bake import shadowtimes as st
-from meshprep.runtime.evaluate import constants_at, evaluate, evaluate_reference, shadow_state
-from meshprep.bake.shadows import pack_float23, shadow_bits
-
 from test_cull import cube_walls, grid
+
+from meshprep.bake import shadowtimes as st
+from meshprep.bake.shadows import pack_float23, shadow_bits
+from meshprep.core.rays import EmbreeRays
+from meshprep.runtime.evaluate import (
+    constants_at,
+    evaluate,
+    evaluate_reference,
+    shadow_state,
+)
 
 WALL_H = 3.0
 STEPS = 24

@@ -4,10 +4,16 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import shared
+
+from meshprep.formats.probes import (
+    angular_directions,
+    equirect_directions,
+    equirect_solid_angles,
+    probe_geometry,
+    read_hdr,
+)
 from meshprep.sky import sh
-from meshprep.formats.probes import (angular_directions, equirect_directions, equirect_solid_angles, probe_geometry, read_hdr)
 from meshprep.sky.encode import encode_probe
 from meshprep.sky.sun import REC709_Y, angle_deg, find_sun, fit_sun_path, refraction_deg
 
@@ -74,8 +80,8 @@ def test_no_sun_is_invented():
 
 
 def test_sun_mask_removes_the_sun_from_the_sky_sh():
-    from meshprep.synthetic.sky import render_probe, sun_irradiance
     from meshprep.sky.ephemeris import sun_direction
+    from meshprep.synthetic.sky import render_probe, sun_irradiance
 
     class Clear:  # no clouds: nothing but the sun depends on the sun's strength
         def density(self, d, hour):

@@ -1,8 +1,15 @@
 import numpy as np
 import pytest
 
-from meshprep.synthetic.sky import (SOLAR_ILLUMINANCE, EFFICACY, REC709_Y, preetham_sky, relative_airmass, sun_irradiance)
 from meshprep.sky.ephemeris import direction_to_azel, sun_direction
+from meshprep.synthetic.sky import (
+    EFFICACY,
+    REC709_Y,
+    SOLAR_ILLUMINANCE,
+    preetham_sky,
+    relative_airmass,
+    sun_irradiance,
+)
 
 
 def _dir(az, el):

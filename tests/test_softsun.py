@@ -9,14 +9,18 @@ import sys
 
 import numpy as np
 import pytest
-
-from meshprep.pipelines.bake import _sun_shadows
-from meshprep.core.rays import EmbreeRays
-from meshprep.bake import softsun
-from meshprep.runtime.evaluate import evaluate, evaluate_reference, shadow_state, step_constants
-from meshprep.bake.shadows import decode_float23, pack_float23, shadow_bits
-
 from test_cull import cube_walls, grid
+
+from meshprep.bake import softsun
+from meshprep.bake.shadows import decode_float23, pack_float23, shadow_bits
+from meshprep.core.rays import EmbreeRays
+from meshprep.pipelines.bake import _sun_shadows
+from meshprep.runtime.evaluate import (
+    evaluate,
+    evaluate_reference,
+    shadow_state,
+    step_constants,
+)
 
 H = 3.0
 R = 0.5 * math.radians(softsun.SUN_DIAMETER_DEG)
@@ -108,8 +112,9 @@ def soft_arrays(rng, n=3000, steps=24):
 def test_the_runtimes_decode_the_share(rng):
     """numpy, compiled and GLSL: the decoded state is level / 3 at every step, and the
     colours agree; a continuous package with a soft sun blends between the steps' shares."""
-    from meshprep.runtime.renderer import BakedPackage, Renderer
     from test_shadowtimes import day_lapse
+
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     A = soft_arrays(rng)
     lapse = day_lapse(n_steps=24)

@@ -2,14 +2,26 @@ import json
 
 import numpy as np
 import pytest
+from conftest import shared
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import shared
-from meshprep.core.geometry import (boundary_edges, closest_point_on_triangles, triangles_intersect, unique_edges)
+from meshprep.core.geometry import (
+    boundary_edges,
+    closest_point_on_triangles,
+    triangles_intersect,
+    unique_edges,
+)
 from meshprep.core.mesh import Mesh, concatenate
 from meshprep.formats.meshio import load_mesh
-from meshprep.split.repair import (cover_pairs, duplicate_faces, intersecting_pairs, scan_resolution, split_filler, subdivide)
+from meshprep.split.repair import (
+    cover_pairs,
+    duplicate_faces,
+    intersecting_pairs,
+    scan_resolution,
+    split_filler,
+    subdivide,
+)
 
 
 def pymeshlab_self_intersections(mesh):

@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from test_cull import BOX, cube_walls, grid, small_window
 
-from meshprep.cull import cull
+from meshprep.bake.shadows import shadow_bits
 from meshprep.core.mesh import Mesh, concatenate
 from meshprep.core.rays import EmbreeRays
 from meshprep.core.room import RoomBox, Window
-from meshprep.bake.shadows import shadow_bits
+from meshprep.cull import cull
 
 UTM = np.array([4.2e6, 4.5e5, 0.0])  # a UTM-sized offset
 

@@ -4,13 +4,13 @@ import hashlib
 
 import numpy as np
 import pytest
-
 from conftest import shared
+
 from meshprep.buffers.cut import make_buffers
-from meshprep.lod.bands import lod
 from meshprep.core.mesh import Mesh
-from meshprep.formats.meshio import load_mesh
 from meshprep.core.room import RoomBox, Window
+from meshprep.formats.meshio import load_mesh
+from meshprep.lod.bands import lod
 from meshprep.split.repair import split_filler
 
 BOX = RoomBox(np.array([0.0, 0.0, 0.0]), np.array([4.0, 4.0, 2.5]))

@@ -4,14 +4,14 @@ borders, simplified a tile at a time within the bound, without holding the model
 import tracemalloc
 
 import numpy as np
+from test_lod import BOX, WINDOW, bands_within
 
 from meshprep.core.chunks import voxel_chunks
 from meshprep.core.colour import FILLER_ALBEDO
 from meshprep.core.geometry import boundary_edges
-from meshprep.lod.bands import lod, new_boundary_edges, pixel_angle
 from meshprep.core.mesh import Mesh, concatenate, weld
+from meshprep.lod.bands import lod, new_boundary_edges, pixel_angle
 from meshprep.lod.stream import lod_streamed, read_model
-from test_lod import BOX, WINDOW, bands_within
 
 
 def wall(n, width, height, distance, rng, noise=0.0005):
@@ -64,10 +64,10 @@ def test_chunks_read_on_worker_processes_make_the_store_read_here(rng, tmp_path,
     one of them on two chunks) send their atlases back. The store is the one this process
     makes alone: every chunk's numbers, bands, spooled arrays and atlases, the weld across
     chunks, the boundary; and each textured chunk reads back on its own atlas."""
-    from meshprep.formats.meshio import write_mesh
-    from meshprep.pipelines.artefacts import MeshFiles
-    from meshprep.lod.stream import worker_processes
     from meshprep.core.texture import Texture
+    from meshprep.formats.meshio import write_mesh
+    from meshprep.lod.stream import worker_processes
+    from meshprep.pipelines.artefacts import MeshFiles
 
     chunks = chunked(wall(40, 20.0, 10.0, 14.0, rng), 4.0)
     atlases = [Texture(name, rng.integers(0, 255, (4, 4, 3), dtype=np.uint8)) for name in "AB"]

@@ -5,15 +5,14 @@ runtimes (numpy, compiled, GLSL) adding it alike."""
 import math
 
 import numpy as np
+from test_cull import grid
 
+from meshprep.bake import sunbounce
+from meshprep.bake.transfer import sh_transfer
 from meshprep.core.mesh import Mesh, concatenate
 from meshprep.core.normals import vertex_normals
 from meshprep.core.rays import EmbreeRays
-from meshprep.bake import sunbounce
 from meshprep.runtime.evaluate import evaluate, evaluate_reference, step_constants
-from meshprep.bake.transfer import sh_transfer
-
-from test_cull import grid
 
 WALL_H = 3.0
 RHO = 0.6
@@ -70,8 +69,9 @@ def test_the_fit_is_the_truncated_svd(rng):
 
 
 def test_the_runtimes_add_the_bounced_sunlight(rng):
-    from meshprep.runtime.renderer import BakedPackage, Renderer
     from test_shadowtimes import day_lapse
+
+    from meshprep.runtime.renderer import BakedPackage, Renderer
 
     n = 2400
     normals = rng.normal(size=(n, 3))

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from meshprep.synthetic.scales import SCALES
-from meshprep.formats.manifest import load_scene
 from meshprep.core.mesh import concatenate
+from meshprep.formats.manifest import load_scene
 from meshprep.formats.meshio import load_mesh
+from meshprep.synthetic.scales import SCALES
 
 
 def _digest(folder):
@@ -140,7 +140,11 @@ def test_sun_agrees_with_pvlib_and_astronomy(small_scene):
 
 
 def test_sun_in_images_where_the_table_says(small_scene):
-    from meshprep.formats.probes import equirect_directions, equirect_solid_angles, read_hdr
+    from meshprep.formats.probes import (
+        equirect_directions,
+        equirect_solid_angles,
+        read_hdr,
+    )
 
     out, _ = small_scene
     rows = _sun_table(out)

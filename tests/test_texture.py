@@ -9,12 +9,12 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, shared
-from meshprep.infra.errors import MeshError
+
 from meshprep.core.mesh import Mesh, check_mesh
-from meshprep.formats.meshio import load_mesh, write_ply
 from meshprep.core.texture import Texture, bilinear, mean_albedo, sample
+from meshprep.formats.meshio import load_mesh, write_ply
+from meshprep.infra.errors import MeshError
 
 MASK = ("meshes", "textured", "bali_mask", "mask-gltf-2.0_separated-valid.gltf")
 
@@ -224,6 +224,7 @@ def mask_run(tmp_path_factory):
 
 def test_a_textured_scan_runs_through_every_stage_in_colour(mask_run):
     import imagecodecs
+
     from meshprep.formats.manifest import load_scene
     from meshprep.runtime.raster import render_albedo
 
@@ -301,8 +302,8 @@ def test_the_albedo_error_of_lod_and_cull_through_the_window(mask_run):
     percentile <= 16/255, over the pixels both cover; and seams stay welded (no crack:
     boundary edges by position, recomputed here)."""
     from meshprep.core.geometry import boundary_edges
-    from meshprep.formats.manifest import load_scene
     from meshprep.core.mesh import weld_arrays
+    from meshprep.formats.manifest import load_scene
     from meshprep.runtime.raster import render_albedo
 
     scene_path, run = mask_run

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import trimesh
 
+from meshprep.bake.transfer import sh_transfer, stratified_cosine
 from meshprep.core.mesh import Mesh
 from meshprep.core.normals import vertex_normals
 from meshprep.core.rays import EmbreeRays
-from meshprep.bake.transfer import sh_transfer, stratified_cosine
 
 C0, C1 = 0.5 / math.sqrt(math.pi), math.sqrt(3 / (4 * math.pi))
 

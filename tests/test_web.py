@@ -1,4 +1,4 @@
-"""The web viewer (meshprep web / serve, meshprep/web/viewer.js) in a real browser: Debian's
+"""The web viewer (meshprep web / serve, meshprep/runtime/web/viewer.js) in a real browser: Debian's
 Chromium, headless (WebGL 2 through SwiftShader), driven by Playwright pointed at the system
 browser. The page against `meshprep render`'s renderer, the navigator against the Python
 one on a fake clock, keys, the room box, stereo, head positions, bad packages."""
@@ -203,7 +203,6 @@ def test_keys_pause_step_and_change_exposure(browser, site):
 
 def test_the_eye_stays_in_the_room_and_stereo_is_the_separation_apart(browser, site):
     from meshprep.formats.manifest import load_scene
-
     from meshprep.pipelines.web import EYE_MARGIN_M
 
     scene = load_scene(site["scene"])
@@ -379,6 +378,7 @@ def test_a_textured_package_in_the_browser(browser, tmp_path):
     """The real textured scan baked, in the page: its atlas per fragment, as the GLSL runtime
     draws it (mean <= 2/255, p99 <= 8/255 over the model's pixels)."""
     from conftest import ROOT, shared
+
     from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.web import make_server
     from meshprep.runtime.evaluate import step_constants

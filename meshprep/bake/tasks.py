@@ -14,12 +14,12 @@ import time
 
 import numpy as np
 
-from meshprep.infra.executors import kept, task_report
+from meshprep.bake.shadows import shadow_bits as shadow_bits_here
+from meshprep.bake.transfer import _face_normals, tangent_frames, transfer_block
 from meshprep.core import tolerance
 from meshprep.core.mesh import Mesh
 from meshprep.core.rays import EmbreeRays
-from meshprep.bake.shadows import shadow_bits as shadow_bits_here
-from meshprep.bake.transfer import _face_normals, tangent_frames, transfer_block
+from meshprep.infra.executors import kept, task_report
 
 #: vertices per shadow task
 SHADOW_BLOCK = 16_384

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshprep.infra.compiled import jit
 from meshprep.core.tolerance import AREA
+from meshprep.infra.compiled import jit
 
 
 @jit

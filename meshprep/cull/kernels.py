@@ -9,8 +9,8 @@ pointing into the room, 1/|u|² and 1/|v|², in the local frame (see :mod:`meshp
 
 import numpy as np
 
-from meshprep.infra.compiled import helper, jit
 from meshprep.core.tolerance import ADVANCE, EXACT
+from meshprep.infra.compiled import helper, jit
 
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 LN10 = float(np.log(10.0))

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from meshprep.infra.executors import kept, task_report
 from meshprep.cull.caster import VisibilityCaster
 from meshprep.cull.sampler import VisibilitySampler
+from meshprep.infra.executors import kept, task_report
 
 
 def _worker_sampler(key, static):

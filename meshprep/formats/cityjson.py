@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from meshprep.infra.errors import MeshError
 from meshprep.core.mesh import Mesh
+from meshprep.infra.errors import MeshError
 
 
 def _surfaces(geometry):

@@ -25,9 +25,9 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 import numpy as np
 
 from meshprep.core import tolerance
-from meshprep.infra.errors import ManifestError
-from meshprep.formats.meshio import UNITS, mesh_format
 from meshprep.core.room import RoomBox, Window, shaft
+from meshprep.formats.meshio import UNITS, mesh_format
+from meshprep.infra.errors import ManifestError
 
 SCHEMA = {
     "site": {"name", "latitude_deg", "longitude_deg", "elevation_m", "date", "timezone", "crs"},

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+from meshprep.core.mesh import Mesh, check_mesh, concatenate
 from meshprep.infra.atomic import atomic_path, write_bytes, write_text
 from meshprep.infra.errors import MeshError
-from meshprep.core.mesh import Mesh, check_mesh, concatenate
 
 #: metres per unit, for the manifest's ``[model] units``
 UNITS = {"m": 1.0, "dm": 0.1, "cm": 0.01, "mm": 0.001, "km": 1000.0, "ft": 0.3048, "in": 0.0254}
@@ -263,8 +263,8 @@ def texture_references(path, fmt):
 
 def _glb_doc(path):
     """A GLB's JSON chunk, or None where it has none that parses (the reader says why)."""
-    from meshprep.infra.errors import InputError
     from meshprep.formats.gltf import glb_json
+    from meshprep.infra.errors import InputError
 
     try:
         return glb_json(path)

@@ -47,9 +47,28 @@ import numpy as np
 
 from meshprep.core.colour import DEFAULT_ALBEDO, FILLER_ALBEDO
 from meshprep.core.geometry import boundary_edges
-from meshprep.lod.bands import (SEAM_RINGS, TILE_FACES, UV_TEXELS, Task, _Here, _overlaps, _Processes, _tiles_at_once, band_figures, band_limits, enforce_piece, face_room_distance, hausdorff_in_pixels, non_manifold_vertices, pixel_angle, take_back, tiles, vertex_rings)
 from meshprep.core.mesh import Mesh, weld
 from meshprep.core.normals import normalise, vertex_normal_sums
+from meshprep.lod.bands import (
+    SEAM_RINGS,
+    TILE_FACES,
+    UV_TEXELS,
+    Task,
+    _Here,
+    _overlaps,
+    _Processes,
+    _tiles_at_once,
+    band_figures,
+    band_limits,
+    enforce_piece,
+    face_room_distance,
+    hausdorff_in_pixels,
+    non_manifold_vertices,
+    pixel_angle,
+    take_back,
+    tiles,
+    vertex_rings,
+)
 
 #: a part that comes as one mesh (the filler, the ground) is cut into voxel chunks of about
 #: this many faces, so that it is read back a tile at a time too

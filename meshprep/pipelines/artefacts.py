@@ -26,8 +26,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from meshprep.infra.atomic import atomic_path, output_dir, write_npz, write_text
 from meshprep.formats.video import write_video
+from meshprep.infra.atomic import atomic_path, output_dir, write_npz, write_text
 from meshprep.infra.errors import InputError, require_files
 
 
@@ -220,7 +220,6 @@ def _buffer_layout(buffers):
 def _save_buffers(buffers, folder):
     from meshprep.formats.gltf import write_glb
     from meshprep.formats.meshio import write_obj
-
     from meshprep.pipelines.pictures import buffers_picture
 
     folder = Path(folder)
@@ -413,7 +412,6 @@ class MeshFiles(Sequence):
 
     def __iter__(self):
         from meshprep.formats.meshio import load_mesh
-
         from meshprep.infra.progress import Silent
 
         with (self.progress or Silent()).task(self.label, total=len(self.paths)) as advance:

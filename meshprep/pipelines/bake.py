@@ -6,15 +6,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshprep.core.colour import DEFAULT_ALBEDO
-from meshprep.infra.errors import InputError
-from meshprep.core.mesh import Mesh
-from meshprep.core.normals import vertex_normals
-from meshprep.core.rays import EmbreeRays
-from meshprep.sky import sh
 from meshprep.bake import tasks as bake_tasks
 from meshprep.bake.shadows import pack_float23, pack_uint32, shadow_bits
 from meshprep.bake.transfer import sh_transfer
+from meshprep.core.colour import DEFAULT_ALBEDO
+from meshprep.core.mesh import Mesh
+from meshprep.core.normals import vertex_normals
+from meshprep.core.rays import EmbreeRays
+from meshprep.infra.errors import InputError
+from meshprep.sky import sh
 
 
 def vec4_attributes(name, values):
@@ -75,11 +75,10 @@ class BakeResult:
     def write(self, folder):
         """baked.glb, lapse.json, shadow_uint32.npz and baked_view.png into ``folder``;
         returns the package as :class:`~meshprep.runtime.renderer.BakedPackage` reads it."""
-        from meshprep.infra.atomic import write_npz, write_text
         from meshprep.formats.gltf import write_glb
-        from meshprep.runtime.renderer import BakedPackage
-
+        from meshprep.infra.atomic import write_npz, write_text
         from meshprep.pipelines.artefacts import lapse_text
+        from meshprep.runtime.renderer import BakedPackage
 
         stored = write_glb(folder / "baked.glb", self.meshes, compress=self.compress,
                            extras={"crs": self.crs} if self.crs else None)
@@ -93,8 +92,8 @@ class BakeResult:
 def _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress):
     """The mesh refined where its direct light changes (:mod:`meshprep.bake.refine`), its
     buffers cut again (no larger than the given ones' limit), and the refinement's report."""
-    from meshprep.buffers.cut import make_buffers
     from meshprep.bake.refine import refine
+    from meshprep.buffers.cut import make_buffers
 
     per = lapse["sky_per_step"]
     sun_rgb = np.array([e["sun_irradiance_rgb"] for e in lapse["entries"][::per]], np.float64)
@@ -300,9 +299,8 @@ def bake_stage(inputs, params, progress):
         gl.append({"name": b.name, "indices": b.faces, "attributes": attrs,
                    "texture": mesh.textures[atlas] if atlas >= 0 else None})
         shadow_words[b.name] = words[v]
-    from meshprep.pipelines.artefacts import Picture
-
     from meshprep.bake import softsun
+    from meshprep.pipelines.artefacts import Picture
 
     state = softsun.visible_share(bits, soft) if soft is not None else bits
     picture = Picture(baked_picture, (scene, mesh, normals, state, transfer, lapse, (512, 384), bounce))

@@ -9,10 +9,8 @@ from pathlib import Path
 
 from meshprep.infra.errors import InputError
 from meshprep.infra.progress import Silent
-
 from meshprep.pipelines import artefacts
 from meshprep.pipelines.artefacts import KINDS
-
 
 log = logging.getLogger("meshprep.command")
 

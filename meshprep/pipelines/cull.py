@@ -6,7 +6,6 @@ import time
 from meshprep.cull import cull
 from meshprep.cull.exact import room_inside_model
 from meshprep.infra.errors import InputError
-
 from meshprep.pipelines.artefacts import Picture
 
 

@@ -4,11 +4,10 @@ import json
 import time
 from pathlib import Path
 
-from meshprep.infra.errors import InputError
 from meshprep.formats.manifest import load_scene
-from meshprep.infra.progress import Silent
 from meshprep.formats.probes import read_probe
-
+from meshprep.infra.errors import InputError
+from meshprep.infra.progress import Silent
 from meshprep.pipelines import pictures
 from meshprep.pipelines.artefacts import load_scene_meshes
 from meshprep.pipelines.command import synth

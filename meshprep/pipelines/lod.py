@@ -6,10 +6,9 @@ import time
 import numpy as np
 
 from meshprep.core.colour import FILLER_ALBEDO
+from meshprep.core.mesh import concatenate, weld
 from meshprep.lod.bands import lod, new_boundary_edges
 from meshprep.lod.tasks import PieceTasks
-from meshprep.core.mesh import concatenate, weld
-
 from meshprep.pipelines.artefacts import Picture
 
 

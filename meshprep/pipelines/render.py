@@ -6,11 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from meshprep.infra.errors import InputError
 from meshprep.core.clock import parse_hhmm
-from meshprep.runtime.renderer import Renderer, stereo_eyes
-
+from meshprep.infra.errors import InputError
 from meshprep.pipelines.artefacts import Frames, Video
+from meshprep.runtime.renderer import Renderer, stereo_eyes
 
 
 def parse_eye(text):

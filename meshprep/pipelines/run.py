@@ -24,12 +24,18 @@ import shutil
 import time
 from pathlib import Path
 
+from meshprep.formats.manifest import load_scene
 from meshprep.infra.atomic import write_errors, write_text
 from meshprep.infra.errors import InputError
-from meshprep.infra.guard import (LOCK_NAME, RUN_MARKER, RunLock, check_overlap, check_replaceable, write_marker)
-from meshprep.formats.manifest import load_scene
+from meshprep.infra.guard import (
+    LOCK_NAME,
+    RUN_MARKER,
+    RunLock,
+    check_overlap,
+    check_replaceable,
+    write_marker,
+)
 from meshprep.infra.progress import Silent
-
 from meshprep.pipelines import artefacts
 from meshprep.pipelines.artefacts import KINDS
 from meshprep.pipelines.registry import run_params, stage_key

@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 
 from meshprep.core.colour import REC709_Y
+from meshprep.formats.probes import read_probe
 from meshprep.infra.errors import InputError
 from meshprep.infra.progress import Silent
 from meshprep.sky import sh
-from meshprep.sky.tasks import probe_encodings
-from meshprep.sky.ephemeris import sun_positions
-from meshprep.formats.probes import read_probe
 from meshprep.sky.encode import encode_probe
+from meshprep.sky.ephemeris import sun_positions
 from meshprep.sky.sun import angle_deg, fit_sun_path
+from meshprep.sky.tasks import probe_encodings
 
 TEMPERATURE_C = 12.0  # for refraction (pvlib's default as well)
 

@@ -3,9 +3,8 @@
 import time
 
 from meshprep.infra.errors import InputError
-from meshprep.split.repair import ChunkedScan, repair_filler
-
 from meshprep.pipelines.artefacts import Picture
+from meshprep.split.repair import ChunkedScan, repair_filler
 
 
 def split_stage(inputs, params, progress):

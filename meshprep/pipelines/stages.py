@@ -27,19 +27,31 @@ The pipeline's graph is the ``upstream`` of each record's inputs::
 import datetime as dt
 
 from meshprep.cull.sampler import RAYS_PER_PIXEL
-from meshprep.synthetic.scales import SCALES
-
 from meshprep.pipelines.bake import bake_stage, bake_summary
 from meshprep.pipelines.buffers import buffers_stage, buffers_summary
 from meshprep.pipelines.check import check_stage, check_summary
 from meshprep.pipelines.cull import cull_stage, cull_summary
 from meshprep.pipelines.lod import lod_stage, lod_summary
 from meshprep.pipelines.registry import Param, Port, Stage
-from meshprep.pipelines.render import (need_display, normal_eye, normal_size, normal_times, parse_eye, parse_size, parse_times, render_stage, render_summary, timelapse_stage, timelapse_summary, view_stage)
+from meshprep.pipelines.render import (
+    need_display,
+    normal_eye,
+    normal_size,
+    normal_times,
+    parse_eye,
+    parse_size,
+    parse_times,
+    render_stage,
+    render_summary,
+    timelapse_stage,
+    timelapse_summary,
+    view_stage,
+)
 from meshprep.pipelines.sky import probe_stage, probe_summary, sky_stage, sky_summary
 from meshprep.pipelines.split import split_stage, split_summary
 from meshprep.pipelines.synth import synth_stage, synth_summary
 from meshprep.pipelines.web import serve_stage, web_stage, web_summary
+from meshprep.synthetic.scales import SCALES
 
 
 def _parse_date(text):

@@ -8,17 +8,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meshprep.core.chunks import voxel_chunks
+from meshprep.formats.meshio import write_ply
+from meshprep.formats.probes import write_hdr
+from meshprep.pipelines.artefacts import FolderContent
 from meshprep.synthetic import scene as synthetic
 from meshprep.synthetic.filler import LABELS as FILLER_LABELS
 from meshprep.synthetic.scales import SCALES
 from meshprep.synthetic.sky import sky_day
 from meshprep.synthetic.temple import PARTS
-from meshprep.core.chunks import voxel_chunks
-from meshprep.formats.meshio import write_ply
-from meshprep.formats.probes import write_hdr
-
-from meshprep.pipelines.artefacts import FolderContent
-
 
 #: the ground atlas's texel with --textures [m] (900 m square: 3600 texels a side)
 GROUND_TEXEL_M = 0.25

@@ -1,5 +1,5 @@
 """``meshprep web`` and ``serve``: the baked package as a static site that a browser opens —
-the virtual window in WebGL 2 (meshprep/web/viewer.js) — and a localhost server for it that
+the virtual window in WebGL 2 (meshprep/runtime/web/viewer.js) — and a localhost server for it that
 can push head-tracker positions."""
 
 import json
@@ -9,10 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from meshprep.infra.errors import InputError
-
 from meshprep.formats.gltf import glb_json as _glb_json
-
+from meshprep.infra.errors import InputError
 from meshprep.pipelines.artefacts import FolderContent, check_site
 
 #: the viewer's own files, shipped with the package

@@ -25,7 +25,6 @@ import numpy as np
 
 from meshprep.core.clock import minutes_of, parse_hhmm
 from meshprep.infra.errors import InputError
-
 from meshprep.runtime.evaluate import step_constants
 
 

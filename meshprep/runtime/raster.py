@@ -109,7 +109,6 @@ def render_parts(parts, window, eye, size, mip=False):
     level from the pixel's footprint (the larger screen-space step of the texel coordinates
     to the next pixel of the same part), as a GPU's mipmapped sampler chooses it."""
     from meshprep.core.texture import SRGB_TO_LINEAR, bilinear
-
     from meshprep.runtime.evaluate import srgb
 
     verts, faces, light, extra, off = [], [], [], [], 0

@@ -5,8 +5,8 @@ import math
 
 import numpy as np
 
-from meshprep.sky import sh
 from meshprep.formats.probes import probe_geometry
+from meshprep.sky import sh
 from meshprep.sky.sun import find_sun
 
 

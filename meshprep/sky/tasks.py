@@ -7,9 +7,9 @@ import os
 import tempfile
 import time
 
-from meshprep.infra.executors import task_report
 from meshprep.formats.probes import read_probe
 from meshprep.infra.errors import InputError
+from meshprep.infra.executors import task_report
 from meshprep.sky.encode import encode_probe
 
 

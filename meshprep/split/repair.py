@@ -16,10 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshprep.core.tolerance import BROAD_PHASE
-from meshprep.core.geometry import min_angles_deg, split_edges, triangles_intersect, unique_edges
+from meshprep.core.geometry import (
+    min_angles_deg,
+    split_edges,
+    triangles_intersect,
+    unique_edges,
+)
 from meshprep.core.mesh import Mesh, weld
 from meshprep.core.rays import EmbreeRays, resolve_threads
+from meshprep.core.tolerance import BROAD_PHASE
 
 MAX_ITERATIONS = 64
 

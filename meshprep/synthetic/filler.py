@@ -5,7 +5,6 @@ and parts lying on or buried inside the scanned surface."""
 import numpy as np
 
 from meshprep.core.mesh import Mesh
-
 from meshprep.synthetic.temple import DIM
 
 LABELS = ("hole_patch", "intersecting_block", "buried_block", "duplicate")

@@ -6,7 +6,6 @@ from zoneinfo import ZoneInfo
 import numpy as np
 
 from meshprep.sky.ephemeris import sunrise_sunset
-
 from meshprep.synthetic import filler as filler_mod
 from meshprep.synthetic import temple as temple_mod
 from meshprep.synthetic import terrain

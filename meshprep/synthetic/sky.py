@@ -24,11 +24,19 @@ import math
 import numpy as np
 
 from meshprep.core.colour import REC709_Y
-from meshprep.sky.ephemeris import sun_positions
 from meshprep.formats.probes import equirect_directions, equirect_solid_angles
-
-from meshprep.sky.skymodel import (EFFICACY, GROUND_ALBEDO, SOLAR_ILLUMINANCE, SUN_RADIUS_DEG, WAVELENGTH_UM, to_horizon, preetham_sky, relative_airmass, sun_irradiance)
-
+from meshprep.sky.ephemeris import sun_positions
+from meshprep.sky.skymodel import (
+    EFFICACY,
+    GROUND_ALBEDO,
+    SOLAR_ILLUMINANCE,
+    SUN_RADIUS_DEG,
+    WAVELENGTH_UM,
+    preetham_sky,
+    relative_airmass,
+    sun_irradiance,
+    to_horizon,
+)
 from meshprep.synthetic.noise import fbm
 
 CLOUD_HEIGHT = 1500.0  # m

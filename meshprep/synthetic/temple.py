@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshprep.core.mesh import Mesh
-
 from meshprep.synthetic.noise import fbm
 from meshprep.synthetic.surfaces import Builder, weld
 

@@ -7,7 +7,6 @@ the plateau's irregular rim, and slopes falling away to a plain about 70 m below
 import numpy as np
 
 from meshprep.core.mesh import Mesh
-
 from meshprep.synthetic.noise import fbm
 
 EXTENT = 450.0  # half-size of the terrain square [m]

@@ -12,7 +12,6 @@ import numpy as np
 
 from meshprep.core.mesh import Mesh
 from meshprep.core.texture import Texture, vertex_albedo
-
 from meshprep.synthetic.noise import fbm
 from meshprep.synthetic.temple import DIM, facade_mask, marble_colour
 

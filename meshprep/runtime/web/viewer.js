@@ -2,21 +2,21 @@
 // windows with the seed system's shading equation, in plain WebGL 2. Nothing is fetched from
 // outside the site's folder.
 //
-// The shader is the GLSL runtime's (meshprep/shading/runtime.py): the step's shadow bit from
+// The shader is the GLSL runtime's (meshprep/runtime/renderer.py): the step's shadow bit from
 // its float word (floor(word / 2**bit) mod 2), Lambert toward the sun, the SH dot product of
 // transfer and sky, times albedo/pi, 2**stops, clamped, sRGB; single-sided. A textured buffer
 // gets the light per vertex and its atlas (an sRGB8 texture) per fragment.
 //
-// The navigator is shading/navigator.py's state machine: the day in `period` seconds, two sky
+// The navigator is runtime/navigator.py's state machine: the day in `period` seconds, two sky
 // entries per shadow step, pause/resume, step, jump, automatic or manual exposure. A package
 // with continuous shadows (_SHADOWTIME, bake --continuous-shadows) is drawn at the navigator's
-// position between entries (constantsAt, as shading/evaluate.py's constants_at): the sun on
+// position between entries (constantsAt, as runtime/evaluate.py's constants_at): the sun on
 // the great circle, sky and exposure blended, each vertex's shadow switching at its stored
-// change time (shading/shadowtimes.py) — shadows sweep instead of jumping a step at a time.
+// change time (bake/shadowtimes.py) — shadows sweep instead of jumping a step at a time.
 // A soft sun's second bit-plane (_SHADOWSOFT, bake --sun-samples) makes each step's bit a
-// visible share of the disc, 0, 1/3, 2/3 or 1 (shading/softsun.py). Bounced sunlight
+// visible share of the disc, 0, 1/3, 2/3 or 1 (bake/softsun.py). Bounced sunlight
 // (_SUNBOUNCE, bake --bounced-sun): four basis values a vertex, weighted by the entry's
-// sun_bounce_weights, times the sun's irradiance (shading/sunbounce.py).
+// sun_bounce_weights, times the sun's irradiance (bake/sunbounce.py).
 //
 // URL parameters: time=HH:MM (start there, paused), eye=X,Y,Z [m], exposure=STOPS (manual),
 // offset=STOPS, window=NAME, size=WxH (per view), stereo=1, separation=M, period=S, play=1,
