@@ -41,21 +41,19 @@ def browser():
 
 
 @pytest.fixture(scope="module")
-def site(small_scene, tmp_path_factory):
+def site(small_scene, small_run, tmp_path_factory):
     """The small scene baked by `meshprep run`, then `meshprep web`; served on localhost."""
     from meshprep.pipelines.web import make_server
 
     folder, _ = small_scene
     work = tmp_path_factory.mktemp("web")
-    r = cli("run", folder / "scene.toml", "-o", work / "run", "--frames", "13:00", "--no-timelapse")
-    assert r.returncode == 0, r.stderr
-    r = cli("web", work / "run" / "bake", "--scene", folder / "scene.toml", "-o", work / "site")
+    r = cli("web", small_run / "bake", "--scene", folder / "scene.toml", "-o", work / "site")
     assert r.returncode == 0, r.stderr
     heads = work / "heads.txt"
     heads.write_text("-55.0 52.0 1.6\n-54.5 51.5 1.7\n-100 0 50\n")  # the last one outside the room
     server = make_server(work / "site", 0, heads=str(heads), interval=0.05)
     threading.Thread(target=server.serve_forever, daemon=True).start()
-    yield {"url": f"http://127.0.0.1:{server.server_address[1]}/index.html", "package": work / "run" / "bake",
+    yield {"url": f"http://127.0.0.1:{server.server_address[1]}/index.html", "package": small_run / "bake", "run": small_run,
            "scene": folder / "scene.toml", "site": work / "site", "work": work}
     server.shutdown()
     server.server_close()
@@ -314,7 +312,7 @@ def test_a_compressed_package_is_decoded_into_the_site(browser, site, small_scen
     from meshprep.pipelines.web import _glb_json, make_server
 
     folder, _ = small_scene
-    run = site["work"] / "run"
+    run = site["run"]
     r = cli("bake", run / "cull" / "cull.ply", "--scene", folder / "scene.toml", "--lapse", run / "sky" / "lapse.json",
             "--buffers", run / "buffers", "--filler", run / "split" / "filler_split.ply", "--compress",
             "-o", tmp_path / "packed")
@@ -420,7 +418,7 @@ def baked_site(site, small_scene, work, *flags):
     from meshprep.pipelines.web import make_server
 
     folder, _ = small_scene
-    run = site["work"] / "run"
+    run = site["run"]
     r = cli("bake", run / "cull" / "cull.ply", "--scene", folder / "scene.toml", "--lapse", run / "sky" / "lapse.json",
             "--buffers", run / "buffers", "--filler", run / "split" / "filler_split.ply", *flags,
             "-o", work / "bake", "--report", work / "bake.json")

@@ -193,9 +193,31 @@ def _decode_rgbe(data, path=""):
                     out[y, x] = px
                     x += 1
                     shift = 0
-    e = out[..., 3].astype(np.int32)
+    return from_rgbe(out)
+
+
+def from_rgbe(texels):
+    """(H, W, 3) float32 linear RGB from (H, W, 4) uint8 RGBE texels: ``(m + 0.5) * 2**(e -
+    136)`` as in Radiance's ``colr_color``, black where ``e`` is 0. Exact: every such value is
+    a float32."""
+    e = texels[..., 3].astype(np.int32)
     scale = np.where(e > 0, np.ldexp(1.0, e - 136), 0.0)
-    return ((out[..., :3].astype(np.float64) + 0.5) * scale[..., None]).astype(np.float32)
+    return ((texels[..., :3].astype(np.float64) + 0.5) * scale[..., None]).astype(np.float32)
+
+
+def to_rgbe(image):
+    """(H, W, 4) uint8: Radiance's shared-exponent encoding of linear RGB (H, W, 3) — the
+    mantissas of value / 2**(e - 128) in 1/256 steps, and e; black where the brightest
+    channel is below 1e-32. :func:`from_rgbe` of it gives back an image read from a Radiance
+    file exactly."""
+    img = np.maximum(np.asarray(image, np.float64), 0.0)
+    top = img.max(axis=2)
+    m, e = np.frexp(top)  # top = m * 2**e, m in [0.5, 1)
+    scale = np.where(top > 1e-32, m * 256.0 / np.maximum(top, 1e-300), 0.0)
+    out = np.zeros(img.shape[:2] + (4,), np.uint8)
+    out[..., :3] = np.clip(np.floor(img * scale[..., None]), 0, 255)
+    out[..., 3] = np.where(top > 1e-32, np.clip(e + 128, 0, 255), 0)
+    return out
 
 
 def write_hdr(path, image):

@@ -1,6 +1,7 @@
 """The bake stage: per-vertex shadow masks and SH transfer, laid out in the buffers stage's
 buffers and written as baked.glb beside the sky stage's lapse.json."""
 
+import json
 import time
 from dataclasses import dataclass
 
@@ -14,6 +15,7 @@ from meshprep.core.mesh import Mesh
 from meshprep.core.normals import vertex_normals
 from meshprep.core.rays import EmbreeRays
 from meshprep.infra.errors import InputError
+from meshprep.runtime.dome import PackageScene, dome_files, scene_document
 from meshprep.sky import sh
 
 
@@ -71,22 +73,35 @@ class BakeResult:
     picture: object  # Picture of the baked view
     compress: bool = False  # baked.glb with EXT_meshopt_compression
     crs: str = ""  # the scene's reference system, into the GLB's asset extras
+    scene: dict = None  # the room, windows and sky dome the package keeps (scene.json)
+    domes: dict = None  # {file name: RGBE PNG bytes} of the sky dome (sky/)
 
     def write(self, folder):
-        """baked.glb, lapse.json, shadow_uint32.npz and baked_view.png into ``folder``;
-        returns the package as :class:`~meshprep.runtime.renderer.BakedPackage` reads it."""
+        """baked.glb, lapse.json, shadow_uint32.npz, scene.json with the sky dome's images
+        (sky/) and baked_view.png into ``folder``; returns the package as
+        :class:`~meshprep.runtime.renderer.BakedPackage` reads it."""
         from meshprep.formats.gltf import write_glb
-        from meshprep.infra.atomic import write_npz, write_text
+        from meshprep.infra.atomic import write_bytes, write_npz, write_text
         from meshprep.pipelines.artefacts import lapse_text
+        from meshprep.runtime.dome import SCENE_FILE
         from meshprep.runtime.renderer import BakedPackage
 
         stored = write_glb(folder / "baked.glb", self.meshes, compress=self.compress,
                            extras={"crs": self.crs} if self.crs else None)
         write_text(folder / "lapse.json", lapse_text(self.lapse))
         write_npz(folder / "shadow_uint32.npz", self.words)
+        if self.domes:
+            (folder / "sky").mkdir(exist_ok=True)
+        for name, data in (self.domes or {}).items():
+            write_bytes(folder / name, data)
+        if self.scene is not None:  # last of the package's own files: it names the dome's images
+            write_text(folder / SCENE_FILE, json.dumps(self.scene, indent=1) + "\n")
         if self.picture is not None:
             self.picture(folder / "baked_view.png")
-        return BakedPackage.from_gltf_meshes(stored, self.lapse, folder)
+        package = BakedPackage.from_gltf_meshes(stored, self.lapse, folder)
+        if self.scene is not None:  # handed on from memory: the folder may be renamed (meshprep run)
+            package.scene = PackageScene(self.scene, folder, self.lapse, self.domes)
+        return package
 
 
 def _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress):
@@ -326,8 +341,14 @@ def bake_stage(inputs, params, progress):
         report["textures"] = {"atlases_embedded": len(used), "textured_buffers": sum(
             1 for m in gl if m.get("texture") is not None),
             "image_bytes": int(sum(len(t.image_bytes()[0]) for t in used.values()))}
+    with progress.task("sky dome", total=None) as advance:  # the package's own sky: it draws without the scene
+        sky_doc, domes = dome_files(scene, lapse, advance)
+    package_scene = dict(scene_document(scene), sky=sky_doc)
+    report["sky_dome"] = {"source": sky_doc["source"], "images": len(domes),
+                          "bytes": int(sum(len(d) for d in domes.values()))}
+    report["seconds"] = round(time.perf_counter() - t0, 3)  # the dome's probes read too
     return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)),
-                                  crs)}, report
+                                  crs, package_scene, domes)}, report
 
 
 def bake_summary(r):

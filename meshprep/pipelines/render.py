@@ -9,6 +9,7 @@ import numpy as np
 from meshprep.core.clock import parse_hhmm
 from meshprep.infra.errors import InputError
 from meshprep.pipelines.artefacts import Frames, Video
+from meshprep.runtime.dome import NoDome
 from meshprep.runtime.renderer import Renderer, stereo_eyes
 
 
@@ -42,6 +43,12 @@ class SkyImages:
         self.scene = scene
         self.cache = {}
 
+    def key(self, entry):
+        """What names ``entry``'s image: entries with one key share one image."""
+        if self.scene.sky is None:
+            return ("model", entry["index"])
+        return ("probe", int(entry.get("sky_image_index", -1)))
+
     def __call__(self, entry):
         sky = self.scene.sky
         if sky is None:
@@ -63,6 +70,32 @@ class SkyImages:
 
             self.cache = {k: read_probe(sky.probes[k])}  # one at a time: a day of probes is large
         return self.cache[k]
+
+
+def view_of(package, scene):
+    """The room and the windows to draw through: the scene's where one is given, else the
+    package's own (``scene.json``, which bake writes)."""
+    if scene is not None:
+        return scene
+    if package.scene is not None:
+        return package.scene
+    raise InputError(f"{package.folder}: this package keeps no scene (no scene.json: it was baked before packages "
+                     "kept their room, windows and sky); give --scene SCENE.toml, or bake it again")
+
+
+def dome_of(package, scene):
+    """lapse entry -> the sky dome's image (or None): the package's own dome, else (a package
+    baked before it kept one) the scene's probes, else no dome."""
+    if package.scene is not None:
+        return package.scene.dome()
+    if scene is not None:
+        return SkyImages(scene)
+    return NoDome()
+
+
+def dome_source(package, scene):
+    """Where the dome comes from, for the report: "package", "scene" or None."""
+    return "package" if package.scene is not None else ("scene" if scene is not None else None)
 
 
 def _windows(scene, name):
@@ -132,12 +165,11 @@ def _view_setup(scene, params):
     return windows, eye
 
 
-def render_frames(package, scene, times, size, windows, eye, exposure=None, stereo=False, separation=0.064):
+def render_frames(package, skies, times, size, windows, eye, exposure=None, stereo=False, separation=0.064):
     """One frame per local time in ``times`` (the nearest lapse entry each), every window side
-    by side; returns (:class:`~meshprep.pipelines.artefacts.Frames` labelled HHMM, a dict
-    per frame)."""
+    by side, the sky dome from ``skies`` (:func:`dome_of`); returns
+    (:class:`~meshprep.pipelines.artefacts.Frames` labelled HHMM, a dict per frame)."""
     renderer = Renderer(package, size)
-    skies = SkyImages(scene)
     images, rows = {}, []
     try:
         for hhmm in times:
@@ -169,19 +201,21 @@ def render_stage(inputs, params, progress):
     """inputs: ``package`` (a baked package), ``scene``; outputs: ``frames`` (one per time
     in ``times``) and, with ``timelapse``, ``video`` (the day, :data:`RUN_VIDEO`)."""
     t0 = time.perf_counter()
-    package, scene = inputs["package"], inputs["scene"]
+    package, given = inputs["package"], inputs.get("scene")
+    scene = view_of(package, given)
     windows, eye = _view_setup(scene, params)
     size = tuple(windows[0].pixels) if params["size"] is None else tuple(params["size"])
-    frames, rows = render_frames(package, scene, params["times"], size, windows, eye, params["exposure"],
-                                 params["stereo"], params["eye_separation"])
+    frames, rows = render_frames(package, dome_of(package, given), params["times"], size, windows, eye,
+                                 params["exposure"], params["stereo"], params["eye_separation"])
     report = {"stage": "render", "input_triangles": package.triangles, "output_triangles": package.triangles,
               "frames": rows, "eye_m": eye.tolist(), "stereo": bool(params["stereo"]),
               "windows": [w.name for w in windows], "size": list(size),
-              "sky_dome": all(r["sky_dome"] for r in rows)}
+              "sky_dome": all(r["sky_dome"] for r in rows), "sky_dome_from": dome_source(package, given),
+              "scene_from": "scene" if given is not None else "package"}
     video = None
     if params["timelapse"]:
-        clip, stats = day_frames(package, scene, RUN_VIDEO["size"], windows, eye, every=RUN_VIDEO["every"],
-                                 progress=progress)
+        clip, stats = day_frames(package, scene, dome_of(package, given), RUN_VIDEO["size"], windows, eye,
+                                 every=RUN_VIDEO["every"], progress=progress)
         video = Video(clip, RUN_VIDEO["fps"])
         report["timelapse"] = {"file": "day.mp4", **stats}
     report["seconds"] = round(time.perf_counter() - t0, 3)
@@ -203,17 +237,17 @@ def render_summary(r):
     return line
 
 
-def day_frames(package, scene, size, windows, eye, exposure=None, every=1, heads=None, stereo=False,
+def day_frames(package, scene, skies, size, windows, eye, exposure=None, every=1, heads=None, stereo=False,
                separation=0.064, progress=None):
     """The whole day through ``windows``, one frame per ``every``-th lapse entry; the eye
-    fixed, or per frame from ``heads`` (a list of (3,) positions, cycled). Returns (frames,
+    fixed, or per frame from ``heads`` (a list of (3,) positions, cycled, each checked against
+    ``scene``'s room), the sky dome from ``skies`` (:func:`dome_of`). Returns (frames,
     figures)."""
     from meshprep.infra.progress import Silent
 
     progress = progress or Silent()
     indices = list(range(0, len(package.lapse["entries"]), every))
     renderer = Renderer(package, size)
-    skies = SkyImages(scene)
     frames, render_s = [], 0.0
     try:
         with progress.task("time-lapse frames", total=len(indices)) as advance:
@@ -261,12 +295,14 @@ def timelapse_stage(inputs, params, progress):
     """inputs: ``package``, ``scene``; outputs: ``video`` (the whole day, one frame per
     ``every``-th lapse entry)."""
     t0 = time.perf_counter()
-    package, scene = inputs["package"], inputs["scene"]
+    package, given = inputs["package"], inputs.get("scene")
+    scene = view_of(package, given)
     windows = _windows(scene, params["window"])
     eye = scene.room.center if params["eye"] is None else np.asarray(params["eye"], np.float64)
     heads = read_heads(params["heads"]) if params["heads"] is not None else None
-    frames, stats = day_frames(package, scene, tuple(params["size"]), windows, eye, params["exposure"],
-                               params["every"], heads, params["stereo"], params["eye_separation"], progress)
+    frames, stats = day_frames(package, scene, dome_of(package, given), tuple(params["size"]), windows, eye,
+                               params["exposure"], params["every"], heads, params["stereo"], params["eye_separation"],
+                               progress)
     report = {"stage": "timelapse", "input_triangles": package.triangles, "output_triangles": package.triangles,
               **stats, "gl_renderer": _gl_renderer(), "seconds": round(time.perf_counter() - t0, 3)}
     return {"video": Video(frames, params["fps"])}, report
@@ -307,7 +343,8 @@ def view_stage(inputs, params, progress):
     from meshprep.runtime.evaluate import evaluate
     from meshprep.runtime.navigator import TimeLapseNavigator
 
-    scene, package = inputs["scene"], inputs["package"]
+    package = inputs["package"]
+    scene = view_of(package, inputs.get("scene"))
     nav = TimeLapseNavigator(package.lapse, continuous=package.continuous)
     A = package.concatenated()
     times = package.times()

@@ -43,7 +43,7 @@ from meshprep.pipelines.registry import run_params, stage_key
 log = logging.getLogger("meshprep.run")
 
 #: bump when a stage's code changes what it writes, so that old caches are not reused
-CODE_VERSION = "4"
+CODE_VERSION = "5"
 
 
 class FileHashes:

@@ -104,6 +104,8 @@ EYE_SEPARATION = Param("eye_separation", float, 0.064, "Stereo eye separation", 
 SCENE = Port("scene", "scene", "The scene manifest (room box, windows, site, sky)", cli="--scene",
              upstream="scene")
 SCENE_ARG = Port("scene", "scene", "The scene manifest", cli="SCENE", upstream="scene")
+PACKAGE_SCENE = Port("scene", "scene", "The scene manifest, for its room box and windows; default: the ones the "
+                     "package keeps (and its sky dome either way)", cli="--scene", required=False, upstream="scene")
 CHUNKS = Port("chunks", "meshes", "The scanned chunks (full resolution)", upstream="scene.chunks")
 GROUND = Port("ground", "mesh", "The ground", required=False, upstream="scene.ground")
 REPAIRED_FILLER = Port("filler", "mesh", "The repaired CAD filler (`meshprep split`'s output); default: split "
@@ -304,7 +306,7 @@ RENDER = Stage(
         EXPOSURE, EYE, STEREO, EYE_SEPARATION, WINDOW,
         Param("timelapse", bool, False, "Also write the day's video (day.mp4)", cli=False, run_default=True),
     ),
-    takes=(PACKAGE, SCENE),
+    takes=(PACKAGE, PACKAGE_SCENE),
     writes=(Port("frames", "frames", "The frame (.png)", cli="-o", file=""),
             Port("video", "video", "The day's video", file="day.mp4")),
 )
@@ -324,7 +326,7 @@ TIMELAPSE = Stage(
         Param("heads", str, None, "Head positions, one 'x y z' line per frame (a file, or - for stdin)", metavar="FILE"),
         EXPOSURE, STEREO, EYE_SEPARATION,
     ),
-    takes=(PACKAGE, SCENE),
+    takes=(PACKAGE, PACKAGE_SCENE),
     writes=(Port("video", "video", "DAY.mp4 (H.264) or DAY.gif", cli="-o"),),
 )
 
@@ -334,7 +336,7 @@ VIEW = Stage(
     doc="""Interactive pyvista window on a baked package: a time slider, space to play or pause,
     + and - for exposure. Needs a display; headless, use render or timelapse.""",
     function=view_stage, in_run=False, precheck=need_display,
-    takes=(PACKAGE, SCENE),
+    takes=(PACKAGE, PACKAGE_SCENE),
 )
 
 WEB = Stage(
@@ -345,7 +347,7 @@ WEB = Stage(
     and windows. Nothing is fetched from the internet; open it with `meshprep serve SITE`.""",
     function=web_stage, summary=web_summary, in_run=False,
     params=(Param("period", float, 30.0, "Seconds the whole day takes to play", unit="s", above=0),),
-    takes=(PACKAGE, SCENE),
+    takes=(PACKAGE, PACKAGE_SCENE),
     writes=(Port("site", "folder", "The site's folder", cli="-o"),),
 )
 

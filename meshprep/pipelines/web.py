@@ -7,11 +7,12 @@ import shutil
 import time
 from pathlib import Path
 
-import numpy as np
-
 from meshprep.formats.gltf import glb_json as _glb_json
+from meshprep.formats.probes import to_rgbe
 from meshprep.infra.errors import InputError
 from meshprep.pipelines.artefacts import FolderContent, check_site
+from meshprep.pipelines.render import dome_of, dome_source, view_of
+from meshprep.runtime.dome import halved
 
 #: the viewer's own files, shipped with the package
 ASSETS = Path(__file__).resolve().parents[1] / "runtime" / "web"  # the viewer's files
@@ -23,10 +24,15 @@ EYE_MARGIN_M = 0.01
 
 
 def site_scene(scene, period_s=30.0):
-    """scene.json: what the viewer needs of the manifest — the room box, the windows (origin,
-    u, v, their normal into the room, pixels) and the navigator's configuration."""
+    """scene.json: what the viewer needs of the manifest (or of the scene a package keeps) —
+    the room box, the windows (origin, u, v, their normal into the room, pixels) and the
+    navigator's configuration."""
+    if hasattr(scene, "site"):  # a manifest
+        name, date = scene.site.name, scene.day.isoformat()
+    else:  # the scene a package keeps (meshprep.runtime.dome.PackageScene)
+        name, date = scene.name, scene.date
     return {
-        "name": scene.site.name, "date": scene.day.isoformat(),
+        "name": name, "date": date,
         "room": {"min": [float(x) for x in scene.room.min], "max": [float(x) for x in scene.room.max],
                  "center": [float(x) for x in scene.room.center], "margin": EYE_MARGIN_M},
         "windows": [{"name": w.name, "origin": [float(x) for x in w.origin], "u": [float(x) for x in w.u],
@@ -41,7 +47,8 @@ def web_stage(inputs, params, progress):
     viewer.js, baked.glb (the package's, byte for byte; a compressed one decoded: the
     viewer reads plain GLB), lapse.json, scene.json and the sky images."""
     t0 = time.perf_counter()
-    package, scene = inputs["package"], inputs["scene"]
+    package, given = inputs["package"], inputs.get("scene")
+    scene = view_of(package, given)
     glb = Path(package.folder) / "baked.glb"
     doc = _glb_json(glb)
     required = doc.get("extensionsRequired") or []
@@ -51,7 +58,7 @@ def web_stage(inputs, params, progress):
     decoded = bool(required)  # the viewer reads plain GLB: a compressed package is decoded here
     scene_doc = site_scene(scene, params["period"])
     with progress.task("sky images", total=len(package.lapse["entries"])) as advance:
-        skies, names = sky_images(scene, package.lapse, advance)
+        skies, names = sky_images(dome_of(package, given), package.lapse, advance)
     scene_doc["sky"] = names
 
     def write(folder):
@@ -79,6 +86,7 @@ def web_stage(inputs, params, progress):
               "buffers": len(package.buffers), "entries": len(package.lapse["entries"]),
               "textured_buffers": sum(1 for b in package.buffers if b.get("texture") is not None),
               "glb_bytes": glb.stat().st_size, "glb_decoded": decoded, "windows": [w.name for w in scene.windows],
+              "scene_from": "scene" if given is not None else "package", "sky_dome_from": dome_source(package, given),
               "sky_images": len(skies), "sky_bytes": int(sum(len(d) for d in skies.values())),
               "period_s": float(params["period"]), "seconds": round(time.perf_counter() - t0, 3)}
     return {"site": FolderContent(write)}, report
@@ -93,42 +101,23 @@ def web_summary(r):
 SKY_WIDTH = 256
 
 
-def rgbe(image):
-    """(H, W, 4) uint8: Radiance's shared-exponent encoding of linear RGB (H, W, 3) — the
-    mantissas of value / 2**(e - 128) in 1/256 steps, and e; black where the brightest
-    channel is below 1e-32."""
-    img = np.maximum(np.asarray(image, np.float64), 0.0)
-    top = img.max(axis=2)
-    m, e = np.frexp(top)  # top = m * 2**e, m in [0.5, 1)
-    scale = np.where(top > 1e-32, m * 256.0 / np.maximum(top, 1e-300), 0.0)
-    out = np.zeros(img.shape[:2] + (4,), np.uint8)
-    out[..., :3] = np.clip(np.floor(img * scale[..., None]), 0, 255)
-    out[..., 3] = np.where(top > 1e-32, np.clip(e + 128, 0, 255), 0)
-    return out
-
-
-def sky_images(scene, lapse, advance=None):
-    """The dome's image per lapse entry, as the renderer draws it (:class:`SkyImages`):
-    ({file name: RGBE PNG bytes}, [file name or None per entry]); entries that share a probe
-    share its file; images wider than :data:`SKY_WIDTH` are box-filtered down to it."""
+def sky_images(skies, lapse, advance=None):
+    """The dome's image per lapse entry, as the renderer draws it (``skies``,
+    :func:`meshprep.pipelines.render.dome_of`): ({file name: RGBE PNG bytes}, [file name or None
+    per entry]); entries that share an image share its file; images wider than
+    :data:`SKY_WIDTH` are box-filtered down to it."""
     import imagecodecs
 
-    from meshprep.pipelines.render import SkyImages
-
-    skies = SkyImages(scene)
     files, names, done = {}, [], {}
     for e in lapse["entries"]:
-        key = ("probe", int(e.get("sky_image_index", -1))) if scene.sky is not None else ("model", e["index"])
+        key = skies.key(e)
         if key not in done:
             image = skies(e)
             if image is None:
                 done[key] = None
             else:
-                image = np.asarray(image, np.float32)
-                while image.shape[1] > SKY_WIDTH and image.shape[0] % 2 == 0 and image.shape[1] % 2 == 0:
-                    image = 0.25 * (image[0::2, 0::2] + image[1::2, 0::2] + image[0::2, 1::2] + image[1::2, 1::2])
                 name = f"sky/sky_{len(files):03d}.png"
-                files[name] = imagecodecs.png_encode(rgbe(image))
+                files[name] = imagecodecs.png_encode(to_rgbe(halved(image, SKY_WIDTH)))
                 done[key] = name
         names.append(done[key])
         if advance:

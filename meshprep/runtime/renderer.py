@@ -16,6 +16,7 @@ import numpy as np
 
 from meshprep.core.clock import minutes_of, parse_hhmm
 from meshprep.infra.errors import InputError, require_files
+from meshprep.runtime.dome import PackageScene
 
 VERTEX_SHADER = """
 #version 330
@@ -169,6 +170,8 @@ class BakedPackage:
         self.buffers = buffers
         self.lapse = lapse
         self.folder = Path(folder)
+        # the room, windows and sky dome the package keeps (None: baked before it kept them)
+        self.scene = PackageScene.load(self.folder, lapse)
 
     @classmethod
     def load(cls, folder):
