@@ -21,6 +21,7 @@ from meshprep.runtime.renderer import (
     read_head_positions,
     stereo_eyes,
 )
+from meshprep.runtime.shaders import HEADERS
 
 
 def entry(index, hhmm, step, elevation_deg=40.0, azimuth_deg=120.0, stops=-4.0, sky_index=0):
@@ -141,9 +142,10 @@ def test_glsl_vertex_shader_equals_the_numpy_evaluator(package):
         for e in pkg.lapse["entries"]:
             for stops in (None, -3.0):
                 c = step_constants(e, stops=stops)
-                gl = r.vertex_colours(c)
                 ref = evaluate_reference(A["albedo"], A["normal"], A["mask"], A["transfer"], c)
-                assert np.abs(gl - ref).max() <= 1 / 255, (e["time_local"], stops)
+                for dialect in HEADERS:  # the renderer's GLSL 3.30 and the web viewer's GLSL ES text
+                    gl = r.vertex_colours(c, dialect)
+                    assert np.abs(gl - ref).max() <= 1e-5, (e["time_local"], stops, dialect)
     finally:
         r.release()
 

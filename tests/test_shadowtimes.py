@@ -15,6 +15,7 @@ from meshprep.runtime.evaluate import (
     evaluate_reference,
     shadow_state,
 )
+from meshprep.runtime.shaders import HEADERS
 
 WALL_H = 3.0
 STEPS = 24
@@ -225,8 +226,9 @@ def test_numpy_compiled_and_glsl_agree_between_steps(baked, rng):
             c = pkg.constants(p, stops=-3.0)
             ref = evaluate_reference(A["albedo"], A["normal"], A["mask"], A["transfer"], c, times=A["times"])
             out = evaluate(A["albedo"], A["normal"], A["mask"], A["transfer"], c, times=A["times"])
-            gl = r.vertex_colours(c)
-            assert np.abs(out - ref).max() < 1e-4 and np.abs(gl - ref).max() < 2e-3, p
+            assert np.abs(out - ref).max() < 1e-4, p
+            for dialect in HEADERS:  # the renderer's GLSL 3.30 and the web viewer's GLSL ES text
+                assert np.abs(r.vertex_colours(c, dialect) - ref).max() < 2e-3, (p, dialect)
             lit = ref.sum(axis=1) > evaluate_reference(A["albedo"], A["normal"], np.zeros_like(A["mask"]),
                                                        A["transfer"], c, times=A["times"]).sum(axis=1) + 1e-6
             assert np.array_equal(lit, shadow_state(A["mask"], A["times"], c) > 0)

@@ -21,6 +21,7 @@ from meshprep.runtime.evaluate import (
     shadow_state,
     step_constants,
 )
+from meshprep.runtime.shaders import HEADERS
 
 H = 3.0
 R = 0.5 * math.radians(softsun.SUN_DIAMETER_DEG)
@@ -134,8 +135,9 @@ def test_the_runtimes_decode_the_share(rng):
             assert np.abs(state - A["level"][:, c.step] / 3).max() < 1e-6
             ref = evaluate_reference(A["albedo"], A["normal"], A["mask"], A["transfer"], c, soft=A["soft"])
             out = evaluate(A["albedo"], A["normal"], A["mask"], A["transfer"], c, soft=A["soft"])
-            gl = r.vertex_colours(c)
-            assert np.abs(out - ref).max() < 1e-4 and np.abs(gl - ref).max() < 2e-3, k
+            assert np.abs(out - ref).max() < 1e-4, k
+            for dialect in HEADERS:  # the renderer's GLSL 3.30 and the web viewer's GLSL ES text
+                assert np.abs(r.vertex_colours(c, dialect) - ref).max() < 2e-3, (k, dialect)
             plain = evaluate_reference(A["albedo"], A["normal"], A["mask"], A["transfer"], c)
             assert np.abs(plain - ref).max() > 0.05  # the share, not the bit, is drawn
     finally:
@@ -163,7 +165,9 @@ def test_the_runtimes_decode_the_share(rng):
             assert np.abs(state - np.where(c.fraction >= change, b, a)).max() < 1e-6
             ref = evaluate_reference(A["albedo"], A["normal"], A["mask"], A["transfer"], c, times=times, soft=A["soft"])
             out = evaluate(A["albedo"], A["normal"], A["mask"], A["transfer"], c, times=times, soft=A["soft"])
-            assert np.abs(out - ref).max() < 1e-4 and np.abs(r.vertex_colours(c) - ref).max() < 2e-3, p
+            assert np.abs(out - ref).max() < 1e-4, p
+            for dialect in HEADERS:
+                assert np.abs(r.vertex_colours(c, dialect) - ref).max() < 2e-3, (p, dialect)
     finally:
         r.release()
 

@@ -13,6 +13,7 @@ from meshprep.core.mesh import Mesh, concatenate
 from meshprep.core.normals import vertex_normals
 from meshprep.core.rays import EmbreeRays
 from meshprep.runtime.evaluate import evaluate, evaluate_reference, step_constants
+from meshprep.runtime.shaders import HEADERS
 
 WALL_H = 3.0
 RHO = 0.6
@@ -99,7 +100,9 @@ def test_the_runtimes_add_the_bounced_sunlight(rng):
             c = pkg.constants(p, stops=-4.0)
             ref = evaluate_reference(A["albedo"], A["normal"], A["mask"], A["transfer"], c, bounce=A["bounce"])
             out = evaluate(A["albedo"], A["normal"], A["mask"], A["transfer"], c, bounce=A["bounce"])
-            assert np.abs(out - ref).max() < 1e-4 and np.abs(r.vertex_colours(c) - ref).max() < 2e-3, p
+            assert np.abs(out - ref).max() < 1e-4, p
+            for dialect in HEADERS:  # the renderer's GLSL 3.30 and the web viewer's GLSL ES text
+                assert np.abs(r.vertex_colours(c, dialect) - ref).max() < 2e-3, (p, dialect)
             # the bounce term, recomputed: albedo / pi (U . w) E_sun, exposed, added before the display curve
             from meshprep.runtime.evaluate import display, radiance, shadow_state
 

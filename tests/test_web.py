@@ -299,9 +299,11 @@ def test_the_site_is_self_contained():
     """Nothing in the viewer's files names another host: it works offline."""
     import re
 
-    assets = Path(__file__).resolve().parents[1] / "meshprep" / "web"
-    for name in ("index.html", "viewer.js"):
-        text = (assets / name).read_text()
+    from meshprep.runtime.shaders import javascript_module
+
+    assets = Path(__file__).resolve().parents[1] / "meshprep" / "runtime" / "web"
+    for name, text in [(n, (assets / n).read_text()) for n in ("index.html", "viewer.js")] + [
+            ("shaders.js", javascript_module())]:
         assert not re.search(r"https?://", text), name
 
 

@@ -275,7 +275,8 @@ def check_site(site):
     site = Path(site)
     if not site.is_dir():
         raise InputError(f"{site}: no such folder; write the site with `meshprep web PACKAGE --scene SCENE -o {site}`")
-    missing = [n for n in ("index.html", "viewer.js", "baked.glb", "lapse.json", "scene.json") if not (site / n).is_file()]
+    missing = [n for n in ("index.html", "viewer.js", "shaders.js", "baked.glb", "lapse.json", "scene.json")
+               if not (site / n).is_file()]
     if missing:
         raise InputError(f"{site}: not a site meshprep web wrote (it lacks {', '.join(missing)})")
     return site

@@ -13,6 +13,7 @@ from meshprep.infra.errors import InputError
 from meshprep.pipelines.artefacts import FolderContent, check_site
 from meshprep.pipelines.render import dome_of, dome_source, view_of
 from meshprep.runtime.dome import halved
+from meshprep.runtime.shaders import javascript_module
 
 #: the viewer's own files, shipped with the package
 ASSETS = Path(__file__).resolve().parents[1] / "runtime" / "web"  # the viewer's files
@@ -66,6 +67,7 @@ def web_stage(inputs, params, progress):
 
         for name in ("index.html", "viewer.js"):
             write_bytes(folder / name, (ASSETS / name).read_bytes())
+        write_text(folder / "shaders.js", javascript_module())  # the renderer's shaders, in GLSL ES
         if skies:
             (folder / "sky").mkdir()
         for name, data in skies.items():

@@ -2,9 +2,10 @@
 vertex shader through a window's off-axis frustum, with a sky dome; headless through
 moderngl's EGL context (Mesa's llvmpipe here, a GPU where there is one).
 
-The vertex shader is the whole lighting model (docs/design.md, "Shading equation"): the shadow
-bit decoded from a float word with the divide-and-check-the-rest trick, Lambert toward the
-sun, the SH dot product of transfer and sky, times albedo/π, the exposure, clamped, sRGB.
+The vertex shader is the whole lighting model (docs/design.md, "Shading equation";
+:mod:`meshprep.runtime.shaders` writes it, GLSL 3.30 here): the shadow bit decoded from a float
+word with the divide-and-check-the-rest trick, Lambert toward the sun, the SH dot product of
+transfer and sky, times albedo/π, the exposure, clamped, sRGB.
 The sky is the lapse entry's probe (equirect) on a dome around the eye, exposed the same
 way. Faces are drawn single-sided (back faces culled), as cull assumes.
 """
@@ -17,141 +18,7 @@ import numpy as np
 from meshprep.core.clock import minutes_of, parse_hhmm
 from meshprep.infra.errors import InputError, require_files
 from meshprep.runtime.dome import PackageScene
-
-VERTEX_SHADER = """
-#version 330
-uniform mat4 mvp;
-uniform int word;          // float word holding the step's shadow bit
-uniform float divisor;     // 2**bit
-uniform vec3 sun_dir;
-uniform vec3 sun_rgb;
-uniform vec3 sky_sh[9];
-uniform int n_sh;
-uniform float scale;       // 2**stops / pi
-uniform int word_next;     // continuous shadows: the next step's word and 2**bit,
-uniform float divisor_next;
-uniform float step_f;      // the step,
-uniform float fraction;    // the position between it and the next,
-uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
-uniform float soft;        // 1: a soft sun's second bit-plane (in_soft) makes the bit a share
-uniform vec4 bounce_w;     // bounced sunlight: the entry's weights of the four functions of the day
-in vec3 in_pos;
-in vec3 in_normal;
-in vec3 in_albedo;
-in vec4 in_mask;
-in vec4 in_t0;
-in vec4 in_t1;
-in vec4 in_t2;
-in vec4 in_times;          // continuous shadows: eight 12-bit change codes, two a float
-in vec4 in_soft;           // a soft sun: the second bit-plane, the mask's layout
-in vec4 in_bounce;         // bounced sunlight: the vertex's four basis values
-out vec3 v_colour;
-
-vec3 srgb(vec3 x) {  // x in [0, 1]; the piecewise sRGB curve (linear below 0.0031308)
-    vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
-    return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
-}
-
-float mask_bit(int k, float d) {  // floor(word / 2**bit) mod 2, exact in float32
-    float q = floor(in_mask[k] / d);
-    return q - 2.0 * floor(q / 2.0);
-}
-
-float state(int k, float d) {  // the bit; with a soft sun the visible share 0, 1/3, 2/3, 1
-    float h = mask_bit(k, d);
-    if (soft > 0.0) {
-        float q = floor(in_soft[k] / d);
-        float e = q - 2.0 * floor(q / 2.0);
-        h = h > 0.0 ? 1.0 - e * (1.0 / 3.0) : e * (1.0 / 3.0);
-    }
-    return h;
-}
-
-void main() {
-    gl_Position = mvp * vec4(in_pos, 1.0);
-    float bit = state(word, divisor);
-    if (parts > 0.0) {  // between two steps: the first's state before the change, the next's after
-        float b1 = state(word_next, divisor_next);
-        if (b1 != bit) {
-            float change = 0.5;  // a change not stored: the middle of the step
-            for (int i = 0; i < 4; ++i) {
-                float hi = floor(in_times[i] / 4096.0);
-                float lo = in_times[i] - hi * 4096.0;
-                if (floor(hi / parts) == step_f) change = (hi - step_f * parts + 0.5) / parts;
-                if (floor(lo / parts) == step_f) change = (lo - step_f * parts + 0.5) / parts;
-            }
-            if (fraction >= change) bit = b1;
-        }
-    }
-    float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
-    vec3 e = (bit * max(dot(in_normal, sun_dir), 0.0) + dot(in_bounce, bounce_w)) * sun_rgb;
-    for (int i = 0; i < n_sh; ++i) e += t[i] * sky_sh[i];
-    vec3 x = clamp(scale * in_albedo * e, 0.0, 1.0);
-    v_colour = srgb(x);
-}
-"""
-
-FRAGMENT_SHADER = """
-#version 330
-in vec3 v_colour;
-out vec4 colour;
-void main() { colour = vec4(v_colour, 1.0); }
-"""
-
-# A textured buffer: the vertex shader's light without the albedo (linear, exposed), the
-# fragment shader multiplies it by the atlas's albedo (an sRGB texture: decoded per texel,
-# then filtered bilinearly) and the base-colour factor, clamps and encodes, as the seed's did.
-TEXTURED_VERTEX = VERTEX_SHADER.replace("in vec4 in_t2;", "in vec4 in_t2;\nin vec2 in_uv;\nout vec2 v_uv;").replace(
-    "out vec3 v_colour;", "out vec3 v_light;").replace(
-    """    vec3 x = clamp(scale * in_albedo * e, 0.0, 1.0);
-    v_colour = srgb(x);""", """    v_light = scale * e;
-    v_uv = in_uv;""")
-
-TEXTURED_FRAGMENT = """
-#version 330
-uniform sampler2D atlas;   // sRGB8: texels decoded to linear before filtering
-uniform vec3 factor;       // the material's base-colour factor (linear)
-in vec3 v_light;
-in vec2 v_uv;
-out vec4 colour;
-vec3 srgb(vec3 x) {
-    vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
-    return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
-}
-void main() {
-    vec3 x = clamp(v_light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
-    colour = vec4(srgb(x), 1.0);
-}
-"""
-
-SKY_VERTEX = """
-#version 330
-in vec2 in_xy;
-out vec2 ndc;
-void main() { ndc = in_xy; gl_Position = vec4(in_xy, 0.99999, 1.0); }
-"""
-
-SKY_FRAGMENT = """
-#version 330
-uniform mat4 inv_rot_proj;   // NDC -> world direction (eye at the origin)
-uniform sampler2D probe;     // equirect: centre column north, row 0 the zenith
-uniform float exposure;      // 2**stops
-in vec2 ndc;
-out vec4 colour;
-const float PI = 3.14159265358979;
-void main() {
-    vec4 p = inv_rot_proj * vec4(ndc, 1.0, 1.0);
-    vec3 d = normalize(p.xyz / p.w);
-    float az = atan(d.x, d.y);
-    float el = asin(clamp(d.z, -1.0, 1.0));
-    vec3 L = texture(probe, vec2(az / (2.0 * PI) + 0.5, 0.5 - el / PI)).rgb;
-    vec3 x = clamp(exposure * L, 0.0, 1.0);
-    vec3 lo = 12.92 * x;
-    vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
-    colour = vec4(mix(lo, hi, step(vec3(0.0031308), x)), 1.0);
-}
-"""
-
+from meshprep.runtime.shaders import shader
 
 class BakedPackage:
     """A bake's output folder: per-buffer vertex arrays and the lapse table.
@@ -332,20 +199,22 @@ class Renderer:
         self.package = package
         self.size = tuple(int(x) for x in size)
         self.ctx = moderngl.create_standalone_context(backend="egl")
-        self.prog = self.ctx.program(vertex_shader=VERTEX_SHADER, fragment_shader=FRAGMENT_SHADER)
+        self.prog = self.ctx.program(vertex_shader=shader("vertex"), fragment_shader=shader("fragment"))
         self.textured = None
         if any(b.get("texture") is not None for b in package.buffers):
-            self.textured = self.ctx.program(vertex_shader=TEXTURED_VERTEX, fragment_shader=TEXTURED_FRAGMENT)
+            self.textured = self.ctx.program(vertex_shader=shader("textured_vertex"),
+                                             fragment_shader=shader("textured_fragment"))
         atlases = {}
-        self.capture = self.ctx.program(vertex_shader=VERTEX_SHADER, varyings=["v_colour"])
-        self.sky = self.ctx.program(vertex_shader=SKY_VERTEX, fragment_shader=SKY_FRAGMENT)
+        self.sky = self.ctx.program(vertex_shader=shader("sky_vertex"), fragment_shader=shader("sky_fragment"))
         lo = np.min([b["position"].min(axis=0) for b in package.buffers], axis=0).astype(np.float64)
         hi = np.max([b["position"].max(axis=0) for b in package.buffers], axis=0).astype(np.float64)
         self.origin = 0.5 * (lo + hi)
-        self.vaos, self.capture_vaos, self.counts = [], [], []
-        layout = "3f 3f 3f 4f 4f 4f 4f 4f 4f 4f"
-        names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2", "in_times", "in_soft",
-                 "in_bounce")
+        self.vaos, self.counts = [], []
+        self._vbos = []  # per buffer: (its vertex buffer, its vertex count), for the captures
+        self._captures = {}  # GLSL dialect -> (transform-feedback program, its vertex arrays)
+        layout = self._layout = "3f 3f 3f 4f 4f 4f 4f 4f 4f 4f"
+        names = self._names = ("in_pos", "in_normal", "in_albedo", "in_mask", "in_t0", "in_t1", "in_t2", "in_times",
+                               "in_soft", "in_bounce")
         self.soft = package.soft
         self.atlases = []  # per buffer: (moderngl texture, factor) or None
         for b in package.buffers:
@@ -368,7 +237,7 @@ class Renderer:
             else:
                 self.vaos.append(self.ctx.vertex_array(self.prog, [(vbo, layout, *names)], ibo))
                 self.atlases.append(None)
-            self.capture_vaos.append((self.ctx.vertex_array(self.capture, [(vbo, layout, *names)]), len(pos)))
+            self._vbos.append((vbo, len(pos)))
             self.counts.append(len(b["indices"]) * 3)
         quad = self.ctx.buffer(np.array([-1, -1, 3, -1, -1, 3], "f4").tobytes())
         self.sky_vao = self.ctx.vertex_array(self.sky, [(quad, "2f", "in_xy")])
@@ -411,18 +280,24 @@ class Renderer:
         w = c.bounce_weights if c.bounce_weights is not None else np.zeros(4)
         prog["bounce_w"].value = tuple(float(x) for x in w)
 
-    def vertex_colours(self, c):
+    def vertex_colours(self, c, dialect="330"):
         """The vertex shader's output colour for every vertex (transform feedback), buffer
-        after buffer: (n_total, 3) float32 — what the differential test compares."""
+        after buffer: (n_total, 3) float32 — what the differential tests compare. ``dialect``
+        "300 es" runs the web viewer's GLSL ES text of the same shader (Mesa reads both)."""
         with self.ctx:  # current again, where another context was made current since
-            return self._vertex_colours(c)
+            return self._vertex_colours(c, dialect)
 
-    def _vertex_colours(self, c):
-        self._uniforms(self.capture, c)
-        self.capture["mvp"].write(np.eye(4, dtype="f4").tobytes())
+    def _vertex_colours(self, c, dialect):
+        if dialect not in self._captures:
+            prog = self.ctx.program(vertex_shader=shader("vertex", dialect), varyings=["v_colour"])
+            self._captures[dialect] = prog, [(self.ctx.vertex_array(prog, [(vbo, self._layout, *self._names)]), n)
+                                             for vbo, n in self._vbos]
+        prog, vaos = self._captures[dialect]
+        self._uniforms(prog, c)
+        prog["mvp"].write(np.eye(4, dtype="f4").tobytes())
         self.fbo.use()  # transform feedback needs a bound framebuffer (none by default headless)
         out = []
-        for vao, n in self.capture_vaos:
+        for vao, n in vaos:
             buf = self.ctx.buffer(reserve=n * 12)
             vao.transform(buf, mode=self.ctx.POINTS, vertices=n)
             out.append(np.frombuffer(buf.read(), "f4").reshape(n, 3).copy())

@@ -2,7 +2,7 @@
 // windows with the seed system's shading equation, in plain WebGL 2. Nothing is fetched from
 // outside the site's folder.
 //
-// The shader is the GLSL runtime's (meshprep/runtime/renderer.py): the step's shadow bit from
+// The shader is the GLSL runtime's (meshprep/runtime/shaders.py, in GLSL ES: shaders.js): the step's shadow bit from
 // its float word (floor(word / 2**bit) mod 2), Lambert toward the sun, the SH dot product of
 // transfer and sky, times albedo/pi, 2**stops, clamped, sRGB; single-sided. A textured buffer
 // gets the light per vertex and its atlas (an sRGB8 texture) per fragment.
@@ -25,8 +25,11 @@
 // The sky dome is each entry's image (sky/*.png, written by meshprep web: the probe or the
 // clear-sky model as the renderer draws it), stored as RGBE texels and decoded in the shader.
 
-const BITS_PER_FLOAT = 23;
-const CODE_RANGE = 4096;  // continuous shadows: two 12-bit change codes a float
+// the shaders and the packed data's constants, written by meshprep web from the one definition
+// the renderer uses (meshprep/runtime/shaders.py)
+import {
+  BITS_PER_FLOAT, CODE_RANGE, VERTEX, FRAGMENT, TEXTURED_VERTEX, TEXTURED_FRAGMENT, SKY_VERTEX, SKY_FRAGMENT,
+} from "./shaders.js";
 
 // the parts of a step a change is placed in: the largest power of two S with steps * S < 4096
 export function subdivisions(steps) {
@@ -35,7 +38,7 @@ export function subdivisions(steps) {
   return s;
 }
 
-function slerp(a, b, u) {
+export function slerp(a, b, u) {
   const c = Math.max(-1, Math.min(1, a[0] * b[0] + a[1] * b[1] + a[2] * b[2]));
   const om = Math.acos(c);
   const [wa, wb] = om < 1e-9 ? [1 - u, u] : [Math.sin((1 - u) * om) / Math.sin(om), Math.sin(u * om) / Math.sin(om)];
@@ -316,153 +319,7 @@ export function parseGLB(buffer, name = "baked.glb") {
   return { buffers, origin };
 }
 
-// -- shaders ------------------------------------------------------------------------------------
-
-// the sRGB curve (linear below 0.0031308), as the runtime's shaders have it
-const SRGB = `vec3 srgb(vec3 x) {
-  vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
-  return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
-}`;
-
-const LIGHT = `
-uniform mat4 mvp;
-uniform int word;
-uniform float divisor;
-uniform vec3 sun_dir;
-uniform vec3 sun_rgb;
-uniform vec3 sky_sh[9];
-uniform int n_sh;
-uniform float scale;
-uniform int word_next;     // continuous shadows: the next step's word and 2**bit,
-uniform float divisor_next;
-uniform float step_f;      // the step, the position between it and the next,
-uniform float fraction;
-uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
-uniform float soft;        // 1: a soft sun's second bit-plane (in_soft) makes the bit a share
-uniform vec4 bounce_w;     // bounced sunlight: the entry's weights of the four functions of the day
-in vec3 in_pos;
-in vec3 in_normal;
-in vec3 in_albedo;
-in vec4 in_mask;
-in vec4 in_t0;
-in vec4 in_t1;
-in vec4 in_t2;
-in vec4 in_times;
-in vec4 in_soft;
-in vec4 in_bounce;
-${SRGB}
-float mask_bit(int k, float d) {
-  float q = floor(in_mask[k] / d);
-  return q - 2.0 * floor(q / 2.0);
-}
-float state(int k, float d) {  // the bit; with a soft sun the visible share 0, 1/3, 2/3, 1
-  float h = mask_bit(k, d);
-  if (soft > 0.0) {
-    float q = floor(in_soft[k] / d);
-    float e = q - 2.0 * floor(q / 2.0);
-    h = h > 0.0 ? 1.0 - e * (1.0 / 3.0) : e * (1.0 / 3.0);
-  }
-  return h;
-}
-vec3 irradiance() {
-  float bit = state(word, divisor);
-  if (parts > 0.0) {
-    float b1 = state(word_next, divisor_next);
-    if (b1 != bit) {
-      float change = 0.5;
-      for (int i = 0; i < 4; ++i) {
-        float hi = floor(in_times[i] / 4096.0);
-        float lo = in_times[i] - hi * 4096.0;
-        if (floor(hi / parts) == step_f) change = (hi - step_f * parts + 0.5) / parts;
-        if (floor(lo / parts) == step_f) change = (lo - step_f * parts + 0.5) / parts;
-      }
-      if (fraction >= change) bit = b1;
-    }
-  }
-  float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
-  vec3 e = (bit * max(dot(in_normal, sun_dir), 0.0) + dot(in_bounce, bounce_w)) * sun_rgb;
-  for (int i = 0; i < 9; ++i) { if (i < n_sh) e += t[i] * sky_sh[i]; }
-  return e;
-}
-`;
-
-const VERTEX = `#version 300 es
-precision highp float;
-precision highp int;
-${LIGHT}
-out vec3 v_colour;
-void main() {
-  gl_Position = mvp * vec4(in_pos, 1.0);
-  v_colour = srgb(clamp(scale * in_albedo * irradiance(), 0.0, 1.0));
-}`;
-
-const FRAGMENT = `#version 300 es
-precision highp float;
-in vec3 v_colour;
-out vec4 colour;
-void main() { colour = vec4(v_colour, 1.0); }`;
-
-const TEXTURED_VERTEX = `#version 300 es
-precision highp float;
-precision highp int;
-${LIGHT}
-in vec2 in_uv;
-out vec3 v_light;
-out vec2 v_uv;
-void main() {
-  gl_Position = mvp * vec4(in_pos, 1.0);
-  v_light = scale * irradiance();
-  v_uv = in_uv;
-}`;
-
-const TEXTURED_FRAGMENT = `#version 300 es
-precision highp float;
-uniform sampler2D atlas;
-uniform vec3 factor;
-in vec3 v_light;
-in vec2 v_uv;
-out vec4 colour;
-${SRGB}
-void main() {
-  vec3 x = clamp(v_light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
-  colour = vec4(srgb(x), 1.0);
-}`;
-
-const SKY_VERTEX = `#version 300 es
-in vec2 in_xy;
-out vec2 ndc;
-void main() { ndc = in_xy; gl_Position = vec4(in_xy, 0.99999, 1.0); }`;
-
-// the probe as RGBE texels (RGBA8, read exactly), decoded and filtered bilinearly here as the
-// renderer's float texture is: x repeats (azimuth), y clamps (zenith to nadir)
-const SKY_FRAGMENT = `#version 300 es
-precision highp float;
-uniform mat4 inv_rot_proj;
-uniform highp sampler2D probe;
-uniform float exposure;
-in vec2 ndc;
-out vec4 colour;
-const float PI = 3.14159265358979;
-${SRGB}
-vec3 texel(ivec2 p, ivec2 size) {
-  p.x = p.x - size.x * int(floor(float(p.x) / float(size.x)));  // wraps negative x too (% is undefined there)
-  p.y = clamp(p.y, 0, size.y - 1);
-  vec4 c = texelFetch(probe, p, 0) * 255.0;
-  return c.a > 0.0 ? (c.rgb + 0.5) / 256.0 * exp2(c.a - 128.0) : vec3(0.0);
-}
-void main() {
-  vec4 p = inv_rot_proj * vec4(ndc, 1.0, 1.0);
-  vec3 d = normalize(p.xyz / p.w);
-  float az = atan(d.x, d.y);
-  float el = asin(clamp(d.z, -1.0, 1.0));
-  ivec2 size = textureSize(probe, 0);
-  vec2 st = vec2(az / (2.0 * PI) + 0.5, 0.5 - el / PI) * vec2(size) - 0.5;
-  vec2 f = fract(st);
-  ivec2 i = ivec2(floor(st));
-  vec3 L = mix(mix(texel(i, size), texel(i + ivec2(1, 0), size), f.x),
-               mix(texel(i + ivec2(0, 1), size), texel(i + ivec2(1, 1), size), f.x), f.y);
-  colour = vec4(srgb(clamp(exposure * L, 0.0, 1.0)), 1.0);
-}`;
+// -- drawing ----------------------------------------------------------------------------------
 
 function program(gl, vs, fs) {
   const p = gl.createProgram();

@@ -1,0 +1,216 @@
+"""The shading equation's shaders, written once (docs/design.md, "Shading equation"), in both
+dialects the runtimes draw with: GLSL 3.30 for the renderer behind ``render``, ``timelapse``
+and ``view`` (moderngl), GLSL ES 3.00 for the web viewer (WebGL 2, which ``meshprep web``
+writes into the site as ``shaders.js``). The numpy evaluator (:mod:`meshprep.runtime.evaluate`)
+is the reference both are tested against, vertex by vertex.
+
+A shader is put together from the pieces below — the same light for the plain and the
+textured buffers, the same sRGB curve everywhere —, never edited as text. The dialects differ
+in their header and in how the sky dome is sampled: the renderer's probe is a float texture
+filtered by the hardware, the viewer's RGBE texels (WebGL 2 filters no float texture without
+an extension) decoded exactly and filtered bilinearly in the shader.
+"""
+
+from meshprep.bake.shadows import BITS_PER_FLOAT
+from meshprep.bake.shadowtimes import CODE_RANGE
+
+#: the dialects: their first lines
+HEADERS = {
+    "330": "#version 330\n",
+    "300 es": "#version 300 es\nprecision highp float;\nprecision highp int;\n",
+}
+
+#: the sRGB curve, x in [0, 1] (linear below 0.0031308)
+SRGB = """
+vec3 srgb(vec3 x) {
+    vec3 hi = 1.055 * pow(max(x, vec3(0.0031308)), vec3(1.0 / 2.4)) - 0.055;
+    return mix(12.92 * x, hi, greaterThan(x, vec3(0.0031308)));
+}
+"""
+
+#: the per-vertex light: uniforms, attributes, the shadow state and the irradiance
+LIGHT = f"""
+uniform mat4 mvp;
+uniform int word;          // float word holding the step's shadow bit
+uniform float divisor;     // 2**bit
+uniform vec3 sun_dir;
+uniform vec3 sun_rgb;
+uniform vec3 sky_sh[9];
+uniform int n_sh;
+uniform float scale;       // 2**stops / pi
+uniform int word_next;     // continuous shadows: the next step's word and 2**bit,
+uniform float divisor_next;
+uniform float step_f;      // the step,
+uniform float fraction;    // the position between it and the next,
+uniform float parts;       // the parts of a step a change is placed in; 0: the mask alone
+uniform float soft;        // 1: a soft sun's second bit-plane (in_soft) makes the bit a share
+uniform vec4 bounce_w;     // bounced sunlight: the entry's weights of the four functions of the day
+in vec3 in_pos;
+in vec3 in_normal;
+in vec3 in_albedo;
+in vec4 in_mask;
+in vec4 in_t0;
+in vec4 in_t1;
+in vec4 in_t2;
+in vec4 in_times;          // continuous shadows: eight 12-bit change codes, two a float
+in vec4 in_soft;           // a soft sun: the second bit-plane, the mask's layout
+in vec4 in_bounce;         // bounced sunlight: the vertex's four basis values
+
+float mask_bit(int k, float d) {{  // floor(word / 2**bit) mod 2, exact in float32
+    float q = floor(in_mask[k] / d);
+    return q - 2.0 * floor(q / 2.0);
+}}
+
+float state(int k, float d) {{  // the bit; with a soft sun the visible share 0, 1/3, 2/3, 1
+    float h = mask_bit(k, d);
+    if (soft > 0.0) {{
+        float q = floor(in_soft[k] / d);
+        float e = q - 2.0 * floor(q / 2.0);
+        h = h > 0.0 ? 1.0 - e * (1.0 / 3.0) : e * (1.0 / 3.0);
+    }}
+    return h;
+}}
+
+vec3 irradiance() {{  // the sun through its shadow state, the bounced sun, the sky's SH
+    float bit = state(word, divisor);
+    if (parts > 0.0) {{  // between two steps: the first's state before the change, the next's after
+        float b1 = state(word_next, divisor_next);
+        if (b1 != bit) {{
+            float change = 0.5;  // a change not stored: the middle of the step
+            for (int i = 0; i < 4; ++i) {{
+                float hi = floor(in_times[i] / {CODE_RANGE:.1f});
+                float lo = in_times[i] - hi * {CODE_RANGE:.1f};
+                if (floor(hi / parts) == step_f) change = (hi - step_f * parts + 0.5) / parts;
+                if (floor(lo / parts) == step_f) change = (lo - step_f * parts + 0.5) / parts;
+            }}
+            if (fraction >= change) bit = b1;
+        }}
+    }}
+    float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
+    vec3 e = (bit * max(dot(in_normal, sun_dir), 0.0) + dot(in_bounce, bounce_w)) * sun_rgb;
+    for (int i = 0; i < 9; ++i) {{
+        if (i < n_sh) e += t[i] * sky_sh[i];
+    }}
+    return e;
+}}
+"""
+
+_VERTEX_MAIN = """
+out vec3 v_colour;
+void main() {
+    gl_Position = mvp * vec4(in_pos, 1.0);
+    v_colour = srgb(clamp(scale * in_albedo * irradiance(), 0.0, 1.0));
+}
+"""
+
+_FRAGMENT = """
+in vec3 v_colour;
+out vec4 colour;
+void main() { colour = vec4(v_colour, 1.0); }
+"""
+
+# A textured buffer: the vertex shader's light without the albedo (linear, exposed); the
+# fragment shader multiplies it by the atlas's albedo (an sRGB texture: decoded per texel,
+# then filtered bilinearly) and the base-colour factor, clamps and encodes, as the seed's did.
+_TEXTURED_VERTEX_MAIN = """
+in vec2 in_uv;
+out vec3 v_light;
+out vec2 v_uv;
+void main() {
+    gl_Position = mvp * vec4(in_pos, 1.0);
+    v_light = scale * irradiance();
+    v_uv = in_uv;
+}
+"""
+
+_TEXTURED_FRAGMENT = """
+uniform sampler2D atlas;   // sRGB8: texels decoded to linear before filtering
+uniform vec3 factor;       // the material's base-colour factor (linear)
+in vec3 v_light;
+in vec2 v_uv;
+out vec4 colour;
+""" + SRGB + """
+void main() {
+    vec3 x = clamp(v_light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
+    colour = vec4(srgb(x), 1.0);
+}
+"""
+
+_SKY_VERTEX = """
+in vec2 in_xy;
+out vec2 ndc;
+void main() { ndc = in_xy; gl_Position = vec4(in_xy, 0.99999, 1.0); }
+"""
+
+#: how each dialect reads the dome's radiance at equirect coordinates ``uv``
+_SKY_SAMPLE = {
+    "330": """
+uniform sampler2D probe;     // equirect float texture: centre column north, row 0 the zenith
+vec3 sky(vec2 uv) { return texture(probe, uv).rgb; }
+""",
+    "300 es": """
+uniform highp sampler2D probe;  // equirect RGBE texels (RGBA8, read exactly)
+vec3 texel(ivec2 p, ivec2 size) {  // x repeats (azimuth), y clamps (zenith to nadir)
+    p.x = p.x - size.x * int(floor(float(p.x) / float(size.x)));  // wraps negative x too (% is undefined there)
+    p.y = clamp(p.y, 0, size.y - 1);
+    vec4 c = texelFetch(probe, p, 0) * 255.0;
+    return c.a > 0.0 ? (c.rgb + 0.5) / 256.0 * exp2(c.a - 128.0) : vec3(0.0);
+}
+vec3 sky(vec2 uv) {  // bilinear, as the renderer's float texture is filtered
+    ivec2 size = textureSize(probe, 0);
+    vec2 st = uv * vec2(size) - 0.5;
+    vec2 f = fract(st);
+    ivec2 i = ivec2(floor(st));
+    return mix(mix(texel(i, size), texel(i + ivec2(1, 0), size), f.x),
+               mix(texel(i + ivec2(0, 1), size), texel(i + ivec2(1, 1), size), f.x), f.y);
+}
+""",
+}
+
+_SKY_FRAGMENT_MAIN = """
+uniform mat4 inv_rot_proj;   // NDC -> world direction (eye at the origin)
+uniform float exposure;      // 2**stops
+in vec2 ndc;
+out vec4 colour;
+const float PI = 3.14159265358979;
+void main() {
+    vec4 p = inv_rot_proj * vec4(ndc, 1.0, 1.0);
+    vec3 d = normalize(p.xyz / p.w);
+    float az = atan(d.x, d.y);
+    float el = asin(clamp(d.z, -1.0, 1.0));
+    vec3 L = sky(vec2(az / (2.0 * PI) + 0.5, 0.5 - el / PI));
+    colour = vec4(srgb(clamp(exposure * L, 0.0, 1.0)), 1.0);
+}
+"""
+
+#: the shaders by name
+NAMES = ("vertex", "fragment", "textured_vertex", "textured_fragment", "sky_vertex", "sky_fragment")
+
+
+def shader(name, dialect="330"):
+    """The source of shader ``name`` (one of :data:`NAMES`) in ``dialect`` ("330" or "300 es")."""
+    if dialect not in HEADERS:
+        raise ValueError(f"unknown GLSL dialect {dialect!r}; one of {', '.join(HEADERS)}")
+    body = {
+        "vertex": SRGB + LIGHT + _VERTEX_MAIN,
+        "fragment": _FRAGMENT,
+        "textured_vertex": SRGB + LIGHT + _TEXTURED_VERTEX_MAIN,
+        "textured_fragment": _TEXTURED_FRAGMENT,
+        "sky_vertex": _SKY_VERTEX,
+        "sky_fragment": SRGB + _SKY_SAMPLE[dialect] + _SKY_FRAGMENT_MAIN,
+    }[name]
+    return HEADERS[dialect] + body.lstrip("\n")
+
+
+def javascript_module():
+    """``shaders.js`` for the web viewer: the GLSL ES shaders and the constants of the shadow
+    words and change codes, as an ES module."""
+    lines = ["// Written by meshprep web from meshprep/runtime/shaders.py: the shading equation's",
+             "// GLSL ES shaders and the constants of the packed shadow data. Do not edit.",
+             f"export const BITS_PER_FLOAT = {BITS_PER_FLOAT};",
+             f"export const CODE_RANGE = {CODE_RANGE};"]
+    for name in NAMES:
+        text = shader(name, "300 es")
+        assert "`" not in text and "${" not in text  # a template literal holds it as it is
+        lines.append(f"export const {name.upper()} = `{text}`;")
+    return "\n".join(lines) + "\n"
