@@ -18,6 +18,18 @@ def shared(*parts):
     return path
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """In CI (``CI`` set, as .ci/run's environment has it) a skipped test fails: a skip is a
+    check turned off, and CI has every dependency and the third-party data."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.skipped and os.environ.get("CI") and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        report.outcome = "failed"
+        report.longrepr = f"skipped in CI, where nothing may be: {reason}"
+
+
 @pytest.fixture(scope="session")
 def small_scene(tmp_path_factory):
     """The small synthetic scene (seed 0), written once per test session."""
