@@ -21,7 +21,7 @@ x 4, the sun term's error x 4).
 The lighting options are measured too (``options``): bounced sunlight (exact at the step, and
 its rank-4 fit over the day as bake stores it; against full path tracing), a soft sun (8 rays
 over the disc; the reference's sun is a point), and with ``--refine B`` every figure on the mesh
-refined where the light changes (bake --refine). ``error_split`` gives the sun's direct term
+refined where the light changes (the refine stage). ``error_split`` gives the sun's direct term
 and the sky's term apart, each against its own reference render.
 """
 
@@ -97,7 +97,7 @@ def main(argv=None):
                     help="meshprep's picture at k x k samples a pixel, box-filtered as Mitsuba's film filters "
                          "(1: one sample a pixel — the silhouettes' aliasing then counts as error)")
     ap.add_argument("--refine", type=float, default=0.0,
-                    help="refine the mesh where the light changes first (bake --refine), this share more triangles")
+                    help="refine the mesh where the light changes first (the refine stage), this share more triangles")
     args = ap.parse_args(argv)
 
     from meshprep.bake.shadows import shadow_bits
@@ -130,7 +130,7 @@ def main(argv=None):
     step = entry["shadow_step"]
     rays = EmbreeRays([mesh])
     refined = None
-    if args.refine > 0:  # bake --refine's refinement, against the mesh itself
+    if args.refine > 0:  # the refine stage's refinement, against the mesh itself
         from meshprep.bake.refine import refine
 
         sun_rgb = np.array([e["sun_irradiance_rgb"] for e in lapse["entries"][::lapse["sky_per_step"]]])

@@ -125,7 +125,7 @@ def test_the_transfer_on_a_cluster_is_the_single_process_one(occluders):
     assert runner.report["tasks"] == -(-sub.n_verts // 1500) and runner.report["workers"] == 2
 
 
-@pytest.mark.parametrize("options", [(), ("--sun-samples", "2", "--continuous-shadows", "--refine", "--bounced-sun")],
+@pytest.mark.parametrize("options", [(), ("--sun-samples", "2", "--continuous-shadows", "--bounced-sun")],
                          ids=["seed", "every-lighting-option"])
 def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp_path, options):
     """The command: `bake --scheduler local:2` writes baked.glb, shadow_uint32.npz and
@@ -158,8 +158,8 @@ def test_meshprep_bake_with_a_scheduler_writes_the_same_package(small_scene, tmp
     rep = json.loads((tmp_path / "two.json").read_text())
     assert rep["shadow_cluster"]["workers"] == 2 and rep["transfer_cluster"]["tasks"] >= 1
     if options:  # every option ran
-        assert {"soft_sun", "continuous_shadows", "refine", "bounced_sun"} <= set(rep)
-        assert rep["refine"]["triangles_added"] > 0 and rep["continuous_shadows"]["changes"] > 0
+        assert {"soft_sun", "continuous_shadows", "bounced_sun"} <= set(rep)
+        assert rep["continuous_shadows"]["changes"] > 0
 
 
 def test_a_scheduler_without_workers_is_refused():

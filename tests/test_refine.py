@@ -1,4 +1,4 @@
-"""Refinement where the light changes (meshprep/bake/refine.py, bake --refine): the split
+"""Refinement where the light changes (meshprep/bake/refine.py, the refine stage): the split
 is conforming (no cracks, no new borders, the same surface), it goes where the light
 changes, within its budget, and bake's package from it keeps its buffers within their limit."""
 
@@ -105,28 +105,36 @@ def test_refinement_goes_where_the_light_changes():
     assert len(new) > 5 and np.abs(new[:, 0] - line).max() < 0.5 + 1e-9
 
 
-def test_bake_refine_keeps_buffers_within_their_limit(small_scene, tmp_path):
-    """`bake --refine` on a scanned chunk: more triangles within the budget, buffers within the
-    limit the given ones were cut to, the same border length (no crack opened) and area."""
+def test_refine_then_buffers_then_bake(small_scene, tmp_path):
+    """`meshprep refine` on a scanned chunk, then buffers and bake on its mesh: more triangles
+    within the budget, the buffers within their limit and baked as cut (bake cuts nothing), the
+    same border length (no crack opened) and area."""
     from meshprep.formats.gltf import read_glb
     from meshprep.formats.meshio import load_mesh
 
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "meshprep", *map(str, args)], capture_output=True, text=True)
+
     out, _ = small_scene
     chunk = max((out / "temple").glob("*.ply"), key=lambda p: p.stat().st_size)
-    r = subprocess.run([sys.executable, "-m", "meshprep", "buffers", str(chunk), "-o", str(tmp_path / "buf"),
-                        "--max-triangles", "3000"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    r = subprocess.run([sys.executable, "-m", "meshprep", "bake", str(chunk), "--scene", str(out / "scene.toml"),
-                        "--buffers", str(tmp_path / "buf"), "-o", str(tmp_path / "baked"), "--rays", "16",
-                        "--refine", "--refine-budget", "0.15", "--report", str(tmp_path / "r.json")],
-                       capture_output=True, text=True)
+    r = cli("refine", chunk, "--scene", out / "scene.toml", "-o", tmp_path / "refined.ply", "--refine-budget", "0.15",
+            "--report", tmp_path / "r.json")
     assert r.returncode == 0, r.stderr
     rep = json.loads((tmp_path / "r.json").read_text())
+    r = cli("buffers", tmp_path / "refined.ply", "-o", tmp_path / "buf", "--max-triangles", "3000")
+    assert r.returncode == 0, r.stderr
+    r = cli("bake", tmp_path / "refined.ply", "--scene", out / "scene.toml", "--buffers", tmp_path / "buf",
+            "-o", tmp_path / "baked", "--rays", "16", "--report", tmp_path / "b.json")
+    assert r.returncode == 0, r.stderr
+    assert "refine" not in json.loads((tmp_path / "b.json").read_text())
+    assert [len(m["indices"]) for m in read_glb(tmp_path / "baked" / "baked.glb")] == \
+        [len(m["indices"]) for m in read_glb(tmp_path / "buf" / "buffers.glb")]
+    assert "--refine" not in cli("bake", "--help").stdout
     mesh = load_mesh(chunk)
     meshes = read_glb(tmp_path / "baked" / "baked.glb")
     faces = sum(len(m["indices"]) for m in meshes)
-    assert faces == rep["output_triangles"] == rep["refine"]["output_triangles"]
-    assert mesh.n_faces < faces <= 1.15 * mesh.n_faces and rep["refine"]["predicted_error_reduction"] > 0.05
+    assert faces == rep["output_triangles"] and rep["stage"] == "refine"
+    assert mesh.n_faces < faces <= 1.15 * mesh.n_faces and rep["predicted_error_reduction"] > 0.05
     assert max(len(m["indices"]) for m in meshes) <= 3000
     # weld the buffers back by position: the surface's border and area are the chunk's
     P = np.concatenate([np.asarray(m["attributes"]["POSITION"], np.float64) for m in meshes])

@@ -93,7 +93,7 @@ def test_the_registry_is_consistent():
     flags = [flag for flag, _, _ in table]
     assert len(flags) == len(set(flags))
     shared = {flag: stages for flag, _, stages in table if len(stages) > 1}
-    assert shared["--seed"] == ["cull", "bake"] and shared["--threads"] == ["split", "lod", "cull", "bake"]
+    assert shared["--seed"] == ["cull", "bake"] and shared["--threads"] == ["split", "lod", "cull", "refine", "bake"]
     names = list(REGISTRY)
     for stage in REGISTRY.values():
         assert len({p.name for p in stage.params}) == len(stage.params), stage.name
@@ -159,8 +159,8 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
         monkeypatch.setattr(mod, attr, counted(f"{attr}()", getattr(mod, attr)))
     folder, _ = small_scene
     rep = run_pipeline(folder / "scene.toml", tmp_path / "run", registry=registry, **CHEAP)
-    run_stages = [s.name for s in REGISTRY.values() if s.in_run]
-    assert [s["stage"] for s in rep["stages"]] == run_stages
+    run_stages = [s.name for s in REGISTRY.values() if s.in_run and s.when is None]  # refine: with --refine
+    assert [s["stage"] for s in rep["stages"]] == run_stages and not (tmp_path / "run" / "refine").exists()
     assert calls == {**{name: 1 for name in run_stages}, "repair_filler()": 1, "analyse_probes()": 1,
                      "make_buffers()": 1, "lod_streamed()": 1, "shadow_bits()": 1}, calls  # lod streams by default
     # bake laid its vertices out in the buffers stage's buffers, and took the sky stage's table
@@ -188,6 +188,22 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
     fresh = tmp_path / "fresh"
     run_pipeline(folder / "scene.toml", fresh, **{**CHEAP, "bounces": 2})
     for name in ("bake/baked.glb", "bake/shadow_uint32.npz", "bake/baked_view.png", "render/frame_1200.png"):
+        assert (out / name).read_bytes() == (fresh / name).read_bytes(), name
+    # --refine: refine runs between cull and buffers; buffers cut its mesh, bake bakes those buffers
+    calls.clear()
+    rep = run_pipeline(folder / "scene.toml", out, registry=registry, **{**CHEAP, "bounces": 2, "refine": True})
+    assert [s["stage"] for s in rep["stages"] if s["ran"]] == ["refine", "buffers", "bake", "render"]
+    assert calls == {"refine": 1, "buffers": 1, "bake": 1, "render": 1, "make_buffers()": 1, "shadow_bits()": 1}, calls
+    refined = {s["stage"]: s["report"] for s in rep["stages"]}
+    assert refined["refine"]["triangles_added"] > 0
+    assert refined["buffers"]["input_triangles"] == refined["refine"]["output_triangles"] \
+        == refined["bake"]["input_triangles"] > refined["cull"]["output_triangles"]
+    ours, theirs = read_glb(out / "bake" / "baked.glb"), read_glb(out / "buffers" / "buffers.glb")
+    assert [len(m["indices"]) for m in ours] == [len(m["indices"]) for m in theirs]  # bake cut nothing again
+    # and without it again: refine's folder goes, buffers and bake take cull's mesh as before
+    rep = run_pipeline(folder / "scene.toml", out, registry=registry, **{**CHEAP, "bounces": 2})
+    assert not (out / "refine").exists() and "refine" not in [s["stage"] for s in rep["stages"]]
+    for name in ("bake/baked.glb", "render/frame_1200.png"):
         assert (out / name).read_bytes() == (fresh / name).read_bytes(), name
 
 

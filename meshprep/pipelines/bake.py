@@ -104,33 +104,6 @@ class BakeResult:
         return package
 
 
-def _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress):
-    """The mesh refined where its direct light changes (:mod:`meshprep.bake.refine`), its
-    buffers cut again (no larger than the given ones' limit), and the refinement's report."""
-    from meshprep.bake.refine import refine
-    from meshprep.buffers.cut import make_buffers
-
-    per = lapse["sky_per_step"]
-    sun_rgb = np.array([e["sun_irradiance_rgb"] for e in lapse["entries"][::per]], np.float64)
-    rays = occluders or EmbreeRays(occluding, params["threads"])
-    try:
-        with progress.task("refining where the light changes", total=1) as advance:
-            refined, report = refine(mesh, steps, sun_rgb, lambda V, N: shadow_bits(V, N, steps, rays)[0],
-                                     budget=params["refine_budget"])
-            advance()
-    finally:
-        if rays is not occluders:
-            rays.close()
-    limit = params.get("max_triangles") or max(len(b.face_src) for b in layout)
-    buffers, cut = make_buffers(refined, limit)
-    from meshprep.pipelines.artefacts import _buffer_layout
-
-    layout = _buffer_layout(buffers)
-    report["buffers"] = cut["buffers"]
-    report["largest_buffer_triangles"] = cut["largest_buffer_triangles"]
-    return refined, layout, report
-
-
 def _sun_shadows(cast, steps, samples):
     """The shadow bits per vertex and step — ``cast(directions)`` gives (bits, report) for one
     direction a step — and, with ``samples`` > 1, a soft sun's second bit-plane: the bits are
@@ -219,9 +192,6 @@ def bake_stage(inputs, params, progress):
     occluders = None if scheduler else EmbreeRays(occluding, threads)
     if occluders is not None:  # Embree holds its own float32 copy: the float64 chunks can go
         occluding = None
-    refine_report = None
-    if params.get("refine"):  # split where the direct light changes, then cut the buffers again
-        mesh, layout, refine_report = _refine(mesh, layout, lapse, steps, params, occluders, occluding, progress)
     normals = vertex_normals(mesh.vertices, mesh.faces)
     if mesh.textured:  # the interreflections see each vertex's mean albedo over its own footprint
         from meshprep.core.texture import vertex_albedo
@@ -333,9 +303,6 @@ def bake_stage(inputs, params, progress):
                       "entries": len(lapse["entries"])},
               "picture_time": entry["time_local"], "seconds": round(seconds, 3)}
     report["compressed"] = bool(params.get("compress", False))
-    if refine_report is not None:
-        report["refine"] = refine_report
-        report["input_triangles"] = refine_report["input_triangles"]
     if mesh.textured:  # embedded in baked.glb: one image per atlas a buffer uses
         used = {id(m["texture"]): m["texture"] for m in gl if m.get("texture") is not None}
         report["textures"] = {"atlases_embedded": len(used), "textured_buffers": sum(
@@ -356,9 +323,6 @@ def bake_summary(r):
             f"{r['skipped_sun_down'] + r['skipped_facing_away']:,} skipped), {r['transfer_rays']:,} transfer rays, "
             f"{r['bounces']} bounces; {r['rays_per_second'] / 1e6:.2f} M rays/s on {r['threads']} threads")
     extra = []
-    if "refine" in r:
-        extra.append(f"refined +{r['refine']['triangles_added']:,} triangles (predicted error "
-                     f"-{100 * r['refine']['predicted_error_reduction']:.0f} %)")
     if "soft_sun" in r:
         extra.append(f"soft sun, {r['soft_sun']['samples']} rays")
     if "continuous_shadows" in r:

@@ -52,6 +52,9 @@ class Resolver:
         stage_name, out_name = ref.split(".")
         if stage_name not in self.outputs:
             stage = self.registry[stage_name]
+            params = stage.resolve(self.upstream_params.get(stage_name, {}), run=True)
+            if not stage.enabled(params):  # a stage off unless asked (refine): what it would take stands for it
+                return self.source(stage.passed(out_name), stage_name)
             inputs = {p.name: self.source(p, stage_name) for p in stage.takes}
             params = stage.resolve(self.upstream_params.get(stage_name, {}))
             log.info("%s: running it for its %s (not given)", stage_name, out_name)

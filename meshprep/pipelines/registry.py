@@ -240,6 +240,9 @@ class Stage:
     in_run : a stage of ``meshprep run``
     command : has a command of its own (else it is part of another's, as ``probe`` is of
         ``sky``)
+    when : the boolean parameter that turns the stage on in ``meshprep run`` (None: always
+        on); ``passes`` : (output, input) pairs — what a downstream stage takes instead of
+        the output while the stage is off (``refine``'s mesh is cull's mesh then)
     precheck : called before any input is read: refuses an environment the stage cannot
         run in (``view`` without a display)
     """
@@ -255,6 +258,26 @@ class Stage:
     in_run: bool = True
     command: bool = True
     precheck: Callable | None = None
+    when: str | None = None
+    passes: tuple = ()
+
+    def enabled(self, params):
+        """Whether the stage runs with ``params`` (its resolved parameters): always, unless
+        ``when`` names a boolean parameter that is off."""
+        return self.when is None or bool(params.get(self.when))
+
+    def passed(self, output):
+        """The input port that stands for ``output`` when the stage does not run (``passes``)."""
+        for out, port in self.passes:
+            if out == output:
+                return self.take(port)
+        raise KeyError(f"stage {self.name!r} does not pass its {output!r} on when it does not run")
+
+    def take(self, name):
+        for p in self.takes:
+            if p.name == name:
+                return p
+        raise KeyError(f"stage {self.name!r} takes no {name!r}")
 
     def param(self, name):
         for p in self.params:

@@ -82,6 +82,7 @@ class Store:
         self.scene, self.out, self.hashes, self.registry = scene, out, hashes, registry
         self.progress = progress
         self.keys = {}  # stage -> key
+        self.off = set()  # stages that do not run (``when`` off): their outputs are their inputs
         self.fresh = {}  # stage -> {output: stored value}
         self.loaded = {}
         self.parts = {}
@@ -93,7 +94,10 @@ class Store:
         if ref.startswith("scene."):
             part = ref.split(".", 1)[1]
             return [self.scene.model.units] + [self.hashes(p) for p in artefacts.scene_files(self.scene, part)]
-        return self.keys[ref.split(".")[0]]
+        stage_name, name = ref.split(".")
+        if stage_name in self.off:
+            return self.digest(self.registry[stage_name].passed(name).upstream)
+        return self.keys[stage_name]
 
     def get(self, ref):
         if ref == "scene":
@@ -104,6 +108,8 @@ class Store:
                 self.parts[part] = artefacts.scene_part(self.scene, part, self.progress)
             return self.parts[part]
         stage_name, name = ref.split(".")
+        if stage_name in self.off:
+            return self.get(self.registry[stage_name].passed(name).upstream)
         if stage_name in self.fresh:
             return self.fresh[stage_name][name]
         if ref not in self.loaded:
@@ -238,6 +244,11 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
         results = []
         try:
             for stage in stages:
+                if not stage.enabled(params[stage.name]):  # off (refine without --refine): passed over
+                    store.off.add(stage.name)
+                    if (out / stage.name).is_dir():  # an earlier run's, which this run's files no longer come from
+                        shutil.rmtree(out / stage.name)
+                    continue
                 t = time.perf_counter()
                 report, ran = run_stage(stage, params[stage.name], store, progress)
                 log.info("%s: %s in %.1f s", stage.name, "ran" if ran else "from the cache", time.perf_counter() - t)

@@ -32,6 +32,7 @@ from meshprep.pipelines.buffers import buffers_stage, buffers_summary
 from meshprep.pipelines.check import check_stage, check_summary
 from meshprep.pipelines.cull import cull_stage, cull_summary
 from meshprep.pipelines.lod import lod_stage, lod_summary
+from meshprep.pipelines.refine import refine_stage, refine_summary
 from meshprep.pipelines.registry import Param, Port, Stage
 from meshprep.pipelines.render import (
     need_display,
@@ -205,6 +206,32 @@ CULL = Stage(
     ),
 )
 
+REFINE = Stage(
+    name="refine",
+    help="Refine the culled mesh where its direct light changes over the day, before its buffers are cut.",
+    doc="""Split the edges across which the direct light differs most over the day (shadow edges,
+    sunlit and shaded sides), conformingly (no T-junction, no vertex moved), within a triangle
+    budget: per-vertex shading then follows the shadows' edges. Shadow rays toward the lapse
+    table's sun against the full-resolution scene. `meshprep run` runs it with --refine (between
+    cull and buffers; buffers and bake then take the refined mesh).""",
+    function=refine_stage, summary=refine_summary, when="refine", passes=(("mesh", "mesh"),),
+    params=(
+        Param("refine", bool, True, "Refine the culled mesh where the light changes before its buffers are cut "
+              "(buffers and bake take the refined mesh)", cli=False, run_default=False),
+        Param("refine_budget", float, 0.2, "The triangles that may be added, as a share of the mesh's (0.2: +20 %)",
+              above=0, high=4.0),
+        THREADS,
+    ),
+    takes=(
+        Port("mesh", "mesh", "The runtime mesh (cull's output)", cli="MESH", upstream="cull.mesh"),
+        SCENE,
+        Port("lapse", "lapse", "The lapse table (`meshprep sky`'s lapse.json); default: run the sky stage first",
+             cli="--lapse", required=False, upstream="sky.lapse", expose=("order",)),
+        CHUNKS, GROUND, REPAIRED_FILLER,
+    ),
+    writes=(Port("mesh", "mesh64", "The refined mesh (.ply: its new vertices in full)", cli="-o", file="refine.ply"),),
+)
+
 BUFFERS = Stage(
     name="buffers",
     help="Cut into spatially compact, vertex-cache-optimised buffers (numbered OBJ + one glTF).",
@@ -215,7 +242,8 @@ BUFFERS = Stage(
               high=65535, cli=False, run=False),
         COMPRESS,
     ),
-    takes=(Port("mesh", "mesh", "The mesh to cut (cull's output)", cli="MESH", upstream="cull.mesh"),),
+    takes=(Port("mesh", "mesh", "The mesh to cut (cull's output, or refine's where it ran)", cli="MESH",
+                upstream="refine.mesh"),),
     writes=(Port("buffers", "buffers", "The folder of buffers: buffer_NNNN.obj, buffers.glb, index_maps.npz, "
                  "buffers.png", cli="-o", file=""),),
 )
@@ -258,11 +286,6 @@ BAKE = Stage(
         Param("continuous_shadows", bool, False, "Shadows that sweep between steps: the time of every change of a "
               "vertex's shadow state, found by bisection with extra rays, as one more VEC4 attribute (_SHADOWTIME); "
               "the seed's mask alone by default"),
-        Param("refine", bool, False, "Before baking, split the edges across which the direct light differs most "
-              "over the day (shadow edges, sunlit and shaded sides), conformingly, within --refine-budget; the "
-              "buffers are cut again from the refined mesh"),
-        Param("refine_budget", float, 0.2, "With --refine: the triangles that may be added, as a share of the "
-              "mesh's (0.2: +20 %)", above=0, high=4.0),
         Param("bounced_sun", bool, False, "Sunlight after the interreflection bounces, per shadow step, fitted by "
               "four basis functions of the day per vertex (one more VEC4 attribute, _SUNBOUNCE; their weights per "
               "lapse entry in lapse.json); the seed's equation has none"),
@@ -275,7 +298,8 @@ BAKE = Stage(
         SCHEDULER,
     ),
     takes=(
-        Port("mesh", "mesh", "The runtime mesh (cull's output)", cli="MESH", upstream="cull.mesh"),
+        Port("mesh", "mesh", "The runtime mesh (cull's output, or refine's where it ran)", cli="MESH",
+             upstream="refine.mesh"),
         SCENE,
         Port("lapse", "lapse", "The lapse table (`meshprep sky`'s lapse.json); default: run the sky stage first",
              cli="--lapse", required=False, upstream="sky.lapse", expose=("order",)),
@@ -395,7 +419,7 @@ CHECK = Stage(
 
 #: every stage, in pipeline order (the order of ``meshprep --help`` and ``meshprep run``): the sky
 #: stage first, as it needs no geometry, so that a run that would fail there fails before lod
-REGISTRY = {s.name: s for s in (SYNTH, CHECK, SKY, PROBE, SPLIT, LOD, CULL, BUFFERS, BAKE, RENDER, TIMELAPSE, VIEW,
+REGISTRY = {s.name: s for s in (SYNTH, CHECK, SKY, PROBE, SPLIT, LOD, CULL, REFINE, BUFFERS, BAKE, RENDER, TIMELAPSE, VIEW,
                                 WEB, SERVE)}
 
 #: commands made of several records: the first whose required inputs are given runs

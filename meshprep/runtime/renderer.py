@@ -20,6 +20,7 @@ from meshprep.infra.errors import InputError, require_files
 from meshprep.runtime.dome import PackageScene
 from meshprep.runtime.shaders import shader
 
+
 class BakedPackage:
     """A bake's output folder: per-buffer vertex arrays and the lapse table.
 
