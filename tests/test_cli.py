@@ -160,9 +160,9 @@ def test_threads_give_libigl_as_many_threads_unless_the_environment_says(tmp_pat
         run_files("cull", missing, threads=1)
     assert os.environ.get("IGL_NUM_THREADS") == "1"
     monkeypatch.setenv("IGL_NUM_THREADS", "2")  # a worker process of lod's pool is one thread whatever it inherits
-    from meshprep.lod.bands import Task, _Processes
+    from meshprep.lod.bands import Task, tile_processes
 
-    pool = _Processes(1)
+    pool = tile_processes(1)
     try:
         assert pool.tile_result(pool.submit_tile(Task(os.getenv, "IGL_NUM_THREADS"))) == "1"
     finally:

@@ -9,11 +9,11 @@ georeferenced scenes (10^6 m) keep millimetre precision inside Embree.
 """
 
 import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from meshprep.core import tolerance
+from meshprep.infra.executors import Threads
 
 CHUNK = 262_144  # rays per Embree call: large batches, bounded memory
 
@@ -100,13 +100,13 @@ class EmbreeRays:
         self.extent = float(np.max(hi - lo))
         self.scene = embree_scene([(m.vertices - self.origin, m.faces) for m in meshes])
         self.threads = resolve_threads(threads)
-        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self._pool = Threads(self.threads) if self.threads > 1 else None
         self.rays_cast = 0
 
     def close(self):
         """Stop the worker threads (the scene stays usable from the calling thread)."""
         if self._pool is not None:
-            self._pool.shutdown()
+            self._pool.close()
             self._pool = None
 
     def local(self, points):
@@ -117,8 +117,8 @@ class EmbreeRays:
         """``job(task)`` for every task, on the worker threads when there are several:
         a list of the results in task order. ``job`` may call :meth:`occluded_raw` (Embree
         releases the GIL), and must write only what its task owns."""
-        if self._pool is not None and len(tasks) > 1:
-            return list(self._pool.map(job, tasks))
+        if self._pool is not None:
+            return self._pool.map(job, tasks)
         return [job(t) for t in tasks]
 
     def occluded_raw(self, origins32, directions32):

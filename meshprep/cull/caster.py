@@ -8,7 +8,6 @@ in the validation. ``double_sided`` counts hits on either side.
 
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -16,6 +15,7 @@ from meshprep.core import tolerance
 from meshprep.core.rays import embree_scene, resolve_threads
 from meshprep.cull import kernels as rk
 from meshprep.cull.exact import face_planes, facing_classes
+from meshprep.infra.executors import Threads
 
 #: rays per Embree call (one task on the thread pool)
 BATCH = 262_144  # = 64 x kernels.STRATA², one stratified random batch
@@ -59,7 +59,7 @@ class VisibilityCaster:
         self.extent = float(extent)
         self.double_sided = bool(double_sided)
         self.threads = resolve_threads(threads)
-        self.pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+        self.pool = Threads(self.threads) if self.threads > 1 else None
         # Embree builds its BVH at the first query: pay it here, not in the first phase
         self.scene.run(np.zeros((1, 3), np.float32), np.full((1, 3), 0.577, np.float32))
         self.rays_cast = 0
@@ -70,7 +70,7 @@ class VisibilityCaster:
 
     def close(self):
         if self.pool is not None:
-            self.pool.shutdown()
+            self.pool.close()
 
     def _buffers(self, n):
         sc = getattr(self._local, "scratch", None)
@@ -146,4 +146,4 @@ class VisibilityCaster:
         pool too: only the workers keep per-face words."""
         if self.pool is None:
             return (job(t) for t in tasks)
-        return self.pool.map(job, tasks)
+        return self.pool.imap(job, tasks)

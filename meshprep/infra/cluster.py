@@ -91,6 +91,11 @@ class Cluster:
                 progress()
         return results
 
+    def map(self, fn, items):
+        """``fn(item)`` as a task each: the results in the items' order (the executors'
+        interface, :mod:`meshprep.infra.executors`)."""
+        return self.gather([self.submit(fn, x) for x in items])
+
     def futures(self):
         """A :class:`concurrent.futures.Executor` face of the client (one, made when first asked)."""
         if self._futures is None:

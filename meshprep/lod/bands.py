@@ -32,6 +32,7 @@ import numpy as np
 from meshprep.core.colour import DEFAULT_ALBEDO
 from meshprep.core.mesh import Mesh
 from meshprep.core.normals import vertex_normals
+from meshprep.infra.executors import InProcess, Processes, Threads
 
 
 def room_distance(points, box):
@@ -106,13 +107,13 @@ def simplify_piece(faces, positions, attrs, weights, target_error, lock):
 
 
 def _on_threads(pool):
-    """A runner of ``simplify_piece`` argument tuples on ``pool`` (None: here), results in
-    order."""
+    """A runner of ``simplify_piece`` argument tuples on ``pool`` (an executor of
+    :mod:`meshprep.infra.executors`; None: here), results in order."""
 
     def run(pieces):
         if pool is None or len(pieces) < 2:
             return [simplify_piece(*a) for a in pieces]
-        return list(pool.map(lambda a: simplify_piece(*a), pieces))
+        return pool.map(lambda a: simplify_piece(*a), pieces)
 
     return run
 
@@ -311,21 +312,35 @@ def _area(V, F):
     return 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum() if len(F) else 0.0
 
 
-class _Here:
-    """:func:`enforce_piece` jobs in this process, one after the other, as
-    :func:`_tiles_at_once` sends them (futures already done)."""
+class LocalTiles:
+    """:func:`enforce_piece` jobs (or, on worker processes, :class:`Task`) on an executor of
+    this machine (:mod:`meshprep.infra.executors`), as :func:`_tiles_at_once` sends them (a
+    cluster's :class:`meshprep.lod.tasks.PieceTasks` answers the same calls, with argument
+    tuples only): :func:`here` one after the other, :func:`tile_processes` on worker processes."""
 
-    slots = 1
+    def __init__(self, executor, slots):
+        self.executor, self.slots = executor, slots
+        self.takes_tasks = isinstance(executor, Processes)  # jobs made on the workers, from the spool
+
+    @property
+    def pool(self):
+        return self.executor
 
     def submit_tile(self, job):
-        from concurrent.futures import Future
-
-        future = Future()
-        future.set_result(enforce_piece(*job))
-        return future
+        if isinstance(job, Task):
+            return self.executor.submit(job.fn, *job.args)
+        return self.executor.submit(enforce_piece, *job)
 
     def tile_result(self, future):
         return future.result()
+
+    def close(self):
+        self.executor.close()
+
+
+def here():
+    """Enforced tiles in this process, one after the other (futures already done)."""
+    return LocalTiles(InProcess(), 1)
 
 
 def tile_jobs(VL, V32, F, attrs, weights, error, max_faces=TILE_FACES):
@@ -522,7 +537,7 @@ def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=Fals
     t = time.perf_counter()
     if error > 0 and enforce:
         band = _MemoryBand(None, (VL, V32, F, attrs, weights, error), max_faces)
-        G, figures = _tiles_at_once([(0, lambda: band)], _Here())[0][1]
+        G, figures = _tiles_at_once([(0, lambda: band)], here())[0][1]
         entry.update(figures)
     elif error > 0:
         simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
@@ -549,14 +564,12 @@ def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=Fals
 
 def _band_process(VL, V32, F, attrs, weights, error, enforce, measure, max_faces, threads):
     """:func:`simplify_band` in a worker process, its tiles on ``threads`` threads."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    pool = ThreadPoolExecutor(threads) if threads > 1 else None
+    pool = Threads(threads) if threads > 1 else None
     try:
         return simplify_band(VL, V32, F, attrs, weights, error, enforce, measure, max_faces, _on_threads(pool))
     finally:
         if pool is not None:
-            pool.shutdown()
+            pool.close()
 
 
 class _Ready:
@@ -572,7 +585,7 @@ class _Ready:
 class Task:
     """A job that the worker makes itself: ``fn(*args)`` reads its piece (from files this
     machine's processes share, e.g. the streamed lod's spool), enforces it and returns what the
-    band's ``done`` takes. Only :class:`_Processes` takes one: the job is then built on the
+    band's ``done`` takes. Only :func:`tile_processes` takes one: the job is then built on the
     worker, at the same time as the others, not in the process that sends it."""
 
     def __init__(self, fn, *args):
@@ -580,7 +593,7 @@ class Task:
 
 
 def _one_thread():
-    """A worker process of :class:`_Processes` runs one thread (libigl's distance queries
+    """A worker process of :func:`tile_processes` runs one thread (libigl's distance queries
     too): the pool already has a process a core, so ``threads`` workers are ``threads``
     cores. Set before libigl is first called in the process, which reads it once. On two
     cores it costs nothing (medium scene, streamed lod, two workers: 51.3 s and 47.5 s, the
@@ -592,31 +605,10 @@ def _one_thread():
     pin_library_threads(1, force=True)
 
 
-class _Processes:
-    """:func:`enforce_piece` jobs (or :class:`Task`) on ``n`` spawned worker processes, as
-    :func:`_tiles_at_once` sends them (a cluster's :class:`meshprep.lod.tasks.PieceTasks`
-    answers the same calls, with argument tuples only)."""
-
-    takes_tasks = True
-
-    def __init__(self, n):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        self.pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_one_thread)
-        self.slots = 2 * n
-
-    def submit_tile(self, job):
-        if isinstance(job, Task):
-            return self.pool.submit(job.fn, *job.args)
-        return self.pool.submit(enforce_piece, *job)
-
-    def tile_result(self, future):
-        return future.result()
-
-    def close(self):
-        self.pool.shutdown(cancel_futures=True)
+def tile_processes(n):
+    """Enforced tiles (or :class:`Task`) on ``n`` spawned worker processes of one thread each
+    (:func:`_one_thread`), two tiles waiting a worker."""
+    return LocalTiles(Processes(n, initializer=_one_thread), 2 * n)
 
 
 class _MemoryBand:
@@ -650,7 +642,7 @@ class _MemoryBand:
 
 
 def _tiles_at_once(work, runner):
-    """Every enforced band's tiles at the same time on ``runner`` (:class:`_Processes`: worker
+    """Every enforced band's tiles at the same time on ``runner`` (:func:`tile_processes`: worker
     processes, as a tile's measure is Python and libigl calls that hold the interpreter's lock,
     so threads could not share it; or a cluster's tasks), the largest bands' first, at most
     ``runner.slots`` tiles waiting. ``work``: (band, a function returning the band's object:
@@ -733,8 +725,6 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     many worker processes (``processes``; measured bands: a band a process) —
     :func:`_tiles_at_once`. The same faces in every case.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     from meshprep.core.rays import resolve_threads
 
     theta = pixel_angle(box, windows)
@@ -753,7 +743,7 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
     # a texture coordinate shift of UV_TEXELS texels of the largest atlas weighs as much as the budget
     uv_step = UV_TEXELS / max((max(t.size) for t in mesh.textures), default=1) if mesh.textured else 1.0
     threads = resolve_threads(threads)
-    pool = ThreadPoolExecutor(threads) if threads > 1 and runner is None else None
+    pool = Threads(threads) if threads > 1 and runner is None else None
     run = _on_threads(pool) if runner is None else runner
     out, out_band, bands, jobs = [], [], [], []
     procs = None
@@ -787,7 +777,7 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
                 keep, args = band_args(F, weights, error)
                 futs[b] = (keep, runner.submit_band(args, enforce, measure, max_faces))
         elif enforce and work and (hasattr(runner, "submit_tile") or (threads > 1 and runner is None and processes)):
-            tiles_on = runner if runner is not None else _Processes(threads)
+            tiles_on = runner if runner is not None else tile_processes(threads)
             try:
                 done = _tiles_at_once([(b, lambda F=F, w=w, e=e: _MemoryBand(*band_args(F, w, e), max_faces))
                                        for b, F, _, w, e in work], tiles_on)
@@ -796,10 +786,7 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
                     tiles_on.close()
             futs = {b: (band.keep, _Ready(result)) for b, (band, result) in done.items()}
         elif many and threads > 1 and runner is None and processes:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            procs = ProcessPoolExecutor(min(threads, len(work)), mp_context=multiprocessing.get_context("spawn"))
+            procs = Processes(min(threads, len(work)))
             for b, F, _, weights, error in work:
                 keep, args = band_args(F, weights, error)
                 futs[b] = (keep, procs.submit(_band_process, *args, enforce, measure, max_faces, threads))
@@ -817,9 +804,9 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
             bands.append(entry)
     finally:
         if pool is not None:
-            pool.shutdown()
+            pool.close()
         if procs is not None:
-            procs.shutdown(cancel_futures=True)
+            procs.close()
     faces = np.concatenate(out) if out else np.zeros((0, 3), np.int64)
     return faces, np.concatenate(out_band) if out_band else np.zeros(0, int), bands, face_band, theta
 

@@ -54,18 +54,18 @@ from meshprep.lod.bands import (
     TILE_FACES,
     UV_TEXELS,
     Task,
-    _Here,
     _overlaps,
-    _Processes,
     _tiles_at_once,
     band_figures,
     band_limits,
     enforce_piece,
     face_room_distance,
     hausdorff_in_pixels,
+    here,
     non_manifold_vertices,
     pixel_angle,
     take_back,
+    tile_processes,
     tiles,
     vertex_rings,
 )
@@ -249,7 +249,7 @@ class ChunkStore:
 
     def add(self, name, meshes, workers=None):
         """Read the part ``name`` from ``meshes`` (an iterable of Mesh, read one at a time).
-        ``workers`` (:class:`~meshprep.lod.bands._Processes`): the chunks are welded, banded and
+        ``workers`` (:func:`~meshprep.lod.bands.tile_processes`): the chunks are welded, banded and
         spooled by the worker processes, at the same time (a sequence of files,
         :class:`~meshprep.pipelines.artefacts.MeshFiles`, is read by them too); the chunks
         are numbered in reading order all the same, so the store is the one this process
@@ -888,10 +888,10 @@ def _spooled_seam(spool, b, k):
 
 @contextlib.contextmanager
 def worker_processes(threads):
-    """``threads`` worker processes (:class:`~meshprep.lod.bands._Processes`) for
+    """``threads`` worker processes (:func:`~meshprep.lod.bands.tile_processes`) for
     :func:`read_model` and :func:`lod_streamed` to share — the same processes read the chunks,
     then simplify the tiles —, stopped on leaving; None for one thread (this process)."""
-    workers = _Processes(threads) if threads > 1 else None
+    workers = tile_processes(threads) if threads > 1 else None
     try:
         yield workers
     finally:
@@ -904,7 +904,7 @@ def read_model(box, scan, filler=None, ground=None, first_band=10.0, max_faces=T
     """A :class:`ChunkStore` of the scan's chunks (an iterable of Mesh, read one at a time,
     ``progress()`` after each), the filler and the ground (Mesh or None). ``check_scan``:
     called with the scan's box (2, 3) once it is read (e.g. the manifest's units check).
-    ``workers`` (:class:`~meshprep.lod.bands._Processes`, the ones :func:`lod_streamed` is then
+    ``workers`` (:func:`~meshprep.lod.bands.tile_processes`, the ones :func:`lod_streamed` is then
     given): the chunks are read on them (:meth:`ChunkStore.add`); the same store."""
     store = ChunkStore(box, first_band, max_faces, workdir, cache_tiles)
     try:
@@ -953,7 +953,7 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, tasks=None, name
     elif workers is not None:  # the caller's worker processes (read_model's), left running
         on = workers
     else:
-        on = _Processes(threads) if threads > 1 else _Here()
+        on = tile_processes(threads) if threads > 1 else here()
     # worker processes on this machine read their tiles and seam pieces from the spool
     # themselves, at the same time, instead of this process making every job in turn (medium
     # scene, two workers: this process's CPU 19.5 s -> 8.4 s, the same wall time on two cores,
