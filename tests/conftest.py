@@ -42,15 +42,16 @@ def small_scene(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def small_run(small_scene, tmp_path_factory):
-    """`meshprep run` on the small scene (one frame, no video), once per test session: its
-    folder. Tests read it; what they write goes elsewhere."""
+    """`meshprep run` on the small scene (one frame, no video, cull's validation off), once per
+    test session: its folder. Tests read it; what they write goes elsewhere."""
     import subprocess
     import sys
 
     folder, _ = small_scene
     run = tmp_path_factory.mktemp("run") / "run"
     r = subprocess.run([sys.executable, "-m", "meshprep", "run", str(folder / "scene.toml"), "-o", str(run),
-                        "--frames", "13:00", "--no-timelapse"], capture_output=True, text=True, timeout=900)
+                        "--frames", "13:00", "--no-timelapse", "--validate", "0"], capture_output=True, text=True,
+                       timeout=900)
     assert r.returncode == 0, r.stderr
     return run
 

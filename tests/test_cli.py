@@ -4,7 +4,8 @@ import sys
 
 import pytest
 
-COMMANDS = ["synth", "split", "lod", "cull", "buffers", "sky", "bake", "render", "timelapse", "view", "run", "demo"]
+COMMANDS = ["synth", "split", "lod", "cull", "refine", "buffers", "sky", "bake", "render", "timelapse", "view", "web",
+            "serve", "check", "run", "demo"]
 
 
 def meshprep(*args, cwd=None):
@@ -18,8 +19,10 @@ def test_help_lists_every_command():
     listed = [line.split()[0] for line in r.stdout.split("Commands:")[1].splitlines() if line.startswith("  ")
               and not line.startswith("     ")]
     assert set(COMMANDS) <= set(listed)
-    for name in COMMANDS:
-        assert meshprep(name, "--help").returncode == 0
+    from meshprep.cli import main
+
+    for name in COMMANDS:  # in this process: the entry point itself was run above
+        assert main([name, "--help"]) == 0, name
 
 
 @pytest.mark.parametrize("args, words", [

@@ -65,20 +65,28 @@ def module_name(path, root=ROOT):
     return ".".join(parts)
 
 
-def modules(root=ROOT):
-    """{module name: path} of every module of the package under ``root``."""
-    return {module_name(p, root): p for p in sorted((root / "meshprep").rglob("*.py"))}
+def modules(root=ROOT, planted=None):
+    """{module name: path} of every module of the package under ``root``, with the
+    ``planted`` ones (path relative to the package -> source) added."""
+    found = {module_name(p, root): p for p in sorted((root / "meshprep").rglob("*.py"))}
+    for rel in planted or {}:
+        path = root / "meshprep" / rel
+        found[module_name(path, root)] = path
+    return found
 
 
-def imports(path, root=ROOT, known=None):
+def imports(path, root=ROOT, known=None, planted=None):
     """The modules ``path`` imports (absolute names), the project's and others' top-level
     packages, wherever in the file. ``from package import module`` imports the module (not the
-    package's own code, which Python runs anyway but which then names nothing of its own)."""
-    known = modules(root) if known is None else known
+    package's own code, which Python runs anyway but which then names nothing of its own).
+    ``planted``: sources that stand for files (path relative to the package -> source)."""
+    known = modules(root, planted) if known is None else known
     name = module_name(path, root)
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    rel = path.relative_to(root / "meshprep").as_posix()
+    text = (planted or {}).get(rel)
     out = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(ast.parse(path.read_text() if text is None else text)):
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
@@ -95,17 +103,18 @@ def imports(path, root=ROOT, known=None):
     return out
 
 
-def graph(root=ROOT):
+def graph(root=ROOT, planted=None):
     """{module: the project modules it imports}, and {module: every name it imports}."""
-    known = modules(root)
-    every = {name: imports(path, root, known) for name, path in known.items()}
+    known = modules(root, planted)
+    every = {name: imports(path, root, known, planted) for name, path in known.items()}
     project = {name: {t for t in deps if t in known and t != name} for name, deps in every.items()}
     return project, every
 
 
-def violations(root=ROOT):
-    """Every broken rule, as (rule, module, imported module) triples."""
-    project, every = graph(root)
+def violations(root=ROOT, planted=None):
+    """Every broken rule, as (rule, module, imported module) triples; ``planted``: sources
+    (path relative to the package -> text) checked as if they were files of it."""
+    project, every = graph(root, planted)
     bad = []
     for name, deps in project.items():
         mine, my_stage = layer_of(name), stage_of(name)
@@ -175,15 +184,6 @@ def test_every_module_has_a_layer_and_every_stage_package_exists():
     assert set(STAGES) | {"pipelines", "formats", "core", "infra"} <= listing, listing
 
 
-@pytest.fixture
-def copy(tmp_path):
-    """The package copied to a folder of its own, where violations are planted (the checkout
-    is never written)."""
-    shutil.copytree(PACKAGE, tmp_path / "meshprep", ignore=shutil.ignore_patterns("__pycache__"))
-    assert violations(tmp_path) == []
-    return tmp_path
-
-
 PLANTED = {
     "core imports a stage": ("core/_probe.py", "from meshprep.lod import bands\n",
                              ("imports a layer above its own", "meshprep.core._probe", "meshprep.lod.bands")),
@@ -208,17 +208,16 @@ PLANTED = {
 
 
 @pytest.mark.parametrize("case", sorted(PLANTED))
-def test_a_planted_violation_is_found(copy, case):
+def test_a_planted_violation_is_found(case):
+    # planted in memory, as if a file of the package: the checkout is never written
     where, text, found = PLANTED[case]
-    (copy / "meshprep" / where).write_text(text)
-    assert found in violations(copy)
+    assert found in violations(planted={where: text})
 
 
-def test_a_planted_cycle_is_found(copy):
+def test_a_planted_cycle_is_found():
     # infra's errors importing the atomic writes, which import the errors: a cycle inside one layer
-    errors = copy / "meshprep" / "infra" / "errors.py"
-    errors.write_text(errors.read_text() + "\n\ndef _probe():\n    from meshprep.infra import atomic\n")
-    bad = violations(copy)
+    errors = (PACKAGE / "infra" / "errors.py").read_text()
+    bad = violations(planted={"infra/errors.py": errors + "\n\ndef _probe():\n    from meshprep.infra import atomic\n"})
     assert ("is part of an import cycle", "meshprep.infra.errors", "meshprep.infra.atomic") in bad
     assert ("is part of an import cycle", "meshprep.infra.atomic", "meshprep.infra.errors") in bad
 

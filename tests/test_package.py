@@ -15,8 +15,10 @@ from meshprep.formats.probes import from_rgbe, read_hdr, to_rgbe
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "meshprep", *map(str, args)], capture_output=True, text=True,
-                          timeout=600)
+    """A command run in this process, as the entry point runs it: its exit status."""
+    from meshprep.cli import main
+
+    return main([str(a) for a in args])
 
 
 @pytest.fixture(scope="module")
@@ -28,9 +30,8 @@ def moved(small_scene, small_run, tmp_path_factory):
     scene = work / "scene"
     shutil.copytree(folder, scene)
     beside = work / "beside.png"
-    r = cli("render", small_run / "bake", "--scene", scene / "scene.toml", "--time", "13:00", "-o", beside,
-            "--size", "320x240", "--report", work / "beside.json")
-    assert r.returncode == 0, r.stderr
+    assert cli("render", small_run / "bake", "--scene", scene / "scene.toml", "--time", "13:00", "-o", beside,
+               "--size", "320x240", "--report", work / "beside.json") == 0
     package = work / "elsewhere" / "kiosk"
     shutil.copytree(small_run / "bake", package)
     shutil.rmtree(scene)  # no manifest, no probes: only the package is left
@@ -40,9 +41,8 @@ def moved(small_scene, small_run, tmp_path_factory):
 
 def test_a_moved_package_renders_the_frame_it_rendered_beside_its_scene(moved):
     out = moved["work"] / "moved.png"
-    r = cli("render", moved["package"], "--time", "13:00", "-o", out, "--size", "320x240",
-            "--report", moved["work"] / "moved.json")
-    assert r.returncode == 0, r.stderr
+    assert cli("render", moved["package"], "--time", "13:00", "-o", out, "--size", "320x240",
+               "--report", moved["work"] / "moved.json") == 0
     assert out.read_bytes() == moved["beside"].read_bytes()
     rep = json.loads((moved["work"] / "moved.json").read_text())
     assert rep["scene_from"] == "package" and rep["sky_dome_from"] == "package" and rep["sky_dome"]
@@ -84,10 +84,8 @@ def test_the_package_dome_draws_the_frame_of_the_scene_probes(moved):
 def test_a_moved_package_makes_the_same_site(moved, small_run):
     """web without the scene writes the site web writes with it, file for file."""
     with_scene, without = moved["work"] / "site_scene", moved["work"] / "site_package"
-    r = cli("web", small_run / "bake", "--scene", moved["scene"], "-o", with_scene)
-    assert r.returncode == 0, r.stderr
-    r = cli("web", moved["package"], "-o", without)
-    assert r.returncode == 0, r.stderr
+    assert cli("web", small_run / "bake", "--scene", moved["scene"], "-o", with_scene) == 0
+    assert cli("web", moved["package"], "-o", without) == 0
     a = sorted(p.relative_to(with_scene) for p in with_scene.rglob("*") if p.is_file())
     b = sorted(p.relative_to(without) for p in without.rglob("*") if p.is_file())
     assert a == b and len([p for p in a if p.parts[0] == "sky"]) > 3
@@ -97,17 +95,18 @@ def test_a_moved_package_makes_the_same_site(moved, small_run):
 
 def test_a_moved_package_plays_its_day(moved):
     out = moved["work"] / "day.gif"
-    r = cli("timelapse", moved["package"], "-o", out, "--size", "64x48", "--every", "8")
-    assert r.returncode == 0, r.stderr
+    assert cli("timelapse", moved["package"], "-o", out, "--size", "64x48", "--every", "8") == 0
     assert out.read_bytes()[:3] == b"GIF"
 
 
 def test_a_package_without_its_scene_says_what_to_give(moved, tmp_path):
+    """A command's words and exit status as the entry point gives them (a process of its own)."""
     old = tmp_path / "old"
     shutil.copytree(moved["package"], old)
     (old / "scene.json").unlink()
     out = tmp_path / "f.png"
-    r = cli("render", old, "--time", "13:00", "-o", out)
+    r = subprocess.run([sys.executable, "-m", "meshprep", "render", str(old), "--time", "13:00", "-o", str(out)],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and not out.exists()
     assert "keeps no scene" in r.stderr and "--scene" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     # a dome image gone: one line naming it
@@ -116,7 +115,8 @@ def test_a_package_without_its_scene_says_what_to_give(moved, tmp_path):
     gone = sorted((broken / "sky").glob("*.png"))
     for p in gone:
         p.unlink()
-    r = cli("render", broken, "--time", "13:00", "-o", out)
+    r = subprocess.run([sys.executable, "-m", "meshprep", "render", str(broken), "--time", "13:00", "-o", str(out)],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 2 and "missing from the package" in r.stderr and not out.exists()
 
 

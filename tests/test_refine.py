@@ -112,24 +112,24 @@ def test_refine_then_buffers_then_bake(small_scene, tmp_path):
     from meshprep.formats.gltf import read_glb
     from meshprep.formats.meshio import load_mesh
 
+    from meshprep.cli import main
+
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "meshprep", *map(str, args)], capture_output=True, text=True)
+        return main([str(a) for a in args])
 
     out, _ = small_scene
     chunk = max((out / "temple").glob("*.ply"), key=lambda p: p.stat().st_size)
-    r = cli("refine", chunk, "--scene", out / "scene.toml", "-o", tmp_path / "refined.ply", "--refine-budget", "0.15",
-            "--report", tmp_path / "r.json")
-    assert r.returncode == 0, r.stderr
+    assert cli("refine", chunk, "--scene", out / "scene.toml", "-o", tmp_path / "refined.ply", "--refine-budget",
+               "0.15", "--report", tmp_path / "r.json") == 0
     rep = json.loads((tmp_path / "r.json").read_text())
-    r = cli("buffers", tmp_path / "refined.ply", "-o", tmp_path / "buf", "--max-triangles", "3000")
-    assert r.returncode == 0, r.stderr
-    r = cli("bake", tmp_path / "refined.ply", "--scene", out / "scene.toml", "--buffers", tmp_path / "buf",
-            "-o", tmp_path / "baked", "--rays", "16", "--report", tmp_path / "b.json")
-    assert r.returncode == 0, r.stderr
+    assert cli("buffers", tmp_path / "refined.ply", "-o", tmp_path / "buf", "--max-triangles", "3000") == 0
+    assert cli("bake", tmp_path / "refined.ply", "--scene", out / "scene.toml", "--buffers", tmp_path / "buf",
+               "-o", tmp_path / "baked", "--rays", "16", "--report", tmp_path / "b.json") == 0
     assert "refine" not in json.loads((tmp_path / "b.json").read_text())
     assert [len(m["indices"]) for m in read_glb(tmp_path / "baked" / "baked.glb")] == \
         [len(m["indices"]) for m in read_glb(tmp_path / "buf" / "buffers.glb")]
-    assert "--refine" not in cli("bake", "--help").stdout
+    help_text = subprocess.run([sys.executable, "-m", "meshprep", "bake", "--help"], capture_output=True, text=True)
+    assert help_text.returncode == 0 and "--refine" not in help_text.stdout
     mesh = load_mesh(chunk)
     meshes = read_glb(tmp_path / "baked" / "baked.glb")
     faces = sum(len(m["indices"]) for m in meshes)
