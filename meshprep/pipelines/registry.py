@@ -273,23 +273,20 @@ class Stage:
                 return self.take(port)
         raise KeyError(f"stage {self.name!r} does not pass its {output!r} on when it does not run")
 
-    def take(self, name):
-        for p in self.takes:
+    def _named(self, items, name, missing):
+        for p in items:
             if p.name == name:
                 return p
-        raise KeyError(f"stage {self.name!r} takes no {name!r}")
+        raise KeyError(f"stage {self.name!r} {missing} {name!r}")
+
+    def take(self, name):
+        return self._named(self.takes, name, "takes no")
 
     def param(self, name):
-        for p in self.params:
-            if p.name == name:
-                return p
-        raise KeyError(f"stage {self.name!r} has no parameter {name!r}")
+        return self._named(self.params, name, "has no parameter")
 
     def output(self, name):
-        for p in self.writes:
-            if p.name == name:
-                return p
-        raise KeyError(f"stage {self.name!r} writes no {name!r}")
+        return self._named(self.writes, name, "writes no")
 
     def resolve(self, given=None, run=False):
         """Every parameter's value: ``given`` (by name) checked, the rest their default
