@@ -38,7 +38,7 @@ class InProcess:
         future = Future()
         try:
             future.set_result(fn(*args))
-        except BaseException as exc:  # the caller's future.result() raises it, as a pool's does
+        except Exception as exc:  # the caller's future.result() raises it, as a pool's does
             future.set_exception(exc)
         return future
 

@@ -98,10 +98,9 @@ class BakeResult:
             write_text(folder / SCENE_FILE, json.dumps(self.scene, indent=1) + "\n")
         if self.picture is not None:
             self.picture(folder / "baked_view.png")
-        package = BakedPackage.from_gltf_meshes(stored, self.lapse, folder)
-        if self.scene is not None:  # handed on from memory: the folder may be renamed (meshprep run)
-            package.scene = PackageScene(self.scene, folder, self.lapse, self.domes)
-        return package
+        # its scene handed on from memory, not read back: the folder may be renamed (meshprep run)
+        scene = PackageScene(self.scene, folder, self.lapse, self.domes) if self.scene is not None else None
+        return BakedPackage.from_gltf_meshes(stored, self.lapse, folder, scene=scene)
 
 
 def _sun_shadows(cast, steps, samples):

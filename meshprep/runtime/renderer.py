@@ -34,12 +34,13 @@ class BakedPackage:
     lapse : dict — lapse.json
     """
 
-    def __init__(self, buffers, lapse, folder):
+    def __init__(self, buffers, lapse, folder, scene=None):
         self.buffers = buffers
         self.lapse = lapse
         self.folder = Path(folder)
-        # the room, windows and sky dome the package keeps (None: baked before it kept them)
-        self.scene = PackageScene.load(self.folder, lapse)
+        # the room, windows and sky dome the package keeps (None: baked before it kept them);
+        # read from the folder unless given (a package just written hands its own on)
+        self.scene = PackageScene.load(self.folder, lapse) if scene is None else scene
 
     @classmethod
     def load(cls, folder):
@@ -57,7 +58,7 @@ class BakedPackage:
         return cls.from_gltf_meshes(read_glb(glb), lapse, folder, glb)
 
     @classmethod
-    def from_gltf_meshes(cls, meshes, lapse, folder, source="baked.glb"):
+    def from_gltf_meshes(cls, meshes, lapse, folder, source="baked.glb", scene=None):
         """The package from glTF meshes as :func:`meshprep.formats.gltf.read_glb` gives them (or as
         bake hands them to :func:`meshprep.formats.gltf.write_glb`) and the lapse table."""
         buffers = []
@@ -93,7 +94,7 @@ class BakedPackage:
                 buffers[-1].update({"texture": m["texture"], "texcoord": np.asarray(a["TEXCOORD_0"], np.float32)})
         if not buffers:
             raise InputError(f"{source}: no meshes")
-        return cls(buffers, lapse, folder)
+        return cls(buffers, lapse, folder, scene)
 
     @property
     def sh_coefficients(self):
