@@ -4,9 +4,10 @@
 
 The input is the medium synthetic temple (about 2M triangles, chunks welded). First lod
 runs as the stage does (1 pixel, measured bound enforced, streamed: the chunks read one at a
-time, a tile at a time; and the whole model in memory beside it), against one raw
-meshoptimizer pass over the same bands, each band re-measured by pymeshlab; then every
-simplifier is asked for the whole-model lod's triangle count on the same mesh in one run:
+time, a tile at a time; and the scan's chunks joined in memory, one chunk, as ``--no-stream``
+reads them, beside it), against one raw meshoptimizer pass over the same bands, each band
+re-measured by pymeshlab; then every simplifier is asked for the count lod gives the welded
+chunks as one mesh (:func:`meshprep.lod.model.lod`) in one run:
 
 - meshprep lod, one pass (bands, locked borders, attributes) at the error that gave it;
 - raw meshoptimizer ``simplify`` on the whole mesh (target count, locked border);
@@ -33,8 +34,8 @@ from _common import scene_folder
 def scene_targets(folder, repeat=1, whole=True):
     """lod as ``meshprep lod`` runs it on the whole scene (the scan's chunks, split's repaired
     filler, the ground), enforced: streamed (the stage's default: the chunks read one at a
-    time, a tile at a time) on 1 and 2 threads, and the whole model joined in memory on 2
-    threads (``--no-stream``) beside it; one raw meshoptimizer pass over the same bands at
+    time, a tile at a time) on 1 and 2 threads, and the scan's chunks joined in memory and read
+    as one chunk on 2 threads (``--no-stream``) beside it; one raw meshoptimizer pass over the same bands at
     the streamed output's counts; every band's two-sided distance re-measured with pymeshlab
     (another library and sampling than lod's). Returns the figures.
 
@@ -46,9 +47,10 @@ def scene_targets(folder, repeat=1, whole=True):
     os.environ.setdefault("IGL_NUM_THREADS", "1")
     import meshoptimizer
 
+    from meshprep.core.mesh import concatenate, weld
     from meshprep.core.normals import vertex_normals
     from meshprep.formats.manifest import load_scene
-    from meshprep.lod.bands import _compact, face_room_distance, hausdorff, lod
+    from meshprep.lod.bands import _compact, face_room_distance, hausdorff
     from meshprep.lod.meshopt import simplify
     from meshprep.lod.stream import lod_streamed, read_model, worker_processes
     from meshprep.pipelines.artefacts import scene_part
@@ -81,10 +83,14 @@ def scene_targets(folder, repeat=1, whole=True):
     whole_row = None
     if whole:
         t = time.perf_counter()
-        w_out, _, _, w_rep = lod(mesh, scene.room, scene.windows, threads=2)
+        scan, _ = weld(concatenate(list(chunks), name="chunks"))
+        with worker_processes(2) as workers, \
+                read_model(scene.room, [scan], fixed["filler"], ground, workers=workers) as store:
+            w_out, _, _, w_rep = lod_streamed(store, scene.windows, threads=2, workers=workers)
         w_s = time.perf_counter() - t
         whole_row = {"seconds_2_threads": round(w_s, 3), "output_triangles": int(w_out.n_faces)}
-        print(f"lod whole model in memory (--no-stream), 2 threads: {w_s:.1f} s, -> {w_out.n_faces:,}", flush=True)
+        print(f"lod, the scan's chunks joined (--no-stream), 2 threads: {w_s:.1f} s, -> {w_out.n_faces:,}",
+              flush=True)
     # one raw meshoptimizer pass over the same bands, each to the enforced band's output count
     limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
     band = np.searchsorted(limits, face_room_distance(mesh, scene.room), side="right") - 1
@@ -140,8 +146,9 @@ def main(argv=None):
     from meshprep.core.normals import vertex_normals
     from meshprep.formats.manifest import load_scene
     from meshprep.formats.meshio import load_mesh
-    from meshprep.lod.bands import _compact, hausdorff, lod, pixel_angle, simplify_bands
+    from meshprep.lod.bands import _compact, hausdorff, pixel_angle, simplify_bands
     from meshprep.lod.meshopt import simplify
+    from meshprep.lod.model import lod
     from meshprep.split.repair import weld
 
     folder = scene_folder(args.scene, "medium")

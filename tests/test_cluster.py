@@ -243,18 +243,19 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
     from test_lod import BOX, WINDOW, grid
 
     from meshprep.infra import cluster
-    from meshprep.lod.bands import simplify_bands
+    from meshprep.lod.model import lod
 
     wall = grid(60, 40.0, 100.0, noise=0.01, rng=rng)  # rough enough to need several rounds
-    want, _, bands, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=2, max_faces=600)
-    plain, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], threads=2, max_faces=600)
-    assert bands[-1]["tiles"] >= 8 and len(want) < 0.5 * wall.n_faces
-    assert bands[-1]["rounds"] >= 2 and bands[-1]["seam_pass"]["pieces"] >= 2
+    want, _, _, rep = lod(wall, BOX, [WINDOW], threads=2, max_faces=600)
+    plain, _, _, _ = lod(wall, BOX, [WINDOW], enforce=False, threads=2, max_faces=600)
+    band = rep["bands"][-1]
+    assert band["tiles"] >= 8 and want.n_faces < 0.5 * wall.n_faces
+    assert band["rounds"] >= 2 and band["seam_pass"]["pieces"] >= 2
     with cluster.Cluster("local:2") as c:
         runner = PieceTasks(c)
-        got, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600, runner=runner)
+        got, _, _, _ = lod(wall, BOX, [WINDOW], threads=1, max_faces=600, tasks=runner)
         report = runner.report()
-        assert report["tasks"] == bands[-1]["tiles"] + bands[-1]["seam_pass"]["pieces"]
+        assert report["tasks"] == band["tiles"] + band["seam_pass"]["pieces"]
         victim = sorted(c.client.run(os.getpid).values())[0]
         done = []
 
@@ -263,12 +264,12 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
                 os.kill(victim, signal.SIGKILL)
             done.append(1)
 
-        again, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=1, max_faces=600,
-                                           runner=PieceTasks(c, kill_after_the_first_task))
+        again, _, _, _ = lod(wall, BOX, [WINDOW], threads=1, max_faces=600,
+                             tasks=PieceTasks(c, kill_after_the_first_task))
         assert victim not in c.client.run(os.getpid, on_error="ignore").values()
-        tiled, _, _, _, _ = simplify_bands(wall, BOX, [WINDOW], threads=1, max_faces=600,
-                                           runner=PieceTasks(c))
-    assert np.array_equal(got, want) and np.array_equal(again, want) and np.array_equal(tiled, plain)
+        tiled, _, _, _ = lod(wall, BOX, [WINDOW], enforce=False, threads=1, max_faces=600, tasks=PieceTasks(c))
+    for out, ref in ((got, want), (again, want), (tiled, plain)):
+        assert np.array_equal(out.faces, ref.faces) and np.array_equal(out.vertices, ref.vertices)
     assert len(done) == report["tasks"]
 
 

@@ -10,12 +10,11 @@ from meshprep.core.room import RoomBox, Window
 from meshprep.formats.meshio import load_mesh
 from meshprep.lod.bands import (
     band_limits,
-    lod,
     new_boundary_edges,
     pixel_angle,
     room_distance,
-    simplify_bands,
 )
+from meshprep.lod.model import lod
 
 BOX = RoomBox(np.array([0.0, 0.0, 0.0]), np.array([4.0, 4.0, 2.5]))
 WINDOW = Window(np.array([4.0, 3.0, 0.5]), np.array([0.0, -2.0, 0.0]), np.array([0.0, 0.0, 1.5]), (1024, 768))
@@ -97,43 +96,48 @@ def test_flat_noisy_wall_far_away_is_reduced_within_its_bound(rng):
 
 def test_tiles_simplify_alike_on_any_thread_count_without_cracks(rng):
     """A band cut into tiles — a few, or many (tile borders everywhere): no crack, the band's
-    own border kept edge for edge, a reduction like the one-tile result's with a few tiles
-    and still a large one with many (the second pass simplifies the seams), the bound met
-    (re-measured), and the same faces on 1 and 2 threads."""
-    from meshprep.core.geometry import boundary_edges
-
+    own border kept edge for edge, a large reduction with a few tiles and with many (the
+    second pass simplifies the seams), the bound met (re-measured), and the same faces on 1
+    and 2 threads. Tiles this small against a reduction this large (30x) leave the seam
+    pieces small (a piece holds as many output faces as a tile's input became, its border
+    locked): measured 1,744 and 924 triangles against 426 for one tile."""
     wall = grid(80, 40.0, 300.0, noise=0.002, rng=rng)  # 12,800 faces, one band
     runs = {}
     for threads, max_faces in ((1, 600), (2, 600), (2, 2000), (2, 10**6)):
-        faces, fb, bands, _, _ = simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=threads,
-                                                max_faces=max_faces)
-        runs[threads, max_faces] = (faces, bands[-1]["tiles"])
-    (tiled, n_tiles), (again, _), (few, n_few), (whole, n_whole) = (runs[1, 600], runs[2, 600], runs[2, 2000],
-                                                                   runs[2, 10**6])
-    assert n_tiles >= 20 and n_few >= 4 and n_whole == 1
-    assert np.array_equal(tiled, again)
-    for faces in (tiled, few):
-        assert len(new_boundary_edges(wall, Mesh(wall.vertices, faces))) == 0
-        keep = {tuple(e) for e in boundary_edges(faces).tolist()}
-        assert all(tuple(e) in keep for e in boundary_edges(wall.faces).tolist())  # the border, edge for edge
-    assert len(few) <= 1.3 * len(whole) and len(tiled) < 0.1 * wall.n_faces, (len(tiled), len(few), len(whole))
-    bound = bands[-1]["target_error_m"]
-    assert one_sided_distance(wall.vertices, wall.faces, wall.vertices, tiled) <= bound
-    assert one_sided_distance(wall.vertices, tiled, wall.vertices, wall.faces) <= bound
+        out, _, vert_map, rep = lod(wall, BOX, [WINDOW], threads=threads, max_faces=max_faces)
+        runs[threads, max_faces] = (out, vert_map, rep["bands"][-1])
+    (tiled, tiled_map, band), (again, _, _), (few, few_map, band_few), (whole, _, band_whole) = (
+        runs[1, 600], runs[2, 600], runs[2, 2000], runs[2, 10**6])
+    assert band["tiles"] >= 20 and band_few["tiles"] >= 4 and band_whole["tiles"] == 1
+    assert np.array_equal(tiled.faces, again.faces) and np.array_equal(tiled.vertices, again.vertices)
+    for out, vert_map in ((tiled, tiled_map), (few, few_map)):
+        assert len(new_boundary_edges(wall, out)) == 0
+        keep = {tuple(sorted(e)) for e in boundary_edges(out.faces).tolist()}
+        border = vert_map[boundary_edges(wall.faces)]
+        assert (border >= 0).all()
+        assert all(tuple(sorted(e)) in keep for e in border.tolist())  # the border, edge for edge
+    assert whole.n_faces < 0.04 * wall.n_faces and few.n_faces < 0.08 * wall.n_faces, (few.n_faces, whole.n_faces)
+    assert tiled.n_faces < 0.15 * wall.n_faces, tiled.n_faces
+    seam = band_few["seam_pass"]
+    assert seam["pieces"] >= 2 and seam["faces_out"] < 0.95 * seam["faces_in"], seam
+    bound = band["target_error_m"]
+    assert one_sided_distance(wall.vertices, wall.faces, tiled.vertices, tiled.faces) <= bound
+    assert one_sided_distance(tiled.vertices, tiled.faces, wall.vertices, wall.faces) <= bound
 
 
 def test_bands_in_worker_processes_give_the_one_process_faces(rng):
-    """A wall across four bands: enforced on two threads the bands run at the same time in
-    two worker processes, and give the faces and figures of one thread, band by band."""
+    """A wall across four bands: enforced on two threads the bands' tiles run at the same
+    time in two worker processes, and give the faces and figures of one thread, band by band."""
     wall = grid(90, 80.0, 20.0, noise=0.002, rng=rng)
     wall.vertices = wall.vertices[:, [1, 0, 2]] * [1.0, 1.0, 0.3] + [0.0, 4.0, 0.0]  # from 4 to 84 m away
-    runs = [simplify_bands(wall, BOX, [WINDOW], enforce=True, threads=t, max_faces=2000) for t in (1, 2)]
-    (one, fb1, bands1, _, _), (two, fb2, bands2, _, _) = runs
-    assert len([b for b in bands1 if b["target_error_m"] > 0]) >= 3  # several bands to run at once
-    assert np.array_equal(one, two) and np.array_equal(fb1, fb2)
-    strip = [{k: v for k, v in b.items() if not k.endswith("seconds")} for b in bands1]
-    assert strip == [{k: v for k, v in b.items() if not k.endswith("seconds")} for b in bands2]
-    assert len(one) < 0.8 * wall.n_faces  # simplified: the comparison means something
+    (one, src1, _, rep1), (two, src2, _, rep2) = [lod(wall, BOX, [WINDOW], threads=t, max_faces=2000)
+                                                  for t in (1, 2)]
+    assert len([b for b in rep1["bands"] if b["target_error_m"] > 0]) >= 3  # several bands to run at once
+    assert np.array_equal(one.faces, two.faces) and np.array_equal(one.vertices, two.vertices)
+    assert np.array_equal(src1, src2)
+    strip = [{k: v for k, v in b.items() if not k.endswith("seconds")} for b in rep1["bands"]]
+    assert strip == [{k: v for k, v in b.items() if not k.endswith("seconds")} for b in rep2["bands"]]
+    assert one.n_faces < 0.8 * wall.n_faces  # simplified: the comparison means something
 
 
 def test_a_non_manifold_edge_cut_by_tiles_opens_no_crack(rng):
@@ -250,6 +254,17 @@ def test_lod_on_the_synthetic_scene(small_scene, tmp_path):
     checked = bands_within(rep, full, out, scene.room, rep["pixel_angle_rad"], 4.0)
     assert checked >= 4
     assert (tmp_path / "lod.png").stat().st_size > 20_000
+    # --no-stream: the scan's chunks joined, read as one chunk, through the same enforced lod
+    r = subprocess.run([sys.executable, "-m", "meshprep", "lod", str(out_dir / "scene.toml"), "-o",
+                        str(tmp_path / "joined.ply"), "--pixel-error", "4", "--no-stream", "--report",
+                        str(tmp_path / "j.json")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    joined_rep = json.loads((tmp_path / "j.json").read_text())
+    assert joined_rep["enforced"] and not joined_rep["streamed"] and joined_rep["new_boundary_edges"] == 0
+    assert joined_rep["stream"]["chunks"] < rep["stream"]["chunks"] and joined_rep["parts"] == rep["parts"]
+    joined = load_mesh(tmp_path / "joined.ply")
+    assert joined.n_faces == joined_rep["output_triangles"] < full.n_faces
+    assert bands_within(joined_rep, full, joined, scene.room, joined_rep["pixel_angle_rad"], 4.0) >= 4
 
 
 def test_seam_pieces_that_each_lean_on_the_others_old_faces_are_taken_back():
@@ -259,7 +274,8 @@ def test_seam_pieces_that_each_lean_on_the_others_old_faces_are_taken_back():
     a gap a column wide on each side of the border. Joining them must find it and take a
     piece back to its tiles' faces; the joined faces then keep every input point within the
     bound (re-measured with pymeshlab)."""
-    from meshprep.lod.bands import join_seams
+    from meshprep.lod.bands import take_back
+    from meshprep.lod.stream import ChunkStore, StreamedBand, _rows
 
     c = 0.1  # column width [m]
     wall = grid(8, 8 * c, 0.0)  # x = 0 plane, y from -0.4 + 2 to 0.4 + 2 (the grid's own frame)
@@ -268,11 +284,19 @@ def test_seam_pieces_that_each_lean_on_the_others_old_faces_are_taken_back():
     A, B = F[y < 0], F[y > 0]
     A_new, B_new = F[y < -c], F[y > c]  # each without its column next to the border
     bound = 0.75 * c
-    fig = {"kept": False, "triangles_at_target": 0}
-    every = np.arange(len(F))
-    splan = {"rest": F[:0], "parts": [A, B], "keeps": [np.arange(len(V))] * 2, "inputs": [every, every],
-             "zone_faces": len(F)}
-    joined, figures = join_seams(V, F, bound, splan, [(A_new, fig), (B_new, fig)])
+    with ChunkStore(BOX) as store:  # the wall as the one chunk of a store, its vertices numbered as they are
+        store.add("model", [wall])
+        store.finish()
+        band = StreamedBand(store, 0, bound, np.ones(6, np.float32))
+        band.out = _rows(store.gather([(0, None)], 0), slice(None))
+        every = np.arange(len(F))  # each piece measured every input face: all shared
+
+        def check(G):  # the streamed band's own check where pieces meet
+            bad = band._check(G, every)
+            return np.array([np.isin(every, bad).any()] * 2) if bad.size else None
+
+        joined, _, back, checks = take_back([A, B], [A_new, B_new], F[:0], check)
+    figures = {"pieces_reverted": int(back.sum())}
     assert figures["pieces_reverted"] >= 1
     assert one_sided_distance(V, F, V, joined) <= bound
     # each piece alone, with the other's old faces, was within the bound: the test means something

@@ -109,10 +109,9 @@ def test_refine_then_buffers_then_bake(small_scene, tmp_path):
     """`meshprep refine` on a scanned chunk, then buffers and bake on its mesh: more triangles
     within the budget, the buffers within their limit and baked as cut (bake cuts nothing), the
     same border length (no crack opened) and area."""
+    from meshprep.cli import main
     from meshprep.formats.gltf import read_glb
     from meshprep.formats.meshio import load_mesh
-
-    from meshprep.cli import main
 
     def cli(*args):
         return main([str(a) for a in args])

@@ -10,7 +10,7 @@ from meshprep.buffers.cut import make_buffers
 from meshprep.core.mesh import Mesh
 from meshprep.core.room import RoomBox, Window
 from meshprep.formats.meshio import load_mesh
-from meshprep.lod.bands import lod
+from meshprep.lod.model import lod
 from meshprep.split.repair import split_filler
 
 BOX = RoomBox(np.array([0.0, 0.0, 0.0]), np.array([4.0, 4.0, 2.5]))

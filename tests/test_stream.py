@@ -10,7 +10,8 @@ from meshprep.core.chunks import voxel_chunks
 from meshprep.core.colour import FILLER_ALBEDO
 from meshprep.core.geometry import boundary_edges
 from meshprep.core.mesh import Mesh, concatenate, weld
-from meshprep.lod.bands import lod, new_boundary_edges, pixel_angle
+from meshprep.lod.bands import new_boundary_edges, pixel_angle
+from meshprep.lod.model import lod
 from meshprep.lod.stream import lod_streamed, read_model
 
 
@@ -191,6 +192,25 @@ def test_streamed_lod_is_the_same_on_one_and_two_worker_processes(rng):
     assert [b["triangles_out"] for b in r1["bands"]] == [b["triangles_out"] for b in r2["bands"]]
 
 
+def test_a_mesh_in_memory_is_the_streamed_lod_of_one_chunk(rng):
+    """One enforced lod: ``lod(mesh)`` is the streamed lod over a store holding the mesh as its
+    one chunk, face for face, and it maps every input vertex it keeps to itself; the same model
+    in chunk files goes through the same code, tiled along its chunks instead."""
+    chunks = chunked(wall(50, 20.0, 10.0, 14.0, rng), 4.0)
+    whole, weld_map = weld(concatenate(chunks))
+    out, face_src, vert_map, rep = lod(whole, BOX, [WINDOW], threads=1, max_faces=1500)
+    assert rep["enforced"] and rep["stream"]["chunks"] == 1 and rep["new_boundary_edges"] == 0
+    with read_model(BOX, iter([whole]), max_faces=1500) as store:
+        ref, _, _, ref_rep = lod_streamed(store, [WINDOW], 1.0, threads=1)
+    assert np.array_equal(out.faces, ref.faces) and np.array_equal(out.vertices, ref.vertices)
+    assert out.n_faces < 0.5 * whole.n_faces  # simplified: the comparison means something
+    kept = vert_map >= 0
+    assert np.array_equal(out.vertices[vert_map[kept]], whole.vertices[kept])
+    assert kept.sum() == out.n_verts and face_src.max() < whole.n_faces
+    chunked_out, _, chunked_rep, _ = streamed(chunks)
+    assert chunked_rep["stream"]["chunks"] > 1 and chunked_out.n_faces != out.n_faces  # tiled otherwise
+
+
 def _traced_peak(fn):
     tracemalloc.start()
     try:
@@ -218,11 +238,11 @@ def ring(k, per=60, rows=60, radius=45.0, height=9.0, seed=7):
 def test_streamed_lod_memory_grows_with_the_tile_not_the_input():
     """One scene at two scales (the larger four times the faces, in five times the chunks, at
     the same distances): the peak of the Python heap (tracemalloc, numpy's arrays included)
-    of the streamed lod grows by a small part of what the whole-model lod's grows by — a few
-    tiles and seam pieces are held (and chunks read back, two tiles' worth here), and the
-    output (a tenth of the input), not the input.
-    Measured: the streamed 2.2 -> 3.4 MB, the whole-model 5.2 -> 21.1 MB (growths 0.075 of
-    each other); holding every chunk read back (a cache without a bound) gives 0.18."""
+    of the streamed lod grows by a small part of what lod's grows by when the model is held
+    in memory (one mesh, the store's one chunk) — a few tiles and seam pieces are held (and
+    chunks read back, two tiles' worth here), and the output (a tenth of the input), not the
+    input. Measured: the streamed 1.7 -> 2.9 MB, the mesh in memory 5.2 -> 21.0 MB (growths
+    0.071 of each other); holding every chunk read back (a cache without a bound) gave 0.18."""
     warm = ring(0.2, per=20, rows=10)  # the libraries' imports and first calls, before anything is traced
     streamed(warm)
     lod(weld(concatenate(warm))[0], BOX, [WINDOW], threads=1)

@@ -10,19 +10,18 @@ Meshoptimizer only removes vertices, so kept vertices keep their position and at
 
 A band is cut into spatial tiles (:data:`TILE_FACES` faces at most), simplified with their
 borders locked, and the faces near the tile borders are simplified again in a second pass.
-Meshoptimizer's error is an area-weighted quadric, not a bound on the distance; with
-``enforce`` (the default) each tile's two-sided distance to its own input is measured at dense
-samples (:class:`~meshprep.core.distance.BandDistance`), the input vertices next to every sample
-beyond the bound are locked and the tile simplified again, until every sample fits
-(:func:`enforce_piece`): the bound is enforced where it is broken, and the rest of the tile
-keeps the reduction meshoptimizer reaches at the target. A tile is a task of its own (its
-border is locked, so its output replaces exactly its input): with ``threads`` > 1 the tiles
-of every band run at the same time in worker processes (a tile's measure is Python and libigl
-calls that hold the interpreter's lock, so threads could not share it), a few tiles in
-memory at a time, the same faces as one process. The second pass's pieces are enforced
-against the input around them, with the output around them standing for the rest of the band
-(:func:`seam_jobs`), and checked where they meet (:func:`join_seams`). Not enforced, a band's
-tiles are simplified on threads (:class:`BandSimplifier`; meshoptimizer runs outside the lock).
+Meshoptimizer's error is an area-weighted quadric, not a bound on the distance; the enforced
+lod (:mod:`meshprep.lod.stream`, the only one: a mesh in memory is a store of one chunk,
+:func:`meshprep.lod.model.lod`) measures each tile's two-sided distance to its own input at
+dense samples (:class:`~meshprep.core.distance.BandDistance`), locks the input vertices next
+to every sample beyond the bound and simplifies the tile again, until every sample fits
+(:func:`enforce_piece`, here); its tiles run at the same time on the schedulers here
+(:func:`_tiles_at_once`: :func:`here`, :func:`tile_processes` or a cluster's tasks) and its
+seam pieces are joined by :func:`take_back`. This module holds the pieces it is made of: the
+bands and the pixel angle, the tiles, meshoptimizer on a piece, the enforcement of a piece,
+the schedulers; and the raw path (:func:`simplify_bands`, not enforced: ``--no-enforce`` and
+``--budget``), its tiles simplified on threads (:class:`BandSimplifier`; meshoptimizer runs
+outside the lock).
 """
 
 import time
@@ -343,126 +342,8 @@ def here():
     return LocalTiles(InProcess(), 1)
 
 
-def tile_jobs(VL, V32, F, attrs, weights, error, max_faces=TILE_FACES):
-    """A band's tiles as :func:`enforce_piece` argument tuples (each on its own vertices, the
-    vertices of the band's non-manifold edges locked: a tile holding two of an edge's three
-    faces would see an inner edge) and what :func:`join_tiles` and :func:`seam_jobs` need."""
-    pieces = tiles(VL, F, max_faces)
-    fixed = non_manifold_vertices(F, len(VL))
-    jobs, keeps = [], []
-    for idx in pieces:
-        keep, local = np.unique(F[idx], return_inverse=True)
-        jobs.append((VL[keep], V32[keep], local.reshape(-1, 3), attrs[keep], weights, error, fixed[keep]))
-        keeps.append(keep)
-    return jobs, {"tiles": pieces, "keeps": keeps, "fixed": fixed}
-
-
-def _boxes(V, F):
-    T = V[F]
-    return T.min(axis=1), T.max(axis=1)
-
-
 def _overlaps(lo, hi, box_lo, box_hi):
     return ((lo <= box_hi) & (hi >= box_lo)).all(axis=1)
-
-
-def join_tiles(plan, results):
-    """The band's faces from its tiles' enforced faces (``results`` in the order of
-    :func:`tile_jobs`' jobs)."""
-    return np.concatenate([keep[H] for keep, (H, _) in zip(plan["keeps"], results)])
-
-
-def seam_jobs(VL, V32, F, attrs, weights, error, G, plan, max_faces=TILE_FACES):
-    """The second pass over the tile borders of an enforced band, as :func:`enforce_piece`
-    jobs: the faces of ``G`` (the tiles' enforced faces) within :data:`SEAM_RINGS` rings of a
-    tile border, cut into pieces of at most ``max_faces``, each simplified again with its outer
-    border locked and its bound enforced against the input faces around it:
-
-    - the input faces measured are those whose centroid lies within twice the bound plus the
-      face's own radius of the piece: every input face with a point within the bound of it
-      (any input point whose nearest output point may be on the piece);
-    - the output around them (faces whose box meets their box grown by twice the bound,
-      as the tiles left it) stands for the rest of the band, so an input point nearer to it
-      than to the piece is not counted against the piece.
-
-    The pieces run at the same time; :func:`join_seams` checks where they meet. Returns
-    (jobs, what :func:`join_seams` needs)."""
-    from meshprep.core.distance import SurfaceIndex
-
-    seam = seam_vertices(F, plan["tiles"], len(VL))
-    near = vertex_rings(G, seam, SEAM_RINGS, len(VL))
-    zone = near[G].any(axis=1)
-    rest, Z = G[~zone], G[zone]
-    parts = [Z[idx] for idx in tiles(VL, Z, max_faces)]
-    in_lo, in_hi = _boxes(VL, F)
-    centroid = VL[F].mean(axis=1)
-    radius = np.linalg.norm(VL[F] - centroid[:, None], axis=2).max(axis=1)
-    jobs, keeps, inputs = [], [], []
-    for k, P in enumerate(parts):
-        others = np.concatenate([rest] + parts[:k] + parts[k + 1:])
-        p_lo, p_hi = VL[P].reshape(-1, 3).min(axis=0), VL[P].reshape(-1, 3).max(axis=0)
-        cand = np.flatnonzero(_overlaps(in_lo, in_hi, p_lo - 2 * error, p_hi + 2 * error))
-        d, _ = SurfaceIndex(VL, P).nearest(centroid[cand])
-        sel = cand[d <= 2 * error + radius[cand]]
-        I = F[sel]
-        C = _around(VL, others, I, 2 * error)
-        keep, local = np.unique(np.concatenate([P, I, C]), return_inverse=True)
-        local = local.reshape(-1, 3)
-        jobs.append((VL[keep], V32[keep], local[:len(P)], attrs[keep], weights, error, plan["fixed"][keep],
-                     local[len(P):len(P) + len(I)], local[len(P) + len(I):]))
-        keeps.append(keep)
-        inputs.append(sel)
-    return jobs, {"rest": rest, "parts": parts, "keeps": keeps, "inputs": inputs, "zone_faces": int(len(Z))}
-
-
-def _around(V, faces, I, margin):
-    """The faces of ``faces`` whose box meets the box of faces ``I`` grown by ``margin``."""
-    if not len(faces) or not len(I):
-        return faces[:0]
-    lo, hi = _boxes(V, faces)
-    i_lo, i_hi = V[I].reshape(-1, 3).min(axis=0), V[I].reshape(-1, 3).max(axis=0)
-    return faces[_overlaps(lo, hi, i_lo - margin, i_hi + margin)]
-
-
-def join_seams(VL, F, error, splan, results):
-    """The band's faces after the seam pass: the faces off the seams and each piece's enforced
-    faces. The pieces were measured at the same time, each with the others as the tiles left
-    them; an input point may be measured by two pieces (their input faces overlap) and be
-    within the bound of each one's old faces only. Those input faces are measured again
-    against the joined faces; a piece next to a sample beyond the bound goes back to its
-    tiles' faces, and again, until every sample fits (all pieces back is the tiles' result,
-    which met the bound). An input face measured by one piece alone needs no check: its
-    nearest output point was on that piece or off the seams. Returns (faces, figures)."""
-    from meshprep.core.distance import BandDistance
-
-    parts, keeps, inputs = splan["parts"], splan["keeps"], splan["inputs"]
-    new = [keep[H] for keep, (H, _) in zip(keeps, results)]
-    count = np.zeros(len(F), np.int64)
-    for sel in inputs:
-        count[sel] += 1
-    shared = np.flatnonzero(count > 1)
-    def check(G):
-        I = F[shared]
-        C = _around(VL, G, I, 2 * error)
-        keep, local = np.unique(np.concatenate([I, C]), return_inverse=True)
-        local = local.reshape(-1, 3)
-        m = BandDistance(VL[keep], local[:len(I)], error).measure(local[len(I):], check=0)
-        if m.violations == 0:
-            return None
-        bad = np.zeros(len(VL), bool)
-        bad[keep[m.lock]] = True
-        hit = bad[F].any(axis=1)
-        return np.array([hit[sel].any() for sel in inputs])
-
-    G, cur, back, checks = take_back(parts, new, splan["rest"], check if shared.size else None)
-    return G, {"pieces": len(parts), "faces_in": splan["zone_faces"],
-               "faces_out": int(sum(len(c) for c in cur)),
-               "faces_at_target": int(sum(len(parts[k]) if back[k] else f["triangles_at_target"]
-                                          for k, (_, f) in enumerate(results))),
-               "pieces_kept": int(sum(f["kept"] for _, f in results)),
-               "pieces_reverted": int(back.sum()), "input_faces_measured": int(sum(len(s) for s in inputs)),
-               "input_faces_checked_again": int(len(shared)), "checks": checks,
-               "figures": [f for k, (_, f) in enumerate(results) if not back[k]]}
 
 
 def take_back(parts, new, rest, check):
@@ -523,23 +404,18 @@ def band_figures(plan, results, seam=None):
     return entry
 
 
-def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=False, max_faces=TILE_FACES,
-                  run=None):
-    """One band: its vertices (float64 in the mesh's centred frame, and float32), its faces, the
-    attributes and weights, its target error; returns (faces, the band's report figures). A
-    task of its own (a band's result depends on the band alone): in this process or another.
-    Enforced, each tile is enforced on its own (:func:`tile_jobs`, :func:`enforce_piece`, here
-    one after the other), then the seams (:func:`seam_jobs`, :func:`join_seams`); otherwise
-    the tiles are simplified by ``run`` (:class:`BandSimplifier`)."""
+def simplify_band(VL, V32, F, attrs, weights, error, measure=False, max_faces=TILE_FACES, run=None):
+    """One band, not enforced: its vertices (float64 in the mesh's centred frame, and
+    float32), its faces, the attributes and weights, its target error; returns (faces, the
+    band's report figures). Its tiles are simplified by ``run`` (:class:`BandSimplifier`);
+    with ``measure`` its two-sided distance to its input is measured, not enforced. A task of
+    its own (a band's result depends on the band alone): in this process or another. The
+    enforced lod is :func:`meshprep.lod.stream.lod_streamed`."""
     from meshprep.core.distance import BandDistance
 
     entry = {}
     t = time.perf_counter()
-    if error > 0 and enforce:
-        band = _MemoryBand(None, (VL, V32, F, attrs, weights, error), max_faces)
-        G, figures = _tiles_at_once([(0, lambda: band)], here())[0][1]
-        entry.update(figures)
-    elif error > 0:
+    if error > 0:
         simplifier = BandSimplifier(VL, V32, F, attrs, weights, error, run, max_faces)
         entry["tiles"] = len(simplifier.tiles)
         G = simplifier(np.zeros(len(VL), bool))
@@ -555,31 +431,21 @@ def simplify_band(VL, V32, F, attrs, weights, error, enforce=False, measure=Fals
     else:  # the first band is kept as it is (no error allowed)
         G = F
         entry.update({"triangles_at_target": int(len(F))})
-        if enforce or measure:
+        if measure:
             entry.update({"in_to_out_m": 0.0, "out_to_in_m": 0.0, "bound_met": True,
                           "certified_area_share": 1.0})
     entry.update({"triangles_out": int(len(G)), "seconds": round(time.perf_counter() - t, 3)})
     return G, entry
 
 
-def _band_process(VL, V32, F, attrs, weights, error, enforce, measure, max_faces, threads):
+def _band_process(VL, V32, F, attrs, weights, error, measure, max_faces, threads):
     """:func:`simplify_band` in a worker process, its tiles on ``threads`` threads."""
     pool = Threads(threads) if threads > 1 else None
     try:
-        return simplify_band(VL, V32, F, attrs, weights, error, enforce, measure, max_faces, _on_threads(pool))
+        return simplify_band(VL, V32, F, attrs, weights, error, measure, max_faces, _on_threads(pool))
     finally:
         if pool is not None:
             pool.close()
-
-
-class _Ready:
-    """A result already there, as a future gives it."""
-
-    def __init__(self, value):
-        self.value = value
-
-    def result(self):
-        return self.value
 
 
 class Task:
@@ -611,47 +477,17 @@ def tile_processes(n):
     return LocalTiles(Processes(n, initializer=_one_thread), 2 * n)
 
 
-class _MemoryBand:
-    """An enforced band held here whole, for :func:`_tiles_at_once`: its tiles
-    (:func:`tile_jobs`), its seam pieces (:func:`seam_jobs`) and their join
-    (:func:`join_seams`). ``keep`` maps the band's vertices to the mesh's."""
-
-    def __init__(self, keep, args, max_faces):
-        self.keep, self.args, self.max_faces = keep, args, max_faces
-
-    def tiles(self):
-        jobs, self.plan = tile_jobs(*self.args, self.max_faces)
-        return len(jobs), iter(jobs)
-
-    def done(self, k, result):
-        return result
-
-    def seams(self, results):
-        self.tile_results = results
-        self.G = join_tiles(self.plan, results)
-        if len(self.plan["tiles"]) < 2:
-            return 0, iter(())
-        VL, V32, F, attrs, weights, error = self.args
-        jobs, self.splan = seam_jobs(VL, V32, F, attrs, weights, error, self.G, self.plan, self.max_faces)
-        return len(jobs), iter(jobs)
-
-    def finish(self, results):
-        VL, _, F, _, _, error = self.args
-        G, seam = (self.G, None) if results is None else join_seams(VL, F, error, self.splan, results)
-        return G, band_figures(self.plan, self.tile_results, seam)
-
-
 def _tiles_at_once(work, runner):
     """Every enforced band's tiles at the same time on ``runner`` (:func:`tile_processes`: worker
     processes, as a tile's measure is Python and libigl calls that hold the interpreter's lock,
     so threads could not share it; or a cluster's tasks), the largest bands' first, at most
-    ``runner.slots`` tiles waiting. ``work``: (band, a function returning the band's object:
-    :class:`_MemoryBand`, or :class:`meshprep.lod.stream.StreamedBand`, whose jobs are read from
-    the chunks as they are sent). A band's object is made and its tiles cut when the last
+    ``runner.slots`` tiles waiting. ``work``: (band, a function returning the band's object,
+    a :class:`meshprep.lod.stream.StreamedBand`, whose jobs are read from the chunks as they
+    are sent). A band's object is made and its tiles cut when the last
     band's are all sent, and a job is made when a slot is free, so the tiles in memory are a
     few, not every band's. A band whose tiles are done has its seam pieces sent before any
-    other tile, and joined here. Returns {band: (its object, (faces, figures))}: the faces of
-    :func:`simplify_band` in this process."""
+    other tile, and joined here. Returns {band: (its object, (faces, figures))}: the same faces on
+    every runner."""
     from concurrent.futures import FIRST_COMPLETED, wait
 
     pending = list(work)
@@ -706,24 +542,20 @@ def _tiles_at_once(work, runner):
     return out
 
 
-def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals=None, enforce=False,
-                   measure=False, threads=None, max_faces=TILE_FACES, runner=None, processes=True):
-    """Simplify every band of ``mesh``; returns ``(faces, band_of_face, bands, face_band,
-    theta)``.
+def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals=None, measure=False,
+                   threads=None, max_faces=TILE_FACES, runner=None, processes=True):
+    """Simplify every band of ``mesh`` with meshoptimizer alone (not enforced: the raw path
+    under ``--no-enforce`` and ``--budget``); returns ``(faces, band_of_face, bands,
+    face_band, theta)``.
 
     ``faces`` (n_out, 3) int64 index ``mesh.vertices``; ``bands`` is a list of dicts with
-    the band's distance range, target error, triangle counts and, with ``enforce`` or
-    ``measure``, its measured two-sided distance (:class:`~meshprep.core.distance.BandDistance`).
-    With ``enforce`` each tile is enforced on its own — the input vertices next to samples
-    beyond the bound locked and the tile simplified again until every sample fits
-    (:func:`enforce_piece`) —, then the pieces of the second pass over the tile seams.
-    ``runner``: what simplifies the tiles (a list of :func:`simplify_piece` argument tuples ->
-    their faces), e.g. a cluster's :class:`meshprep.lod.tasks.PieceTasks` (the same faces),
-    which also takes enforced tiles as tasks (``submit_tile``) and measured bands
-    (``submit_band``); default this process's threads. The enforced tiles of every band run
-    at the same time on the runner's tasks or, with ``threads`` > 1 and no runner, in that
-    many worker processes (``processes``; measured bands: a band a process) —
-    :func:`_tiles_at_once`. The same faces in every case.
+    the band's distance range, target error, triangle counts and, with ``measure``, its
+    measured two-sided distance (:class:`~meshprep.core.distance.BandDistance`), not
+    enforced. ``runner``: what simplifies the tiles (a list of :func:`simplify_piece`
+    argument tuples -> their faces), e.g. a cluster's :class:`meshprep.lod.tasks.PieceTasks`
+    (the same faces), which also takes measured bands (``submit_band``: a task a band);
+    default this process's threads. Measured bands run at the same time in ``threads``
+    worker processes (``processes``), a band a process. The same faces in every case.
     """
     from meshprep.core.rays import resolve_threads
 
@@ -771,32 +603,23 @@ def simplify_bands(mesh, box, windows, pixel_error=1.0, first_band=10.0, normals
         # interpreter's lock: threads cannot share it); the same faces either way
         work = sorted([j for j in jobs if j[4] > 0], key=lambda j: -len(j[1]))
         futs = {}
-        many = (enforce or measure) and len(work) > 1
-        if many and not enforce and runner is not None and hasattr(runner, "submit_band"):  # a task a band
+        many = measure and len(work) > 1
+        if many and runner is not None and hasattr(runner, "submit_band"):  # a task a band
             for b, F, _, weights, error in work:
                 keep, args = band_args(F, weights, error)
-                futs[b] = (keep, runner.submit_band(args, enforce, measure, max_faces))
-        elif enforce and work and (hasattr(runner, "submit_tile") or (threads > 1 and runner is None and processes)):
-            tiles_on = runner if runner is not None else tile_processes(threads)
-            try:
-                done = _tiles_at_once([(b, lambda F=F, w=w, e=e: _MemoryBand(*band_args(F, w, e), max_faces))
-                                       for b, F, _, w, e in work], tiles_on)
-            finally:
-                if runner is None:
-                    tiles_on.close()
-            futs = {b: (band.keep, _Ready(result)) for b, (band, result) in done.items()}
+                futs[b] = (keep, runner.submit_band(args, measure, max_faces))
         elif many and threads > 1 and runner is None and processes:
             procs = Processes(min(threads, len(work)))
             for b, F, _, weights, error in work:
                 keep, args = band_args(F, weights, error)
-                futs[b] = (keep, procs.submit(_band_process, *args, enforce, measure, max_faces, threads))
+                futs[b] = (keep, procs.submit(_band_process, *args, measure, max_faces, threads))
         for b, F, entry, weights, error in jobs:
             if b in futs:
                 keep, fut = futs.pop(b)
                 G, figures = fut.result()
             else:
                 keep, args = band_args(F, weights, error)
-                G, figures = simplify_band(*args, enforce, measure, max_faces, run)
+                G, figures = simplify_band(*args, measure, max_faces, run)
             entry.update(figures)
             G = keep[G]
             out.append(G)
@@ -831,88 +654,6 @@ def hausdorff(a, b, samples=200_000):
     ab = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleface=True, samplenum=n_a)
     ba = ms.get_hausdorff_distance(sampledmesh=1, targetmesh=0, samplevert=True, sampleface=True, samplenum=n_b)
     return ab["max"], ba["max"], ab["mean"], ba["mean"]
-
-
-def lod(mesh, box, windows, pixel_error=1.0, budget=None, first_band=10.0, measure=True, enforce=True,
-        threads=None, tasks=None):
-    """Banded simplification of ``mesh``; returns ``(mesh_out, face_src, vert_map, report)``.
-
-    ``budget`` : int or None — fit this many triangles in all by one pixel error shared by all
-    bands (equal projected error), found by bisection.
-    ``enforce`` : bool — keep each band's measured Hausdorff distance within its pixel error
-    (meshoptimizer's own error estimate is not a Hausdorff bound); with a budget, the bound
-    is the budget's pixel error and the count is fitted without it.
-    ``measure`` : bool — measure each band's two-sided distance (it is measured anyway when
-    enforced). ``threads`` : simplify tiles on this many threads (default: every core; the
-    result does not depend on it; enforced tiles run in as many worker processes).
-    ``tasks`` : a :class:`meshprep.lod.tasks.PieceTasks` — the tiles are simplified (and
-    enforced) as a cluster's tasks instead (the same result).
-    ``face_src`` maps each output face to the input face of its band with the nearest
-    centroid; ``vert_map`` maps input vertices to output ones (-1 where dropped).
-    """
-    t0 = time.perf_counter()
-    normals = vertex_normals(mesh.vertices, mesh.faces)
-    runner = tasks
-
-    def run(px, strict=False, measured=False):
-        return simplify_bands(mesh, box, windows, px, first_band, normals, enforce=strict, measure=measured,
-                              threads=threads, runner=runner)
-
-    fitted = None
-    t_simplify = time.perf_counter()
-    if budget is not None:
-        lo, hi = 1e-3, 1e4  # pixels
-        best = None
-        for _ in range(24):
-            mid = float(np.sqrt(lo * hi))
-            faces, fb, bands, face_band, theta = run(mid)
-            if len(faces) > budget:
-                lo = mid
-            else:
-                hi = mid
-                best = (mid, faces, fb, bands, face_band, theta)
-            if hi / lo < 1.02:
-                break
-        if best is None:
-            best = (mid, faces, fb, bands, face_band, theta)
-        fitted = best[0]
-        pixel_error = fitted
-        if measure:  # the fitted result, measured
-            faces, fb, bands, face_band, theta = run(fitted, measured=True)
-        else:
-            _, faces, fb, bands, face_band, theta = best
-    else:
-        faces, fb, bands, face_band, theta = run(pixel_error, enforce, measure)
-    t_simplify = time.perf_counter() - t_simplify
-
-    used = np.unique(faces)
-    vert_map = np.full(mesh.n_verts, -1, np.int64)
-    vert_map[used] = np.arange(len(used))
-    albedo = None if mesh.albedo is None else mesh.albedo[used]
-    out = Mesh(mesh.vertices[used], vert_map[faces], albedo, f"{mesh.name} (lod)", **mesh.texture_fields(used))
-
-    from scipy.spatial import cKDTree
-
-    face_src = np.empty(len(faces), np.int64)
-    c_in = mesh.triangles().mean(axis=1)
-    c_out = out.triangles().mean(axis=1)
-    for b in np.unique(fb):
-        src = np.flatnonzero(face_band == b)
-        _, k = cKDTree(c_in[src]).query(c_out[fb == b])
-        face_src[fb == b] = src[k]
-
-    hausdorff_in_pixels(bands, theta)
-    from meshprep.core.rays import resolve_threads
-
-    report = {"stage": "lod", "enforced": bool(enforce and budget is None), "input_triangles": int(mesh.n_faces),
-              "output_triangles": int(out.n_faces),
-              "triangles_at_target": int(sum(b.get("triangles_at_target", b["triangles_out"]) for b in bands)),
-              "pixel_error": float(pixel_error), "budget": budget, "pixel_angle_rad": float(theta),
-              "threads": resolve_threads(threads), "bands": bands, "simplify_seconds": round(t_simplify, 3),
-              "seconds": round(time.perf_counter() - t0, 3)}
-    if runner is not None:
-        report["cluster"] = runner.report()
-    return out, face_src, vert_map, report
 
 
 def hausdorff_in_pixels(bands, theta):

@@ -1,7 +1,9 @@
-"""Streamed lod: the model read a chunk at a time, spooled to disk, simplified a tile at a time.
+"""The enforced lod: the model read a chunk at a time, spooled to disk, simplified a tile at a time.
 
-:func:`meshprep.lod.bands.lod` takes the whole model as one mesh. A scan of tens of millions of
-triangles comes as chunk files; :func:`lod_streamed` never joins them:
+This is meshprep's one enforced lod. A scan of tens of millions of triangles comes as chunk
+files; :func:`lod_streamed` never joins them. A mesh held in memory
+(:func:`meshprep.lod.model.lod`, the stage's ``--no-stream``) is a store of one chunk, cut
+into tiles by median planes when it is read:
 
 1. **Reading** (:class:`ChunkStore`): each chunk is read once, its own vertices welded
    (:func:`~meshprep.core.mesh.weld`), its vertices numbered and a 64-bit digest of each one's
@@ -17,22 +19,22 @@ triangles comes as chunk files; :func:`lod_streamed` never joins them:
    bisection of the chunks' centroids in the band, weighted by their faces; a chunk with more
    faces in the band than a tile holds is cut by :func:`~meshprep.lod.bands.tiles` when it is
    read), each read back from the spool when a worker is free and enforced against its own
-   input (:func:`~meshprep.lod.bands.enforce_piece`), its border locked — the same enforcement as
-   the whole-model path, on the same schedulers (:func:`~meshprep.lod.bands._tiles_at_once`:
-   worker processes or a cluster's tasks). Worker processes on this machine read their
+   input (:func:`~meshprep.lod.bands.enforce_piece`), its border locked, on one of the
+   schedulers (:func:`~meshprep.lod.bands._tiles_at_once`: this process, worker processes or
+   a cluster's tasks). Worker processes on this machine read their
    tiles and seam pieces from the spool themselves (:meth:`ChunkStore.share`, a
    :class:`~meshprep.lod.bands.Task` each); a cluster's workers, which may not see the spool, are
    sent the arrays.
 3. **Seams**: the tiles' output near the tile borders is cut into pieces; each piece is
    enforced against the input faces around it, read from the chunks whose box in the band
    meets it, with the output around them as context, and the pieces are checked where they
-   meet (as :func:`~meshprep.lod.bands.seam_jobs` and :func:`~meshprep.lod.bands.join_seams` do).
+   meet (:func:`~meshprep.lod.bands.take_back`).
 
 The process holds a few tiles' input, the band's output and the bookkeeping above — the
 memory grows with the tile size and the output, not with the input (``tests/test_stream.py``
-measures it). The result is not face for face the whole-model path's (the tiles are cut
-along chunk borders instead of by median planes); it meets the same bound, and is the same
-for every thread count and on a cluster.
+measures it). The result depends on how the model is cut into chunks (a band's tiles are
+groups of whole chunks), not on the thread count: the same on one thread, on worker
+processes and on a cluster.
 """
 
 import contextlib
@@ -188,8 +190,8 @@ class ChunkStore:
 
     ``add(name, meshes)`` reads one part (``"scan"``: its chunks), ``add_mesh(name, mesh)``
     one that comes as one mesh (``"filler"``, ``"ground"``: cut into voxel chunks here);
-    ``finish()`` welds the copies of a point within a part, never between parts (the
-    whole-model path does not weld the filler or the ground to the scan either). ``close()`` removes the
+    ``finish()`` welds the copies of a point within a part, never between parts (the filler and the ground
+    stay apart from the scan). ``close()`` removes the
     spool; the store is also a context manager.
     """
 
@@ -512,6 +514,16 @@ class ChunkStore:
             d[("boxes", b)] = (idx, T.min(axis=1), T.max(axis=1))
         return d[("boxes", b)]
 
+    def band_non_manifold(self, c, b):
+        """The numbers of the vertices of chunk ``c``'s non-manifold edges in band ``b`` (edges
+        of three faces or more; :func:`~meshprep.lod.bands.non_manifold_vertices`), kept with
+        the chunk while it is in the cache: a chunk cut into many tiles is looked at once."""
+        d = self.load(c)
+        if ("nm", b) not in d:
+            whole = self.gather([(c, None)], b)
+            d[("nm", b)] = whole["gid"][non_manifold_vertices(whole["F"], len(whole["gid"]))]
+        return d[("nm", b)]
+
     def gather(self, parts, b):
         """The faces of band ``b`` in ``parts`` (chunk, face indices or None for the chunk's
         whole band) on their own vertices: (vertex numbers (sorted), positions, attributes,
@@ -769,9 +781,7 @@ def _tile_job(st, b, parts, weights, error):
     chunks = {c for c, _ in parts}
     fixed = non_manifold_vertices(t["F"], len(t["gid"])) | st.shared_outside(t["gid"], chunks)
     if parts[0][1] is not None:  # one chunk's tile: the chunk's band decides what is non-manifold
-        whole = st.gather([(parts[0][0], None)], b)
-        nm = whole["gid"][non_manifold_vertices(whole["F"], len(whole["gid"]))]
-        fixed |= np.isin(t["gid"], nm)
+        fixed |= np.isin(t["gid"], st.band_non_manifold(parts[0][0], b))
     VL, V32 = _job_arrays(st, t)
     fixed |= _twins(V32, t["attrs"], st.n_uv)
     return (VL, V32, t["F"], t["attrs"], weights, error, fixed), t
@@ -928,16 +938,18 @@ def _ticking(meshes, progress):
             progress()
 
 
-def lod_streamed(store, windows, pixel_error=1.0, threads=None, tasks=None, name="scene", workers=None):
+def lod_streamed(store, windows, pixel_error=1.0, threads=None, tasks=None, name="scene", workers=None,
+                 numbers=False):
     """Enforced banded lod of the model in ``store`` (:class:`ChunkStore`, finished), a tile at
     a time. Returns ``(mesh, part, band, report)``: the part of each output face (an index
     into ``store.parts``) and the band it was simplified in; the report as
-    :func:`meshprep.lod.bands.lod` writes it (``stream`` adds what was read and spooled) with the
+    :func:`meshprep.lod.model.lod` writes it (``stream`` adds what was read and spooled) with the
     new boundary edges (by vertex number: the input's are known from the reading).
     ``workers``: worker processes to use (those that read the chunks, :func:`read_model`),
     left running; default: ``threads`` of them started here. ``tasks``: a
     :class:`meshprep.lod.tasks.PieceTasks` — the tiles as a cluster's tasks instead (the same
-    result)."""
+    result). ``numbers``: also return each output vertex's number in the store (sorted; the
+    first copy's, :meth:`ChunkStore.canonical`)."""
     from meshprep.core.rays import resolve_threads
 
     t0 = time.perf_counter()
@@ -1011,4 +1023,7 @@ def lod_streamed(store, windows, pixel_error=1.0, threads=None, tasks=None, name
               "seconds": round(time.perf_counter() - t0, 3)}
     if runner is not None:
         report["cluster"] = runner.report()
-    return mesh, part, np.concatenate(face_band) if face_band else np.zeros(0, int), report
+    out_band = np.concatenate(face_band) if face_band else np.zeros(0, int)
+    if numbers:
+        return mesh, part, out_band, report, out["gid"]
+    return mesh, part, out_band, report

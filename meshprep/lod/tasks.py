@@ -30,11 +30,11 @@ def _enforce_task(*args):
     return G.astype(np.int32), figures, time.perf_counter() - t
 
 
-def _band_task(args, enforce, measure, max_faces):
-    """A whole measured band on a worker: its simplification and its enforcement, the measure
-    included (:func:`meshprep.lod.bands.simplify_band`, its tiles on the machine's cores)."""
+def _band_task(args, measure, max_faces):
+    """A whole measured band on a worker (not enforced): its simplification and its measure
+    (:func:`meshprep.lod.bands.simplify_band`, its tiles on the machine's cores)."""
     t = time.perf_counter()
-    G, entry = _band_process(*args, enforce, measure, max_faces, os.cpu_count() or 1)
+    G, entry = _band_process(*args, measure, max_faces, os.cpu_count() or 1)
     return G.astype(np.int32), entry, time.perf_counter() - t
 
 
@@ -107,11 +107,11 @@ class PieceTasks:
             self.progress()
         return G.astype(np.int64), figures
 
-    def submit_band(self, args, enforce, measure, max_faces):
+    def submit_band(self, args, measure, max_faces):
         """A measured band as one task (its measure then runs on the worker, not here): its
         vertices, faces, attributes, weights and error in, its faces and report figures out."""
         t0 = time.perf_counter()
-        fut = self.cluster.submit(_band_task, args, enforce, measure, max_faces)
+        fut = self.cluster.submit(_band_task, args, measure, max_faces)
         self.sent += sum(x.nbytes for x in args if isinstance(x, np.ndarray))
         self.wall += time.perf_counter() - t0
         return _BandResult(self, fut)

@@ -1,5 +1,6 @@
 """The lod stage: the scene's chunks, ground and repaired filler, banded and simplified
-(:mod:`meshprep.lod.bands`)."""
+(enforced: :mod:`meshprep.lod.stream`; raw, under ``--budget`` or ``--no-enforce``:
+:mod:`meshprep.lod.model`)."""
 
 import time
 
@@ -7,7 +8,8 @@ import numpy as np
 
 from meshprep.core.colour import FILLER_ALBEDO
 from meshprep.core.mesh import concatenate, weld
-from meshprep.lod.bands import lod, new_boundary_edges
+from meshprep.lod.bands import new_boundary_edges
+from meshprep.lod.model import lod
 from meshprep.lod.tasks import PieceTasks
 from meshprep.pipelines.artefacts import Picture
 
@@ -33,15 +35,19 @@ def scene_model(scene, chunks, ground, filler):
 def lod_stage(inputs, params, progress):
     """inputs: ``scene``, ``chunks`` (a sequence of Mesh), ``ground`` and ``filler`` (the
     repaired filler; Mesh or None); outputs: ``mesh``, ``picture``. Enforced without a
-    budget and with ``stream`` (the default), the chunks are read one at a time into a spool
-    and simplified a tile at a time (:mod:`meshprep.lod.stream`); otherwise the model is joined
-    in memory (:func:`meshprep.lod.bands.lod`)."""
+    budget (the default), the chunks are read one at a time into a spool and simplified a
+    tile at a time (:mod:`meshprep.lod.stream`); without ``stream`` the scan's chunks are
+    joined in memory first and read as one chunk. Otherwise (a budget, or not enforced) the
+    model is joined in memory and simplified by meshoptimizer alone
+    (:func:`meshprep.lod.model.lod`)."""
     t0 = time.perf_counter()
     scene = inputs["scene"]
     import contextlib
 
     params = dict(params)
-    streamed = params.pop("stream", True) and params.get("enforce", True) and params.get("budget") is None
+    stream = params.pop("stream", True)
+    enforced = params.get("enforce", True) and params.get("budget") is None
+    streamed = stream and enforced
     with contextlib.ExitStack() as stack:
         label, c = "simplifying bands", None
         scheduler = params.pop("scheduler", None)
@@ -50,8 +56,8 @@ def lod_stage(inputs, params, progress):
 
             c = stack.enter_context(cluster.connect(scheduler))
             label = f"simplifying bands on {c.workers} workers (tasks)"
-        if streamed:
-            out_mesh, report = _streamed(scene, inputs, params, c, label, progress, stack)
+        if enforced:
+            out_mesh, report = _streamed(scene, inputs, params, c, label, progress, stack, joined=not stream)
         else:
             mesh, names, labels = scene_model(scene, inputs["chunks"], inputs["ground"], inputs["filler"])
             advance = stack.enter_context(progress.task(label, total=None if c else 1))
@@ -71,16 +77,21 @@ def lod_stage(inputs, params, progress):
     return {"mesh": out_mesh, "picture": Picture(lod_picture, (scene, out_mesh, report))}, report
 
 
-def _streamed(scene, inputs, params, c, label, progress, stack):
-    """The streamed lod (:mod:`meshprep.lod.stream`): the chunks read one at a time into a spool
-    next to nothing else, then simplified a tile at a time. Returns (mesh, report)."""
+def _streamed(scene, inputs, params, c, label, progress, stack, joined=False):
+    """The enforced lod (:mod:`meshprep.lod.stream`): the chunks read one at a time into a
+    spool next to nothing else (``joined``: the scan's chunks joined and welded here first,
+    one chunk), then simplified a tile at a time. Returns (mesh, report)."""
     from meshprep.core.rays import resolve_threads
     from meshprep.lod.stream import lod_streamed, read_model, worker_processes
 
     threads = resolve_threads(params.get("threads"))
     workers = stack.enter_context(worker_processes(1 if c is not None else threads))
+    chunks = inputs["chunks"]
+    if joined:
+        scan, _ = weld(concatenate(list(chunks), name="chunks"))
+        chunks = [scan]
     store = stack.enter_context(read_model(
-        scene.room, inputs["chunks"], inputs["filler"], inputs["ground"], params.get("first_band", 10.0),
+        scene.room, chunks, inputs["filler"], inputs["ground"], params.get("first_band", 10.0),
         check_scan=lambda bounds: scene.check_model_bounds(bounds), workers=workers))
     advance = stack.enter_context(progress.task(label, total=None if c else 1))
     out_mesh, part, _, report = lod_streamed(store, scene.windows, params.get("pixel_error", 1.0), threads,

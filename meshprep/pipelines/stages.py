@@ -153,7 +153,8 @@ LOD = Stage(
               "input vertices where it is exceeded and simplify again", run=False),
         Param("stream", bool, True, "Read the chunks one at a time into a spool on disk and simplify a tile at a "
               "time (enforced, without --budget): memory grows with the tile, not the model; --no-stream joins "
-              "the model in memory", run=False),
+              "the scan's chunks in memory and reads them as one chunk (the same enforced lod, tiled by median "
+              "planes instead of along the chunks)", run=False),
         THREADS,
         SCHEDULER,
     ),
