@@ -1,6 +1,7 @@
 """A day of light for every scene (meshprep/pipelines/sky.py, meshprep/sky/skymodel.py):
-no probes, three probes, probes of another day — each checked against pvlib, the model's
-published formulas, and the probes themselves; and a run that will fail at the sky stage
+no probes, three probes, probes of another day — each checked against NOAA's solar formulas
+(another algorithm than the SPA meshprep uses), the model's published formulas, and the
+probes themselves; and a run that will fail at the sky stage
 fails before any geometry work."""
 
 import datetime as dt
@@ -50,15 +51,82 @@ def lapse_of(path):
     return sky_stage({"scene": load_scene(path)}, {"order": 1}, Silent())
 
 
-def pvlib_directions(entries, scene):
-    import pandas as pd
-    import pvlib
+def noaa_sun(times_utc, latitude_deg, longitude_deg):
+    """The sun's position by NOAA's Solar Calculator formulas (typed here from NOAA's
+    published spreadsheet; after Meeus, "Astronomical Algorithms", ch. 25, the low-accuracy
+    solar coordinates, stated good to 0.01 deg): another algorithm than the SPA meshprep
+    uses (Reda & Andreas 2004, 0.0003 deg). ``times_utc``: aware datetimes. Returns
+    (n, 3) float64: azimuth [deg clockwise from north], apparent elevation (NOAA's
+    refraction), true elevation."""
+    out = []
+    for t in times_utc:
+        t = t.astimezone(dt.timezone.utc)
+        jd = t.timestamp() / 86400.0 + 2440587.5  # Julian day (UT)
+        jc = (jd - 2451545.0) / 36525.0  # Julian century
+        L0 = (280.46646 + jc * (36000.76983 + jc * 0.0003032)) % 360  # geometric mean longitude
+        M = math.radians(357.52911 + jc * (35999.05029 - 0.0001537 * jc))  # mean anomaly
+        e = 0.016708634 - jc * (0.000042037 + 0.0000001267 * jc)  # eccentricity of Earth's orbit
+        C = (math.sin(M) * (1.914602 - jc * (0.004817 + 0.000014 * jc)) + math.sin(2 * M) * (0.019993 - 0.000101 * jc)
+             + math.sin(3 * M) * 0.000289)  # equation of the centre
+        omega = math.radians(125.04 - 1934.136 * jc)
+        app_long = math.radians(L0 + C - 0.00569 - 0.00478 * math.sin(omega))  # apparent longitude
+        eps0 = 23 + (26 + (21.448 - jc * (46.815 + jc * (0.00059 - jc * 0.001813))) / 60) / 60
+        eps = math.radians(eps0 + 0.00256 * math.cos(omega))  # corrected obliquity
+        decl = math.asin(math.sin(eps) * math.sin(app_long))
+        y = math.tan(eps / 2) ** 2
+        L = math.radians(L0)
+        eq_time = 4 * math.degrees(y * math.sin(2 * L) - 2 * e * math.sin(M) + 4 * e * y * math.sin(M) * math.cos(2 * L)
+                                   - 0.5 * y * y * math.sin(4 * L) - 1.25 * e * e * math.sin(2 * M))  # minutes
+        minutes = t.hour * 60 + t.minute + (t.second + t.microsecond / 1e6) / 60
+        true_solar = (minutes + eq_time + 4 * longitude_deg) % 1440
+        hour = math.radians(true_solar / 4 + 180 if true_solar < 0 else true_solar / 4 - 180)
+        lat = math.radians(latitude_deg)
+        zenith = math.acos(max(-1.0, min(1.0, math.sin(lat) * math.sin(decl)
+                                         + math.cos(lat) * math.cos(decl) * math.cos(hour))))
+        el = 90 - math.degrees(zenith)
+        te = math.tan(math.radians(el))
+        if el > 85:
+            r = 0.0
+        elif el > 5:
+            r = 58.1 / te - 0.07 / te ** 3 + 0.000086 / te ** 5
+        elif el > -0.575:
+            r = 1735 + el * (-518.2 + el * (103.4 + el * (-12.79 + el * 0.711)))
+        else:
+            r = -20.772 / te
+        c = (math.sin(lat) * math.cos(zenith) - math.sin(decl)) / (math.cos(lat) * math.sin(zenith))
+        a = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+        az = (a + 180) % 360 if hour > 0 else (540 - a) % 360
+        out.append((az, el + r / 3600, el))
+    return np.array(out)
 
-    times = pd.DatetimeIndex([dt.datetime.fromisoformat(e["time_local"]) for e in entries])
-    pos = pvlib.solarposition.get_solarposition(times, scene.site.latitude_deg, scene.site.longitude_deg,
-                                                altitude=scene.site.elevation_m, method="nrel_numpy")
-    az, el = np.radians(pos["azimuth"].to_numpy()), np.radians(pos["apparent_elevation"].to_numpy())
-    return np.stack([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)], axis=1)
+
+def enu(az_deg, el_deg):
+    az, el = np.radians(az_deg), np.radians(el_deg)
+    return np.stack([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)], axis=-1)
+
+
+#: the two algorithms' stated accuracies: Meeus' low-accuracy sun, 0.01 deg in longitude, with
+#: Smart's series for the equation of time as NOAA writes it, good to a few seconds of time (a
+#: second is 0.0042 deg of hour angle): 0.02 deg in all; the SPA 0.0003 deg. A clock a minute off
+#: moves the sun 0.25 deg
+GEOMETRIC_DEG = 0.02
+#: and two refraction formulas at standard conditions (NOAA's, and the SPA's with its pressure
+#: and temperature): within 0.005 deg above 5 deg of elevation, 0.02 deg down to the horizon
+REFRACTION_DEG = {5.0: 0.005, 0.0: 0.02}
+
+
+def assert_where_noaa_puts_the_sun(entries, scene):
+    """Each entry's apparent sun direction within the two algorithms' tolerance of NOAA's
+    (below the horizon, where the refraction formulas part, not compared)."""
+    times = [dt.datetime.fromisoformat(e["time_local"]) for e in entries]
+    noaa = noaa_sun(times, scene.site.latitude_deg, scene.site.longitude_deg)
+    ours = np.array([e["sun_direction_enu"] for e in entries])
+    angle = angles_deg(ours, enu(noaa[:, 0], noaa[:, 1]))
+    el = noaa[:, 1]
+    high, low = el > 5.0, (el > 0.0) & (el <= 5.0)
+    assert high.sum() >= 3
+    assert angle[high].max() < GEOMETRIC_DEG + REFRACTION_DEG[5.0], angle[high].max()
+    assert not low.any() or angle[low].max() < GEOMETRIC_DEG + REFRACTION_DEG[0.0], angle[low].max()
 
 
 def angles_deg(a, b):
@@ -66,6 +134,28 @@ def angles_deg(a, b):
     a = a / np.linalg.norm(a, axis=1, keepdims=True)
     b = b / np.linalg.norm(b, axis=1, keepdims=True)
     return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b)))
+
+
+@pytest.mark.parametrize("latitude, longitude, day", [(37.9715, 23.7267, "2026-06-21"), (37.9715, 23.7267, "2026-12-21"),
+                                                      (-33.86, 151.21, "2026-03-20"), (64.15, -21.94, "2026-06-21"),
+                                                      (0.0, -78.5, "2030-09-23")])
+def test_the_sun_is_where_noaa_s_formulas_put_it(latitude, longitude, day):
+    """meshprep's sun (the SPA) against NOAA's formulas over a whole day every 7 minutes:
+    the true (unrefracted) position within the two algorithms' stated accuracies, the
+    apparent one within those and the refraction formulas' difference."""
+    import pandas as pd
+
+    from meshprep.sky.ephemeris import sun_positions
+
+    times = pd.date_range(day, periods=24 * 60 // 7, freq="7min", tz="UTC")
+    ours = sun_positions(times, latitude, longitude, 100.0)
+    noaa = noaa_sun([t.to_pydatetime() for t in times], latitude, longitude)
+    up = noaa[:, 2] > 0.0
+    true = angles_deg(enu(ours["azimuth_deg"], ours["true_elevation_deg"]), enu(noaa[:, 0], noaa[:, 2]))
+    assert up.sum() > 20 and true[up].max() < GEOMETRIC_DEG, true[up].max()
+    high = noaa[:, 1] > 5.0
+    apparent = angles_deg(ours["direction"], enu(noaa[:, 0], noaa[:, 1]))
+    assert apparent[high].max() < GEOMETRIC_DEG + REFRACTION_DEG[5.0], apparent[high].max()
 
 
 def test_the_clear_sky_at_the_zenith_is_preetham_s_formula():
@@ -95,9 +185,8 @@ def test_a_scene_without_probes_gets_its_day_from_the_ephemeris_and_the_model(sm
     entries = lapse["entries"]
     assert report["sun_direction_source"] == "spa" and report["sun_direction_reason"] == "no probes"
     assert {e["sources"]["sky"] for e in entries} == {"model"} and {e["sources"]["sun_irradiance"] for e in entries} == {"model"}
-    # the sun within 0.01 deg of pvlib's SPA at every entry
-    ours = np.array([e["sun_direction_enu"] for e in entries])
-    assert angles_deg(ours, pvlib_directions(entries, scene)).max() < 0.01
+    # the sun where NOAA's formulas put it, at every entry
+    assert_where_noaa_puts_the_sun(entries, scene)
     # from sunrise to sunset: the apparent centre on the horizon, the true one about 0.57 deg
     # below it (refraction there); pvlib at minute resolution
     rise, sets = sunrise_sunset(scene.site.date, scene.site.tz, scene.site.latitude_deg, scene.site.longitude_deg,
@@ -117,8 +206,7 @@ def test_three_probes_give_the_ephemeris_sun_and_a_day_continuous_at_each_probe(
     entries = out["lapse"]["entries"]
     assert report["sun_direction_source"] == "spa"
     assert "visible in 3 of 3 probes" in report["sun_direction_reason"]
-    ours = np.array([e["sun_direction_enu"] for e in entries])
-    assert angles_deg(ours, pvlib_directions(entries, scene)).max() < 0.01
+    assert_where_noaa_puts_the_sun(entries, scene)
     # the day is the whole sunlit day, not the probes' 09:00-15:00
     assert entries[0]["time_local"][11:13] in ("05", "06") and entries[-1]["time_local"][11:13] in ("20", "21")
     # at each probe the day's light is the probe's own; just before and after, nearly so
@@ -151,8 +239,7 @@ def test_probes_of_another_day_are_matched_by_the_sun_s_zenith_angle(small_scene
     entries = out["lapse"]["entries"]
     assert report["sun_direction_source"] == "spa" and "2026-06-21" in report["sun_direction_reason"]
     assert all(e["time_local"].startswith("2026-12-21") for e in entries)
-    ours = np.array([e["sun_direction_enu"] for e in entries])
-    assert angles_deg(ours, pvlib_directions(entries, scene)).max() < 0.01
+    assert_where_noaa_puts_the_sun(entries, scene)
     # a winter day at 38 deg N: about 9.6 h of sun, the sun no higher than 28.6 deg
     hours = (dt.datetime.fromisoformat(entries[-1]["time_local"]) - dt.datetime.fromisoformat(entries[0]["time_local"]))
     assert 9.3 < hours.total_seconds() / 3600 < 9.9

@@ -47,9 +47,23 @@ def test_the_memory_limit_setting_is_checked(monkeypatch):
     monkeypatch.setenv("MESHPREP_MEMORY_GB", "-1")
     with pytest.raises(InputError, match="must be above 0"):
         memory_limit()
+    monkeypatch.setenv("MESHPREP_MEMORY_GB", "1.5")
+    assert memory_limit() == 3 * 2**29  # exactly the setting, in bytes
     monkeypatch.delenv("MESHPREP_MEMORY_GB")
-    free = memory_limit()
-    assert free is None or free > 2**20
+    # without it, the memory available now: as psutil (a dependency of dask.distributed) reads
+    # it, within what other processes may take or free between the two readings
+    import psutil
+
+    free, available = memory_limit(), psutil.virtual_memory().available
+    assert free is not None and abs(free - available) < 0.05 * available, (free, available)
+    # and the line it reads is MemAvailable (in kB), not the total or the free memory
+    import io
+
+    import meshprep.infra.limits as limits
+
+    meminfo = "MemTotal:       16000000 kB\nMemFree:         1000000 kB\nMemAvailable:    5000000 kB\n"
+    monkeypatch.setattr(limits, "open", lambda *a, **k: io.StringIO(meminfo), raising=False)
+    assert memory_limit() == 5_000_000 * 1024
 
 
 def test_window_and_image_pixels_beyond_the_limit_are_refused(small_scene, tmp_path, monkeypatch):

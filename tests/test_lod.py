@@ -32,6 +32,17 @@ def grid(n, size, offset, noise=0.0, rng=None):
     return Mesh(V, F, np.full((len(V), 3), 0.5, np.float32))
 
 
+def rough_wall(rng):
+    """A noisy wall 300 m away (12,800 faces, one band, a bound of 58 mm) with 1 % of its
+    vertices pushed 0.1 m out or in: spikes of little area, which meshoptimizer's quadric
+    error lets go (its raw output lies up to 1.5x the bound away), so only the measure keeps
+    the bound here — a test on it fails when the measure does."""
+    wall = grid(80, 40.0, 300.0, noise=0.002, rng=rng)
+    spike = rng.random(wall.n_verts) < 0.01
+    wall.vertices[spike, 0] += 0.1 * rng.choice([-1.0, 1.0], int(spike.sum()))
+    return wall
+
+
 def one_sided_distance(V_a, F_a, V_b, F_b, n=100_000, rng=None):
     """The largest distance [m] from dense samples of surface a (its vertices and ``n``
     points on its faces) to surface b: pymeshlab's sampled Hausdorff distance, another
@@ -72,10 +83,15 @@ def test_tetrahedron_simplifies_to_itself():
     assert out.n_faces == 4 and np.allclose(np.sort(out.vertices, 0), np.sort(V, 0))
 
 
-def test_flat_noisy_wall_far_away_is_reduced_within_its_bound(rng):
-    wall = grid(80, 40.0, 300.0, noise=0.002, rng=rng)
+def test_a_rough_wall_far_away_is_reduced_within_its_bound(rng):
+    wall = rough_wall(rng)
     out, face_src, vert_map, rep = lod(wall, BOX, [WINDOW])
     assert out.n_faces < 0.5 * wall.n_faces
+    # the bound binds: meshoptimizer alone, at the same target, lies beyond it
+    raw, _, _, raw_rep = lod(wall, BOX, [WINDOW], enforce=False)
+    bound = raw_rep["bands"][-1]["target_error_m"]
+    assert max(one_sided_distance(wall.vertices, wall.faces, raw.vertices, raw.faces),
+               one_sided_distance(raw.vertices, raw.faces, wall.vertices, wall.faces)) > 1.2 * bound
     # each band's two-sided distance, re-measured: the input band against its output faces
     # (an output face's band is its source face's) and back
     limits = np.array([b["distance_m"][0] for b in rep["bands"]] + [np.inf])
@@ -100,8 +116,9 @@ def test_tiles_simplify_alike_on_any_thread_count_without_cracks(rng):
     second pass simplifies the seams), the bound met (re-measured), and the same faces on 1
     and 2 threads. Tiles this small against a reduction this large (30x) leave the seam
     pieces small (a piece holds as many output faces as a tile's input became, its border
-    locked): measured 1,744 and 924 triangles against 426 for one tile."""
-    wall = grid(80, 40.0, 300.0, noise=0.002, rng=rng)  # 12,800 faces, one band
+    locked): on the smooth wall of the rough one (no spikes) 1,744 and 924 triangles against
+    426 for one tile. The spikes make the bound bind (:func:`rough_wall`)."""
+    wall = rough_wall(rng)  # 12,800 faces, one band
     runs = {}
     for threads, max_faces in ((1, 600), (2, 600), (2, 2000), (2, 10**6)):
         out, _, vert_map, rep = lod(wall, BOX, [WINDOW], threads=threads, max_faces=max_faces)
@@ -116,8 +133,8 @@ def test_tiles_simplify_alike_on_any_thread_count_without_cracks(rng):
         border = vert_map[boundary_edges(wall.faces)]
         assert (border >= 0).all()
         assert all(tuple(sorted(e)) in keep for e in border.tolist())  # the border, edge for edge
-    assert whole.n_faces < 0.04 * wall.n_faces and few.n_faces < 0.08 * wall.n_faces, (few.n_faces, whole.n_faces)
-    assert tiled.n_faces < 0.15 * wall.n_faces, tiled.n_faces
+    assert whole.n_faces < 0.25 * wall.n_faces and few.n_faces < 0.15 * wall.n_faces, (few.n_faces, whole.n_faces)
+    assert tiled.n_faces < 0.2 * wall.n_faces, tiled.n_faces
     seam = band_few["seam_pass"]
     assert seam["pieces"] >= 2 and seam["faces_out"] < 0.95 * seam["faces_in"], seam
     bound = band["target_error_m"]

@@ -57,3 +57,59 @@ def test_sun_irradiance_realistic_and_reddening():
 def test_direction_round_trip(az, el):
     a, e = direction_to_azel(sun_direction(az, el))
     assert a == pytest.approx(az) and e == pytest.approx(el)
+
+
+# Preetham, Shirley & Smits, "A Practical Analytic Model for Daylight" (SIGGRAPH 1999),
+# appendix A.2, typed here from the paper: the Perez coefficients A..E of Y, x and y as
+# (factor of T, constant), and the zenith chromaticity polynomials
+PAPER_PEREZ = {
+    "Y": ((0.1787, -1.4630), (-0.3554, 0.4275), (-0.0227, 5.3251), (0.1206, -2.5771), (-0.0670, 0.3703)),
+    "x": ((-0.0193, -0.2592), (-0.0665, 0.0008), (-0.0004, 0.2125), (-0.0641, -0.8989), (-0.0033, 0.0452)),
+    "y": ((-0.0167, -0.2608), (-0.0950, 0.0092), (-0.0079, 0.2102), (-0.0441, -1.6537), (-0.0109, 0.0529)),
+}
+PAPER_ZENITH_X = ((0.00166, -0.00375, 0.00209, 0.0), (-0.02903, 0.06377, -0.03202, 0.00394),
+                  (0.11693, -0.21196, 0.06052, 0.25886))
+PAPER_ZENITH_Y = ((0.00275, -0.00610, 0.00317, 0.0), (-0.04214, 0.08970, -0.04153, 0.00516),
+                  (0.15346, -0.26756, 0.06670, 0.26688))
+# linear sRGB (Rec. 709 primaries, D65) to CIE XYZ, IEC 61966-2-1
+SRGB_TO_XYZ = np.array([[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750],
+                        [0.0193339, 0.1191920, 0.9503041]])
+
+
+def paper_sky(theta, gamma, theta_s, T):
+    """Y [cd/m²], x, y of the sky at zenith angle ``theta`` and angle ``gamma`` from the sun
+    (arrays), the sun at zenith angle ``theta_s``, turbidity ``T``: the paper's formulas."""
+    def F(th, ga, c):
+        A, B, C, D, E = (a * T + b for a, b in c)
+        return (1 + A * np.exp(B / np.cos(th))) * (1 + C * np.exp(D * ga) + E * np.cos(ga) ** 2)
+
+    chi = (4 / 9 - T / 120) * (np.pi - 2 * theta_s)
+    zenith = {"Y": ((4.0453 * T - 4.9710) * np.tan(chi) - 0.2155 * T + 2.4192) * 1000.0}
+    powers = np.array([theta_s ** 3, theta_s ** 2, theta_s, 1.0])
+    for name, table in (("x", PAPER_ZENITH_X), ("y", PAPER_ZENITH_Y)):
+        zenith[name] = np.array([T * T, T, 1.0]) @ np.array(table) @ powers
+    return {k: zenith[k] * F(theta, gamma, PAPER_PEREZ[k]) / F(0.0, theta_s, PAPER_PEREZ[k]) for k in zenith}
+
+
+@pytest.mark.parametrize("T", [2.0, 3.0, 5.0, 8.0])
+def test_the_whole_dome_is_the_published_model(T):
+    """meshprep's sky everywhere on the dome (every 4 deg of azimuth, 1 to 89 deg of
+    elevation) at five sun elevations, against the paper's luminance distribution and
+    chromaticity computed here: the luminance within 1e-5 of the formula, the chromaticity
+    within 1e-5 (the radiance converted back to XYZ with the sRGB standard's matrix)."""
+    az, el = np.meshgrid(np.arange(0.0, 360.0, 4.0), np.arange(1.0, 90.0, 4.0), indexing="ij")
+    dirs = _dir(az.ravel(), el.ravel())
+    for sun_az, sun_el in ((130.0, 5.0), (150.0, 20.0), (180.0, 45.0), (220.0, 70.0), (10.0, 88.0)):
+        sun = _dir(sun_az, sun_el)
+        rgb = preetham_sky(dirs, sun, T)
+        XYZ = rgb @ SRGB_TO_XYZ.T * EFFICACY
+        theta = np.arccos(dirs[:, 2])
+        gamma = np.arccos(np.clip(dirs @ sun, -1, 1))
+        want = paper_sky(theta, gamma, np.radians(90.0 - sun_el), T)
+        inside = (rgb > 0).all(axis=1)  # colours outside the sRGB gamut are clipped: chromaticity not kept
+        assert inside.mean() > 0.97, (T, sun_el, inside.mean())
+        Y = XYZ[:, 1]
+        s = XYZ.sum(axis=1)
+        assert np.abs(Y[inside] / want["Y"][inside] - 1).max() < 1e-5, (T, sun_el)
+        assert np.abs(XYZ[inside, 0] / s[inside] - want["x"][inside]).max() < 1e-5, (T, sun_el)
+        assert np.abs(XYZ[inside, 1] / s[inside] - want["y"][inside]).max() < 1e-5, (T, sun_el)

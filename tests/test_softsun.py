@@ -24,7 +24,9 @@ from meshprep.runtime.evaluate import (
 from meshprep.runtime.shaders import HEADERS
 
 H = 3.0
-R = 0.5 * math.radians(softsun.SUN_DIAMETER_DEG)
+#: the sun's mean apparent radius: 959.63 arcsec at 1 au (Allen's Astrophysical Quantities, 4th ed.,
+#: 14.7), a diameter of 0.533 deg (0.524 to 0.542 over the year) — the literature's, not the code's
+R = math.radians(959.63 / 3600)
 ELEVATIONS = (15.0, 30.0, 50.0)
 
 
@@ -42,7 +44,8 @@ def test_the_disc_pattern_is_even_and_centred():
     d = softsun.disc_directions(np.array([south(30.0), [0.0, 0.0, 1.0]]), 16)
     assert d.shape == (16, 2, 3) and np.allclose(np.linalg.norm(d, axis=2), 1)
     angle = np.degrees(np.arccos(np.clip(d @ np.array([south(30.0), [0.0, 0.0, 1.0]]).T, -1, 1)))
-    assert angle[:, 0, 0].max() < softsun.SUN_DIAMETER_DEG / 2 and angle[:, 1, 1].max() < softsun.SUN_DIAMETER_DEG / 2
+    assert angle[:, 0, 0].max() < math.degrees(R) and angle[:, 1, 1].max() < math.degrees(R)
+    assert angle[:, 0, 0].max() > 0.8 * math.degrees(R)  # the pattern fills the disc: not a smaller sun
 
 
 def test_the_edge_share_is_a_disc_segment():

@@ -22,7 +22,10 @@ RHO = 0.6
 def test_one_bounce_off_a_lit_wall_is_the_view_factor():
     """A floor beside a 3 m wall (100 m long), the wall lit (unit direct light), the floor
     not: after one bounce a floor point x from the wall receives rho F(x) with the view factor
-    of a differential horizontal element to the wall, F = (1 - x / sqrt(x^2 + H^2)) / 2."""
+    of a differential horizontal element to the wall, F = (1 - x / sqrt(x^2 + H^2)) / 2.
+    Per vertex the ray noise is a few per cent; the brightness is held by the least-squares
+    scale of the bounced light onto rho F over the 741 floor vertices, within 0.5 % (seen:
+    spread 0.08 % over seeds 0-9, mean 0.00 %; the wall's ends, 30 m past them, below that)."""
     wall = grid([-50, 0, 0], [0, 0, WALL_H], [100, 0, 0], 3, 50)  # normal +y (checked below); lit uniformly
     floor = grid([-50, 0, 0], [100, 0, 0], [0, 12, 0], 50, 48)  # normal +z, y from 0 to 12
     mesh = concatenate([wall, floor])
@@ -32,7 +35,7 @@ def test_one_bounce_off_a_lit_wall_is_the_view_factor():
     albedo = np.full((mesh.n_verts, 3), RHO)
     rays = EmbreeRays([mesh], 2)
     try:
-        _, _, M = sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, transfer_rays=4096, bounces=1,
+        _, _, M = sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, transfer_rays=1024, bounces=1,
                               keep_matrix=True, block=1024)
     finally:
         rays.close()
@@ -45,6 +48,8 @@ def test_one_bounce_off_a_lit_wall_is_the_view_factor():
     analytic = RHO * 0.5 * (1 - x / np.hypot(x, WALL_H))
     err = np.abs(G[sel] - analytic)
     assert err.max() < 0.02 * RHO and err.mean() < 0.005 * RHO, (err.max(), err.mean())
+    scale = float(G[sel] @ analytic) / float(analytic @ analytic)  # a brightness error shows here
+    assert abs(scale - 1) < 0.005, scale
     # the wall receives nothing back from the unlit floor (and the floor's rays never reach the floor)
     assert np.abs(G[:nw]).max() == 0.0
 

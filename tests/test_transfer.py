@@ -83,3 +83,90 @@ def test_closed_box_sees_no_sky_and_open_box_converges():
 def test_order_2_has_nine_coefficients():
     T, rep = _run(_plane(4, 4.0), order=2, rays=64)
     assert T.shape[1] == 9 and rep["sh_order"] == 2
+
+
+# a non-grey albedo: the bounces use its Rec. 709 luminance (written out here, not imported)
+SPHERE_RGB = np.array([0.3, 0.8, 0.5])
+SPHERE_RHO = float(SPHERE_RGB @ [0.2126, 0.7152, 0.0722])
+
+
+def _inside_of_sphere(subdivisions=3, cap_cos=None):
+    """The inside of the unit icosphere (faces turned inward), less the faces whose centres
+    lie in the cap z / r > ``cap_cos`` where given; the mesh, its normals, the closed sphere."""
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+    keep = np.ones(len(sphere.faces), bool)
+    if cap_cos is not None:
+        keep = sphere.triangles_center[:, 2] / np.linalg.norm(sphere.triangles_center, axis=1) < cap_cos
+    mesh, _, _ = Mesh(sphere.vertices, sphere.faces[keep][:, ::-1]).submesh(np.ones(int(keep.sum()), bool))
+    N = vertex_normals(mesh.vertices, mesh.faces)
+    assert (np.einsum("ij,ij->i", N, mesh.vertices) < -0.9).all()  # pointing in
+    return mesh, N, sphere
+
+
+def test_inside_a_closed_sphere_each_bounce_is_the_albedo_times_the_last():
+    """Every ray from inside a closed sphere meets its inside: the form factor to the whole
+    sphere is 1, and a bounce of a uniform light (the direct term D = 1) is exactly rho times
+    it — each row of the bounce matrix M sums to rho (barycentric weights times the hit's
+    albedo luminance over the ray count). Pins M as sh_transfer builds it and its
+    application (M @, sunbounce.bounced) for bounces 1..4, to floating point."""
+    from meshprep.bake.sunbounce import bounced
+
+    mesh, N, _ = _inside_of_sphere()
+    rays = EmbreeRays([mesh], 2)
+    try:
+        T, rep, M = sh_transfer(mesh.vertices, N, mesh.faces, np.tile(SPHERE_RGB, (mesh.n_verts, 1)), rays,
+                                transfer_rays=64, bounces=4, keep_matrix=True)
+    finally:
+        rays.close()
+    assert rep["sky_fraction"] == 0.0 and rep["back_face_fraction"] == 0.0 and np.abs(T).max() == 0
+    assert M.shape == (mesh.n_verts, mesh.n_verts) and M.nnz > 0 and M.min() >= 0
+    D = np.ones((mesh.n_verts, 1))
+    prev, last = D, np.zeros_like(D)
+    for k in range(1, 5):
+        prev = M @ prev
+        assert np.allclose(prev, SPHERE_RHO**k, rtol=1e-12, atol=0), (k, np.abs(prev / SPHERE_RHO**k - 1).max())
+        G = bounced(M, D, k)
+        assert np.allclose(G - last, SPHERE_RHO**k, rtol=1e-12, atol=0), (k, np.abs((G - last) / SPHERE_RHO**k - 1).max())
+        last = G
+
+
+def test_inside_an_open_sphere_each_bounce_gathers_the_area_mean_of_the_last():
+    """sh_transfer's own bounce loop, bounce by bounce, on the inside of a sphere with a
+    cap-shaped opening (about 10 % of its area). From any point of a sphere an element dA of
+    it has the form factor dA / A (both cosines are r / 2R): a vertex gathers rho times the
+    area mean of the previous bounce over the whole sphere, the opening contributing nothing
+    — rho (1 - f) times its area mean over the mesh, f the share of rays leaving through the
+    opening (the report's sky fraction). Bounce k is the total with k bounces less the total
+    with k - 1 (the same seed casts the same rays). The vertices' mean of every bounce k =
+    1..4 is held to that at 5e-4 (seen: 1e-4 over seeds 0-7; the form factor is exact for the
+    sphere, what is left is the ray noise and the facets); and the total with four bounces is
+    the first pass plus sum_k M^k T0, all four coefficients."""
+    from meshprep.bake.sunbounce import bounced
+
+    mesh, N, sphere = _inside_of_sphere(cap_cos=0.8)
+    faces_area = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).area_faces
+    area = np.zeros(mesh.n_verts)  # a vertex's share of the surface: integrates the barycentric interpolant
+    np.add.at(area, mesh.faces.reshape(-1), np.repeat(faces_area / 3, 3))
+    albedo = np.tile(SPHERE_RGB, (mesh.n_verts, 1))
+    rays = EmbreeRays([mesh], 2)
+    try:
+        totals = [sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, transfer_rays=256, bounces=b)[0]
+                  for b in range(4)]
+        T4, rep, M = sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, transfer_rays=256, bounces=4,
+                                 keep_matrix=True)
+        totals.append(T4)
+    finally:
+        rays.close()
+    f = rep["sky_fraction"]
+    assert rep["back_face_fraction"] == 0.0
+    # the first pass: the opening's form factor is its share of the sphere's area (facets and noise: 1 %)
+    assert f == pytest.approx(1 - faces_area.sum() / sphere.area, rel=0.03)
+    assert totals[0][:, 0].mean() == pytest.approx(math.pi * C0 * f, rel=1e-5)
+    per_bounce = [totals[0][:, 0].astype(np.float64)] + [totals[k][:, 0].astype(np.float64) - totals[k - 1][:, 0]
+                                                         for k in range(1, 5)]
+    gather = SPHERE_RHO * (1 - f)
+    for k in range(1, 5):
+        expected = gather * (area @ per_bounce[k - 1]) / area.sum()
+        assert per_bounce[k].mean() == pytest.approx(expected, rel=5e-4), (k, per_bounce[k].mean() / expected - 1)
+    T0 = totals[0].astype(np.float64)
+    assert np.allclose(T4, T0 + bounced(M, T0, 4), rtol=0, atol=1e-6)
