@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from distributed.diagnostics.plugin import SchedulerPlugin
 
 from meshprep.bake import tasks as bake_tasks
 from meshprep.infra.errors import InputError
@@ -49,6 +50,79 @@ def single(occluders, V, N, L):
         rays.close()
 
 
+# -- a worker killed while it runs the stage's tasks -----------------------------------------------
+
+class _Runs(SchedulerPlugin):
+    """A scheduler plugin: each task of the named functions' transitions, (state, worker) (the
+    worker it is sent to as it goes to processing, the one holding it as it goes to memory)."""
+
+    name = "meshprep-test-runs"
+
+    def __init__(self, scheduler, names):
+        self.scheduler, self.prefixes, self.runs = scheduler, tuple(f"{n}-" for n in names), {}
+
+    def transition(self, key, start, finish, *args, **kwargs):
+        if not str(key).startswith(self.prefixes):
+            return
+        ts = self.scheduler.tasks.get(key)
+        worker = None
+        if ts is not None and finish == "processing" and ts.processing_on is not None:
+            worker = ts.processing_on.address
+        elif ts is not None and finish == "memory" and ts.who_has:
+            worker = next(iter(ts.who_has)).address
+        self.runs.setdefault(key, []).append((finish, worker))
+
+
+def _watch(names, dask_scheduler):
+    dask_scheduler.add_plugin(_Runs(dask_scheduler, names), name=_Runs.name)
+
+
+def _kill_a_busy_worker(names, dask_scheduler):
+    """On the scheduler, between two of its events: the process of a worker that has tasks of the
+    named functions in processing killed; (its address, those keys), or None where no worker has."""
+    prefixes = tuple(f"{n}-" for n in names)
+    for ws in dask_scheduler.workers.values():
+        keys = sorted(str(ts.key) for ts in ws.processing if str(ts.key).startswith(prefixes))
+        if keys:
+            os.kill(ws.pid, signal.SIGKILL)
+            return ws.address, keys
+    return None
+
+
+def _runs(dask_scheduler):
+    return dask_scheduler.plugins[_Runs.name].runs
+
+
+class KillABusyWorker:
+    """A stage's progress callback: at the first call where a worker is processing tasks of the
+    named functions (the stage's), that worker's process is killed and the keys it held kept
+    (``lost``); :meth:`check` asserts that each of them ran again on another worker and completed
+    there. ``calls``: how many times the stage called it."""
+
+    def __init__(self, client, *names):
+        self.client, self.names = client, names
+        self.victim, self.lost, self.calls = None, [], 0
+        client.run_on_scheduler(_watch, names)
+
+    def __call__(self, *_):
+        self.calls += 1
+        if self.victim is None:
+            hit = self.client.run_on_scheduler(_kill_a_busy_worker, self.names)
+            if hit is not None:
+                self.victim, self.lost = hit
+
+    def check(self):
+        assert self.lost, f"no worker was killed while it processed tasks of {self.names}"
+        runs = self.client.run_on_scheduler(_runs)
+        for key in self.lost:
+            story = runs.get(key, [])
+            assert ("processing", self.victim) in story, (key, story)
+            after = story[story.index(("processing", self.victim)) + 1:]
+            done = [w for state, w in after if state == "memory" and w != self.victim]
+            again = [w for state, w in after if state == "processing" and w != self.victim]
+            assert done and done[-1] in again, f"{key}, lost with {self.victim}, did not run again elsewhere: {story}"
+
+
 def test_a_local_cluster_gives_the_single_process_bits(occluders):
     from meshprep.infra import cluster
 
@@ -72,20 +146,9 @@ def test_a_worker_killed_mid_stage_changes_nothing(occluders):
     V, N, L = receivers(occluders[0])
     want, _ = single(occluders, V, N, L)
     with cluster.Cluster("local:2") as c:
-        pids = c.client.run(os.getpid)
-        victim = sorted(pids.values())[0]
-        killed = []
-
-        def kill_at_the_first_result():  # the stage's progress callback: the other tasks still to come
-            if not killed:
-                os.kill(victim, signal.SIGKILL)
-                killed.append(time.perf_counter())
-
-        got, _ = bake_tasks.shadow_bits(c, V, N, L, list(occluders), progress=kill_at_the_first_result, block=1000)
-        done = time.perf_counter()
-        after = c.client.run(os.getpid, on_error="ignore")  # the live workers (the dead one may still be listed)
-    assert killed and killed[0] < done  # killed before the stage finished
-    assert victim not in after.values()  # that process is gone (its tasks ran elsewhere or again)
+        kill = KillABusyWorker(c.client, "_shadow_task")  # at the first result: the other tasks still to come
+        got, _ = bake_tasks.shadow_bits(c, V, N, L, list(occluders), progress=kill, block=1000)
+        kill.check()  # the tasks the killed worker held ran again on another and completed
     assert np.array_equal(got, want)
 
 
@@ -221,17 +284,9 @@ def test_a_worker_killed_mid_cull_changes_nothing(cull_case):
 
     scene, mesh, occ, kw, want = cull_case
     with cluster.Cluster("local:2") as c:
-        victim = sorted(c.client.run(os.getpid).values())[0]
-        killed = []
-
-        def kill_at_the_first_result(n=1):
-            if not killed:
-                os.kill(victim, signal.SIGKILL)
-                killed.append(True)
-
-        got = cull(mesh, scene.room, scene.windows, occ, cluster=c, progress=kill_at_the_first_result, **kw)
-        after = c.client.run(os.getpid, on_error="ignore")
-    assert killed and victim not in after.values()
+        kill = KillABusyWorker(c.client, "_cull_task")
+        got = cull(mesh, scene.room, scene.windows, occ, cluster=c, progress=kill, **kw)
+        kill.check()
     assert np.array_equal(got.kept, want.kept) and np.array_equal(got.hits, want.hits)
 
 
@@ -256,21 +311,13 @@ def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
         got, _, _, _ = lod(wall, BOX, [WINDOW], threads=1, max_faces=600, tasks=runner)
         report = runner.report()
         assert report["tasks"] == band["tiles"] + band["seam_pass"]["pieces"]
-        victim = sorted(c.client.run(os.getpid).values())[0]
-        done = []
-
-        def kill_after_the_first_task():
-            if not done:
-                os.kill(victim, signal.SIGKILL)
-            done.append(1)
-
-        again, _, _, _ = lod(wall, BOX, [WINDOW], threads=1, max_faces=600,
-                             tasks=PieceTasks(c, kill_after_the_first_task))
-        assert victim not in c.client.run(os.getpid, on_error="ignore").values()
+        kill = KillABusyWorker(c.client, "_enforce_task")
+        again, _, _, _ = lod(wall, BOX, [WINDOW], threads=1, max_faces=600, tasks=PieceTasks(c, kill))
+        kill.check()
         tiled, _, _, _ = lod(wall, BOX, [WINDOW], enforce=False, threads=1, max_faces=600, tasks=PieceTasks(c))
     for out, ref in ((got, want), (again, want), (tiled, plain)):
         assert np.array_equal(out.faces, ref.faces) and np.array_equal(out.vertices, ref.vertices)
-    assert len(done) == report["tasks"]
+    assert kill.calls == report["tasks"]
 
 
 def test_the_sky_probes_on_a_cluster(small_scene, tmp_path):

@@ -105,8 +105,12 @@ def test_a_new_file_in_an_input_folder_is_not_an_overlap(tmp_path):
 def test_run_into_the_scene_folder_is_refused_and_deletes_nothing(scene, capfd):
     before = digest(scene)
     line = refused(capfd, ["run", scene / "scene.toml", "-o", scene], str(scene))
-    assert "not written by meshprep" in line
+    assert "was written by meshprep synth" in line  # the scene's own marker says which command wrote it
+    line = refused(capfd, ["run", scene / "scene.toml", "-o", scene, "--force"], str(scene))
+    assert "was written by meshprep synth" in line  # another command's folder: not even with --force
     # --force takes a foreign folder, but the sky stage's folder would still replace the probes
+    (scene / ".meshprep").unlink()
+    before = digest(scene)
     line = refused(capfd, ["run", scene / "scene.toml", "-o", scene, "--force"], "sky")
     assert "the scene's probes" in line
     line = refused(capfd, ["run", scene / "scene.toml", "-o", scene.parent / "elsewhere", "--report",

@@ -314,6 +314,9 @@ def load_scene(path):
         raise ManifestError(path, None, f"cannot read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ManifestError(path, None, f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ManifestError(path, None, "arrays or tables nested too deeply to read (a manifest needs a few "
+                            "levels)") from None
     return parse_scene(raw, path)
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from meshprep.core.mesh import Mesh, check_mesh, concatenate
-from meshprep.infra.atomic import atomic_path, write_bytes, write_text
+from meshprep.infra.atomic import atomic_path, atomic_paths
 from meshprep.infra.errors import MeshError
 
 #: metres per unit, for the manifest's ``[model] units``
@@ -275,19 +275,31 @@ def _glb_doc(path):
 def companion_files(path):
     """The files a mesh file names and that exist — an OBJ's MTL libraries and their atlases,
     a PLY's ``TextureFile``, a .gltf's buffers and images —, in the file's order: what a cache
-    key and the overlap check must see besides the mesh file itself."""
+    key and the overlap check must see besides the mesh file itself. Only regular files are
+    read to find them; a named path that exists but is not a regular file (a FIFO, a device,
+    a folder) is listed, unread, for the check to refuse."""
     import json
+    import os
+    import stat
     from urllib.parse import unquote
 
+    def regular(p):
+        try:
+            return stat.S_ISREG(os.stat(p).st_mode)
+        except OSError:
+            return False
+
     path = Path(path)
+    if not regular(path):
+        return []  # the check refuses it, or the reader says it is missing
     fmt = mesh_format(path)
     out = []
     try:
         if fmt == "OBJ":
             for lib in _lines_starting(path, "mtllib"):
                 mtl = path.parent / lib
-                if mtl.is_file():
-                    out.append(mtl)
+                out.append(mtl)
+                if regular(mtl):
                     out += [mtl.parent / _map_name(mtl.parent, r) for r in _lines_starting(mtl, "map_Kd")]
         elif fmt == "PLY":
             out = [path.parent / n for n in _ply_texture_files(path)]
@@ -297,9 +309,9 @@ def companion_files(path):
                 uri = (item or {}).get("uri")
                 if isinstance(uri, str) and not uri.startswith("data:"):
                     out.append(path.parent / unquote(uri))
-    except (OSError, ValueError, UnicodeDecodeError, MeshError, AttributeError, TypeError):
+    except (OSError, ValueError, UnicodeDecodeError, MeshError, AttributeError, TypeError, RecursionError):
         return []  # the reader says what is wrong with the file
-    return [p for p in dict.fromkeys(out) if p.is_file()]
+    return [p for p in dict.fromkeys(out) if os.path.exists(p)]
 
 
 def _gltf_images(path):
@@ -554,18 +566,21 @@ def write_ply(path, mesh, double=None):
     header += [f"element face {len(mesh.faces)}", "property list uchar int vertex_indices"]
     header += ["property int texnumber"] if textured else []
     header += ["end_header"]
-    for name, tex in zip(names, stored["textures"]):  # the atlases beside the file, their own bytes
-        write_bytes(Path(path).parent / name, tex.image_bytes()[0])
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        fh.write(("\n".join(header) + "\n").encode("ascii"))
-        fh.write(vert.tobytes())
-        fh.write(face.tobytes())
+    # the atlases beside the file, their own bytes, and the file: replaced together or not at all
+    with atomic_paths([Path(path)] + [Path(path).parent / n for n in names]) as (tmp, *atlas_tmps):
+        for t, tex in zip(atlas_tmps, stored["textures"]):
+            t.write_bytes(tex.image_bytes()[0])
+        with open(tmp, "wb") as fh:
+            fh.write(("\n".join(header) + "\n").encode("ascii"))
+            fh.write(vert.tobytes())
+            fh.write(face.tobytes())
 
 
 def _write_textured_obj(path, mesh, normals=None):
     """A textured mesh as OBJ + MTL: ``vt`` per vertex, one material per atlas (``map_Kd``, the
     atlases beside it in their own bytes, ``Kd`` the factor), faces grouped by ``usemtl``;
-    untextured faces under a material of their own (no map). Written atomically, each file."""
+    untextured faces under a material of their own (no map). Written atomically, the files
+    together: a failure replaces none of them."""
     path = Path(path)
     stored = _stored_texture(mesh)
     names = atlas_names(path, stored["textures"])
@@ -580,9 +595,6 @@ def _write_textured_obj(path, mesh, normals=None):
     for k, (name, tex) in enumerate(zip(names, stored["textures"])):
         lines += [f"newmtl atlas{k}", "Kd " + " ".join(f"{float(x):.6g}" for x in tex.factor), f"map_Kd {name}", ""]
     lines += ["newmtl untextured", "Kd 0.5 0.5 0.5", ""]
-    for name, tex in zip(names, stored["textures"]):
-        write_bytes(path.parent / name, tex.image_bytes()[0])
-    write_text(mtl, "\n".join(lines))
     V = np.asarray(mesh.vertices)
     out = [f"# meshprep: {mesh.n_verts} vertices, {mesh.n_faces} triangles, {len(names)} atlas(es)",
            f"mtllib {mtl.name}"]
@@ -598,7 +610,12 @@ def _write_textured_obj(path, mesh, normals=None):
             out += ["f %d/%d/%d %d/%d/%d %d/%d/%d" % (a, a, a, b, b, b, c, c, c) for a, b, c in F[fm == k]]
         else:
             out += ["f %d/%d %d/%d %d/%d" % (a, a, b, b, c, c) for a, b, c in F[fm == k]]
-    write_text(path, "\n".join(out) + "\n")
+    # the atlases, the MTL and the OBJ: replaced together or not at all
+    with atomic_paths([path, mtl] + [path.parent / n for n in names]) as (tmp, mtl_tmp, *atlas_tmps):
+        for t, tex in zip(atlas_tmps, stored["textures"]):
+            t.write_bytes(tex.image_bytes()[0])
+        mtl_tmp.write_text("\n".join(lines))
+        tmp.write_text("\n".join(out) + "\n")
 
 
 def write_obj(path, mesh, normals=None):

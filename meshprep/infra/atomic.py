@@ -5,6 +5,7 @@ the complete new one.
 """
 
 import contextlib
+import errno
 import os
 import shutil
 import tempfile
@@ -23,10 +24,29 @@ def _publish(tmp, path, mode):
     os.replace(tmp, path)
 
 
+#: what to do about a failed write, by its errno (the rest: choose another output path)
+_ADVICE = {errno.ENOSPC: "free space on that disk or choose another output path",
+           errno.EDQUOT: "free space within your disk quota or choose another output path",
+           errno.EACCES: "check that folder's permissions or choose another output path",
+           errno.EPERM: "check that folder's permissions or choose another output path",
+           errno.EROFS: "that file system is read-only; choose another output path",
+           errno.EFBIG: "the file is larger than this system lets a process write (ulimit -f); raise that limit "
+                        "or choose a smaller output",
+           errno.ENAMETOOLONG: "choose a shorter output path",
+           errno.ENOTDIR: "a part of that path is a file, not a folder; choose another output path"}
+
+
+def advice(exc):
+    """What to do about the ``OSError`` ``exc`` of a write, in words."""
+    return _ADVICE.get(getattr(exc, "errno", None), "choose another output path")
+
+
 @contextlib.contextmanager
-def write_errors(path):
+def write_errors(path, kept="nothing was replaced"):
     """Turn an ``OSError`` raised while writing ``path`` into a
-    :class:`~meshprep.infra.errors.WriteError` naming it and the reason (exit status 2, one line)."""
+    :class:`~meshprep.infra.errors.WriteError` naming it (the user's path, never a temporary
+    one), the reason (the system's words for its errno), what was kept (``kept``) and what to
+    do about it (exit status 2, one line)."""
     from meshprep.infra.errors import WriteError
 
     try:
@@ -35,8 +55,23 @@ def write_errors(path):
         raise
     except OSError as exc:
         reason = exc.strerror or str(exc)
-        raise WriteError(f"{path}: could not be written ({reason}); nothing was replaced — free space or "
-                         "choose another output path") from None
+        raise WriteError(f"{path}: could not be written ({reason}); {kept} — {advice(exc)}") from None
+
+
+def _make_parents(folder):
+    """Create ``folder`` and its missing parents; returns those created, outermost first."""
+    folder = Path(folder)
+    missing = [p for p in [folder, *folder.parents] if not p.exists()][::-1]
+    folder.mkdir(parents=True, exist_ok=True)
+    return missing
+
+
+def _remove_made(made):
+    """Remove the folders :func:`_make_parents` created, if still empty (a failed write leaves
+    no new folder behind)."""
+    for p in reversed(made):
+        with contextlib.suppress(OSError):
+            p.rmdir()
 
 
 @contextlib.contextmanager
@@ -46,20 +81,43 @@ def atomic_path(path):
     Parameters
     ----------
     path : str or Path
-        The final file name. Its folder is created if missing.
+        The final file name. Its folder is created if missing (and removed again, if the
+        write fails and it is still empty).
     """
-    path = Path(path)
-    with write_errors(path):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
+    with atomic_paths([path]) as (tmp,):
+        yield tmp
+
+
+@contextlib.contextmanager
+def atomic_paths(paths):
+    """Yield temporary paths beside each of ``paths``; once the block succeeds they are all
+    renamed into place, and if it fails none is: a file written with others (a mesh and its
+    atlases and MTL) is replaced only with the whole set. The folders made for them are
+    removed again on failure."""
+    paths = [Path(p) for p in paths]
+    tmps, made = [], []
     try:
-        with write_errors(path):
-            yield Path(tmp)
-            _publish(tmp, path, 0o666)
+        with write_errors(paths[0]):
+            for p in paths:
+                made += _make_parents(p.parent)
+                fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+                os.close(fd)
+                tmps.append(Path(tmp))
+        with write_errors(paths[0], "nothing was replaced" if len(paths) == 1 else
+                          f"none of its {len(paths)} files was replaced"):
+            yield tmps
+        done = 0
+        for tmp, p in zip(tmps, paths):
+            with write_errors(p, "nothing was replaced" if not done else
+                              f"{done} of the {len(paths)} files written with it were replaced: "
+                              f"{', '.join(q.name for q in paths[:done])}"):
+                _publish(tmp, p, 0o666)
+            done += 1
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        for tmp in tmps:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+        _remove_made(made)
         raise
 
 
@@ -86,8 +144,9 @@ def atomic_dir(path, overwrite=False):
         raise FileExistsError(f"{path} exists and is not a folder")
     if path.exists() and any(path.iterdir()) and not overwrite:
         raise FileExistsError(f"{path} exists and is not empty (pass --force to replace it)")
+    made = []
     with write_errors(path):
-        path.parent.mkdir(parents=True, exist_ok=True)
+        made = _make_parents(path.parent)
         tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
         with write_errors(path):
@@ -101,19 +160,22 @@ def atomic_dir(path, overwrite=False):
             _publish(tmp, path, 0o777)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _remove_made(made)
         raise
 
 
 @contextlib.contextmanager
-def output_dir(path, overwrite=False):
+def output_dir(path, overwrite=False, owner=None):
     """:func:`atomic_dir` for a stage's output folder, marked as meshprep's
-    (:data:`meshprep.infra.guard.MARKER`). An existing non-empty folder is replaced only when it
-    holds that marker or with ``overwrite`` (``--force``); else it is bad input
-    (:class:`~meshprep.infra.errors.InputError`), before any work."""
+    (:data:`meshprep.infra.guard.MARKER`, naming ``owner``, the command writing it). An
+    existing non-empty folder is replaced only when that command wrote it, or, holding no
+    marker, with ``overwrite`` (``--force``); else it is bad input
+    (:class:`~meshprep.infra.errors.InputError`), before any work
+    (:func:`~meshprep.infra.guard.check_replaceable`)."""
     from meshprep.infra.errors import InputError
     from meshprep.infra.guard import check_replaceable, write_marker
 
-    check_replaceable(path, overwrite)
+    check_replaceable(path, overwrite, owner=owner)
     target = atomic_dir(path, True)
     try:
         tmp = target.__enter__()
@@ -121,7 +183,7 @@ def output_dir(path, overwrite=False):
         raise InputError(str(exc)) from None
     try:
         yield Path(tmp)
-        write_marker(tmp)
+        write_marker(tmp, owner=owner)
     except BaseException as exc:
         target.__exit__(type(exc), exc, exc.__traceback__)
         raise

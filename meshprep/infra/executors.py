@@ -22,7 +22,9 @@ algorithm imports the scheduler:
 - ``workers``, ``spec`` and ``peak_memory_mb()`` for the report.
 """
 
+import os
 import threading
+import time
 from concurrent.futures import Future
 
 import numpy as np
@@ -87,17 +89,41 @@ class Threads(InProcess):
             self.pool = None
 
 
+#: how often a worker process looks whether its parent is still there [s]
+PARENT_CHECK_S = 0.5
+
+
+def _watch_parent(parent):
+    """Exit this worker process as soon as the process that started it (pid ``parent``) is
+    gone: a parent killed with SIGKILL cannot stop its pool, whose workers would otherwise wait
+    on its queue forever (each holding its share of a scene). Polls ``getppid``: a child whose
+    parent dies is handed to another (init or a subreaper), on every POSIX system."""
+    while True:
+        time.sleep(PARENT_CHECK_S)
+        if os.getppid() != parent:
+            os._exit(3)
+
+
+def _worker_start(parent, initializer):
+    threading.Thread(target=_watch_parent, args=(parent,), name="meshprep-parent-watch", daemon=True).start()
+    if initializer is not None:
+        initializer()
+
+
 class Processes(InProcess):
     """``n`` spawned worker processes (a fresh interpreter each: nothing inherited but what
-    ``initializer`` sets); tasks and their results travel pickled."""
+    ``initializer`` sets); tasks and their results travel pickled. Each worker exits within
+    :data:`PARENT_CHECK_S` of its parent's death, however the parent died
+    (:func:`_watch_parent`)."""
 
     def __init__(self, n, initializer=None):
+        import functools
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = max(int(n), 1)
         self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=initializer)
+                                        initializer=functools.partial(_worker_start, os.getpid(), initializer))
 
     def submit(self, fn, *args):
         return self.pool.submit(fn, *args)

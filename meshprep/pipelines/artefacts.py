@@ -350,14 +350,15 @@ KINDS = {k.name: k for k in [
 ]}
 
 
-def save(kind, obj, path, force=True):
+def save(kind, obj, path, force=True, owner=None):
     """Write ``obj`` as ``kind`` to ``path`` on the command line: a file atomically; a
-    folder kind into a fresh folder that replaces ``path`` once complete (``force``: replace
-    an existing non-empty folder; else that is an error before any work). Returns it as
-    stored."""
+    folder kind into a fresh folder that replaces ``path`` once complete, marked as written
+    by the command ``owner`` (``force``: replace an existing non-empty folder that holds no
+    marker; a folder another command wrote is refused; either before any work). Returns it
+    as stored."""
     k = KINDS[kind]
     if k.folder:
-        with output_dir(path, force) as tmp:
+        with output_dir(path, force, owner) as tmp:
             return k.save(obj, tmp)
     return k.save(obj, path)
 

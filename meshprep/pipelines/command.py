@@ -7,6 +7,7 @@ the command line into a call of :func:`run_command`; nothing here knows about cl
 import logging
 from pathlib import Path
 
+from meshprep.formats.meshio import companion_files
 from meshprep.infra.errors import InputError
 from meshprep.infra.progress import Silent
 from meshprep.pipelines import artefacts
@@ -64,6 +65,10 @@ class Resolver:
 
 
 def _load(port, value):
+    from meshprep.infra.guard import check_regular
+
+    for v in (value if port.multiple else [value]):
+        check_regular(v, port.cli or port.name)  # a FIFO would block the reader
     kind = KINDS[port.kind]
     if kind.load is None:
         raise InputError(f"{port.cli}: cannot be read from a file")
@@ -92,7 +97,7 @@ def check_outputs(stage, outputs, params):
         kind = KINDS[port.kind]
         p = Path(path)
         if kind.folder:
-            check_replaceable(p, force, what=port.cli)
+            check_replaceable(p, force, what=port.cli, owner=stage.name)
         else:
             kind.check_output(p, port.cli)
             if p.is_dir():
@@ -110,6 +115,9 @@ def input_paths(stage, inputs, scene, params):
             continue
         for p in (value if port.multiple else [value]):
             out.append((port.cli or port.name, p, KINDS[port.kind].folder))
+            if port.kind in MESH_KINDS:  # the files a mesh names: its MTL, atlases, buffers
+                out += [(f"{port.cli or port.name}: the file {Path(p).name} names", f, False)
+                        for f in companion_files(p)]
     if scene is not None:
         out.append(("the scene manifest", scene.path, False))
         for part in artefacts.SCENE_PARTS:
@@ -122,9 +130,34 @@ def input_paths(stage, inputs, scene, params):
 
 
 def output_paths(stage, outputs):
-    """Every path the command writes, as (label, path, is_folder)."""
-    return [(port.cli or port.name, outputs[port.name], KINDS[port.kind].folder)
-            for port in stage.writes if _given(outputs.get(port.name))]
+    """Every path the command writes, as (label, path, is_folder): each output, and the
+    files a mesh writer adds beside it (an OBJ's MTL; a textured mesh's atlases, by the glob
+    of their names, :data:`~meshprep.infra.guard.PATTERN`)."""
+    out = []
+    for port in stage.writes:
+        if not _given(outputs.get(port.name)):
+            continue
+        path, label = Path(outputs[port.name]), port.cli or port.name
+        out.append((label, path, KINDS[port.kind].folder))
+        if port.kind in MESH_KINDS:
+            out += mesh_writes(label, path)
+    return out
+
+
+#: the kinds of port that are mesh files (read with the files they name, written with theirs)
+MESH_KINDS = ("mesh", "mesh64", "meshes")
+
+
+def mesh_writes(label, path):
+    """The files a mesh writer may add beside ``path``: an OBJ's MTL and the atlases
+    (:func:`~meshprep.formats.meshio.atlas_names`: ``<stem>_atlas<k>.png`` or ``.jpg``)."""
+    from meshprep.infra.guard import PATTERN
+
+    path = Path(path)
+    out = [(f"{label} (its atlases)", path.parent / f"{path.stem}_atlas*", PATTERN)]
+    if path.suffix.lower() == ".obj":
+        out.append((f"{label} (its MTL)", path.with_suffix(".mtl"), False))
+    return out
 
 
 def run_command(stage, inputs, outputs, params, upstream_params=None, registry=None, progress=None,
@@ -185,7 +218,7 @@ def run_command(stage, inputs, outputs, params, upstream_params=None, registry=N
     for port in stage.writes:
         path = outputs.get(port.name)
         if _given(path) and made.get(port.name) is not None:
-            artefacts.save(port.kind, made[port.name], path, force=params.get("force", False))
+            artefacts.save(port.kind, made[port.name], path, force=params.get("force", False), owner=stage.name)
             written[port.name] = str(path)
     if written:
         report["output"] = next(iter(written.values()))
@@ -227,9 +260,13 @@ def synth(outdir, scale="small", seed=0, date=None, minutes=None, force=False, p
     params = stage.resolve({"scale": scale, "seed": seed, "date": date, "minutes": minutes, "force": force,
                             "textures": textures, "texel_mm": texel_mm})
     out = Path(outdir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        raise InputError(f"{out} exists and is not empty (pass --force to replace it)")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        if not force:
+            raise InputError(f"{out} exists and is not empty (pass --force to replace it)")
+        from meshprep.infra.guard import check_replaceable
+
+        check_replaceable(out, True, what="OUTDIR", owner="synth")  # never another command's folder
     outputs, report = stage.function({}, params, progress or Silent())
-    artefacts.save("folder", outputs["scene"], out, force=True)
+    artefacts.save("folder", outputs["scene"], out, force=True, owner="synth")
     report["output"] = str(outdir)
     return report

@@ -6,8 +6,10 @@ A stage's key (:func:`~meshprep.pipelines.registry.stage_key`) covers its name, 
 version, its parameters (those that change results: not the thread count) and, per input,
 the key of the stage that wrote it or the content digests of the scene's files it reads
 (the manifest, the chunks, the ground, the filler, the probes, with the mesh units). A
-stage's folder is complete when its ``.key`` file (written last) holds the key; a rerun
-skips it, an interrupted run reruns only the stages without a matching key, and a changed
+stage's folder is complete when its ``.key`` file (written last) holds the key and every
+file recorded in its ``.files.json`` (each file's size and BLAKE2b digest, taken as it was
+written) is there, unchanged; a rerun skips it (a truncated, edited or missing file reruns
+the stage, and the run's report says which file and why), an interrupted run reruns only the stages without a matching key, and a changed
 parameter reruns the stage that takes it and the stages downstream. Files are hashed by
 content (BLAKE2b), remembered by (size, mtime) in ``.meshprep-hashes.json`` so that an
 unchanged file is not read twice.
@@ -70,6 +72,14 @@ class FileHashes:
         self.known[str(p)] = [stamp, h.hexdigest()]
         return h.hexdigest()
 
+    def remember(self, folder, files):
+        """The digests of ``files`` ({path in ``folder``: [size, digest]}), just taken, kept
+        by the files' (size, mtime) as they are now."""
+        for rel, (_, digest) in files.items():
+            p = (Path(folder) / rel).resolve()
+            st = p.stat()
+            self.known[str(p)] = [[st.st_size, st.st_mtime_ns], digest]
+
     def save(self):
         write_text(self.path, json.dumps(self.known, indent=0) + "\n")
 
@@ -86,6 +96,7 @@ class Store:
         self.fresh = {}  # stage -> {output: stored value}
         self.loaded = {}
         self.parts = {}
+        self.rerun = {}  # stage -> why its cached folder was not reused
 
     def digest(self, ref):
         """The key of an upstream reference: a stage's key, or the scene files' digests."""
@@ -120,11 +131,52 @@ class Store:
         return self.loaded[ref]
 
 
-def _complete(folder, key):
+#: a stage folder's record of its files, written before its ``.key``: {path: [size, digest]}
+FILES = ".files.json"
+
+
+def _digest(path):
+    h = hashlib.blake2b(digest_size=20)
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 23), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _record_files(tmp):
+    """The stage folder ``tmp``'s files (but its record and key) with their sizes and
+    digests, written to :data:`FILES`; returns them."""
+    files = {str(p.relative_to(tmp)): [p.stat().st_size, _digest(p)]
+             for p in sorted(tmp.rglob("*")) if p.is_file() and p.name not in (FILES, ".key")}
+    (tmp / FILES).write_text(json.dumps(files, indent=0, sort_keys=True) + "\n")
+    return files
+
+
+def _complete(folder, key, hashes=None):
+    """Whether the stage folder holds ``key`` and every file it recorded, unchanged (sizes,
+    then digests, remembered by ``hashes`` where the file is as it was). Returns (complete,
+    why not: None where the key is missing or another)."""
     try:
-        return (folder / ".key").read_text().strip() == key
+        if (folder / ".key").read_text().strip() != key:
+            return False, None
+        files = json.loads((folder / FILES).read_text())
     except FileNotFoundError:
-        return False
+        return False, None
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False, f"{folder.name}/{FILES} cannot be read"
+    if not isinstance(files, dict):
+        return False, f"{folder.name}/{FILES} cannot be read"
+    for rel, (size, digest) in files.items():
+        p = folder / rel
+        try:
+            st = p.stat()
+        except OSError:
+            return False, f"{folder.name}/{rel} is missing"
+        if st.st_size != size:
+            return False, f"{folder.name}/{rel} is {st.st_size:,} bytes, {size:,} when it was written"
+        if (hashes(p) if hashes is not None else _digest(p)) != digest:
+            return False, f"{folder.name}/{rel} changed since it was written"
+    return True, None
 
 
 def run_stage(stage, params, store, progress):
@@ -136,8 +188,12 @@ def run_stage(stage, params, store, progress):
     key = stage_key(stage, params, sources, CODE_VERSION)
     store.keys[stage.name] = key
     folder = out / stage.name
-    if _complete(folder, key):
+    done, why = _complete(folder, key, store.hashes)
+    if done:
         return json.loads((folder / "report.json").read_text()), False
+    if why is not None:  # the key is there, a file it covers is not as it was written
+        log.warning("%s: its cached files are not as written (%s); running it again", stage.name, why)
+        store.rerun[stage.name] = why
     inputs = {p.name: (store.get(p.upstream) if p.upstream else None) for p in stage.takes}
     tmp = out / f".{stage.name}.partial"
     if tmp.exists():
@@ -158,8 +214,9 @@ def run_stage(stage, params, store, progress):
             path = tmp / port.file if port.file else tmp
             stored[port.name] = KINDS[port.kind].save(value, path)
         report["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
-        with write_errors(tmp / "report.json"):
+        with write_errors(folder / "report.json"):
             (tmp / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
+            files = _record_files(tmp)  # the digests a later run checks before it reuses the folder
             (tmp / ".key").write_text(key + "\n")  # last: the folder is complete
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)  # the stage's previous folder stays as it was
@@ -172,6 +229,7 @@ def run_stage(stage, params, store, progress):
         folder.rename(old)
     tmp.rename(folder)
     shutil.rmtree(old, ignore_errors=True)
+    store.hashes.remember(folder, files)  # the digests just taken, for the next run's check
     store.fresh[stage.name] = stored
     return report, True
 
@@ -233,7 +291,7 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
         stages = stages[:[s.name for s in stages].index(only) + 1]
     check_replaceable(out, force, what="the run folder, -o", run=True)
     writes, reads = run_paths(scene, out, [s for s in registry.values() if s.in_run])
-    check_overlap(writes + [(label, p, False) for label, p in extra_outputs if p], reads)
+    check_overlap(writes + [(label, p, False) for label, p in extra_outputs if p], reads, own_run=out)
     out.mkdir(parents=True, exist_ok=True)
     from meshprep.infra.cluster import session
 
@@ -255,6 +313,8 @@ def run_pipeline(scene_path, outdir, progress=None, registry=None, only=None, fo
                 log.debug("%s: key %s, report %s", stage.name, store.keys[stage.name], json.dumps(report, default=str)[:400])
                 results.append({"stage": stage.name, "ran": ran, "key": store.keys[stage.name],
                                 "seconds": round(time.perf_counter() - t, 3), "report": report})
+                if stage.name in store.rerun:
+                    results[-1]["cache_not_reused"] = store.rerun[stage.name]
         finally:
             hashes.save()
         return _finish(scene, out, params, results, registry, t0, lock)
@@ -283,7 +343,8 @@ def markdown_report(run_report, out, registry):
         r = s["report"]
         summary = registry[s["stage"]].summary
         peak = r.get("peak_memory_mb")
-        lines.append(f"| {s['stage']} | {'ran' if s['ran'] else 'cached'} | {r.get('seconds', 0):.1f} | "
+        status = ("ran" if s["ran"] else "cached") + (f" ({s['cache_not_reused']})" if s.get("cache_not_reused") else "")
+        lines.append(f"| {s['stage']} | {status} | {r.get('seconds', 0):.1f} | "
                      f"{peak if peak is not None else '-'} | {summary(r) if summary else ''} |")
     lines += [""]
     for s in run_report["stages"]:
