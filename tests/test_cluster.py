@@ -53,8 +53,9 @@ def single(occluders, V, N, L):
 # -- a worker killed while it runs the stage's tasks -----------------------------------------------
 
 class _Runs(SchedulerPlugin):
-    """A scheduler plugin: each task of the named functions' transitions, (state, worker) (the
-    worker it is sent to as it goes to processing, the one holding it as it goes to memory)."""
+    """A scheduler plugin: the transitions of each task of the named functions, as (state,
+    worker): the worker it is sent to as it goes to processing, the one holding it as it goes
+    to memory (else None)."""
 
     name = "meshprep-test-runs"
 
@@ -116,7 +117,7 @@ class KillABusyWorker:
         runs = self.client.run_on_scheduler(_runs)
         for key in self.lost:
             story = runs.get(key, [])
-            assert ("processing", self.victim) in story, (key, story)
+            assert ("processing", self.victim) in story, f"{key} never ran on {self.victim}: {story}"
             after = story[story.index(("processing", self.victim)) + 1:]
             done = [w for state, w in after if state == "memory" and w != self.victim]
             again = [w for state, w in after if state == "processing" and w != self.victim]
@@ -139,8 +140,9 @@ def test_a_local_cluster_gives_the_single_process_bits(occluders):
 
 
 def test_a_worker_killed_mid_stage_changes_nothing(occluders):
-    """One of two worker processes is killed while its tasks run: Dask runs them again on the
-    worker the nanny restarts (or the other), and the bits are the same."""
+    """One of two worker processes is killed while it runs the stage's tasks (at the first
+    result): Dask runs the tasks it held again on the other worker (or the one the nanny
+    restarts), and the bits are the same."""
     from meshprep.infra import cluster
 
     V, N, L = receivers(occluders[0])
@@ -277,8 +279,9 @@ def test_cull_on_a_cluster_keeps_the_single_process_faces(cull_case):
 
 
 def test_a_worker_killed_mid_cull_changes_nothing(cull_case):
-    """A worker process killed at the first task result of the first phases: its tasks run
-    again, and the kept faces and hit counts are those of the single process."""
+    """A worker process killed while it runs sampling batches (at the first task result where
+    one does): the batches it held run again on another worker, and the kept faces and hit
+    counts are those of the single process."""
     from meshprep.cull import cull
     from meshprep.infra import cluster
 
@@ -293,8 +296,9 @@ def test_a_worker_killed_mid_cull_changes_nothing(cull_case):
 def test_lod_tiles_on_a_cluster_are_the_threads_tiles(rng):
     """A band cut into many tiles, enforced as cluster tasks (a task a tile, then a task a
     piece of the second pass over their seams, the measure on the workers): the faces the
-    worker processes give; a worker killed after the first task: its tasks run elsewhere,
-    the same faces. Not enforced: a task a tile, the same faces as the threads'."""
+    worker processes give; a worker killed while it runs tiles (after the first task): the
+    tiles it held run again on another worker, the same faces. Not enforced: a task a tile,
+    the same faces as the threads'."""
     from test_lod import BOX, WINDOW, grid
 
     from meshprep.infra import cluster

@@ -343,3 +343,201 @@ def test_a_textured_write_cut_short_replaces_none_of_its_files(tmp_path, suffix)
     assert r.returncode == 2, r.stderr
     assert "could not be written (File too large)" in r.stderr and "files was replaced" in r.stderr, r.stderr
     assert tree(out) == before  # none replaced, no temporary file left
+
+
+# -- 7, 8. claims bounded before allocating --------------------------------------------------
+
+def test_a_small_hdr_claiming_a_huge_image_is_refused_before_decoding(tmp_path):
+    """12 bytes a scanline of old-style runs can claim 8192 pixels: a 49 KB file decoded to a
+    4096 x 8192 image (4.2 GB at its peak). Refused: more pixels than run-length encoding
+    packs into its bytes."""
+    from meshprep.formats.probes import read_probe
+    from meshprep.infra.errors import InputError
+
+    pixel = bytes([128, 128, 128, 129])
+    runs = bytes([1, 1, 1, 255]) + bytes([1, 1, 1, 31])  # 255 + (31 << 8) = 8191 more pixels
+    path = tmp_path / "bomb.hdr"
+    path.write_bytes(b"#?RADIANCE\nFORMAT=32-bit_rle_rgbe\n\n-Y 4096 +X 8192\n" + (pixel + runs) * 4096)
+    assert path.stat().st_size < 50_000
+    with pytest.raises(InputError, match="more than run-length encoding packs"):
+        read_probe(path)
+
+
+def test_a_glb_accessor_without_data_cannot_claim_gigabytes(tmp_path):
+    """A 560-byte GLB whose POSITION accessor has no bufferView and a count of 2^27: zeros that
+    trimesh allocates (7.5 GB). Refused before reading, one line."""
+    import struct
+
+    doc = {"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+           "accessors": [{"componentType": 5126, "count": 134_217_728, "type": "VEC3",
+                          "min": [0, 0, 0], "max": [0, 0, 0]}]}
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    glb = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text)) + struct.pack("<I4s", len(text), b"JSON") + text
+    path = tmp_path / "zeros.glb"
+    path.write_bytes(glb)
+    line = refused_in_a_process(["split", "--max-edge", "1", path, "-o", tmp_path / "o.ply"], "without a bufferView")
+    assert "zeros.glb" in line
+
+
+# -- 12. bad input exits 2 -------------------------------------------------------------------
+
+@pytest.mark.parametrize("fmt", ["toml", "gltf", "cityjson"])
+def test_arrays_nested_50000_deep_are_bad_input(tmp_path, small_scene, fmt):
+    deep = "[" * 50_000 + "]" * 50_000
+    if fmt == "toml":
+        path = tmp_path / "scene.toml"
+        path.write_text((small_scene[0] / "scene.toml").read_text() + f"\n[extra]\nx = {deep}\n")
+        args = ["check", path]
+    else:
+        path = tmp_path / ("deep.gltf" if fmt == "gltf" else "deep.json")
+        head = '{"asset": {"version": "2.0"}, "x": ' if fmt == "gltf" else '{"type": "CityJSON", "x": '
+        path.write_text(head + deep + "}")
+        args = ["split", "--max-edge", "1", path, "-o", tmp_path / "o.ply"]
+    line = refused_in_a_process(args, path.name)
+    assert "deep" in line or "nest" in line, line
+
+
+@pytest.mark.parametrize("args, option", [
+    (["cull", "MESH", "--scene", "SCENE", "-o", "OUT.ply", "--seed", "-1"], "--seed"),
+    (["cull", "MESH", "--scene", "SCENE", "-o", "OUT.ply", "--validate", "1000000000000"], "--validate"),
+    (["cull", "MESH", "--scene", "SCENE", "-o", "OUT.ply", "--random-rays", "100000000000000"], "--random-rays"),
+    (["buffers", "MESH", "-o", "OUT", "--max-triangles", "1"], "--max-triangles"),
+    (["render", "PACKAGE", "-o", "OUT.png", "--time", "13:00", "--exposure", "1e308"], "--exposure"),
+])
+def test_a_parameter_beyond_its_bounds_is_bad_input(tmp_path, capfd, small_scene, small_run, args, option):
+    """Before: a ValueError, a MemoryError (21.8 TiB), an OverflowError: exit 1; 37k files."""
+    subst = {"MESH": small_scene[0] / "filler.ply", "SCENE": small_scene[0] / "scene.toml",
+             "OUT.ply": tmp_path / "o.ply", "OUT": tmp_path / "b", "OUT.png": tmp_path / "f.png",
+             "PACKAGE": small_run / "bake"}
+    line = refused(capfd, [subst.get(a, a) for a in args], option)
+    assert "must be" in line
+    assert not any(tmp_path.iterdir())
+
+
+# -- 14. a file named twice ------------------------------------------------------------------
+
+@pytest.mark.parametrize("where", ["chunks", "probes", "ground"])
+def test_a_file_named_twice_in_the_manifest_is_refused(tmp_path, small_scene, where):
+    import re
+
+    text = (small_scene[0] / "scene.toml").read_text()
+    scene = tmp_path / "scene.toml"
+    for name in ("temple", "ground.ply", "filler.ply", "sky"):
+        (tmp_path / name).symlink_to(small_scene[0] / name)
+    if where == "chunks":
+        text = re.sub(r"chunks = (.*)", r"chunks = [\1, \1]", text, count=1)
+    elif where == "probes":
+        first = sorted((small_scene[0] / "sky").glob("*.hdr"))[0].name
+        times = re.search(r"times = \[(.*?)\]", text, re.S).group(1).split(",")
+        text = re.sub(r'probes = ".*"', f'probes = ["sky/*.hdr", "sky/{first}"]', text, count=1)
+        text = re.sub(r"times = \[.*?\]", "times = [" + ",".join(times + times[:1]) + "]", text, count=1, flags=re.S)
+    else:
+        text = re.sub(r'ground = ".*"', 'ground = "filler.ply"', text, count=1)
+    scene.write_text(text)
+    line = refused_in_a_process(["check", scene], "twice")
+    assert ("model" if where != "probes" else "sky.probes") in line
+
+
+# -- 13. serve -------------------------------------------------------------------------------
+
+@pytest.fixture
+def server(tmp_path, small_run):
+    """``meshprep web`` of the small run's package, served here; a symbolic link in the site
+    leading out of it and a dot-file in it."""
+    import threading
+
+    from meshprep.pipelines.web import make_server
+
+    site = tmp_path / "site"
+    assert main(["web", str(small_run / "bake"), "-o", str(site)]) == 0
+    secret = tmp_path / "secret.txt"
+    secret.write_text("not the site's")
+    (site / "out.txt").symlink_to(secret)
+    srv = make_server(site, 0)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    yield srv.server_address[1], site
+    srv.shutdown()
+    srv.server_close()
+
+
+def _get(port, path, host=None):
+    import http.client
+
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    c.putrequest("GET", path, skip_host=host is not None)
+    if host is not None:
+        c.putheader("Host", host)
+    c.endheaders()
+    r = c.getresponse()
+    body = r.read()
+    c.close()
+    return r.status, body
+
+
+def test_serve_answers_only_what_the_site_holds(server, capfd):
+    port, site = server
+    assert _get(port, "/index.html")[0] == 200 and _get(port, "/")[0] == 200
+    assert _get(port, "/%00")[0] == 400  # before: a traceback
+    assert _get(port, "/index.html", host="evil.example:80")[0] == 403  # DNS rebinding
+    assert _get(port, "/index.html", host=f"localhost:{port}")[0] == 200
+    assert _get(port, "/sky/")[0] == 404  # no listing
+    assert _get(port, "/.meshprep")[0] == 404  # no dot-file
+    status, body = _get(port, "/out.txt")  # a link out of the site
+    assert status == 404 and b"not the site's" not in body
+    assert _get(port, "/%2e%2e/secret.txt")[0] == 404
+    assert "Traceback" not in capfd.readouterr().err
+
+
+def test_serve_heads_from_stdin_reach_every_client(tmp_path, small_run, monkeypatch, capfd):
+    """Two pages on ``--heads -``: each gets every line (before, they split the stream, every
+    other line each); a line that is not x y z ends the stream with one line, no traceback."""
+    import http.client
+    import re
+    import threading
+
+    from meshprep.pipelines.web import make_server
+
+    site = tmp_path / "site"
+    assert main(["web", str(small_run / "bake"), "-o", str(site)]) == 0
+    r, w = os.pipe()
+    monkeypatch.setattr(sys, "stdin", os.fdopen(r, "r"))
+    srv = make_server(site, 0, heads="-")
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    port = srv.server_address[1]
+    got, errors = [[], []], [[], []]
+
+    def client(k):
+        c = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+        c.request("GET", "/heads")
+        resp = c.getresponse()
+        for raw in resp:
+            line = raw.decode().strip()
+            if line.startswith("data:"):
+                (got[k] if re.fullmatch(r"data: [-\d.]+ [-\d.]+ [-\d.]+", line) else errors[k]).append(line)
+        c.close()
+
+    threads = [threading.Thread(target=client, args=(k,)) for k in (0, 1)]
+    writer = os.fdopen(w, "w")
+    writer.write("1.0 2.0 1.5\n")
+    writer.flush()
+    for t in threads:
+        t.start()
+    time.sleep(1.0)  # both connected
+    for k in range(10):
+        writer.write(f"{k * 0.1:.1f} 2.0 1.5\n")
+        writer.flush()
+        time.sleep(0.02)
+    writer.write("not a position\n")
+    writer.close()
+    for t in threads:
+        t.join(30)
+    srv.shutdown()
+    srv.server_close()
+    for lines, error in zip(got, errors):
+        assert len(lines) == 11 and lines[-1] == "data: 0.900000 2.000000 1.500000", lines
+        assert len(error) == 1 and "not three numbers" in error[0], error  # the stream's end, said
+    assert got[0] == got[1]
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "--heads -" in err

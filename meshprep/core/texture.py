@@ -181,10 +181,13 @@ def read_image(path, name=None):
     naming the file where it is missing or does not decode."""
     from meshprep.infra.errors import MeshError
 
+    from meshprep.infra.guard import not_a_file
+
     path = Path(path)
     label = name or str(path)
-    if not path.is_file():
-        raise MeshError(f"{label}: the texture atlas {path} does not exist; put the image beside the mesh "
+    why = not_a_file(path)
+    if why is not None:
+        raise MeshError(f"{label}: the texture atlas {path} {why}; put the image beside the mesh "
                         "or fix the name its material gives")
     try:
         data = path.read_bytes()
@@ -201,6 +204,8 @@ def texture_from_bytes(data, label, name, factor=None):
     from meshprep.infra.claims import check_pixels
     from meshprep.infra.errors import InputError, MeshError
 
+    if not len(data):
+        raise MeshError(f"{label}: the texture atlas {name} is empty (0 bytes)")
     try:
         with Image.open(io.BytesIO(data)) as im:
             size, fmt = im.size, (im.format or "").upper()
@@ -209,6 +214,7 @@ def texture_from_bytes(data, label, name, factor=None):
     except InputError:
         raise
     except Exception as exc:  # PIL raises many types for a corrupt image
-        raise MeshError(f"{label}: the texture atlas {name} does not decode as an image ({exc})") from None
+        reason = "not an image format meshprep reads" if "BytesIO" in str(exc) else str(exc)  # no object address
+        raise MeshError(f"{label}: the texture atlas {name} does not decode as an image ({reason})") from None
     mime = {"JPEG": "image/jpeg", "PNG": "image/png"}.get(fmt)
     return Texture(name, arr, np.ones(3) if factor is None else factor, data if mime else None, mime or "image/png")

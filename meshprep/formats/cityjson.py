@@ -84,12 +84,16 @@ def load_cityjson(path):
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise MeshError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise MeshError(f"{path}: its JSON nests arrays or objects too deeply to read") from None
     if not isinstance(doc, dict) or doc.get("type") != "CityJSON":
         raise MeshError(f"{path}: a .json mesh must be CityJSON (its \"type\" must be \"CityJSON\")")
     try:
         return _read_doc(doc, path)
     except MeshError:
         raise
+    except RecursionError:
+        raise MeshError(f"{path}: malformed CityJSON (its boundaries nest too deeply)") from None
     except (AttributeError, TypeError, ValueError, KeyError, IndexError, OverflowError) as exc:
         raise MeshError(f"{path}: malformed CityJSON ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
                         "check it with cjio validate") from None

@@ -279,6 +279,8 @@ def glb_json(path):
         return json.loads(text)
     except (ValueError, UnicodeDecodeError):
         raise InputError(f"{path}: its JSON chunk does not parse") from None
+    except RecursionError:
+        raise InputError(f"{path}: its JSON chunk nests arrays or objects too deeply to read") from None
 
 
 def read_glb(path, textures=True):
@@ -306,7 +308,12 @@ def read_glb(path, textures=True):
         length, kind = struct.unpack_from("<I4s", data, offset)
         chunk = data[offset + 8:offset + 8 + length]
         if kind == b"JSON":
-            doc = json.loads(chunk.decode("utf-8"))
+            try:
+                doc = json.loads(chunk.decode("utf-8"))
+            except (ValueError, UnicodeDecodeError):
+                raise InputError(f"{path}: its JSON chunk does not parse") from None
+            except RecursionError:
+                raise InputError(f"{path}: its JSON chunk nests arrays or objects too deeply to read") from None
         elif kind == b"BIN\x00":
             blob = chunk
         offset += 8 + length

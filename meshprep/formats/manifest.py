@@ -191,15 +191,32 @@ def _files(path, key, patterns, root, meshes=True):
             raise ManifestError(path, key, f"glob {pattern!r} matches no file (relative to {root})")
         for m in matches:
             _readable(path, key, Path(m), meshes)
-        found += [Path(m) for m in matches]
-    return tuple(found)
+        found += [(Path(m), pattern) for m in matches]
+    _once(path, key, found)
+    return tuple(f for f, _ in found)
+
+
+def _once(path, key, named):
+    """Refuse a file named twice — by two globs, a list naming it twice, a symlink or a hard
+    link to it: it would be read twice (a scan doubled, a probe counted as two)."""
+    seen = {}
+    for file, where in named:
+        st = file.stat()
+        ident = (st.st_dev, st.st_ino)
+        if ident in seen:
+            first, first_where = seen[ident]
+            same = "" if first == file else f" (as {str(first)!r})"
+            raise ManifestError(path, key, f"names {str(file)!r} twice{same}, by {first_where!r} and {where!r}; "
+                                           "name each file once (it would be read twice)")
+        seen[ident] = (file, where)
 
 
 def _readable(path, key, file, mesh=True):
-    if not file.exists():
-        raise ManifestError(path, key, f"file {str(file)!r} does not exist")
-    if not file.is_file():
-        raise ManifestError(path, key, f"{str(file)!r} is not a file")
+    from meshprep.infra.guard import not_a_file
+
+    why = not_a_file(file)
+    if why is not None:
+        raise ManifestError(path, key, f"{str(file)!r} {why}")
     if not os.access(file, os.R_OK):
         raise ManifestError(path, key, f"file {str(file)!r} is not readable")
     if mesh and mesh_format(file) is None:
@@ -352,6 +369,8 @@ def parse_scene(raw, path):
             f = Path(m[key]) if os.path.isabs(m[key]) else root / m[key]
             _readable(path, f"model.{key}", f)
             ground, filler = (f, filler) if key == "ground" else (ground, f)
+    _once(path, "model", [(c, "model.chunks") for c in chunks] + [(f, f"model.{k}") for k, f in
+                                                                 (("ground", ground), ("filler", filler)) if f])
     model = Model(chunks, ground, filler, units)
 
     r = raw["room"]

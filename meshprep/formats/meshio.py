@@ -12,6 +12,7 @@ import numpy as np
 
 from meshprep.core.mesh import Mesh, check_mesh, concatenate
 from meshprep.infra.atomic import atomic_path, atomic_paths
+from meshprep.infra.guard import not_a_file
 from meshprep.infra.errors import MeshError
 
 #: metres per unit, for the manifest's ``[model] units``
@@ -243,14 +244,16 @@ def texture_references(path, fmt):
             for rest in _lines_starting(mtl, "map_Kd"):
                 name = _map_name(mtl.parent, rest)
                 image = mtl.parent / name
-                if not image.is_file():
-                    raise MeshError(f"{mtl}: names the texture atlas {name}, which does not exist")
+                why = not_a_file(image)
+                if why is not None:
+                    raise MeshError(f"{mtl}: names the texture atlas {name}, which {why}")
                 found.append(image)
     elif fmt == "PLY":
         for name in _ply_texture_files(path):
             image = path.parent / name
-            if not image.is_file():
-                raise MeshError(f"{path}: names the texture atlas {name} (comment TextureFile), which does not exist")
+            why = not_a_file(image)
+            if why is not None:
+                raise MeshError(f"{path}: names the texture atlas {name} (comment TextureFile), which {why}")
             found.append(image)
     elif fmt == "glTF" and path.suffix.lower() == ".gltf":
         found = _gltf_images(path)
@@ -322,6 +325,8 @@ def _gltf_images(path):
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (ValueError, UnicodeDecodeError, OSError):
         return []  # the reader says what is wrong with it
+    except RecursionError:
+        raise MeshError(f"{path}: its JSON nests arrays or objects too deeply to read") from None
     if not isinstance(doc, dict):
         return []
     check_texture_transform(path, doc)

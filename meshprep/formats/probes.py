@@ -7,6 +7,7 @@ zenith, the last row the nadir. Pixel (row i, column j) has its centre at compas
 """
 
 import contextlib
+import math
 import os
 import sys
 from pathlib import Path
@@ -139,8 +140,17 @@ def _decode_rgbe(data, path=""):
     H, W = int(res[1]), int(res[3])
     if not (0 < H <= 65536 and 0 < W <= 65536):
         raise ValueError(f"bad size {W}x{H}")
-    if len(data) - line_end - 1 < 4 * H:  # every scanline takes 4 bytes at least
-        raise ValueError(f"claims {H} scanlines but holds {len(data) - line_end - 1} bytes of pixels")
+    held = len(data) - line_end - 1
+    if held < 4 * H:  # every scanline takes 4 bytes at least
+        raise ValueError(f"claims {H} scanlines but holds {held} bytes of pixels")
+    # the fewest bytes the claimed pixels take: run-length scanlines (8 <= W < 32768) hold each
+    # channel in runs of at most 127 bytes, 2 bytes a run, after a 4-byte scanline header; other
+    # widths are flat, 4 bytes a pixel. A file claiming more pixels than that (old-style runs, which
+    # multiply without bound, or a crafted header) is refused before the image is allocated
+    least = H * (4 + 8 * math.ceil(W / 127)) if 8 <= W < 32768 else 4 * W * H
+    if held < least:
+        raise ValueError(f"claims {W} x {H} pixels, more than run-length encoding packs into its {held:,} bytes "
+                         f"of pixels (at least {least:,})")
     from meshprep.infra.claims import check_pixels
 
     check_pixels(path, W, H, "HDR image")

@@ -175,7 +175,7 @@ def _gltf(path, size):
     if not isinstance(doc, dict):
         return
     try:
-        _gltf_doc(path, doc, bin_length)
+        _gltf_doc(path, doc, bin_length, size)
     except (TypeError, KeyError, AttributeError, IndexError):
         raise MeshError(f"{path}: glTF buffers, bufferViews or accessors malformed") from None
 
@@ -190,7 +190,13 @@ COMPONENT = {5120: 1, 5121: 1, 5122: 2, 5123: 2, 5125: 4, 5126: 4}
 ELEMENT = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 
 
-def _gltf_doc(path, doc, bin_length):
+#: the bytes of zeros a glTF's accessors without a bufferView may stand for: this many times the
+#: file's size, and 16 MiB (a zero accessor holds no data: a count claimed, nothing behind it)
+ZERO_ACCESSOR_RATIO = 16
+ZERO_ACCESSOR_BYTES = 16 << 20
+
+
+def _gltf_doc(path, doc, bin_length, size=0):
     have = []
     for k, buf in enumerate(doc.get("buffers", [])):
         n = _int(path, buf.get("byteLength"), f"buffers[{k}].byteLength")
@@ -213,16 +219,34 @@ def _gltf_doc(path, doc, bin_length):
         if b >= len(have) or off + n > have[b]:
             raise MeshError(f"{path}: glTF bufferViews[{k}] runs past its buffer")
         views.append((n, view.get("byteStride")))
+    zeros = 0
     for k, acc in enumerate(doc.get("accessors", [])):
         count = _int(path, acc.get("count"), f"accessors[{k}].count")
         if count > MAX_ELEMENTS:
             raise MeshError(f"{path}: glTF accessors[{k}].count {count} is out of range")
-        if "bufferView" not in acc:
-            continue  # zeros (or sparse): no bytes behind it
+        element = COMPONENT.get(acc.get("componentType"), 1) * ELEMENT.get(acc.get("type"), 1)
+        sparse = acc.get("sparse")
+        if sparse is not None:
+            n = _int(path, sparse.get("count"), f"accessors[{k}].sparse.count")
+            if n > count:
+                raise MeshError(f"{path}: glTF accessors[{k}].sparse.count {n} exceeds its count {count}")
+            for part, per in (("indices", COMPONENT.get(sparse["indices"].get("componentType"), 4)),
+                              ("values", element)):
+                v = _int(path, sparse[part].get("bufferView"), f"accessors[{k}].sparse.{part}.bufferView")
+                off = _int(path, sparse[part].get("byteOffset", 0), f"accessors[{k}].sparse.{part}.byteOffset")
+                if v >= len(views) or off + n * per > views[v][0]:
+                    raise MeshError(f"{path}: glTF accessors[{k}].sparse.{part} runs past its bufferView")
+        if "bufferView" not in acc:  # zeros (or sparse): no bytes behind it, but a count to allocate
+            zeros += count * element
+            limit = ZERO_ACCESSOR_RATIO * size + ZERO_ACCESSOR_BYTES
+            if zeros > limit:
+                raise MeshError(f"{path}: glTF accessors without a bufferView claim {zeros:,} bytes of zeros (accessors"
+                                f"[{k}]: {count:,} elements), more than {limit:,} for a file of {size:,} bytes; the "
+                                "file is corrupt or crafted")
+            continue
         v = _int(path, acc["bufferView"], f"accessors[{k}].bufferView")
         if v >= len(views):
             raise MeshError(f"{path}: glTF accessors[{k}] names bufferViews[{v}], which does not exist")
-        element = COMPONENT.get(acc.get("componentType"), 1) * ELEMENT.get(acc.get("type"), 1)
         stride = views[v][1] if isinstance(views[v][1], int) and views[v][1] > 0 else element
         off = _int(path, acc.get("byteOffset", 0), f"accessors[{k}].byteOffset")
         need = off + (count - 1) * stride + element if count else 0

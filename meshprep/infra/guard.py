@@ -92,6 +92,22 @@ def file_kind(path):
     return "not a regular file"
 
 
+def not_a_file(path):
+    """None where ``path`` is a regular file (through symlinks); else what it is instead, as
+    the end of a sentence: ``"does not exist"``, ``"is a folder, not a file"``, ``"is a
+    symbolic link that leads nowhere (...)"``, ``"is a FIFO (named pipe), not a regular file"``."""
+    if os.path.islink(path) and not os.path.exists(path):
+        return "is a symbolic link that leads nowhere (a loop, or its target is missing)"
+    kind = file_kind(path)
+    if kind == "file":
+        return None
+    if kind == "missing":
+        return "does not exist"
+    if kind == "folder":
+        return "is a folder, not a file"
+    return f"is {kind}, not a regular file"
+
+
 def check_regular(path, label):
     """Refuse to read ``path`` unless it is a regular file or folder (or missing: the reader
     says so): a FIFO would block the reader forever, a device is no one's data."""

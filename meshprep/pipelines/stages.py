@@ -80,8 +80,8 @@ def _check_date(value):
 
 THREADS = Param("threads", int, None, "Worker threads (the ray casts, lod's tiles, libigl's distance queries: N threads are N cores); "
                 "the result does not depend on it", low=1,
-                short="-j", cache=False, derived="every core")
-SEED = Param("seed", int, 0, "Random seed: the same seed gives the same result")
+                short="-j", cache=False, derived="every core", high=1024)
+SEED = Param("seed", int, 0, "Random seed: the same seed gives the same result", low=0, high=2**32 - 1)
 COMPRESS = Param("compress", bool, False, "Write the GLB with EXT_meshopt_compression (meshoptimizer's codecs) and "
                  "KHR_mesh_quantization where within bounds (positions within 1 mm, normals within 0.4 deg); the "
                  "bake's attributes and the albedo decode bit for bit")
@@ -96,9 +96,9 @@ WINDOW = Param("window", str, None, "Draw only this window", derived="every wind
 EYE = Param("eye", tuple, None, "Eye position in the room", unit="m", derived="the room's centre", metavar="X,Y,Z",
             parse=parse_eye, normalise=normal_eye, run=False)
 EXPOSURE = Param("exposure", float, None, "Exposure", unit="stops", derived="each lapse entry's automatic one",
-                 metavar="STOPS", run=False)
+                 metavar="STOPS", run=False, low=-40.0, high=40.0)
 STEREO = Param("stereo", bool, False, "A left | right pair per window (off-axis from each eye)", run=False)
-EYE_SEPARATION = Param("eye_separation", float, 0.064, "Stereo eye separation", unit="m", above=0, run=False)
+EYE_SEPARATION = Param("eye_separation", float, 0.064, "Stereo eye separation", unit="m", above=0, run=False, high=1.0)
 
 # -- the artefacts stages hand on ------------------------------------------------------------
 
@@ -121,9 +121,9 @@ SPLIT = Stage(
     function=split_stage, summary=split_summary,
     params=(
         Param("max_edge", float, None, "Longest edge allowed", unit="m", above=0,
-              derived="the scan's median edge length", metavar="M"),
+              derived="the scan's median edge length", metavar="M", high=1000.0),
         Param("tolerance", float, None, "Distance within which a filler face lies on the scan", unit="m",
-              above=0, derived="half the scan's resolution", metavar="M"),
+              above=0, derived="half the scan's resolution", metavar="M", high=100.0),
         THREADS,
     ),
     takes=(
@@ -144,11 +144,11 @@ LOD = Stage(
     function=lod_stage, summary=lod_summary,
     params=(
         Param("budget", int, None, "Total triangle budget (one pixel error shared by every band) instead of "
-              "--pixel-error", unit="triangles", low=1),
+              "--pixel-error", unit="triangles", low=1, high=2**31 - 1),
         Param("pixel_error", float, 1.0, "Geometric error allowed, in window pixels seen from the room point "
-              "nearest to each band", unit="px", above=0, metavar="PX"),
+              "nearest to each band", unit="px", above=0, metavar="PX", high=1000.0),
         Param("first_band", float, 10.0, "Outer limit of the first band; the limits double", unit="m", above=0,
-              metavar="M", run=False),
+              metavar="M", run=False, high=1e6),
         Param("enforce", bool, True, "Keep every band's measured two-sided distance within its bound: lock the "
               "input vertices where it is exceeded and simplify again", run=False),
         Param("stream", bool, True, "Read the chunks one at a time into a spool on disk and simplify a tile at a "
@@ -178,15 +178,15 @@ CULL = Stage(
     function=cull_stage, summary=cull_summary,
     params=(
         Param("validate", int, 0, "Measure missing pixels from N random eye points (independent of the sampler's)",
-              unit="eye points", low=0, run_default=100),
+              unit="eye points", low=0, run_default=100, high=10_000),
         Param("pixel_stride", int, 1, "Validate every S-th pixel in each direction (counts scaled by S*S)", low=1,
-              run_default=4),
+              run_default=4, high=1024),
         SEED,
         Param("random_rays", int, None, "Rays of the random sampling phase", unit="rays", low=0,
-              derived=f"{RAYS_PER_PIXEL} per window pixel", aliases=("--rays",), run_aliases=("--cull-rays",)),
-        Param("ring", int, 1, "Rings of adjacent faces kept around the faces seen", low=0),
+              derived=f"{RAYS_PER_PIXEL} per window pixel", aliases=("--rays",), run_aliases=("--cull-rays",), high=10**10),
+        Param("ring", int, 1, "Rings of adjacent faces kept around the faces seen", low=0, high=64),
         Param("min_new", int, None, "Stop the adaptive phases when one finds fewer new faces", unit="faces",
-              low=1, derived="1, when one finds none"),
+              low=1, derived="1, when one finds none", high=2**31 - 1),
         Param("double_sided", bool, False, "Faces are seen from both sides (thin or two-sided geometry): no "
               "back-face pass, and hits from behind count"),
         Param("curve", bool, False, "With --validate: also measure the result after each sampling phase",
@@ -238,7 +238,7 @@ BUFFERS = Stage(
     help="Cut into spatially compact, vertex-cache-optimised buffers (numbered OBJ + one glTF).",
     function=buffers_stage, summary=buffers_summary,
     params=(
-        Param("max_triangles", int, 20000, "Triangles per buffer at most", unit="triangles", low=1),
+        Param("max_triangles", int, 20000, "Triangles per buffer at most", unit="triangles", low=100, high=1_000_000),
         Param("max_vertices", int, 65535, "Vertices per buffer at most (16-bit indices)", unit="vertices", low=3,
               high=65535, cli=False, run=False),
         COMPRESS,
@@ -282,8 +282,8 @@ BAKE = Stage(
     function=bake_stage, summary=bake_summary,
     params=(
         Param("transfer_rays", int, 256, "Transfer rays per vertex (stratified, cosine-weighted)", unit="rays",
-              low=1, aliases=("--rays",), run_aliases=("--bake-rays",)),
-        Param("bounces", int, 4, "Interreflection bounces", low=0),
+              low=1, aliases=("--rays",), run_aliases=("--bake-rays",), high=65_536),
+        Param("bounces", int, 4, "Interreflection bounces", low=0, high=64),
         Param("continuous_shadows", bool, False, "Shadows that sweep between steps: the time of every change of a "
               "vertex's shadow state, found by bisection with extra rays, as one more VEC4 attribute (_SHADOWTIME); "
               "the seed's mask alone by default"),
@@ -343,10 +343,10 @@ TIMELAPSE = Stage(
     shadow step, as the seed system played it).""",
     function=timelapse_stage, summary=timelapse_summary, in_run=False,
     params=(
-        Param("fps", float, 24.0, "Frames per second of the video", above=0),
+        Param("fps", float, 24.0, "Frames per second of the video", above=0, high=240.0),
         Param("size", tuple, (512, 384), "Pixels per view", metavar="WxH", parse=parse_size, normalise=normal_size,
               format=_wxh),
-        Param("every", int, 1, "Use every N-th lapse entry", low=1),
+        Param("every", int, 1, "Use every N-th lapse entry", low=1, high=1_000_000),
         WINDOW, EYE,
         Param("heads", str, None, "Head positions, one 'x y z' line per frame (a file, or - for stdin)", metavar="FILE"),
         EXPOSURE, STEREO, EYE_SEPARATION,
@@ -371,7 +371,7 @@ WEB = Stage(
     same shading equation as render), the package's baked.glb, lapse.json and the scene's room
     and windows. Nothing is fetched from the internet; open it with `meshprep serve SITE`.""",
     function=web_stage, summary=web_summary, in_run=False,
-    params=(Param("period", float, 30.0, "Seconds the whole day takes to play", unit="s", above=0),),
+    params=(Param("period", float, 30.0, "Seconds the whole day takes to play", unit="s", above=0, high=86_400.0),),
     takes=(PACKAGE, PACKAGE_SCENE),
     writes=(Port("site", "folder", "The site's folder", cli="-o"),),
 )
@@ -402,7 +402,7 @@ SYNTH = Stage(
         Param("textures", bool, False, "Texture atlases, as the seed's data had: marble on the east and west "
               "facades (one atlas per chunk) and one on the ground; vertex colour elsewhere"),
         Param("texel_mm", float, None, "Facade texel size with --textures", unit="mm", above=0,
-              derived="by scale: 20/10/5"),
+              derived="by scale: 20/10/5", high=1000.0),
         Param("force", bool, False, "Replace OUTDIR if it exists (only once the new scene is complete)",
               cache=False),
     ),

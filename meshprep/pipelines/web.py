@@ -3,7 +3,9 @@ the virtual window in WebGL 2 (meshprep/runtime/web/viewer.js) — and a localho
 can push head-tracker positions."""
 
 import json
+import os
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -149,17 +151,74 @@ def heads_lines(source):
         raise InputError(f"--heads {source}: not UTF-8 text (one 'x y z' line per frame)") from None
 
 
+class HeadStream:
+    """Head positions read once from a stream (standard input) by one thread and handed to
+    every client: each client gets the latest position when it connects and every line read
+    after, so two pages never split the stream between them. A line that is not ``x y z``
+    ends the stream for every client (``error`` says why)."""
+
+    def __init__(self, lines):
+        import threading
+
+        self.lines, self.error, self.done = [], None, False
+        self.cond = threading.Condition()
+        threading.Thread(target=self._read, args=(lines,), name="meshprep-heads", daemon=True).start()
+
+    def _read(self, lines):
+        try:
+            for p in lines:
+                with self.cond:
+                    self.lines.append(p)
+                    self.cond.notify_all()
+        except InputError as exc:
+            self.error = str(exc)
+            print(f"meshprep serve: --heads -: {exc}", file=sys.stderr, flush=True)
+        finally:
+            with self.cond:
+                self.done = True
+                self.cond.notify_all()
+
+    def follow(self):
+        """The latest position, then each new one as it is read, until the stream ends."""
+        with self.cond:
+            k = max(len(self.lines) - 1, 0)
+        while True:
+            with self.cond:
+                while k >= len(self.lines) and not self.done:
+                    self.cond.wait(1.0)
+                if k >= len(self.lines):
+                    return
+                p = self.lines[k]
+            k += 1
+            yield p
+
+
+#: the names a browser on this machine gives the server in its Host header
+LOCAL_HOSTS = ("127.0.0.1", "localhost", "[::1]")
+
+
 def make_server(site, port=8000, heads=None, interval=1 / 30):
     """A ThreadingHTTPServer on 127.0.0.1:``port`` serving ``site``; ``/heads`` is a
     server-sent event stream of the ``heads`` positions (one event per line, ``interval``
-    seconds apart) where given. Returns the server (``serve_forever`` it)."""
+    seconds apart from a file; as they come from standard input, to every client: a
+    :class:`HeadStream`) where given. Returns the server (``serve_forever`` it).
+
+    It answers only requests whose Host header names this machine (a page of another site
+    cannot reach it through a name that resolves here: DNS rebinding), serves only regular
+    files inside the site (no folder listings, no dot-files, no symbolic link leading out of
+    it: 404), and answers a malformed request with 400 (no traceback)."""
     import functools
     import http.server
+    import urllib.parse
 
     site = check_site(site)
-    track = None
+    root = Path(os.path.realpath(site))
+    track = stream = None
     if heads is not None:
-        track = [p for p in heads_lines(heads)] if heads != "-" else None
+        if heads == "-":
+            stream = HeadStream(heads_lines("-"))
+        else:
+            track = [p for p in heads_lines(heads)]
 
     class Handler(http.server.SimpleHTTPRequestHandler):
         extensions_map = {**http.server.SimpleHTTPRequestHandler.extensions_map, ".js": "text/javascript",
@@ -168,10 +227,55 @@ def make_server(site, port=8000, heads=None, interval=1 / 30):
         def log_message(self, *args):  # quiet: the command prints where it serves
             pass
 
+        def _host_ok(self):
+            host = (self.headers.get("Host") or "").strip().lower()
+            name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+            return name in LOCAL_HOSTS
+
+        def _allowed(self):
+            """The file the request names, if it is a regular file inside the site reached by
+            no dot-name; else None."""
+            path = urllib.parse.unquote(self.path.split("?", 1)[0].split("#", 1)[0])
+            if "\x00" in path:
+                raise ValueError("a NUL byte in the path")
+            parts = [x for x in path.split("/") if x]
+            if any(x.startswith(".") for x in parts):
+                return None
+            target = Path(os.path.realpath(root.joinpath(*parts))) if parts else root / "index.html"
+            if target != root and root not in target.parents:
+                return None
+            return target if target.is_file() else None
+
         def do_GET(self):
-            if self.path.split("?")[0] == "/heads":
-                return self._heads()
-            return super().do_GET()
+            self._answer(head=False)
+
+        def do_HEAD(self):
+            self._answer(head=True)
+
+        def _answer(self, head):
+            try:
+                if not self._host_ok():
+                    self.send_error(403, "this server answers requests to 127.0.0.1 or localhost only")
+                    return
+                if self.path.split("?")[0] == "/heads" and not head:
+                    return self._heads()
+                if self._allowed() is None:
+                    self.send_error(404, "no such file in the site")
+                    return
+                if head:
+                    super().do_HEAD()
+                else:
+                    super().do_GET()
+            except (ValueError, UnicodeError):
+                self.send_error(400, "malformed request")
+            except (BrokenPipeError, ConnectionResetError):
+                pass
+            except OSError:  # a name the file system refuses (too long, ...): not a file of the site
+                self.send_error(404, "no such file in the site")
+
+        def list_directory(self, path):  # never a listing
+            self.send_error(404, "no such file in the site")
+            return None
 
         def _heads(self):
             if heads is None:
@@ -181,9 +285,16 @@ def make_server(site, port=8000, heads=None, interval=1 / 30):
             self.send_header("Content-Type", "text/event-stream")
             self.send_header("Cache-Control", "no-cache")
             self.end_headers()
-            source = track if track is not None else heads_lines("-")
             try:
-                for p in source:
+                if stream is not None:
+                    for p in stream.follow():
+                        self.wfile.write(f"data: {p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n\n".encode())
+                        self.wfile.flush()
+                    if stream.error is not None:
+                        self.wfile.write(f"event: error\ndata: {stream.error}\n\n".encode())
+                        self.wfile.flush()
+                    return
+                for p in track:
                     self.wfile.write(f"data: {p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n\n".encode())
                     self.wfile.flush()
                     time.sleep(interval)
