@@ -541,3 +541,37 @@ def test_serve_heads_from_stdin_reach_every_client(tmp_path, small_run, monkeypa
     assert got[0] == got[1]
     err = capfd.readouterr().err
     assert "Traceback" not in err and "--heads -" in err
+
+
+# -- 15. lines that say what is wrong --------------------------------------------------------
+
+def test_a_binary_stl_whose_count_is_too_low_says_so(tmp_path, capfd):
+    """Before: "holds no triangle mesh (a scene of 0 other geometries)"."""
+    import struct
+
+    tri = struct.pack("<12fH", 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0)
+    path = tmp_path / "low.stl"
+    path.write_bytes(b"\0" * 80 + struct.pack("<I", 5) + tri * 12)
+    line = refused(capfd, ["split", "--max-edge", "1", path, "-o", tmp_path / "o.ply"], "low.stl", "counts 5",
+                   "hold 12")
+    assert "0 other geometries" not in line
+
+
+@pytest.mark.parametrize("what, words", [("folder", "is a folder"), ("fifo", "FIFO"), ("loop", "leads nowhere"),
+                                         ("empty", "empty (0 bytes)")])
+def test_a_texture_that_is_not_an_image_file_is_named_as_what_it_is(tmp_path, what, words):
+    """Before: a folder, a FIFO or a symlink loop "does not exist"; a 0-byte JPEG gave a line
+    holding ``<_io.BytesIO object at 0x...>``."""
+    obj = textured_obj(tmp_path, atlas="tex.jpg")
+    atlas = tmp_path / "tex.jpg"
+    atlas.unlink()
+    if what == "folder":
+        atlas.mkdir()
+    elif what == "fifo":
+        os.mkfifo(atlas)
+    elif what == "loop":
+        atlas.symlink_to(tmp_path / "tex.jpg")
+    else:
+        atlas.write_bytes(b"")
+    line = refused_in_a_process(["split", "--max-edge", "1", obj, "-o", tmp_path / "o.ply"], "tex.jpg", words)
+    assert "BytesIO" not in line and "0x" not in line

@@ -140,6 +140,10 @@ def _stl(path, head, size):
         return  # an ASCII STL: parsed as text
     if binary_size > size:
         _refuse(path, f"{n:,} triangles (binary STL)", binary_size, size)
+    if (size - 84) % 50 == 0:  # whole triangles beyond the count: the count is wrong
+        raise MeshError(f"{path}: a binary STL whose header counts {n:,} triangles ({binary_size:,} bytes) but whose "
+                        f"{size:,} bytes hold {(size - 84) // 50:,}; the count in bytes 80-83 is wrong (or the file "
+                        "was cut and appended to)")
 
 
 def _gltf(path, size):
