@@ -524,7 +524,9 @@ def test_serve_heads_from_stdin_reach_every_client(tmp_path, small_run, monkeypa
     writer.flush()
     for t in threads:
         t.start()
-    time.sleep(1.0)  # both connected
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not all(got):  # both connected: each has the latest position
+        time.sleep(0.05)
     for k in range(10):
         writer.write(f"{k * 0.1:.1f} 2.0 1.5\n")
         writer.flush()
