@@ -363,7 +363,7 @@ def test_a_small_hdr_claiming_a_huge_image_is_refused_before_decoding(tmp_path):
         read_probe(path)
 
 
-def test_a_glb_accessor_without_data_cannot_claim_gigabytes(tmp_path):
+def test_a_glb_accessor_without_data_cannot_claim_gigabytes(tmp_path, capfd):
     """A 560-byte GLB whose POSITION accessor has no bufferView and a count of 2^27: zeros that
     trimesh allocates (7.5 GB). Refused before reading, one line."""
     import struct
@@ -377,14 +377,14 @@ def test_a_glb_accessor_without_data_cannot_claim_gigabytes(tmp_path):
     glb = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text)) + struct.pack("<I4s", len(text), b"JSON") + text
     path = tmp_path / "zeros.glb"
     path.write_bytes(glb)
-    line = refused_in_a_process(["split", "--max-edge", "1", path, "-o", tmp_path / "o.ply"], "without a bufferView")
+    line = refused(capfd, ["split", "--max-edge", "1", path, "-o", tmp_path / "o.ply"], "without a bufferView")
     assert "zeros.glb" in line
 
 
 # -- 12. bad input exits 2 -------------------------------------------------------------------
 
 @pytest.mark.parametrize("fmt", ["toml", "gltf", "cityjson"])
-def test_arrays_nested_50000_deep_are_bad_input(tmp_path, small_scene, fmt):
+def test_arrays_nested_50000_deep_are_bad_input(tmp_path, small_scene, fmt, capfd):
     deep = "[" * 50_000 + "]" * 50_000
     if fmt == "toml":
         path = tmp_path / "scene.toml"
@@ -395,7 +395,7 @@ def test_arrays_nested_50000_deep_are_bad_input(tmp_path, small_scene, fmt):
         head = '{"asset": {"version": "2.0"}, "x": ' if fmt == "gltf" else '{"type": "CityJSON", "x": '
         path.write_text(head + deep + "}")
         args = ["split", "--max-edge", "1", path, "-o", tmp_path / "o.ply"]
-    line = refused_in_a_process(args, path.name)
+    line = refused(capfd, args, path.name)
     assert "deep" in line or "nest" in line, line
 
 
@@ -419,7 +419,7 @@ def test_a_parameter_beyond_its_bounds_is_bad_input(tmp_path, capfd, small_scene
 # -- 14. a file named twice ------------------------------------------------------------------
 
 @pytest.mark.parametrize("where", ["chunks", "probes", "ground"])
-def test_a_file_named_twice_in_the_manifest_is_refused(tmp_path, small_scene, where):
+def test_a_file_named_twice_in_the_manifest_is_refused(tmp_path, small_scene, where, capfd):
     import re
 
     text = (small_scene[0] / "scene.toml").read_text()
@@ -436,7 +436,7 @@ def test_a_file_named_twice_in_the_manifest_is_refused(tmp_path, small_scene, wh
     else:
         text = re.sub(r'ground = ".*"', 'ground = "filler.ply"', text, count=1)
     scene.write_text(text)
-    line = refused_in_a_process(["check", scene], "twice")
+    line = refused(capfd, ["check", scene], "twice")
     assert ("model" if where != "probes" else "sky.probes") in line
 
 
@@ -561,7 +561,7 @@ def test_a_binary_stl_whose_count_is_too_low_says_so(tmp_path, capfd):
 
 @pytest.mark.parametrize("what, words", [("folder", "is a folder"), ("fifo", "FIFO"), ("loop", "leads nowhere"),
                                          ("empty", "empty (0 bytes)")])
-def test_a_texture_that_is_not_an_image_file_is_named_as_what_it_is(tmp_path, what, words):
+def test_a_texture_that_is_not_an_image_file_is_named_as_what_it_is(tmp_path, what, words, capfd):
     """Before: a folder, a FIFO or a symlink loop "does not exist"; a 0-byte JPEG gave a line
     holding ``<_io.BytesIO object at 0x...>``."""
     obj = textured_obj(tmp_path, atlas="tex.jpg")
@@ -575,5 +575,7 @@ def test_a_texture_that_is_not_an_image_file_is_named_as_what_it_is(tmp_path, wh
         atlas.symlink_to(tmp_path / "tex.jpg")
     else:
         atlas.write_bytes(b"")
-    line = refused_in_a_process(["split", "--max-edge", "1", obj, "-o", tmp_path / "o.ply"], "tex.jpg", words)
+    args = ["split", "--max-edge", "1", obj, "-o", tmp_path / "o.ply"]
+    # a FIFO in a process of its own, with a time limit (a regression would block the reader)
+    line = refused_in_a_process(args, "tex.jpg", words) if what == "fifo" else refused(capfd, args, "tex.jpg", words)
     assert "BytesIO" not in line and "0x" not in line
