@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_guard import refused
 
 from meshprep.cli import main
 
@@ -31,18 +32,6 @@ def tree(folder):
     """{relative path: digest} of every file under ``folder``."""
     folder = Path(folder)
     return {str(p.relative_to(folder)): digest(p) for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
-def refused(capfd, args, *names):
-    """Run the command line here; assert exit 2 with one line naming each of ``names``."""
-    rc = main([str(a) for a in args])
-    err = capfd.readouterr().err
-    lines = [x for x in err.splitlines() if x.strip()]
-    assert rc == 2, (args, err)
-    assert len(lines) == 1 and "Traceback" not in err, err
-    for name in names:
-        assert str(name) in lines[0], (name, lines[0])
-    return lines[0]
 
 
 def refused_in_a_process(args, *names, cwd=None):

@@ -151,10 +151,7 @@ def running_run(path):
                 fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
             except OSError as exc:
                 if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                    holder = _parse(fh.read())
-                    who = (f"pid {holder['pid']} on {holder['host']}, since {holder['since']}" if holder
-                           else "another process")
-                    return folder, who
+                    return folder, _holder_words(_parse(fh.read()))
                 continue
             fcntl.flock(fh, fcntl.LOCK_UN)
     return None
@@ -338,10 +335,8 @@ class RunLock:
                 fh.close()
                 raise
             fh.seek(0)
-            holder = _parse(fh.read())
+            who = _holder_words(_parse(fh.read()))
             fh.close()
-            who = (f"pid {holder['pid']} on {holder['host']}, since {holder['since']}" if holder
-                   else "another process")
             raise InputError(f"{self.path.parent}: another meshprep run is writing this folder ({who}); wait for it "
                              "to finish or choose another -o folder") from None
         fh.seek(0)
@@ -367,6 +362,11 @@ class RunLock:
         self.fh.close()
         self.fh = None
         return False
+
+
+def _holder_words(holder):
+    """A lock's holder (:func:`_parse`'s dict, or None) in words."""
+    return f"pid {holder['pid']} on {holder['host']}, since {holder['since']}" if holder else "another process"
 
 
 def _parse(text):

@@ -48,6 +48,14 @@ log = logging.getLogger("meshprep.run")
 CODE_VERSION = "5"
 
 
+def _digest(path):
+    h = hashlib.blake2b(digest_size=20)
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 23), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 class FileHashes:
     """Content digests of files, remembered by (size, mtime) between runs."""
 
@@ -65,12 +73,9 @@ class FileHashes:
         hit = self.known.get(str(p))
         if hit and hit[0] == stamp:
             return hit[1]
-        h = hashlib.blake2b(digest_size=20)
-        with open(p, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 23), b""):
-                h.update(block)
-        self.known[str(p)] = [stamp, h.hexdigest()]
-        return h.hexdigest()
+        digest = _digest(p)
+        self.known[str(p)] = [stamp, digest]
+        return digest
 
     def remember(self, folder, files):
         """The digests of ``files`` ({path in ``folder``: [size, digest]}), just taken, kept
@@ -135,12 +140,6 @@ class Store:
 FILES = ".files.json"
 
 
-def _digest(path):
-    h = hashlib.blake2b(digest_size=20)
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 23), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _record_files(tmp):
