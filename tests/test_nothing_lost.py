@@ -370,6 +370,43 @@ def test_a_glb_accessor_without_data_cannot_claim_gigabytes(tmp_path, capfd):
     assert "zeros.glb" in line
 
 
+def test_a_validation_view_of_a_large_window_takes_memory_bounded_by_a_batch(monkeypatch):
+    """Case 9: a window of 16384 x 16384 pixels (within MESHPREP_MAX_PIXELS) made cull's
+    validation build every ray of a view at once, 8.6 GB of rows. A view is now cast a batch
+    at a time: a 2048 x 2048 view (134 MB of rows at once before) stays under 40 MB at its
+    peak, and counts the same pixels as a one-shot cast and as a batch that splits rows."""
+    import tracemalloc
+
+    from test_cull import slit_scene
+
+    from meshprep.cull import validation
+    from meshprep.cull.caster import VisibilityCaster, window_in_frame
+    from meshprep.core.room import Window
+
+    mesh, is_target, small = slit_scene()
+    window = Window(small.origin, small.u, small.v, (2048, 2048), "front")
+    frame = window_in_frame(window, np.zeros(3))
+    eye = np.array([[-1.0, 0.25, 0.75]])  # the corner that sees the target through the slit
+    caster = VisibilityCaster(mesh.vertices, mesh.faces, mesh.n_faces, 20.0, threads=1)
+    try:
+        validation.validate(caster, [~is_target], [window_in_frame(small, np.zeros(3))], eye)  # compile first
+        tracemalloc.start()
+        res = validation.validate(caster, [~is_target], [frame], eye)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        assert peak < 40e6, f"a validation view took {peak / 1e6:.0f} MB at its peak"
+        monkeypatch.setattr(validation, "VIEW_BATCH", 2048 * 2048)
+        whole = validation.validate(caster, [~is_target], [frame], eye)
+        monkeypatch.setattr(validation, "VIEW_BATCH", 1000)  # not a whole number of rows
+        split = validation.validate(caster, [~is_target], [frame], eye)
+    finally:
+        caster.close()
+    assert res["missing"][0][0] > 0  # the target is seen: the counts mean something
+    for other in (whole, split):
+        assert other["missing"][0][0] == res["missing"][0][0] and other["covered"][0] == res["covered"][0]
+    assert res["covered"][0] == 2048 * 2048  # the walls fill the view: every pixel meets the model
+
+
 # -- 12. bad input exits 2 -------------------------------------------------------------------
 
 @pytest.mark.parametrize("fmt", ["toml", "gltf", "cityjson"])

@@ -8,7 +8,10 @@ import numpy as np
 
 from meshprep.core import tolerance
 from meshprep.cull import kernels as rk
-from meshprep.cull.caster import view_pixels
+from meshprep.cull.caster import BATCH, view_pixels
+
+#: pixels of a view cast at once
+VIEW_BATCH = BATCH
 
 
 def validate(caster, masks, windows, eyes_local, stride=1, progress=None):
@@ -34,24 +37,30 @@ def validate(caster, masks, windows, eyes_local, stride=1, progress=None):
         if float((w.origin - eye) @ w.normal) >= -tolerance.PLANE * caster.extent:
             return None  # eye in (or behind) the window's plane: no view
         n = view_pixels(w, stride)
-        R = np.empty((n, rk.ROW), np.float32)
-        rk.pixel_rays(W, wi, w.pixels[0], w.pixels[1], stride, 0, n, eye, eps, R.reshape(-1))
-        O, D = R[:, 0:3], R[:, 4:7]
+        # a view is cast VIEW_BATCH pixels at a time: the memory a view takes does not grow
+        # with the window's pixels (a 16384 x 16384 window is 268M rays: 8.6 GB of rows)
+        m = min(n, VIEW_BATCH)
+        R = np.empty((m, rk.ROW), np.float32)
+        back = np.empty(m, np.int64)
         missing = np.zeros(len(stack), np.int64)
-        back = np.empty(n, np.int64)
         covered = 0
-        n_cast = n
-        prim = caster.scene.run(O, D)
-        for r in range(9):
-            c, nb_ = rk.view_counts(prim, D, caster.facing, caster.normals32, caster.n_model, stack, missing,
-                                    back)
-            covered += c
-            if nb_ == 0 or r == 8:
-                break
-            idx = back[:nb_].copy()
-            O, D = caster._continue(O, D, prim, idx)
+        n_cast = 0
+        for start in range(0, n, m):
+            k = min(m, n - start)
+            rk.pixel_rays(W, wi, w.pixels[0], w.pixels[1], stride, start, k, eye, eps, R.reshape(-1))
+            O, D = R[:k, 0:3], R[:k, 4:7]
+            n_cast += k
             prim = caster.scene.run(O, D)
-            n_cast += nb_
+            for r in range(9):
+                c, nb_ = rk.view_counts(prim, D, caster.facing, caster.normals32, caster.n_model, stack, missing,
+                                        back)
+                covered += c
+                if nb_ == 0 or r == 8:
+                    break
+                idx = back[:nb_].copy()
+                O, D = caster._continue(O, D, prim, idx)
+                prim = caster.scene.run(O, D)
+                n_cast += nb_
         return missing, covered, n_cast
 
     missing, covered, window, eye_of = [], [], [], []
