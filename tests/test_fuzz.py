@@ -6,29 +6,36 @@ and binary, OFF, GLB and glTF; a CityJSON building; a Radiance HDR with run-leng
 scanlines; an OpenEXR image; the small scene's manifest; a lapse table; a head-position
 stream) and hypothesis mutates it: bytes flipped, ranges deleted or duplicated, bytes
 inserted, the file truncated, numbers in its text replaced by huge, negative or non-finite
-ones. Every case runs under ``tracemalloc`` (numpy's buffers included) and a clock: a case may
-allocate at most :data:`MEMORY_BOUND` and take at most :data:`TIME_BOUND`. The runs are
-derandomised (the same cases in every CI run); cases found once are kept as files in
-``tests/fuzz_corpus/<reader>/`` and replayed by :func:`test_corpus`.
+ones — a stream of mutations of its own for each reader. Every case runs in a process of its
+own (:mod:`fuzz_sandbox`): forked with an address-space limit of :data:`MEMORY_BOUND` above
+what it starts with (native allocations included) and killed past :data:`TIME_BOUND` of wall
+clock, so a hang or a blow-up fails the case in seconds. A result that reads is checked field
+by field against what its format promises (a mesh's faces index its vertices, a lapse
+table's sun directions are unit vectors at their elevations, a scene's windows are planar
+rectangles within the pixel limit ...). The runs are deterministic (the same cases in every
+CI run); cases found once are kept as files in ``tests/fuzz_corpus/<reader>/`` and replayed
+by :func:`test_corpus`.
 """
 
+import contextlib
+import datetime as dt
 import json
+import math
 import os
 import re
 import shutil
-import time
-import tracemalloc
+import signal
+import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
-from meshprep.infra.errors import InputError
 
 CORPUS = Path(__file__).parent / "fuzz_corpus"
-MEMORY_BOUND = 256 * 2**20  # bytes a case may allocate (the seeds are a few kB)
+MEMORY_BOUND = 256 * 2**20  # bytes a case may add to its address space (the seeds are a few kB)
 TIME_BOUND = 5.0  # seconds a case may take
 EXAMPLES = int(os.environ.get("MESHPREP_FUZZ_EXAMPLES", 60))  # cases per reader (CI: 60)
 
@@ -87,13 +94,19 @@ def _exr():
 
 
 def _lapse():
-    entry = {"index": 0, "time_local": "2026-06-21T12:00:00+03:00", "shadow_step": 0,
-             "sun_direction_enu": [0.0, 0.3, 0.95], "sun_elevation_deg": 72.0, "sun_irradiance_rgb": [800.0, 780.0, 700.0],
-             "sky_sh_rgb": [[40.0, 41.0, 33.0], [9.0, 6.0, 2.0], [15.0, 17.0, 16.0], [14.0, 10.0, 3.0]],
-             "exposure_stops": -4.0, "sky_image": "sky_1200.hdr", "sky_image_index": 0}
+    """Two shadow steps of one entry each, as `meshprep sky` writes them (docs/design.md)."""
+    entries = []
+    for k, (hour, elevation) in enumerate([(12, 72.0), (13, 60.0)]):
+        e = math.radians(elevation)
+        entries.append({"index": k, "time_local": f"2026-06-21T{hour}:00:00+03:00", "shadow_step": k,
+                        "sun_direction_enu": [0.0, round(math.cos(e), 7), round(math.sin(e), 7)],
+                        "sun_elevation_deg": elevation, "sun_irradiance_rgb": [800.0, 780.0, 700.0],
+                        "sky_sh_rgb": [[40.0, 41.0, 33.0], [9.0, 6.0, 2.0], [15.0, 17.0, 16.0], [14.0, 10.0, 3.0]],
+                        "exposure_stops": -4.0, "sky_image": "sky_1200.hdr", "sky_image_index": 0})
     doc = {"format": "meshprep lapse 1", "site": {"latitude_deg": 37.97, "longitude_deg": 23.73},
-           "units": "W/m2", "sh_order": 1, "sh_coefficients": 4, "shadow_steps": 1, "sky_per_step": 1,
-           "sunlit_from": 0, "sunlit_to": 0, "entries": [entry, dict(entry, index=1)], "probes": 1, "sun_path": {}}
+           "units": "W/m2", "sh_order": 1, "sh_coefficients": 4, "shadow_steps": 2, "sky_per_step": 1,
+           "sunlit_from": 0, "sunlit_to": 0, "entries": entries, "probes": [{"file": "sky_1200.hdr"}],
+           "sun_path": {}}
     return json.dumps(doc, indent=1).encode()
 
 
@@ -118,10 +131,38 @@ def _read_probe(path):
     return image
 
 
+def _finite_array(value, shape):
+    a = np.asarray(value, np.float64)
+    assert a.shape == shape and np.isfinite(a).all(), (value, shape)
+    return a
+
+
 def _read_lapse(path):
+    """A lapse table that reads holds what docs/design.md promises, field by field."""
     from meshprep.pipelines.artefacts import KINDS
 
-    return KINDS["lapse"].load(path)
+    doc = KINDS["lapse"].load(path)
+    assert doc["format"] == "meshprep lapse 1"
+    order, steps, per = doc["sh_order"], doc["shadow_steps"], doc["sky_per_step"]
+    assert order in (1, 2) and all(isinstance(x, int) and x >= 1 for x in (steps, per))
+    entries = doc["entries"]
+    assert len(entries) == steps * per  # shadow_steps x sky_per_step entries
+    n_probes = len(doc["probes"]) if isinstance(doc.get("probes"), list) else 0
+    previous = None
+    for k, e in enumerate(entries):
+        assert e["index"] == k and e["shadow_step"] == k // per  # each step starts at its first entry
+        d = _finite_array(e["sun_direction_enu"], (3,))
+        assert abs(np.linalg.norm(d) - 1) < 1e-3  # a unit vector
+        assert abs(e["sun_elevation_deg"] - math.degrees(math.asin(np.clip(d[2], -1, 1)))) < 0.05  # its elevation
+        assert (_finite_array(e["sun_irradiance_rgb"], (3,)) >= 0).all()  # zero where clouds hide the sun
+        assert (_finite_array(e["sky_sh_rgb"], ((order + 1) ** 2, 3))[0] >= 0).all()  # a sky's mean is not negative
+        assert math.isfinite(_finite_array(e["exposure_stops"], ()))
+        if "sky_image_index" in e:
+            assert isinstance(e["sky_image_index"], int) and 0 <= e["sky_image_index"] < n_probes
+        stamp = dt.datetime.fromisoformat(e["time_local"])
+        assert stamp.tzinfo is not None and (previous is None or stamp >= previous)  # in order of time
+        previous = stamp
+    return doc
 
 
 def _read_heads(path):
@@ -133,9 +174,41 @@ def _read_heads(path):
 
 
 def _read_manifest(path):
-    from meshprep.formats.manifest import load_scene
+    """A scene that reads holds what the manifest's contract promises, field by field."""
+    from zoneinfo import ZoneInfo
 
-    return load_scene(path)
+    from meshprep.formats.manifest import MAPPINGS, MAX_SHADOW_STEPS, TURBIDITY_RANGE, load_scene
+    from meshprep.formats.meshio import UNITS
+    from meshprep.infra.claims import max_pixels
+
+    scene = load_scene(path)
+    site = scene.site
+    assert -90 <= site.latitude_deg <= 90 and -180 <= site.longitude_deg <= 180 and math.isfinite(site.elevation_m)
+    assert isinstance(site.date, dt.date) and ZoneInfo(site.timezone)
+    model = scene.model
+    files = list(model.chunks) + [p for p in (model.ground, model.filler) if p is not None]
+    assert model.chunks and all(Path(p).is_file() for p in files)
+    assert len({Path(p).resolve() for p in files}) == len(files)  # no file twice
+    assert model.units in UNITS
+    lo, hi = np.asarray(scene.room.min, np.float64), np.asarray(scene.room.max, np.float64)
+    assert lo.shape == hi.shape == (3,) and np.isfinite([lo, hi]).all() and (lo < hi).all()
+    assert scene.windows and len({w.name for w in scene.windows}) == len(scene.windows)  # names pick a window
+    for w in scene.windows:
+        u, v = _finite_array(w.u, (3,)), _finite_array(w.v, (3,))
+        _finite_array(w.origin, (3,))
+        assert np.linalg.norm(u) > 0 and np.linalg.norm(v) > 0
+        assert abs(u @ v) <= 1e-3 * np.linalg.norm(u) * np.linalg.norm(v)  # a rectangle
+        assert all(isinstance(p, int) and p >= 1 for p in w.pixels) and w.pixels[0] * w.pixels[1] <= max_pixels()
+        assert (scene.room.center - w.center) @ w.normal > 0  # it faces the room
+    if scene.sky is not None:
+        probes = [Path(p) for p in scene.sky.probes]
+        assert probes and all(p.is_file() for p in probes) and len(set(probes)) == len(probes)
+        assert scene.sky.mapping in MAPPINGS and len(scene.sky.times) == len(probes)
+        assert all(t.tzinfo is not None for t in scene.sky.times)
+        assert all(b > a for a, b in zip(scene.sky.times, scene.sky.times[1:]))
+    assert 1 <= scene.lapse.shadow_steps <= MAX_SHADOW_STEPS and 1 <= scene.lapse.sky_per_step <= 64
+    assert TURBIDITY_RANGE[0] <= scene.clear_sky.turbidity <= TURBIDITY_RANGE[1]
+    return scene
 
 
 READERS = {
@@ -153,6 +226,34 @@ READERS = {
     "lapse": (".json", _lapse, _read_lapse),
     "heads": (".txt", lambda: b"-55 52 1.6\n-55.1 52 1.6 # a comment\n\n-55.2, 52.1, 1.7\n", _read_heads),
 }
+
+
+def _sleeps(path):
+    import time
+
+    time.sleep(60)
+
+
+def _mallocs(path):
+    """A gigabyte from C (libc's malloc, touched): invisible to tracemalloc."""
+    import ctypes
+
+    libc = ctypes.CDLL(None)
+    libc.malloc.restype = ctypes.c_void_p
+    libc.malloc.argtypes = [ctypes.c_size_t]
+    n = 1 << 30
+    block = libc.malloc(n)
+    if not block:
+        raise MemoryError(f"malloc({n}) failed")
+    ctypes.memset(block, 1, n)
+
+
+def _aborts(path):
+    os.abort()
+
+
+#: readers that misbehave on purpose, for the sandbox's own test
+MISBEHAVING = {"sleeps": _sleeps, "mallocs": _mallocs, "aborts": _aborts}
 
 
 def _as_bytes(seed):
@@ -206,24 +307,48 @@ def mutate(data, ops):
     return bytes(data)
 
 
-def outcome(call, path):
-    """Run one case: "ok" or "refused"; any other exception, too much memory or time fails."""
-    tracemalloc.start()
-    t = time.perf_counter()
-    try:
-        call(path)
-        result = "ok"
-    except InputError as exc:
-        text = str(exc)
+def outcome(box, reader, path, match=None):
+    """Run one case in the sandbox: "ok" or "refused" (one line, matching ``match`` if given);
+    any other exception, a crash, too much memory or too much time fails."""
+    r = box.run(reader, path)
+    what = {"error": lambda: r["error"] + "\n" + r["traceback"], "memory": lambda: "MemoryError: past the limit",
+            "hang": lambda: f"no answer in {TIME_BOUND} s (killed)",
+            "crash": lambda: f"the process died ({r.get('signal') or r.get('status')})"}
+    assert r["outcome"] in ("ok", "refused"), f"{path.name} ({reader}): {what[r['outcome']]()}"
+    assert r["seconds"] <= TIME_BOUND, f"{path.name}: {r['seconds']:.1f} s"
+    assert r["peak_bytes"] <= MEMORY_BOUND, f"{path.name}: {r['peak_bytes'] / 2**20:.0f} MB resident"
+    if r["outcome"] == "refused":
+        text = r["message"]
         assert text and "\n" not in text.strip(), f"an InputError must be one line: {text!r}"
-        result = "refused"
-    finally:
-        seconds = time.perf_counter() - t
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    assert seconds <= TIME_BOUND, f"{path.name}: {seconds:.1f} s"
-    assert peak <= MEMORY_BOUND, f"{path.name}: {peak / 2**20:.0f} MB allocated"
-    return result
+        if match:
+            assert re.search(match, text), (match, text)
+    return r["outcome"]
+
+
+@pytest.fixture(scope="module")
+def box():
+    from fuzz_sandbox import Sandbox
+
+    with Sandbox(MEMORY_BOUND, TIME_BOUND) as sandbox:
+        yield sandbox
+
+
+def test_the_sandbox_fails_a_hang_a_native_allocation_and_a_crash(tmp_path, box):
+    """The limits hold while a case runs: a reader that sleeps is killed at TIME_BOUND, a
+    gigabyte from C fails at the address-space limit, a reader that aborts is reported."""
+    path = tmp_path / "any.bin"
+    path.write_bytes(b"x")
+    r = box.run("sleeps", path)
+    assert r["outcome"] == "hang" and TIME_BOUND <= r["seconds"] < TIME_BOUND + 2, r
+    r = box.run("mallocs", path)
+    assert r["outcome"] == "memory" and r["peak_bytes"] < MEMORY_BOUND, r
+    assert box.run("aborts", path)["outcome"] == "crash"
+    assert box.run("ply_ascii", path)["outcome"] == "refused"  # the server goes on after each
+
+
+def _stream(name):
+    """The seed of a reader's own stream of mutations (the same in every run)."""
+    return zlib.crc32(name.encode())
 
 
 @pytest.fixture(scope="module")
@@ -236,40 +361,38 @@ def manifest_seed(small_scene):
 
 
 @pytest.mark.parametrize("name", sorted(READERS))
-def test_the_seed_file_reads(name, tmp_path):
+def test_the_seed_file_reads(name, tmp_path, box):
     suffix, _, call = READERS[name]
     path = tmp_path / f"seed{suffix}"
     path.write_bytes(seed_bytes(name))
-    assert outcome(call, path) == "ok"
+    assert outcome(box, name, path) == "ok"
+
+
+def test_the_manifest_seed_reads(manifest_seed, tmp_path, box):
+    path = tmp_path / "scene.toml"
+    path.write_bytes(manifest_seed)
+    assert outcome(box, "manifest", path) == "ok"
+
+
+def _fuzz(box, reader, seed_data, path):
+    @seed(_stream(reader))
+    @settings(max_examples=EXAMPLES, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @given(st.lists(mutation, min_size=1, max_size=4))
+    def case(ops):
+        path.write_bytes(mutate(seed_data, ops))
+        outcome(box, reader, path)
+
+    case()
 
 
 @pytest.mark.parametrize("name", sorted(READERS))
-def test_fuzzed_reader(name, tmp_path_factory):
-    suffix, _, call = READERS[name]
-    seed = seed_bytes(name)
-    folder = tmp_path_factory.mktemp(f"fuzz_{name}")
-
-    @settings(max_examples=EXAMPLES, derandomize=True, deadline=None, database=None,
-              suppress_health_check=list(HealthCheck))
-    @given(st.lists(mutation, min_size=1, max_size=4))
-    def case(ops):
-        path = folder / f"case{suffix}"
-        path.write_bytes(mutate(seed, ops))
-        outcome(call, path)
-
-    case()
+def test_fuzzed_reader(name, tmp_path, box):
+    suffix = READERS[name][0]
+    _fuzz(box, name, seed_bytes(name), tmp_path / f"case{suffix}")
 
 
-def test_fuzzed_manifest(manifest_seed, tmp_path):
-    @settings(max_examples=EXAMPLES, derandomize=True, deadline=None, database=None,
-              suppress_health_check=list(HealthCheck))
-    @given(st.lists(mutation, min_size=1, max_size=4))
-    def case(ops):
-        path = tmp_path / "scene.toml"
-        path.write_bytes(mutate(manifest_seed, ops))
-        outcome(_read_manifest, path)
-
-    case()
+def test_fuzzed_manifest(manifest_seed, tmp_path, box):
+    _fuzz(box, "manifest", manifest_seed, tmp_path / "scene.toml")
 
 
 def _exr_claiming(width, height):
@@ -309,13 +432,12 @@ BOMBS["gltf_accessor"] = ("gltf", ".gltf", lambda: _gltf_claiming(10**12))
 
 
 @pytest.mark.parametrize("bomb", sorted(BOMBS))
-def test_a_header_claiming_too_much_is_refused_before_allocating(bomb, tmp_path):
+def test_a_header_claiming_too_much_is_refused_before_allocating(bomb, tmp_path, box):
     reader, suffix, make = BOMBS[bomb]
     path = tmp_path / f"bomb{suffix}"
     path.write_bytes(make())
-    assert outcome(READERS[reader][2], path) == "refused"
-    with pytest.raises(InputError, match=r"claims|out of range|bad size"):  # refused for what it claims
-        READERS[reader][2](path)
+    # refused, and for what it claims
+    assert outcome(box, reader, path, match=r"claims|out of range|bad size") == "refused"
 
 
 def corpus_cases():
@@ -325,12 +447,12 @@ def corpus_cases():
 
 
 @pytest.mark.parametrize("path", corpus_cases(), ids=lambda p: f"{p.parent.name}/{p.name}")
-def test_corpus(path, tmp_path):
+def test_corpus(path, tmp_path, box):
     """Cases fuzzing found once (each crashed or blew up a reader before it was fixed)."""
-    suffix, _, call = READERS[path.parent.name]
+    suffix = READERS[path.parent.name][0]
     case = tmp_path / f"case{suffix}"
     case.write_bytes(path.read_bytes())
-    outcome(call, case)
+    outcome(box, path.parent.name, case)
 
 
 def explore(names, examples, save):
@@ -339,33 +461,36 @@ def explore(names, examples, save):
     import hashlib
     import tempfile
 
+    from fuzz_sandbox import Sandbox
+
     folder = Path(tempfile.mkdtemp())
     found = 0
-    for name in names:
-        suffix, _, call = READERS[name]
-        seed = seed_bytes(name)
-        failures = []
+    with Sandbox(MEMORY_BOUND, TIME_BOUND) as box:
+        for name in names:
+            suffix = READERS[name][0]
+            seed_data = seed_bytes(name)
+            failures = []
 
-        @settings(max_examples=examples, deadline=None, database=None, suppress_health_check=list(HealthCheck))
-        @given(st.lists(mutation, min_size=1, max_size=6))
-        def case(ops):
-            data = mutate(seed, ops)
-            path = folder / f"case{suffix}"
-            path.write_bytes(data)
-            try:
-                outcome(call, path)
-            except Exception as exc:  # noqa: BLE001 - every failure is recorded
-                failures.append((data, f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"))
+            @settings(max_examples=examples, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+            @given(st.lists(mutation, min_size=1, max_size=6))
+            def case(ops):
+                data = mutate(seed_data, ops)
+                path = folder / f"case{suffix}"
+                path.write_bytes(data)
+                try:
+                    outcome(box, name, path)
+                except AssertionError as exc:  # every failure is recorded
+                    failures.append((data, str(exc).splitlines()[0] if str(exc) else "AssertionError"))
 
-        case()
-        print(f"{name}: {examples} cases, {len(failures)} failures")
-        for data, why in failures:
-            digest = hashlib.blake2b(data, digest_size=6).hexdigest()
-            print(f"  {digest}: {why}")
-            if save:
-                (CORPUS / name).mkdir(parents=True, exist_ok=True)
-                (CORPUS / name / f"{digest}{suffix}").write_bytes(data)
-        found += len(failures)
+            case()
+            print(f"{name}: {examples} cases, {len(failures)} failures")
+            for data, why in failures:
+                digest = hashlib.blake2b(data, digest_size=6).hexdigest()
+                print(f"  {digest}: {why}")
+                if save:
+                    (CORPUS / name).mkdir(parents=True, exist_ok=True)
+                    (CORPUS / name / f"{digest}{suffix}").write_bytes(data)
+            found += len(failures)
     return found
 
 
@@ -386,6 +511,26 @@ CLI_READERS = {  # the command that reads each kind, for the whole path to the t
     "hdr": lambda p, t: ["sky", "--probe", p, "-o", t / "sh.json"],
     "exr": lambda p, t: ["sky", "--probe", p, "-o", t / "sh.json"],
 }
+
+
+#: seconds a command may take on one fuzzed file (this process: the command's own imports once)
+CLI_TIME_BOUND = 60.0
+
+
+@contextlib.contextmanager
+def wall_clock(seconds, what):
+    """Fail the block when it runs past ``seconds`` (a timer signal interrupts it, a blocking
+    read or open included), instead of stalling the test run."""
+    def expired(signum, frame):
+        raise AssertionError(f"{what}: still running after {seconds:.0f} s")
+
+    previous = signal.signal(signal.SIGALRM, expired)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 @pytest.mark.parametrize("name", sorted(CLI_READERS))
@@ -411,7 +556,8 @@ def test_fuzzed_files_on_the_command_line_give_one_line(name, tmp_path, capfd):
         path = tmp_path / f"case{k}{suffix}"
         path.write_bytes(data)
         args = [str(a) for a in CLI_READERS[name](path, tmp_path)]
-        rc = main(args)
+        with wall_clock(CLI_TIME_BOUND, f"case {k} ({path.name})"):
+            rc = main(args)
         err = capfd.readouterr().err
         lines = [x for x in err.splitlines() if x.strip()]
         if rc == 0:
@@ -449,3 +595,12 @@ def test_library_chatter_stays_off_the_terminal(tmp_path):
         assert r.returncode in (0, 2), (name, r.stderr)
         assert all(x.startswith("meshprep: error:") and name in x for x in lines), (name, r.stderr)
         assert len(lines) == (r.returncode == 2), (name, r.stderr)
+
+
+def test_the_command_line_cases_have_a_wall_clock(tmp_path):
+    """A command that blocks (opening a FIFO no one writes) fails at the limit."""
+    fifo = tmp_path / "blocks"
+    os.mkfifo(fifo)
+    with pytest.raises(AssertionError, match="still running after 1 s"):
+        with wall_clock(1.0, "a blocking open"):
+            open(fifo, "rb").close()

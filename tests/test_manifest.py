@@ -109,6 +109,16 @@ def test_native_toml_dates_and_times(base):
     assert scene.sky.times[1].minute == 20
 
 
+def test_two_windows_of_one_name_are_refused(base):
+    tmp, raw = base
+    w = raw["room"]["window"][0]
+    raw["room"]["window"] = [dict(w, name="east"), dict(w, name="east", origin=[4, 2, 0.5])]
+    err = _error(tmp, raw)
+    assert err.key == "room.window[1].name" and "names window 0 too" in str(err)
+    raw["room"]["window"][1]["name"] = "south"
+    assert [x.name for x in parse_scene(raw, tmp / "scene.toml").windows] == ["east", "south"]
+
+
 def test_windows_must_face_the_model(base):
     tmp, raw = base
     scene = parse_scene(raw, tmp / "scene.toml")

@@ -387,6 +387,11 @@ def parse_scene(raw, path):
     if not isinstance(wins, list) or not wins:
         raise ManifestError(path, "room.window", "give at least one [[room.window]] table")
     windows = tuple(_window(path, i, w, box) for i, w in enumerate(wins))
+    names = [w.name for w in windows]
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            raise ManifestError(path, f"room.window[{i}].name", f"{name!r} names window {names.index(name)} too; give "
+                                "each window a name of its own (`render --window NAME` picks one by it)")
 
     sky = None
     clear = ClearSky()

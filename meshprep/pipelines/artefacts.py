@@ -155,21 +155,40 @@ def _whole(value, low=0):
     return isinstance(value, int) and not isinstance(value, bool) and value >= low
 
 
+#: how far a stored sun direction may be from unit length (`meshprep sky` rounds to 7 digits)
+UNIT_TOLERANCE = 1e-4
+#: how far a stored sun elevation may be from the direction's (rounded to 4 digits) [deg]
+ELEVATION_TOLERANCE_DEG = 0.01
+
+
 def check_lapse(doc, path):
-    """Refuse a lapse table whose fields the stages read are missing, mistyped or not
-    finite; the message names the first bad field."""
+    """Refuse a lapse table whose fields the stages read are missing, mistyped, not finite or
+    inconsistent with each other (docs/design.md, the lapse table): ``shadow_steps x
+    sky_per_step`` entries in order of time, each with its index and shadow step, a unit sun
+    direction whose elevation is ``sun_elevation_deg``, no negative irradiance, and a probe
+    index within the probes listed. The message names the first bad field."""
     import datetime as dt
+    import math
 
     def bad(where, what):
         raise InputError(f"{path}: lapse table {where} {what}; give the lapse.json that `meshprep sky` wrote")
 
     for key in ("sh_order", "sky_per_step", "shadow_steps"):
-        if not _whole(doc.get(key), 1 if key != "sh_order" else 0):
+        if not _whole(doc.get(key), 1):
             bad(f"'{key}'", "is not a whole number in range")
+    if doc["sh_order"] not in (1, 2):
+        bad("'sh_order'", f"is {doc['sh_order']} (1 or 2)")
     n_coeff = (doc["sh_order"] + 1) ** 2
     entries = doc["entries"]
     if not isinstance(entries, list):
         bad("'entries'", "is not a list")
+    per = doc["sky_per_step"]
+    if len(entries) != doc["shadow_steps"] * per:
+        bad("'entries'", f"holds {len(entries)} entries, not shadow_steps x sky_per_step = "
+            f"{doc['shadow_steps']} x {per}")
+    probes = doc.get("probes")
+    n_probes = len(probes) if isinstance(probes, list) else 0
+    last = None
     for k, e in enumerate(entries):
         where = f"entries[{k}]"
         if not isinstance(e, dict):
@@ -178,17 +197,41 @@ def check_lapse(doc, path):
                   ("sun_irradiance_rgb", _finite(e.get("sun_irradiance_rgb"), (3,))),
                   ("sky_sh_rgb", _finite(e.get("sky_sh_rgb"), (n_coeff, 3))),
                   ("sun_elevation_deg", _finite(e.get("sun_elevation_deg"), ())),
-                  ("exposure_stops", _finite(e.get("exposure_stops"), ())),
-                  ("shadow_step", _whole(e.get("shadow_step")) and e.get("shadow_step") < doc["shadow_steps"])]
+                  ("exposure_stops", _finite(e.get("exposure_stops"), ()))]
         if "sun_bounce_weights" in e:  # bake --bounced-sun
             checks.append(("sun_bounce_weights", _finite(e.get("sun_bounce_weights"), (4,))))
         for key, ok in checks:
             if not ok:
                 bad(f"{where}.{key}", "is missing, of the wrong shape or not finite")
+        if e.get("index") != k or isinstance(e.get("index"), bool):
+            bad(f"{where}.index", f"is {e.get('index')!r}, not {k}")
+        if e.get("shadow_step") != k // per or isinstance(e.get("shadow_step"), bool):
+            bad(f"{where}.shadow_step", f"is {e.get('shadow_step')!r}, not {k // per} (entry {k} with "
+                f"sky_per_step = {per})")
+        d = np.asarray(e["sun_direction_enu"], np.float64)
+        length = float(np.sqrt(d @ d))
+        if abs(length - 1) > UNIT_TOLERANCE:
+            bad(f"{where}.sun_direction_enu", f"has length {length:.6g}, not 1")
+        elevation = float(e["sun_elevation_deg"])
+        expected = math.degrees(math.asin(max(-1.0, min(1.0, d[2] / length))))
+        if abs(elevation - expected) > ELEVATION_TOLERANCE_DEG:
+            bad(f"{where}.sun_elevation_deg", f"is {elevation:.6g}, but the sun direction's elevation is "
+                f"{expected:.4f}")
+        if (np.asarray(e["sun_irradiance_rgb"], np.float64) < 0).any():
+            bad(f"{where}.sun_irradiance_rgb", "is negative")
+        if (np.asarray(e["sky_sh_rgb"], np.float64)[0] < 0).any():
+            bad(f"{where}.sky_sh_rgb", "has a negative L00 (a sky's mean radiance is not negative)")
+        if "sky_image_index" in e and not (_whole(e["sky_image_index"]) and e["sky_image_index"] < n_probes):
+            bad(f"{where}.sky_image_index", f"is {e['sky_image_index']!r}, not one of the {n_probes} probes listed")
         try:
-            dt.datetime.fromisoformat(str(e.get("time_local")))
+            stamp = dt.datetime.fromisoformat(str(e.get("time_local")))
         except ValueError:
             bad(f"{where}.time_local", "is not an ISO time")
+        if stamp.tzinfo is None:
+            bad(f"{where}.time_local", "has no UTC offset")
+        if last is not None and stamp < last:
+            bad(f"{where}.time_local", f"is before entry {k - 1}'s (entries are in order of time)")
+        last = stamp
 
 
 def lapse_text(doc):
