@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import scene_folder
+from _common import hausdorff, scene_folder
 
 
 def scene_targets(folder, repeat=1, whole=True):
@@ -50,7 +50,7 @@ def scene_targets(folder, repeat=1, whole=True):
     from meshprep.core.mesh import concatenate, weld
     from meshprep.core.normals import vertex_normals
     from meshprep.formats.manifest import load_scene
-    from meshprep.lod.bands import _compact, face_room_distance, hausdorff
+    from meshprep.lod.bands import _compact, face_room_distance
     from meshprep.lod.meshopt import simplify
     from meshprep.lod.stream import lod_streamed, read_model, worker_processes
     from meshprep.pipelines.artefacts import scene_part
@@ -146,7 +146,7 @@ def main(argv=None):
     from meshprep.core.normals import vertex_normals
     from meshprep.formats.manifest import load_scene
     from meshprep.formats.meshio import load_mesh
-    from meshprep.lod.bands import _compact, hausdorff, pixel_angle, simplify_bands
+    from meshprep.lod.bands import _compact, pixel_angle, simplify_bands
     from meshprep.lod.meshopt import simplify
     from meshprep.lod.model import lod
     from meshprep.split.repair import weld

@@ -87,9 +87,16 @@ def _load_trimesh(path, fmt):
     atlases = texture_references(path, fmt)  # every image the file names: missing -> MeshError, before reading
     if fmt == "PLY" and atlases and _written_by_meshprep(path):
         return _read_textured_ply(path, atlases)
+    source, kind = str(path), None
+    if fmt == "glTF":  # compressed, quantised or transformed glTF decoded first (meshprep.formats.gltf_in)
+        plain = _plain_gltf(path)
+        if plain is not None:
+            import io
+
+            source, kind = io.BytesIO(plain), "glb"
     try:
         with quiet_reader():
-            loaded = trimesh.load(str(path), process=False)
+            loaded = trimesh.load(source, file_type=kind, process=False)
     except Exception as exc:  # trimesh raises many types for corrupt files
         raise MeshError(f"{path}: cannot read as {fmt}: {_reason(exc)}") from None
     if isinstance(loaded, trimesh.Scene):
@@ -130,6 +137,30 @@ def _load_trimesh(path, fmt):
             ", ".join(f"{mesh.textures[k].size[0]}x{mesh.textures[k].size[1]}" for k in used),
             int((mesh.material >= 0).sum()))
     return mesh
+
+
+def _plain_gltf(path):
+    """A glTF's bytes as plain GLB where it uses an extension meshprep decodes (Draco, meshopt,
+    quantisation, texture transforms), else None; refuses an extension it requires that
+    meshprep cannot decode."""
+    from meshprep.formats import gltf_in
+
+    if path.suffix.lower() == ".gltf":
+        import json
+
+        try:
+            doc = json.loads(path.read_text("utf-8"))
+        except (ValueError, UnicodeDecodeError, RecursionError):
+            return None  # the reader says what is wrong with it
+        if not isinstance(doc, dict):
+            return None
+        gltf_in.check_required(path, doc)
+        used = [x for x in sum(gltf_in.extensions(doc), []) if x in gltf_in.DECODED and x != gltf_in.TRANSFORM]
+        if used:
+            raise MeshError(f"{path}: uses {', '.join(sorted(set(used)))}, which meshprep decodes in a GLB only; "
+                            "convert it to .glb (e.g. gltf-transform copy or Blender) and give that")
+        return None
+    return gltf_in.plain_glb(path, path.read_bytes())
 
 
 def _part(path, fmt, g, textures):
@@ -257,22 +288,7 @@ def texture_references(path, fmt):
             found.append(image)
     elif fmt == "glTF" and path.suffix.lower() == ".gltf":
         found = _gltf_images(path)
-    elif fmt == "glTF":
-        doc = _glb_doc(path)
-        if isinstance(doc, dict):
-            check_texture_transform(path, doc)
     return list(dict.fromkeys(found))
-
-
-def _glb_doc(path):
-    """A GLB's JSON chunk, or None where it has none that parses (the reader says why)."""
-    from meshprep.formats.gltf import glb_json
-    from meshprep.infra.errors import InputError
-
-    try:
-        return glb_json(path)
-    except (OSError, InputError):
-        return None
 
 
 def companion_files(path):

@@ -639,23 +639,6 @@ def _compact(vertices, faces):
     return Mesh(vertices, faces).submesh(np.ones(len(faces), bool))[0]
 
 
-def hausdorff(a, b, samples=200_000):
-    """Two-sided sampled Hausdorff distance [m] between meshes ``a`` and ``b`` (pymeshlab).
-
-    Returns (a_to_b_max, b_to_a_max, a_to_b_mean, b_to_a_mean).
-    """
-    import pymeshlab
-
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(a.vertices, a.faces))
-    ms.add_mesh(pymeshlab.Mesh(b.vertices, b.faces))
-    n_a = int(min(samples, max(a.n_verts, 1000)))
-    n_b = int(min(samples, max(b.n_verts, 1000)))
-    ab = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleface=True, samplenum=n_a)
-    ba = ms.get_hausdorff_distance(sampledmesh=1, targetmesh=0, samplevert=True, sampleface=True, samplenum=n_b)
-    return ab["max"], ba["max"], ab["mean"], ba["mean"]
-
-
 def hausdorff_in_pixels(bands, theta):
     """Add each measured band's two-sided distance [m] and, in window pixels at the band's
     floor (``theta`` the pixel angle), ``hausdorff_px`` to its report entry."""
