@@ -216,6 +216,7 @@ def build_cli(registry=None, variants=None):
         if stage.command:
             records = [registry[n] for n in variants.get(stage.name, (stage.name,))]
             cli.add_command(stage_command(records, registry))
+    cli.add_command(_init_command(), "init")
     cli.add_command(_run_command(registry))
     cli.add_command(_demo_command())
     return cli
@@ -287,6 +288,67 @@ def synopsis(registry=None, width=110):
                 line += " " + w
         lines.append(line)
     return "\n".join(lines)
+
+
+def _init_command():
+    def callback(scans, outdir, site, date=None, timezone=None, units=None, view_from=None, look_at=None, fov=None,
+                 pixels=None, shadow_steps=None, force=False, report=None):
+        from meshprep.pipelines.init import FOV_DEG, init_scene, parse_triple
+
+        def pair(text):
+            try:
+                w, h = (int(x) for x in text.split(","))
+            except ValueError:
+                raise InputError(f"--pixels {text!r}: give WIDTH,HEIGHT (whole numbers)") from None
+            if not (16 <= w <= 32768 and 16 <= h <= 32768):
+                raise InputError(f"--pixels {text!r}: each between 16 and 32768")
+            return w, h
+
+        with _bars() as bars:
+            rep = init_scene(list(scans), outdir, parse_triple(site, "--site", 2, 3), date=date, timezone=timezone,
+                             units=units, view_from=view_from and parse_triple(view_from, "--view-from"),
+                             look_at=look_at and parse_triple(look_at, "--look-at"),
+                             fov_deg=FOV_DEG if fov is None else fov, pixels=pair(pixels or "1024,768"),
+                             shadow_steps=92 if shadow_steps is None else shadow_steps, force=force, progress=bars,
+                             report_path=report if report != "-" else None)
+        _write_report(report, rep)
+        v = rep["view"]
+        _say(f"wrote {rep['output']}: {rep['triangles']:,} triangles in {rep['units']} ({rep['units_reason']}); "
+             f"{rep['site']['timezone']} ({rep['site']['timezone_reason']}); viewer {v['how']}; "
+             f"next: meshprep check {rep['output']}", report)
+
+    from meshprep.formats.meshio import UNITS
+
+    return click.Command("init", callback=callback, params=[
+        click.Argument(["scans"], nargs=-1, required=True, metavar="SCAN"),
+        click.Option(["outdir", "-o", "--output"], required=True, type=click.Path(file_okay=False),
+                     help="The scene folder to write: scene.toml, layout.png, init_report.json (new, empty or an "
+                          "earlier init's)."),
+        click.Option(["site", "--site"], required=True, metavar="LAT,LON[,ELEV]",
+                     help="Where the model stands [deg, deg, m]: the sun's path comes from it."),
+        click.Option(["date", "--date"], metavar="YYYY-MM-DD", help="The day to show [default: today]."),
+        click.Option(["timezone", "--timezone"], metavar="NAME",
+                     help="IANA time zone [default: found from the site]."),
+        click.Option(["units", "--units"], type=click.Choice(list(UNITS)),
+                     help="The scan's units [default: m for glTF and CityJSON; for other formats m, or mm where the "
+                          "scan spans more than 1000 units]."),
+        click.Option(["view_from", "--view-from"], metavar="X,Y,Z",
+                     help="The viewer's eye [m, the scan's frame scaled to metres; default: south of the model, level "
+                          "with its centre, far enough to see it whole]."),
+        click.Option(["look_at", "--look-at"], metavar="X,Y,Z", help="The point looked at [default: the model's centre]."),
+        click.Option(["fov", "--fov"], type=click.FloatRange(1, 150), metavar="DEG",
+                     help="Horizontal field of view through the window [deg; default 50]."),
+        click.Option(["pixels", "--pixels"], metavar="W,H", help="The window's pixels [default 1024,768]."),
+        click.Option(["shadow_steps", "--shadow-steps"], type=click.IntRange(1, 1024), metavar="N",
+                     help="Sun positions over the sunlit day [default 92, the seed system's]."),
+        click.Option(["force", "--force"], is_flag=True, default=False,
+                     help="Fill OUTDIR even if it holds files and no meshprep marker."),
+        _report_option()],
+        help="Write a scene manifest around a scan: its units, the site, the day, and a room and window placed "
+             "from a view (by default facing the model from the south). Ground, filler and sky probes are optional "
+             "and left out (the day's light then comes from the sun's ephemeris and a clear-sky model); the "
+             "manifest says where to add them. Checked before it is written; layout.png shows the placement.",
+        short_help="A scene manifest around a scan: units, site, a room and window facing it.")
 
 
 def _demo_command():

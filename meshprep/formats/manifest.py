@@ -325,6 +325,9 @@ def load_scene(path):
         raise ManifestError(path, None, "no such manifest file")
     if not path.is_file():
         raise ManifestError(path, None, "not a file")
+    if mesh_format(path) not in (None, "CityJSON"):
+        raise ManifestError(path, None, f"is a mesh ({mesh_format(path)}), not a scene manifest: write one around it "
+                            f"with `meshprep init {path} --site LAT,LON -o SCENE_DIR`, then give SCENE_DIR/scene.toml")
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as exc:

@@ -33,7 +33,7 @@ def _save(plotter, path):
     return path
 
 
-def _room_actors(plotter, scene, reach):
+def _room_actors(plotter, scene, reach, opacity=0.9):
     import pyvista as pv
 
     box = pv.Box(bounds=(scene.room.min[0], scene.room.max[0], scene.room.min[1], scene.room.max[1],
@@ -45,12 +45,12 @@ def _room_actors(plotter, scene, reach):
         corners = w.corners()
         quad = pv.PolyData(corners, np.array([4, 0, 1, 2, 3]))
         colour = colours[i % len(colours)]
-        plotter.add_mesh(quad, color=colour, opacity=0.9)
+        plotter.add_mesh(quad, color=colour, opacity=opacity)
         # the view frustum from the room's centre through the window
         far = c + (corners - c) * reach / np.linalg.norm(corners - c, axis=1, keepdims=True).mean()
         for a, b in zip(corners, far):
             plotter.add_mesh(pv.Line(c, b), color=colour, line_width=2)
-        plotter.add_point_labels([w.center - 1.5 * w.normal], [w.name], font_size=14, text_color=colour,
+        plotter.add_point_labels([w.center - min(1.5, w.height) * w.normal], [w.name], font_size=14, text_color=colour,
                                  shape_opacity=0.3, always_visible=True)
 
 
@@ -81,6 +81,39 @@ def scene_overview(path, scene, meshes, size=(1600, 1000), title=None):
     plotter.camera.view_angle = 50
     if title:
         plotter.add_text(title, font_size=12, color="black")
+    return _save(plotter, path)
+
+
+def layout_picture(path, scene, mesh, size=(1400, 900)):
+    """The model, the room box, its windows and their view frusta, seen from above and behind
+    the room (framed on the model and the room whatever their size): where ``meshprep init``
+    placed the viewer."""
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    plotter = pv.Plotter(off_screen=True, window_size=list(size))
+    plotter.set_background("white", top="lightsteelblue")
+    poly = _pv_mesh(mesh)
+    if "rgb" in poly.point_data:
+        plotter.add_mesh(poly, scalars="rgb", rgb=True, smooth_shading=False)
+    else:
+        plotter.add_mesh(poly, color="tan")
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    model_centre = 0.5 * (lo + hi)
+    c = scene.room.center
+    reach = float(np.linalg.norm(model_centre - c)) + 0.5 * float(np.linalg.norm(hi - lo))
+    _room_actors(plotter, scene, reach, opacity=0.35)
+    away = c - model_centre
+    away[2] = 0
+    away = away / max(float(np.linalg.norm(away)), 1e-12)
+    span = max(reach, 1e-6)
+    plotter.camera.position = tuple(c + away * 0.6 * span + np.array([0, 0, 0.7 * span]))
+    plotter.camera.focal_point = tuple(0.5 * (c + model_centre))
+    plotter.camera.up = (0, 0, 1)
+    plotter.camera.view_angle = 55
+    plotter.camera.clipping_range = (1e-3 * span, 10 * span)
+    plotter.add_text("meshprep init: the model, the room box (red), the window and its view", font_size=11,
+                     color="black")
     return _save(plotter, path)
 
 
