@@ -306,10 +306,12 @@ def test_each_kind_of_day_runs_to_rendered_frames(small_scene, tmp_path):
 
     cheap = dict(random_rays=200_000, validate=0, transfer_rays=16, bounces=2, times=("09:00", "16:30"),
                  size="128x96", timelapse=False)
+    out = tmp_path / "run"  # one run folder: the geometry is the same for the three days (cached after the first)
     for kind in ("none", "three", "winter"):
         path = variant(small_scene, tmp_path / kind, kind)
-        out = tmp_path / f"run_{kind}"
         report = run_pipeline(path, out, **cheap)
+        ran = {s["stage"] for s in report["stages"] if s["ran"]}
+        assert {"sky", "bake", "render"} <= ran, (kind, ran)  # what the day changes runs again
         render = next(s for s in report["stages"] if s["stage"] == "render")["report"]
         assert [f["time"] for f in render["frames"]] == ["09:00", "16:30"] and all(f["sky_dome"] for f in render["frames"])
         for name in ("frame_0900.png", "frame_1630.png"):
