@@ -200,8 +200,10 @@ def build_cli(registry=None, variants=None):
 
     @click.group(cls=PipelineOrder, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
     @click.version_option(__version__, "-V", "--version", prog_name="meshprep")
-    @click.option("-v", "--verbose", count=True, help="Log what each stage does (-vv: more).")
-    @click.option("-q", "--quiet", is_flag=True, help="No progress bars, no summary line; errors only.")
+    @click.option("-v", "--verbose", count=True, help="Log what each stage does (-vv: more); before or after the "
+                  "command.")
+    @click.option("-q", "--quiet", is_flag=True, help="No progress bars, no summary line; errors only; before or "
+                  "after the command.")
     def cli(verbose=0, quiet=False):
         """Prepare a huge scanned model and a day of HDR skies for real-time, pre-lit display
         from a fixed viewing region (a VR room, a kiosk, a virtual window).
@@ -366,7 +368,8 @@ def _demo_command():
         click.echo(f"pictures: {', '.join(rep['pictures'])}")
 
     return click.Command("demo", callback=callback, params=[
-        click.Option(["outdir", "-o"], default="meshprep-demo", show_default=True, type=click.Path(file_okay=False)),
+        click.Option(["outdir", "-o", "--output"], default="meshprep-demo", show_default=True,
+                     type=click.Path(file_okay=False), help="The demo's folder (a scene, a run, pictures)."),
         _report_option()],
         help="Synthesise the small scene and run every stage on it (meshprep run); pictures and a summary.",
         short_help="Synthesise the small scene and run every stage on it (meshprep run); pictures and a summary.")
@@ -453,6 +456,53 @@ def expand_greedy(argv, options=None, positionals=None, valued=()):
     return flat
 
 
+#: the group's options, accepted after the command name too (``meshprep sky ... -q``)
+GLOBAL_FLAGS = ("-q", "--quiet", "-v", "-vv", "-vvv", "--verbose")
+
+
+def hoist_global_flags(argv, valued=()):
+    """Move the group's -q/-v flags given after the command name to before it, where click
+    reads them; a value of an option (``valued``) and everything after ``--`` stay."""
+    head, rest, command, skip = [], [], None, False
+    for k, arg in enumerate(argv):
+        if command is None:
+            head.append(arg)
+            if not arg.startswith("-"):
+                command = arg
+            continue
+        if arg == "--":
+            rest += argv[k:]
+            break
+        if skip:
+            skip = False
+        elif arg in GLOBAL_FLAGS:
+            head.insert(len(head) - 1, arg)
+            continue
+        elif arg in valued:
+            skip = True
+        rest.append(arg)
+    return head + rest
+
+
+def positional_outputs(argv, cli):
+    """``-o DIR``/``--output DIR`` for a command whose output folder is positional (``synth
+    OUTDIR``), turned into that positional argument: every command that writes takes -o."""
+    command = next((a for a in argv if not a.startswith("-")), None)
+    cmd = cli.commands.get(command)
+    if cmd is None or not any(isinstance(p, click.Argument) and p.name.startswith("port_") and p.metavar == "OUTDIR"
+                              for p in cmd.params):
+        return argv
+    out = list(argv)
+    for flag in ("-o", "--output"):
+        if flag in out[out.index(command) + 1:]:
+            at = out.index(flag, out.index(command) + 1)
+            if at + 1 < len(out):
+                value = out[at + 1]
+                del out[at:at + 2]
+                out.append(value)
+    return out
+
+
 def valued_options(cli):
     """The option spellings of every command of ``cli`` that take one value."""
     out = set()
@@ -466,8 +516,10 @@ def valued_options(cli):
 def main(argv=None, registry=None):
     """Entry point: run the command line and map failures to exit statuses."""
     cli = build_cli(registry)
-    argv = expand_greedy(sys.argv[1:] if argv is None else list(argv), greedy_options(registry),
-                         positional_counts(registry), valued_options(cli))
+    valued = valued_options(cli)
+    argv = hoist_global_flags(sys.argv[1:] if argv is None else list(argv), valued)
+    argv = positional_outputs(argv, cli)
+    argv = expand_greedy(argv, greedy_options(registry), positional_counts(registry), valued)
     try:
         cli.main(args=argv, prog_name="meshprep", standalone_mode=False)
     except click.exceptions.Exit as exc:

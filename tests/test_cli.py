@@ -133,6 +133,14 @@ def test_command_line_habits(small_scene, tmp_path):
     r = meshprep("split", "--scan", *chunks, folder / "filler.ply", "-o", tmp_path / "f.ply")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "f.ply").is_file()
+    # -q and -v after the command as before it; -o/--output on a command whose folder is positional
+    r = meshprep("buffers", folder / "ground.ply", "-o", tmp_path / "b", "-q")
+    assert r.returncode == 0 and r.stdout == "" and r.stderr == "", r.stderr
+    r = meshprep("buffers", folder / "ground.ply", "-v", "-o", tmp_path / "b")
+    assert r.returncode == 0 and "meshprep: INFO: buffers: running with max_triangles=20000" in r.stderr
+    r = meshprep("synth", "--minutes", "180", "-q", "--output", tmp_path / "s2")
+    assert r.returncode == 0 and r.stdout == "", r.stderr
+    assert (tmp_path / "s2" / "scene.toml").is_file()
 
 
 def test_the_readme_synopsis_is_the_generated_one():

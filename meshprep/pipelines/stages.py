@@ -391,6 +391,9 @@ SERVE = Stage(
 SYNTH = Stage(
     name="synth",
     help="Write a synthetic Parthenon-like scene with a day of HDR skies and its scene.toml.",
+    doc="""Write a synthetic Parthenon-like scene with a day of HDR skies and its scene.toml.
+
+    OUTDIR may also be given as -o/--output OUTDIR, as every command that writes takes it.""",
     function=synth_stage, summary=synth_summary, in_run=False,
     params=(
         Param("scale", str, "small", "small ~150k scan triangles (tests), medium ~2M, large ~10M",
