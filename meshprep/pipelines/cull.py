@@ -56,4 +56,6 @@ def cull_summary(r):
     if v and v.get("views"):
         line += (f"; missing pixels per view mean {v['mean_missing_px']:.2f}, max {v['max_missing_px']:.0f} "
                  f"over {v['views']} views (stride {v['pixel_stride']})")
+    elif not v:
+        line += "; the error not measured (--validate N measures it, as meshprep run does by default)"
     return line

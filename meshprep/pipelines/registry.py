@@ -159,11 +159,15 @@ class Param:
         if self.high is not None:
             facts.append(f"<= {_plain(self.high)}")
         default = self.default_for(run)
+        show = self.format or _plain
         if self.type is not bool:
             if default is not None:
-                facts.append(f"default {self.format(default) if self.format else _plain(default)}")
+                facts.append(f"default {show(default)}")
             elif self.derived:
                 facts.append(f"default: {self.derived}")
+        if not run and self.run and self.run_default is not SAME and self.run_default != self.default:
+            # the same option, another default in a run: said where the stand-alone command is
+            facts.append(f"meshprep run: {show(self.run_default) if self.type is not bool else self.run_default}")
         text = self.help.rstrip(".")
         return text + (f" [{'; '.join(facts)}]" if facts else "")
 
