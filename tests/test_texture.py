@@ -255,6 +255,9 @@ def test_the_atlas_is_embedded_in_baked_glb_with_texcoords(mask_run):
     doc = json.loads(data[20:20 + n])
     assert len(doc["images"]) == 1 and doc["images"][0]["mimeType"] == "image/jpeg"
     assert all("material" in p and "TEXCOORD_0" in p["attributes"] for m in doc["meshes"] for p in m["primitives"])
+    # glTF multiplies COLOR_0 into the base-colour texture (the specification's "base color"):
+    # a textured primitive carries none, or three.js, Blender and model-viewer apply the albedo twice
+    assert not any("COLOR_0" in p["attributes"] for m in doc["meshes"] for p in m["primitives"])
     meshes = read_glb(run / "bake" / "baked.glb")
     jpeg = (shared(*MASK).parent / "Image_0.jpg").read_bytes()
     view = doc["bufferViews"][doc["images"][0]["bufferView"]]

@@ -30,6 +30,16 @@ _COMPONENT = {np.dtype("float32"): 5126, np.dtype("uint32"): 5125, np.dtype("uin
 #: the largest position error [m] KHR_mesh_quantization may add (int16 per buffer)
 QUANTIZE_POSITION_M = 1e-3
 _TYPE = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}
+#: the vertex albedo of a textured primitive: glTF multiplies COLOR_0 into the base-colour
+#: texture, so a stock viewer (three.js, Blender, model-viewer) would apply the albedo twice;
+#: a custom attribute (its name starts with "_") is ignored by every viewer but meshprep's
+TEXTURED_ALBEDO = "_ALBEDO"
+
+
+def albedo_key(textured):
+    """The attribute that holds a primitive's vertex albedo: COLOR_0, or for a textured one
+    :data:`TEXTURED_ALBEDO`."""
+    return TEXTURED_ALBEDO if textured else "COLOR_0"
 
 
 #: the root node's rotation, (x, y, z, w): -90° about x, ENU (z up) to glTF (y up)

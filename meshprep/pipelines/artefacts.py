@@ -261,7 +261,7 @@ def _buffer_layout(buffers):
 
 
 def _save_buffers(buffers, folder):
-    from meshprep.formats.gltf import write_glb
+    from meshprep.formats.gltf import albedo_key, write_glb
     from meshprep.formats.meshio import write_obj
     from meshprep.pipelines.pictures import buffers_picture
 
@@ -271,7 +271,7 @@ def _save_buffers(buffers, folder):
         write_obj(folder / f"buffer_{k:04d}.obj", b.mesh, b.normals)
         attrs = {"POSITION": b.mesh.vertices, "NORMAL": b.normals}  # float64: stored relative to the origin
         if b.mesh.albedo is not None:
-            attrs["COLOR_0"] = b.mesh.albedo.astype(np.float32)
+            attrs[albedo_key(b.mesh.textured)] = b.mesh.albedo.astype(np.float32)
         texture = None
         if b.mesh.textured:  # one atlas per buffer
             attrs["TEXCOORD_0"] = np.stack([b.mesh.uv[:, 0], 1.0 - b.mesh.uv[:, 1]], axis=1).astype(np.float32)

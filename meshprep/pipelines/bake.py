@@ -14,6 +14,7 @@ from meshprep.core.colour import DEFAULT_ALBEDO
 from meshprep.core.mesh import Mesh
 from meshprep.core.normals import vertex_normals
 from meshprep.core.rays import EmbreeRays
+from meshprep.formats.gltf import albedo_key
 from meshprep.infra.errors import InputError
 from meshprep.runtime.dome import PackageScene, dome_files, scene_document
 from meshprep.sky import sh
@@ -267,8 +268,9 @@ def bake_stage(inputs, params, progress):
     for b in layout:
         v = b.vert_src
         # POSITION in float64: write_glb stores it relative to its origin
+        atlas = int(mesh.material[v[0]]) if mesh.textured and len(v) else -1
         attrs = {"POSITION": mesh.vertices[v], "NORMAL": normals[v].astype(np.float32),
-                 "COLOR_0": albedo[v].astype(np.float32)}
+                 albedo_key(atlas >= 0): albedo[v].astype(np.float32)}
         attrs.update(vec4_attributes("_SHADOWMASK", masks[v]))
         attrs.update(vec4_attributes("_SHTRANSFER", transfer[v]))
         if params.get("continuous_shadows"):
@@ -277,7 +279,6 @@ def bake_stage(inputs, params, progress):
             attrs.update(vec4_attributes("_SHADOWSOFT", soft_masks[v]))
         if bounce is not None:
             attrs["_SUNBOUNCE"] = bounce[v]
-        atlas = int(mesh.material[v[0]]) if mesh.textured and len(v) else -1
         if atlas >= 0:  # one atlas per buffer (the buffers stage cut them so)
             attrs["TEXCOORD_0"] = np.stack([mesh.uv[v, 0], 1.0 - mesh.uv[v, 1]], axis=1).astype(np.float32)
         gl.append({"name": b.name, "indices": b.faces, "attributes": attrs,

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from meshprep.core.clock import minutes_of, parse_hhmm
+from meshprep.formats.gltf import TEXTURED_ALBEDO
 from meshprep.infra.errors import InputError, require_files
 from meshprep.runtime.dome import PackageScene
 from meshprep.runtime.shaders import shader
@@ -64,6 +65,9 @@ class BakedPackage:
         buffers = []
         for m in meshes:
             a = m["attributes"]
+            a = dict(a)
+            if "COLOR_0" not in a and TEXTURED_ALBEDO in a:  # a textured primitive's albedo (formats.gltf)
+                a["COLOR_0"] = a[TEXTURED_ALBEDO]
             missing = [k for k in ("POSITION", "NORMAL", "COLOR_0", "_SHADOWMASK", "_SHTRANSFER") if k not in a]
             if missing:
                 raise InputError(f"{source}: mesh {m['name']!r} lacks {', '.join(missing)}: not a baked package")

@@ -263,7 +263,9 @@ export function parseGLB(buffer, name = "baked.glb") {
   const buffers = [];
   for (const m of doc.meshes || []) {
     for (const prim of m.primitives) {
-      const a = prim.attributes;
+      const a = Object.assign({}, prim.attributes);
+      // a textured primitive's albedo is _ALBEDO (glTF would multiply COLOR_0 into its texture)
+      if (!("COLOR_0" in a) && "_ALBEDO" in a) a.COLOR_0 = a._ALBEDO;
       for (const key of ["POSITION", "NORMAL", "COLOR_0", "_SHADOWMASK", "_SHTRANSFER"]) {
         if (!(key in a)) throw new Error(`${name}: mesh ${m.name} lacks ${key}: not a baked package`);
       }
