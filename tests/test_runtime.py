@@ -314,3 +314,32 @@ def test_view_without_a_display_says_so(package, monkeypatch, capsys):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["view", str(package), "--scene", "x.toml"]) == 2
     assert "needs a display" in capsys.readouterr().err
+
+
+def test_frames_keep_the_window_s_aspect(small_scene, small_run, tmp_path):
+    """A 1024 x 896 window drawn 512 wide is 448 high (a fixed 512 x 384 drew it 12 % too
+    wide); windows side by side share a height, each as wide as its aspect; an explicit
+    W x H is kept as asked."""
+    import re
+
+    import imagecodecs
+
+    from meshprep.cli import main
+    from meshprep.core.room import Window
+    from meshprep.runtime.renderer import view_sizes
+
+    a = Window(np.zeros(3), np.array([2.0, 0, 0]), np.array([0, 0, 1.75]), (1024, 896))
+    b = Window(np.zeros(3), np.array([2.0, 0, 0]), np.array([0, 0, 1.0]), (800, 400))
+    assert view_sizes((512, 0), [a, b]) == [(512, 448), (896, 448)]
+    assert view_sizes(None, [a, b]) == [(1024, 896), (1792, 896)]
+    assert view_sizes((300, 200), [a, b]) == [(300, 200), (300, 200)]
+    folder = small_scene[0]
+    text = (folder / "scene.toml").read_text().replace("pixels = [1024, 768]", "pixels = [1024, 896]")
+    text = re.sub(r'= "((?:temple|sky)/[^"]+|ground\.ply|filler\.ply)"', lambda m: f'= "{folder / m.group(1)}"', text)
+    scene = tmp_path / "tall.toml"
+    scene.write_text(text)
+    for extra, size in (([], (1024, 896)), (["--size", "512"], (512, 448))):
+        out = tmp_path / f"f{size[0]}.png"
+        assert main(["render", str(small_run / "bake"), "--scene", str(scene), "--time", "13:00", "--window",
+                     "east", "-o", str(out), *extra]) == 0
+        assert imagecodecs.png_decode(out.read_bytes()).shape[:2] == (size[1], size[0])

@@ -45,9 +45,10 @@ def shade(albedo, normals, bits_t, transfer, entry, bounce=None):
                     entry["sky_sh_rgb"], g)
 
 
-def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 384), bounce=None):
+def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 0), bounce=None):
     """The baked scene at the sunlit entry nearest to noon, through each window from the
-    room's centre (off-axis), side by side, at the entry's auto exposure; ``bits`` the shadow
+    room's centre (off-axis), side by side, at the entry's auto exposure (``size`` as
+    :func:`~meshprep.runtime.renderer.view_sizes` takes it: 512 wide at the window's aspect); ``bits`` the shadow
     state per step (a soft sun's shares where there is one), ``bounce`` the bounced
     sunlight's basis where there is one."""
     import imagecodecs
@@ -58,8 +59,10 @@ def baked_picture(path, scene, mesh, normals, bits, transfer, lapse, size=(512, 
     entry = entries[int(np.argmax([e["sun_elevation_deg"] for e in entries]))]
     albedo = mesh.albedo.astype(np.float64) if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO)
     radiance = shade(albedo, normals, bits[:, entry["shadow_step"]], transfer, entry, bounce)
-    views = [tone_map(render_vertex_values(mesh.vertices, mesh.faces, radiance, w, scene.room.center, size)[0],
-                      entry["exposure_stops"]) for w in scene.windows]
+    from meshprep.runtime.renderer import view_sizes
+
+    views = [tone_map(render_vertex_values(mesh.vertices, mesh.faces, radiance, w, scene.room.center, wh)[0],
+                      entry["exposure_stops"]) for w, wh in zip(scene.windows, view_sizes(size, scene.windows))]
     path.write_bytes(imagecodecs.png_encode(np.concatenate(views, axis=1)))
     return entry["time_local"]
 
@@ -288,7 +291,7 @@ def bake_stage(inputs, params, progress):
     from meshprep.pipelines.artefacts import Picture
 
     state = softsun.visible_share(bits, soft) if soft is not None else bits
-    picture = Picture(baked_picture, (scene, mesh, normals, state, transfer, lapse, (512, 384), bounce))
+    picture = Picture(baked_picture, (scene, mesh, normals, state, transfer, lapse, (512, 0), bounce))
     seconds = time.perf_counter() - t0
     rays = shadow_report["shadow_rays"] + transfer_report["transfer_rays"]
     probes = lapse.get("probes", [])

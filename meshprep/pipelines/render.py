@@ -10,7 +10,7 @@ from meshprep.core.clock import parse_hhmm
 from meshprep.infra.errors import InputError
 from meshprep.pipelines.artefacts import Frames, Video
 from meshprep.runtime.dome import NoDome
-from meshprep.runtime.renderer import Renderer, stereo_eyes
+from meshprep.runtime.renderer import Renderer, stereo_eyes, view_sizes
 
 
 def parse_eye(text):
@@ -25,12 +25,15 @@ def parse_eye(text):
 
 
 def parse_size(text):
+    """"WxH" -> (W, H); "W" -> (W, 0): W wide, the height from the window's aspect."""
     try:
-        w, h = (int(p) for p in str(text).lower().split("x"))
-        if w < 16 or h < 16 or w > 8192 or h > 8192:
+        parts = [int(p) for p in str(text).lower().split("x")]
+        w, h = (parts[0], 0) if len(parts) == 1 else parts
+        if w < 16 or w > 8192 or h > 8192 or 0 < h < 16 or h < 0:
             raise ValueError
     except ValueError:
-        raise InputError(f"--size {text!r}: give WIDTHxHEIGHT in pixels (16 to 8192), e.g. 1024x768") from None
+        raise InputError(f"--size {text!r}: give WIDTHxHEIGHT in pixels (16 to 8192), e.g. 1024x768, or WIDTH "
+                         "alone (the height from the window's aspect)") from None
     return w, h
 
 
@@ -114,15 +117,17 @@ def _check_eye(scene, windows, eye):
                              f"the room box is {scene.room.min.tolist()} .. {scene.room.max.tolist()}")
 
 
-def compose(renderer, windows, eye, c, sky, stereo=False, separation=0.064):
-    """One frame: every window side by side; each a left | right pair when ``stereo``."""
+def compose(renderer, windows, eye, c, sky, stereo=False, separation=0.064, sizes=None):
+    """One frame: every window side by side (each at its size in ``sizes``, default the
+    renderer's); each a left | right pair when ``stereo``."""
     views = []
-    for w in windows:
+    sizes = sizes or [None] * len(windows)
+    for w, size in zip(windows, sizes):
         if stereo:
             for e in stereo_eyes(w, eye, separation):
-                views.append(renderer.frame(w, e, c, sky))
+                views.append(renderer.frame(w, e, c, sky, size))
         else:
-            views.append(renderer.frame(w, eye, c, sky))
+            views.append(renderer.frame(w, eye, c, sky, size))
     gap = np.full((views[0].shape[0], 4, 3), 255, np.uint8)
     parts = []
     for k, v in enumerate(views):
@@ -153,8 +158,8 @@ def normal_eye(eye):
 
 
 def normal_size(size):
-    """(width, height) -> a checked pair (as --size is)."""
-    return parse_size("x".join(str(int(x)) for x in size))
+    """(width, height) -> a checked pair (as --size is); height 0: from the window's aspect."""
+    return parse_size("x".join(str(int(x)) for x in size) if int(size[1]) else str(int(size[0])))
 
 
 def _view_setup(scene, params):
@@ -169,7 +174,8 @@ def render_frames(package, skies, times, size, windows, eye, exposure=None, ster
     """One frame per local time in ``times`` (the nearest lapse entry each), every window side
     by side, the sky dome from ``skies`` (:func:`dome_of`); returns
     (:class:`~meshprep.pipelines.artefacts.Frames` labelled HHMM, a dict per frame)."""
-    renderer = Renderer(package, size)
+    sizes = view_sizes(size, windows)
+    renderer = Renderer(package, (max(w for w, _ in sizes), sizes[0][1]))
     images, rows = {}, []
     try:
         for hhmm in times:
@@ -179,7 +185,7 @@ def render_frames(package, skies, times, size, windows, eye, exposure=None, ster
             c = package.constants(position, stops=exposure)
             sky = skies(entry)
             t = time.perf_counter()
-            image = compose(renderer, windows, eye, c, sky, stereo, separation)
+            image = compose(renderer, windows, eye, c, sky, stereo, separation, sizes)
             label = hhmm.replace(":", "")
             images[label] = image
             rows.append({"time": hhmm, "file": f"frame_{label}.png", "entry": k, "time_local": entry["time_local"],
@@ -194,7 +200,7 @@ def render_frames(package, skies, times, size, windows, eye, exposure=None, ster
 
 #: the day's video that ``meshprep run`` writes beside its frames: size per view, every
 #: n-th lapse entry, frames per second
-RUN_VIDEO = {"size": (256, 192), "every": 2, "fps": 30.0}
+RUN_VIDEO = {"size": (256, 0), "every": 2, "fps": 30.0}
 
 
 def render_stage(inputs, params, progress):
@@ -204,12 +210,13 @@ def render_stage(inputs, params, progress):
     package, given = inputs["package"], inputs.get("scene")
     scene = view_of(package, given)
     windows, eye = _view_setup(scene, params)
-    size = tuple(windows[0].pixels) if params["size"] is None else tuple(params["size"])
+    size = None if params["size"] is None else tuple(params["size"])
     frames, rows = render_frames(package, dome_of(package, given), params["times"], size, windows, eye,
                                  params["exposure"], params["stereo"], params["eye_separation"])
     report = {"stage": "render", "input_triangles": package.triangles, "output_triangles": package.triangles,
               "frames": rows, "eye_m": eye.tolist(), "stereo": bool(params["stereo"]),
-              "windows": [w.name for w in windows], "size": list(size),
+              "windows": [w.name for w in windows], "size": list(view_sizes(size, windows)[0]),
+              "view_sizes": [list(x) for x in view_sizes(size, windows)],
               "sky_dome": all(r["sky_dome"] for r in rows), "sky_dome_from": dome_source(package, given),
               "scene_from": "scene" if given is not None else "package"}
     video = None
@@ -247,7 +254,8 @@ def day_frames(package, scene, skies, size, windows, eye, exposure=None, every=1
 
     progress = progress or Silent()
     indices = list(range(0, len(package.lapse["entries"]), every))
-    renderer = Renderer(package, size)
+    sizes = view_sizes(size, windows)
+    renderer = Renderer(package, (max(w for w, _ in sizes), sizes[0][1]))
     frames, render_s = [], 0.0
     try:
         with progress.task("time-lapse frames", total=len(indices)) as advance:
@@ -258,13 +266,13 @@ def day_frames(package, scene, skies, size, windows, eye, exposure=None, every=1
                 _check_eye(scene, windows, e)
                 sky = skies(entry)
                 t = time.perf_counter()
-                frames.append(compose(renderer, windows, e, c, sky, stereo, separation))
+                frames.append(compose(renderer, windows, e, c, sky, stereo, separation, sizes))
                 render_s += time.perf_counter() - t
                 advance()
     finally:
         renderer.release()
     views = len(windows) * (2 if stereo else 1)
-    return frames, {"frames": len(frames), "views_per_frame": views, "size": list(size),
+    return frames, {"frames": len(frames), "views_per_frame": views, "size": list(sizes[0]),
                     "frames_per_second": round(len(frames) / max(render_s, 1e-9), 2),
                     "views_per_second": round(len(frames) * views / max(render_s, 1e-9), 2),
                     "render_seconds": round(render_s, 3)}

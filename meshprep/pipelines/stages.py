@@ -65,7 +65,7 @@ def _parse_date(text):
 
 
 def _wxh(size):
-    return f"{size[0]}x{size[1]}"
+    return f"{size[0]}x{size[1]}" if size[1] else f"{size[0]} wide, at the window's aspect"
 
 
 def _check_date(value):
@@ -325,9 +325,9 @@ RENDER = Stage(
               metavar="HH:MM", parse=parse_times,
               normalise=normal_times, required=True, flag="--time", run_flag="--frames",
               run_default=("07:30", "13:15", "19:00")),
-        Param("size", tuple, None, "Pixels per view", derived="the window's", metavar="WxH", parse=parse_size,
-              normalise=normal_size, format=_wxh,
-              run_flag="--frame-size", run_default=(512, 384)),
+        Param("size", tuple, None, "Pixels per view (W alone: the height from the window's aspect)",
+              derived="the window's", metavar="WxH", parse=parse_size, normalise=normal_size, format=_wxh,
+              run_flag="--frame-size", run_default=(512, 0)),
         EXPOSURE, EYE, STEREO, EYE_SEPARATION, WINDOW,
         Param("timelapse", bool, False, "Also write the day's video (day.mp4)", cli=False, run_default=True),
     ),
@@ -344,8 +344,8 @@ TIMELAPSE = Stage(
     function=timelapse_stage, summary=timelapse_summary, in_run=False,
     params=(
         Param("fps", float, 24.0, "Frames per second of the video", above=0, high=240.0),
-        Param("size", tuple, (512, 384), "Pixels per view", metavar="WxH", parse=parse_size, normalise=normal_size,
-              format=_wxh),
+        Param("size", tuple, (512, 0), "Pixels per view (W alone: the height from the window's aspect)",
+              metavar="WxH", parse=parse_size, normalise=normal_size, format=_wxh),
         Param("every", int, 1, "Use every N-th lapse entry", low=1, high=1_000_000),
         WINDOW, EYE,
         Param("heads", str, None, "Head positions, one 'x y z' line per frame (a file, or - for stdin)", metavar="FILE"),

@@ -192,6 +192,20 @@ class BakedPackage:
         return int(np.argmin(np.abs(minutes - target)))
 
 
+def view_sizes(size, windows):
+    """(W, H) of each window's view, side by side at one height: ``size`` None, each window at
+    its own pixels' aspect, the first at its pixels; (W, 0), the first W wide; (W, H), every
+    view W x H as asked (a window of another aspect is then stretched). The others are as
+    wide as their aspect makes them at the first's height."""
+    if size is not None and size[1]:
+        return [(int(size[0]), int(size[1]))] * len(windows)
+    first = windows[0].pixels
+    width = int(first[0]) if size is None else int(size[0])
+    height = max(1, round(width * first[1] / first[0]))
+    return [(width if k == 0 else max(1, round(height * w.pixels[0] / w.pixels[1])), height)
+            for k, w in enumerate(windows)]
+
+
 class Renderer:
     """Draws a :class:`BakedPackage` through windows, headless (EGL).
 
@@ -321,21 +335,25 @@ class Renderer:
             self._probe_key = key
         return self._probe_tex
 
-    def frame(self, window, eye, c, sky_image=None):
+    def frame(self, window, eye, c, sky_image=None, size=None):
         """uint8 (H, W, 3) sRGB: the model (and the sky, when ``sky_image`` is an equirect
-        float image) seen from ``eye`` [m] through ``window`` with its off-axis frustum."""
+        float image) seen from ``eye`` [m] through ``window`` with its off-axis frustum, at
+        ``size`` (W, H) within the renderer's (default: the renderer's size)."""
         with self.ctx:  # current again, where another context was made current since
-            return self._frame(window, eye, c, sky_image)
+            return self._frame(window, eye, c, sky_image, size)
 
-    def _frame(self, window, eye, c, sky_image=None):
+    def _frame(self, window, eye, c, sky_image=None, size=None):
         import moderngl
 
+        w, h = self.size if size is None else (int(size[0]), int(size[1]))
+        if w > self.size[0] or h > self.size[1]:
+            raise ValueError(f"a view of {w}x{h} in a renderer of {self.size[0]}x{self.size[1]}")
         eye = np.asarray(eye, np.float64)
         P, V = window.off_axis_projection(eye, near=0.05, far=20000.0)
         shift = np.eye(4)
         shift[:3, 3] = self.origin
         self.fbo.use()
-        self.ctx.viewport = (0, 0, *self.size)
+        self.ctx.viewport = (0, 0, w, h)
         self.ctx.clear(0.0, 0.0, 0.0, 1.0)
         if sky_image is not None:
             self.ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
@@ -359,7 +377,7 @@ class Renderer:
                 self.textured["atlas"].value = 1
                 self.textured["factor"].value = atlas[1]
             vao.render(moderngl.TRIANGLES, vertices=count)
-        data = np.frombuffer(self.fbo.read(components=3), np.uint8).reshape(self.size[1], self.size[0], 3)
+        data = np.frombuffer(self.fbo.read(viewport=(0, 0, w, h), components=3), np.uint8).reshape(h, w, 3)
         return data[::-1].copy()
 
 
