@@ -211,3 +211,22 @@ def test_a_corrupt_draco_primitive_is_one_line(mask, tmp_path, capfd):
     broken = tmp_path / "broken.glb"
     broken.write_bytes(bytes(data))
     refused(capfd, ["buffers", broken, "-o", tmp_path / "out"], "broken.glb")
+
+
+def test_a_warning_names_the_user_s_paths_once(mask, tmp_path, capfd):
+    """An atlas with a base-colour factor, cut into buffers: the OBJ files keep the factor only
+    as Kd, said once for the folder, never naming the temporary folder the files are staged in."""
+    import subprocess
+    import sys
+
+    path, _ = mask
+    doc, blob = split(path.read_bytes())
+    doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"] = [0.8, 0.7, 0.6, 1.0]
+    tinted = tmp_path / "tinted.glb"
+    tinted.write_bytes(join(doc, blob))
+    r = subprocess.run([sys.executable, "-m", "meshprep", "buffers", str(tinted), "-o", str(tmp_path / "b")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    warnings = [x for x in r.stderr.splitlines() if "WARNING" in x]
+    assert len([x for x in warnings if "Kd" in x]) == 1, r.stderr
+    assert ".tmp" not in r.stderr and "partial" not in r.stderr, r.stderr

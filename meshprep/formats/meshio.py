@@ -597,7 +597,13 @@ def write_ply(path, mesh, double=None):
             fh.write(face.tobytes())
 
 
-def _write_textured_obj(path, mesh, normals=None):
+def factor_dropped(mesh):
+    """Whether an OBJ of ``mesh`` keeps an atlas's base-colour factor only as the Kd that most
+    readers ignore beside map_Kd."""
+    return mesh.textured and any(not np.all(np.asarray(t.factor) == 1.0) for t in mesh.textures)
+
+
+def _write_textured_obj(path, mesh, normals=None, warn=True):
     """A textured mesh as OBJ + MTL: ``vt`` per vertex, one material per atlas (``map_Kd``, the
     atlases beside it in their own bytes, ``Kd`` the factor), faces grouped by ``usemtl``;
     untextured faces under a material of their own (no map). Written atomically, the files
@@ -606,7 +612,7 @@ def _write_textured_obj(path, mesh, normals=None):
     stored = _stored_texture(mesh)
     names = atlas_names(path, stored["textures"])
     mtl = path.with_suffix(".mtl")
-    if any(not np.all(t.factor == 1.0) for t in stored["textures"]):
+    if warn and any(not np.all(t.factor == 1.0) for t in stored["textures"]):
         import logging
 
         logging.getLogger("meshprep.formats.meshio").warning(
@@ -639,12 +645,13 @@ def _write_textured_obj(path, mesh, normals=None):
         tmp.write_text("\n".join(out) + "\n")
 
 
-def write_obj(path, mesh, normals=None):
+def write_obj(path, mesh, normals=None, warn=True):
     """Write ``mesh`` as Wavefront OBJ, atomically: ``v x y z [r g b]`` (linear albedo in
     [0, 1], the common vertex-colour extension), ``vn`` if ``normals`` (n_verts, 3), faces
-    1-based."""
+    1-based. ``warn``: say where an atlas's factor is kept only as Kd (a caller writing many
+    files says it once itself)."""
     if mesh.textured:
-        return _write_textured_obj(path, mesh, normals)
+        return _write_textured_obj(path, mesh, normals, warn)
     V = np.asarray(mesh.vertices)
     cols = [V]
     fmt = "v %.9g %.9g %.9g"
