@@ -230,3 +230,22 @@ def test_a_warning_names_the_user_s_paths_once(mask, tmp_path, capfd):
     warnings = [x for x in r.stderr.splitlines() if "WARNING" in x]
     assert len([x for x in warnings if "Kd" in x]) == 1, r.stderr
     assert ".tmp" not in r.stderr and "partial" not in r.stderr, r.stderr
+
+
+def test_a_metallic_material_is_said_to_be_drawn_diffuse(mask, tmp_path, caplog):
+    """glTF's metallicFactor (1 where unset) is not drawn: meshprep's light is diffuse. Said,
+    naming the material; a material with metallicFactor 0 says nothing."""
+    path, _ = mask
+    with caplog.at_level("WARNING", logger="meshprep"):
+        load_mesh(path)
+    assert not [r for r in caplog.records if "diffuse" in r.getMessage()]
+    doc, blob = split(path.read_bytes())
+    doc["materials"][0]["name"] = "brass"
+    doc["materials"][0]["pbrMetallicRoughness"].pop("metallicFactor", None)  # glTF's default: 1
+    metal = tmp_path / "metal.glb"
+    metal.write_bytes(join(doc, blob))
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="meshprep"):
+        load_mesh(metal)
+    [record] = [r for r in caplog.records if "diffuse" in r.getMessage()]
+    assert "'brass' (metallicFactor 1, glTF's default)" in record.getMessage()

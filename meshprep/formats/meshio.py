@@ -89,7 +89,8 @@ def _load_trimesh(path, fmt):
         return _read_textured_ply(path, atlases)
     source, kind = str(path), None
     if fmt == "glTF":  # compressed, quantised or transformed glTF decoded first (meshprep.formats.gltf_in)
-        plain = _plain_gltf(path)
+        plain, doc = _plain_gltf(path)
+        _warn_undrawn_materials(path, doc)
         if plain is not None:
             import io
 
@@ -151,16 +152,47 @@ def _plain_gltf(path):
         try:
             doc = json.loads(path.read_text("utf-8"))
         except (ValueError, UnicodeDecodeError, RecursionError):
-            return None  # the reader says what is wrong with it
+            return None, None  # the reader says what is wrong with it
         if not isinstance(doc, dict):
-            return None
+            return None, None
         gltf_in.check_required(path, doc)
         used = [x for x in sum(gltf_in.extensions(doc), []) if x in gltf_in.DECODED and x != gltf_in.TRANSFORM]
         if used:
             raise MeshError(f"{path}: uses {', '.join(sorted(set(used)))}, which meshprep decodes in a GLB only; "
                             "convert it to .glb (e.g. gltf-transform copy or Blender) and give that")
-        return None
-    return gltf_in.plain_glb(path, path.read_bytes())
+        return None, doc
+    data = path.read_bytes()
+    return gltf_in.plain_glb(path, data), gltf_in.split_glb(path, data)[0]
+
+
+def _warn_undrawn_materials(path, doc):
+    """Say which glTF materials meshprep does not draw as they are: it draws diffuse light
+    (albedo x irradiance) only, so a metallic surface (metallicFactor above 0, or a
+    metallic-roughness texture; glTF's default metallicFactor is 1) is drawn as a diffuse one
+    of its base colour, and roughness, emission and transmission are not drawn."""
+    import logging
+
+    if not isinstance(doc, dict) or not isinstance(doc.get("materials"), list):
+        return
+    found = []
+    for k, m in enumerate(doc["materials"]):
+        if not isinstance(m, dict):
+            continue
+        pbr = m.get("pbrMetallicRoughness") if isinstance(m.get("pbrMetallicRoughness"), dict) else {}
+        metallic = pbr.get("metallicFactor", 1.0)
+        textured = "metallicRoughnessTexture" in pbr
+        if isinstance(metallic, (int, float)) and (metallic > 0 or textured):
+            how = f"metallicFactor {float(metallic):g}" + ("" if "metallicFactor" in pbr else ", glTF's default")
+            found.append(f"{m.get('name') or f'material {k}'!r} ({how}{', a metallic-roughness texture' if textured else ''})")
+        extra = [e for e in ("emissiveTexture",) if e in m] + [e for e in (m.get("extensions") or {})
+                                                             if e in ("KHR_materials_transmission",
+                                                                      "KHR_materials_emissive_strength")]
+        if extra:
+            found.append(f"{m.get('name') or f'material {k}'!r} ({', '.join(extra)})")
+    if found:
+        logging.getLogger("meshprep.formats.meshio").warning(
+            "%s: meshprep draws diffuse light only; %s drawn as diffuse surfaces of their base colour (metal, "
+            "roughness, emission and transmission are not drawn)", path, "; ".join(found))
 
 
 def _part(path, fmt, g, textures):
