@@ -588,3 +588,29 @@ def test_a_soft_sun_and_bounced_sunlight_in_the_browser(browser, soft, site):
     bounced = cover & (np.abs(ours - unbounced).max(axis=2) > 16)
     assert bounced.sum() >= 0.05 * cover.sum(), bounced.sum()
     assert (np.abs(web - ours).max(axis=2)[bounced] <= 8).mean() >= 0.9
+
+
+def test_playing_the_day_on_a_slow_link_never_shows_a_black_sky(browser, site):
+    """Sky images that arrive slower than the day plays (a slow device or link: 100 kB/s,
+    0.3 s a request): 10 s of the day played, sampled every 0.25 s, never a black sky — an
+    entry whose image has not arrived is drawn under the last one that has, and the day's
+    images load ahead. (Before, only the entry shown and the next were fetched: most of the
+    day drew a black dome.)"""
+    page = browser.new_page()
+    cdp = page.context.new_cdp_session(page)
+    cdp.send("Network.enable")
+    cdp.send("Network.emulateNetworkConditions", {"offline": False, "latency": 300, "downloadThroughput": 100_000,
+                                                  "uploadThroughput": 100_000})
+    page.goto(site["url"] + "?time=07:00&size=160x120&period=10&play=1")
+    page.wait_for_function("document.body.dataset.state !== 'loading'", timeout=120_000)
+    assert page.evaluate("document.body.dataset.state") == "ready"
+    seen, worst = set(), 0.0
+    for _ in range(40):
+        page.wait_for_timeout(250)
+        seen.add(page.evaluate("window.meshprep.state().index"))
+        image = canvas(page)
+        black = float((image.max(axis=2) == 0).mean())  # the dome drawn black: whole regions of 0
+        worst = max(worst, black)
+    page.close()
+    assert len(seen) > 20  # the day played on
+    assert worst < 0.01, f"{100 * worst:.1f} % of a frame was black"

@@ -597,18 +597,47 @@ export async function start() {
     let frames = 0;
     const skyNames = scene.sky || [];
     const noSky = q.get("sky") === "0";
-    const skyOf = (i) => (noSky ? null : viewer.skies.get(skyNames[i]) || null);
+    // the sky is never black: an entry whose image has not arrived yet is drawn under the image
+    // of the nearest entry whose has, and every image of the day is loaded ahead, a few at a
+    // time, from the entry shown onward (on a slow device images arrive slower than the day plays)
+    const skyOf = (i) => {
+      if (noSky) return null;
+      for (let d = 0; d < nav.n; d++) {
+        for (const j of d ? [i - d, i + d] : [i]) {
+          const s = j >= 0 && j < nav.n ? viewer.skies.get(skyNames[j]) : null;
+          if (s) return s;
+        }
+      }
+      return null;
+    };
     const want = new Set();
-    const prefetch = (i) => {  // the sky of entry i, loaded in the background; drawn once it is there
+    let loading = 0;
+    const AT_ONCE = 4;
+    const load = (name) => {
+      want.add(name);
+      loading++;
+      viewer.sky(name).then(() => {
+        loading--;
+        if (skyNames[nav.index] === name) frame();  // the entry shown: drawn with its own sky now
+        ahead();
+      }).catch((e) => fail(e.message));
+    };
+    const ahead = () => {  // the next images not asked for yet, from the entry shown on
+      for (let d = 0; d < nav.n && loading < AT_ONCE; d++) {
+        const name = skyNames[(nav.index + d) % nav.n];
+        if (!noSky && name && !viewer.skies.has(name) && !want.has(name)) load(name);
+      }
+    };
+    const prefetch = (i) => {  // the sky of entry i first, ahead of the queue
       const name = skyNames[i];
       if (noSky || !name || viewer.skies.has(name) || want.has(name)) return;
-      want.add(name);
-      viewer.sky(name).then(() => frame()).catch((e) => fail(e.message));
+      load(name);
     };
     await Promise.all([...new Set([nav.index].map((i) => skyNames[i]).filter(Boolean))].map((n) => noSky ? null : viewer.sky(n)));
     const frame = () => {
       prefetch(nav.index);
       prefetch((nav.index + 1) % nav.n);
+      ahead();
       const e = drawn();
       viewer.draw(views(), size, e, drawnStops(e), skyOf(nav.index));
       const s = state();
