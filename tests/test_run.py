@@ -63,3 +63,21 @@ def test_two_runs_with_one_seed_write_the_same_bytes(small_scene, tmp_path):
     differ = [k for k in a if a[k] != b.get(k)]
     assert a.keys() == b.keys() and not differ, differ
     assert "render/day.mp4" in a and "bake/shadow_uint32.npz" in a and "cull/cull.png" in a
+
+
+def test_the_report_shows_the_pictures_not_the_atlases(small_run, tmp_path):
+    """report.md shows each stage's pictures; the texture atlases a stage's meshes carry
+    (<stem>_atlas<k>.png beside lod.ply, cull.ply) are not pictures."""
+    import json
+    import shutil
+
+    from meshprep.pipelines.run import markdown_report
+    from meshprep.pipelines.stages import REGISTRY
+
+    rep = json.loads((small_run / "run_report.json").read_text())
+    out = tmp_path / "run"
+    (out / "lod").mkdir(parents=True)
+    shutil.copy(small_run / "lod" / "lod.png", out / "lod" / "lod.png")
+    shutil.copy(small_run / "lod" / "lod.png", out / "lod" / "lod_atlas0.png")  # an atlas beside lod.ply
+    text = markdown_report(rep, out, REGISTRY)
+    assert "(lod/lod.png)" in text and "lod_atlas0" not in text

@@ -265,9 +265,11 @@ def cull_picture(path, scene, mesh, result, size=(2400, 820)):
         poly.cell_data["rgb"] = colours[label]
         plotter.add_mesh(poly, scalars="rgb", rgb=True, preference="cell")
         _room_actors(plotter, scene, 0.6 * reach)
-        if camera is None:  # straight down on what the room sees, and the room
-            lo = np.minimum(np.percentile(kept_centroids, 1, axis=0), scene.room.min) - 2.0
-            hi = np.maximum(np.percentile(kept_centroids, 99, axis=0), scene.room.max) + 2.0
+        if camera is None:  # straight down on what the room sees, and the room, a tenth of their span around
+            lo = np.minimum(np.percentile(kept_centroids, 1, axis=0), scene.room.min)
+            hi = np.maximum(np.percentile(kept_centroids, 99, axis=0), scene.room.max)
+            margin = 0.1 * max(float(np.max(hi - lo)), 1e-6)  # was 2 m: a 0.66 m object was a speck
+            lo, hi = lo - margin, hi + margin
             plotter.view_xy()
             plotter.reset_camera(bounds=(lo[0], hi[0], lo[1], hi[1], lo[2], hi[2]))
         else:

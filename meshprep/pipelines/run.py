@@ -22,6 +22,7 @@ either way.
 import hashlib
 import json
 import logging
+import re
 import shutil
 import time
 from pathlib import Path
@@ -348,7 +349,9 @@ def markdown_report(run_report, out, registry):
     lines += [""]
     for s in run_report["stages"]:
         folder = out / s["stage"]
-        pics = sorted(p.name for p in folder.glob("*.png")) if folder.exists() else []
+        # the stage's pictures, not the texture atlases its meshes carry (<stem>_atlas<k>.png)
+        pics = sorted(p.name for p in folder.glob("*.png") if not re.fullmatch(r".+_atlas\d+\.png", p.name)) \
+            if folder.exists() else []
         for name in pics:
             lines.append(f"![{s['stage']}: {name}]({s['stage']}/{name})")
             lines.append("")
