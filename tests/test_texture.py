@@ -432,3 +432,19 @@ def test_the_run_cache_and_the_overlap_check_see_the_atlases():
     shared(*MASK)
     files = {p.name for p in scene_files(load_scene(SCENE), "chunks")}
     assert {MASK[-1], MASK[-1].replace(".gltf", ".bin"), "Image_0.jpg"} <= files
+
+
+def test_buffers_write_an_atlas_once_for_the_folder(tmp_path):
+    """The mask cut into buffers: one atlas file in the folder (its JPEG's own bytes) that every
+    buffer's MTL names, not a copy per buffer; each buffer OBJ reads back textured."""
+    out = tmp_path / "b"
+    r = cli("buffers", shared(*MASK), "-o", out)
+    assert r.returncode == 0, r.stderr
+    objs = sorted(out.glob("buffer_*.obj"))
+    assert len(objs) > 1
+    images = sorted(p.name for p in out.iterdir() if p.suffix in (".jpg", ".png") and p.name != "buffers.png")
+    assert images == ["buffers_atlas0.jpg"]
+    assert (out / images[0]).read_bytes() == (shared(*MASK).parent / "Image_0.jpg").read_bytes()
+    for obj in objs:
+        assert "map_Kd buffers_atlas0.jpg" in obj.with_suffix(".mtl").read_text()
+        assert load_mesh(obj).textured

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from meshprep.core.mesh import Mesh, check_mesh, concatenate
-from meshprep.infra.atomic import atomic_path, atomic_paths
+from meshprep.infra.atomic import atomic_path, atomic_paths, write_bytes
 from meshprep.infra.guard import not_a_file
 from meshprep.infra.errors import MeshError
 
@@ -635,14 +635,17 @@ def factor_dropped(mesh):
     return mesh.textured and any(not np.all(np.asarray(t.factor) == 1.0) for t in mesh.textures)
 
 
-def _write_textured_obj(path, mesh, normals=None, warn=True):
+def _write_textured_obj(path, mesh, normals=None, warn=True, written=None):
     """A textured mesh as OBJ + MTL: ``vt`` per vertex, one material per atlas (``map_Kd``, the
     atlases beside it in their own bytes, ``Kd`` the factor), faces grouped by ``usemtl``;
     untextured faces under a material of their own (no map). Written atomically, the files
     together: a failure replaces none of them."""
     path = Path(path)
     stored = _stored_texture(mesh)
-    names = atlas_names(path, stored["textures"])
+    if written is not None:  # the atlases are files beside it already, written once for many meshes
+        names = [written[atlas_key(t)] for t in stored["textures"]]
+    else:
+        names = atlas_names(path, stored["textures"])
     mtl = path.with_suffix(".mtl")
     if warn and any(not np.all(t.factor == 1.0) for t in stored["textures"]):
         import logging
@@ -670,20 +673,46 @@ def _write_textured_obj(path, mesh, normals=None, warn=True):
         else:
             out += ["f %d/%d %d/%d %d/%d" % (a, a, b, b, c, c) for a, b, c in F[fm == k]]
     # the atlases, the MTL and the OBJ: replaced together or not at all
-    with atomic_paths([path, mtl] + [path.parent / n for n in names]) as (tmp, mtl_tmp, *atlas_tmps):
+    owned = [] if written is not None else [path.parent / n for n in names]
+    with atomic_paths([path, mtl] + owned) as (tmp, mtl_tmp, *atlas_tmps):
         for t, tex in zip(atlas_tmps, stored["textures"]):
             t.write_bytes(tex.image_bytes()[0])
         mtl_tmp.write_text("\n".join(lines))
         tmp.write_text("\n".join(out) + "\n")
 
 
-def write_obj(path, mesh, normals=None, warn=True):
+def atlas_key(texture):
+    """What makes two atlases one file: their image's bytes (a factor is the material's Kd)."""
+    import hashlib
+
+    return hashlib.sha256(texture.image_bytes()[0]).hexdigest()
+
+
+def write_shared_atlases(folder, meshes, stem="atlas"):
+    """Each distinct atlas of ``meshes`` written once into ``folder`` (``<stem><k>.jpg|png``,
+    its own bytes); returns {:func:`atlas_key`: file name}, for :func:`write_obj`'s
+    ``atlases`` (many OBJ files naming one atlas rather than a copy each)."""
+    names = {}
+    for mesh in meshes:
+        if not mesh.textured:
+            continue
+        for tex in _stored_texture(mesh)["textures"]:
+            key = atlas_key(tex)
+            if key not in names:
+                data, mime = tex.image_bytes()
+                names[key] = f"{stem}{len(names)}.{'jpg' if mime == 'image/jpeg' else 'png'}"
+                write_bytes(Path(folder) / names[key], data)
+    return names
+
+
+def write_obj(path, mesh, normals=None, warn=True, atlases=None):
     """Write ``mesh`` as Wavefront OBJ, atomically: ``v x y z [r g b]`` (linear albedo in
     [0, 1], the common vertex-colour extension), ``vn`` if ``normals`` (n_verts, 3), faces
     1-based. ``warn``: say where an atlas's factor is kept only as Kd (a caller writing many
-    files says it once itself)."""
+    files says it once itself); ``atlases``: the atlases' file names beside it, written
+    already (:func:`write_shared_atlases`), else each OBJ writes its own."""
     if mesh.textured:
-        return _write_textured_obj(path, mesh, normals, warn)
+        return _write_textured_obj(path, mesh, normals, warn, atlases)
     V = np.asarray(mesh.vertices)
     cols = [V]
     fmt = "v %.9g %.9g %.9g"

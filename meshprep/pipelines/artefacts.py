@@ -262,7 +262,7 @@ def _buffer_layout(buffers):
 
 def _save_buffers(buffers, folder):
     from meshprep.formats.gltf import albedo_key, write_glb
-    from meshprep.formats.meshio import factor_dropped, write_obj
+    from meshprep.formats.meshio import factor_dropped, write_obj, write_shared_atlases
     from meshprep.pipelines.pictures import buffers_picture
 
     folder = Path(folder)
@@ -273,8 +273,10 @@ def _save_buffers(buffers, folder):
         logging.getLogger("meshprep.pipelines.artefacts").warning(
             "buffers: the buffer OBJ files keep an atlas's base-colour factor only as the material's Kd, which most "
             "readers ignore beside its map_Kd; buffers.glb keeps it")
+    # an atlas once for the folder, named by every buffer OBJ that draws it (not a copy per buffer)
+    shared = write_shared_atlases(folder, [b.mesh for b in buffers], stem="buffers_atlas")
     for k, b in enumerate(buffers):
-        write_obj(folder / f"buffer_{k:04d}.obj", b.mesh, b.normals, warn=False)
+        write_obj(folder / f"buffer_{k:04d}.obj", b.mesh, b.normals, warn=False, atlases=shared)
         attrs = {"POSITION": b.mesh.vertices, "NORMAL": b.normals}  # float64: stored relative to the origin
         if b.mesh.albedo is not None:
             attrs[albedo_key(b.mesh.textured)] = b.mesh.albedo.astype(np.float32)
