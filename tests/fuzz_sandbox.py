@@ -74,6 +74,7 @@ class Sandbox:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        self.proc.stdout.close()
 
     def __enter__(self):
         return self
@@ -99,7 +100,10 @@ def _child(call, path, limit, out):
     from meshprep.infra.errors import InputError
 
     try:
-        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+        os.setpgid(0, 0)  # its own process group: a kill at the deadline reaches what it started too
+        hard = resource.getrlimit(resource.RLIMIT_AS)[1]
+        limit = limit if hard == resource.RLIM_INFINITY else min(limit, hard)
+        resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
         try:
             call(Path(path))
             result = {"outcome": "ok"}
@@ -111,6 +115,11 @@ def _child(call, path, limit, out):
             result = {"outcome": "error", "error": f"{type(exc).__name__}: {exc}",
                       "traceback": traceback.format_exc(limit=-8)}
         data = json.dumps(result).encode()
+        while data:
+            data = data[os.write(out, data):]
+    except BaseException as exc:  # noqa: BLE001 - the limits could not be set: said, not a crash
+        data = json.dumps({"outcome": "error", "error": f"sandbox setup: {type(exc).__name__}: {exc}",
+                           "traceback": ""}).encode()
         while data:
             data = data[os.write(out, data):]
     finally:
@@ -133,11 +142,14 @@ def _case(readers, request, memory_bound, time_bound):
     deadline = t0 + time_bound
     while True:
         left = deadline - time.monotonic()
-        if left <= 0:
+        if left <= 0 and not select.select([r], [], [], 0)[0]:  # nothing more to read: it is still running
             hung = True
-            os.kill(pid, signal.SIGKILL)
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except ProcessLookupError:  # its group is gone (it exited): the pipe closes next
+                os.kill(pid, signal.SIGKILL)
             break
-        if select.select([r], [], [], left)[0]:
+        if select.select([r], [], [], max(left, 0))[0]:
             data = os.read(r, 1 << 16)
             if not data:
                 break

@@ -7,6 +7,7 @@ import json
 import shutil
 import struct
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -249,3 +250,41 @@ def test_a_metallic_material_is_said_to_be_drawn_diffuse(mask, tmp_path, caplog)
         load_mesh(metal)
     [record] = [r for r in caplog.records if "diffuse" in r.getMessage()]
     assert "'brass' (metallicFactor 1, glTF's default)" in record.getMessage()
+
+
+@pytest.mark.parametrize("damage", ["negative stride", "mesh not an object", "material not an object",
+                                    "material extensions a number", "meshopt filter on indices"])
+def test_malformed_extension_data_is_one_line(mask, tmp_path, capfd, damage):
+    """What a damaged or hostile file holds where the decoders look: one line and exit 2, never
+    a crash in native code (a negative stride read memory before the buffer; a meshopt filter
+    on a 2-byte index stream wrote past it) or an internal error."""
+    path, _ = mask
+    doc, blob = split(path.read_bytes())
+    doc["extensionsUsed"] = ["KHR_mesh_quantization"]  # through the rewrite
+    if damage == "negative stride":
+        doc["bufferViews"][doc["accessors"][0]["bufferView"]]["byteStride"] = -100_000_000
+    elif damage == "mesh not an object":
+        doc["meshes"] = [1]
+    elif damage == "material not an object":
+        doc["materials"] = ["x"]
+    elif damage == "material extensions a number":
+        doc["materials"][0]["extensions"] = 5
+        del doc["extensionsUsed"]  # a plain file: the material check alone
+    elif damage == "meshopt filter on indices":
+        prim = doc["meshes"][0]["primitives"][0]
+        v = doc["accessors"][prim["indices"]]["bufferView"]
+        view = doc["bufferViews"][v]
+        view["extensions"] = {"EXT_meshopt_compression": {"buffer": 0, "byteOffset": view.get("byteOffset", 0),
+                                                          "byteLength": view["byteLength"], "byteStride": 2,
+                                                          "mode": "TRIANGLES", "filter": "OCTAHEDRAL",
+                                                          "count": doc["accessors"][prim["indices"]]["count"]}}
+        doc["extensionsUsed"] = ["EXT_meshopt_compression"]
+    odd = tmp_path / "odd.glb"
+    odd.write_bytes(join(doc, blob))
+    r = subprocess.run([sys.executable, "-m", "meshprep", "buffers", str(odd), "-o", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    if damage == "material extensions a number":
+        assert r.returncode in (0, 2) and all("internal error" not in x for x in lines), r.stderr
+    else:
+        assert r.returncode == 2 and len(lines) == 1 and "odd.glb" in lines[0], (r.returncode, r.stderr)

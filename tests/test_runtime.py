@@ -333,6 +333,11 @@ def test_frames_keep_the_window_s_aspect(small_scene, small_run, tmp_path):
     assert view_sizes((512, 0), [a, b]) == [(512, 448), (896, 448)]
     assert view_sizes(None, [a, b]) == [(1024, 896), (1792, 896)]
     assert view_sizes((300, 200), [a, b]) == [(300, 200), (300, 200)]
+    from meshprep.infra.errors import InputError
+
+    tall = Window(np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 4.0]), (1000, 4000))
+    with pytest.raises(InputError, match="give --size WxH"):
+        view_sizes((8192, 0), [tall])  # 32768 high
     folder = small_scene[0]
     text = (folder / "scene.toml").read_text().replace("pixels = [1024, 768]", "pixels = [1024, 896]")
     text = re.sub(r'= "((?:temple|sky)/[^"]+|ground\.ply|filler\.ply)"', lambda m: f'= "{folder / m.group(1)}"', text)

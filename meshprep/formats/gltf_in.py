@@ -110,7 +110,9 @@ def plain_glb(path, data):
         return None
     try:
         return _Rewrite(path, doc, blob).run()
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
+    except MeshError:
+        raise
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError) as exc:
         raise MeshError(f"{path}: its compressed or quantised glTF data does not decode "
                         f"({type(exc).__name__}: {exc})") from None
 
@@ -147,6 +149,15 @@ class _Rewrite:
             start = ext.get("byteOffset", 0)
             raw = bytes(self.blob[start:start + ext["byteLength"]])
             count, stride, mode = int(ext["count"]), int(ext["byteStride"]), ext.get("mode")
+            kind = ext.get("filter", "NONE")
+            # the strides the extension allows (the decoders and filters write past others)
+            allowed = {"ATTRIBUTES": stride % 4 == 0 and 4 <= stride <= 256, "TRIANGLES": stride in (2, 4)
+                       and count % 3 == 0, "INDICES": stride in (2, 4)}.get(mode, True)
+            filters = {"NONE": True, "OCTAHEDRAL": stride in (4, 8), "QUATERNION": stride == 8,
+                       "EXPONENTIAL": stride % 4 == 0}
+            if count < 0 or not allowed or (kind != "NONE" and mode != "ATTRIBUTES") or not filters.get(kind, True):
+                raise MeshError(f"{self.path}: bufferViews[{v}]'s meshopt compression is malformed (mode {mode!r}, "
+                                f"byteStride {stride}, count {count}, filter {kind!r})")
             if count * stride > 64 * max(len(raw), 1) + (1 << 20):
                 raise MeshError(f"{self.path}: bufferViews[{v}] claims {count * stride:,} bytes from {len(raw):,} "
                                 "compressed ones")
@@ -160,7 +171,6 @@ class _Rewrite:
                 else:
                     raise MeshError(f"{self.path}: bufferViews[{v}] uses meshopt mode {mode!r}, which meshprep "
                                     "does not decode")
-                kind = ext.get("filter", "NONE")
                 if kind != "NONE":  # the codec's filters, undone after decoding (the extension's order)
                     undo = {"OCTAHEDRAL": meshoptimizer.decode_filter_oct, "QUATERNION": meshoptimizer.decode_filter_quat,
                             "EXPONENTIAL": meshoptimizer.decode_filter_exp}.get(kind)
@@ -189,6 +199,9 @@ class _Rewrite:
             start = acc.get("byteOffset", 0)
             row = dtype.itemsize * k
             stride = stride or row
+            if not (isinstance(start, int) and start >= 0 and count >= 0 and isinstance(stride, int)
+                    and row <= stride <= 256):
+                raise MeshError(f"{self.path}: accessors[{i}] has a byteOffset, count or byteStride out of range")
             if count and start + (count - 1) * stride + row > len(data):
                 raise MeshError(f"{self.path}: accessors[{i}] runs past its bufferView")
             raw = np.frombuffer(data, np.uint8, max(0, len(data) - start), start)
@@ -227,6 +240,8 @@ class _Rewrite:
             mesh = DracoPy.decode(data)
         except Exception as exc:  # DracoPy raises its own and ValueError types for corrupt data
             raise MeshError(f"{self.path}: a Draco-compressed primitive does not decode ({exc})") from None
+        if not hasattr(mesh, "faces"):
+            raise MeshError(f"{self.path}: a Draco primitive holds points, not triangles")
         out = {}
         for name, uid in (ext.get("attributes") or {}).items():
             attr = mesh.get_attribute_by_unique_id(int(uid))
@@ -249,6 +264,10 @@ class _Rewrite:
                 ext = (prim.get("extensions") or {}).pop(DRACO, None)
                 if ext is not None:
                     attrs, indices = self.draco(prim, ext)
+                    # attributes the Draco data does not hold stay as they are (uncompressed)
+                    for name, i in (prim.get("attributes") or {}).items():
+                        if name not in attrs and "bufferView" in self.accessors[i]:
+                            attrs[name] = self.accessor(i)
                 else:
                     attrs = {name: self.accessor(i) for name, i in (prim.get("attributes") or {}).items()}
                     indices = self.accessor(prim["indices"]).reshape(-1) if "indices" in prim else None
@@ -263,6 +282,7 @@ class _Rewrite:
                     kind = {1: "SCALAR", 2: "VEC2", 3: "VEC3", 4: "VEC4"}[values.shape[1]]
                     new[name] = self.add(values, kind, 34962, minmax=name == "POSITION")
                 prim["attributes"] = new
+                prim.pop("targets", None)  # morph targets name accessors not carried over (meshprep reads none)
                 if indices is not None:
                     if len(indices) and (indices.min() < 0 or indices.max() >= len(attrs.get("POSITION", ()))):
                         raise MeshError(f"{self.path}: mesh {mesh.get('name', '?')!r} has indices beyond its vertices")
@@ -278,6 +298,9 @@ class _Rewrite:
         for image in doc.get("images", []):
             if isinstance(image, dict) and image.get("bufferView") is not None:
                 image["bufferView"] = self.moved[image["bufferView"]]
+        for node in doc.get("nodes", []):  # instancing names accessors not carried over
+            if isinstance(node, dict) and isinstance(node.get("extensions"), dict):
+                node["extensions"].pop("EXT_mesh_gpu_instancing", None)
         for key in ("animations", "skins"):  # not read by meshprep, and may name compressed views
             doc.pop(key, None)
         used, required = extensions(doc)

@@ -181,12 +181,12 @@ def _warn_undrawn_materials(path, doc):
         pbr = m.get("pbrMetallicRoughness") if isinstance(m.get("pbrMetallicRoughness"), dict) else {}
         metallic = pbr.get("metallicFactor", 1.0)
         textured = "metallicRoughnessTexture" in pbr
-        if isinstance(metallic, (int, float)) and (metallic > 0 or textured):
+        if isinstance(metallic, (int, float)) and not isinstance(metallic, bool) and (metallic > 0 or textured):
             how = f"metallicFactor {float(metallic):g}" + ("" if "metallicFactor" in pbr else ", glTF's default")
             found.append(f"{m.get('name') or f'material {k}'!r} ({how}{', a metallic-roughness texture' if textured else ''})")
-        extra = [e for e in ("emissiveTexture",) if e in m] + [e for e in (m.get("extensions") or {})
-                                                             if e in ("KHR_materials_transmission",
-                                                                      "KHR_materials_emissive_strength")]
+        exts = m.get("extensions") if isinstance(m.get("extensions"), dict) else {}
+        extra = [e for e in ("emissiveTexture",) if e in m] + [e for e in exts if e in (
+            "KHR_materials_transmission", "KHR_materials_emissive_strength")]
         if extra:
             found.append(f"{m.get('name') or f'material {k}'!r} ({', '.join(extra)})")
     if found:

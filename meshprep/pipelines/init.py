@@ -40,6 +40,8 @@ FOV_DEG = 50.0
 WINDOW_SHARE = 0.5
 #: the room box's half-size, as a share of the window's distance from the eye
 ROOM_SHARE = 0.25
+#: faces of the scan drawn in layout.png at most (a sample of each chunk)
+PICTURE_FACES = 400_000
 
 
 def parse_triple(text, what, n_min=3, n_max=3):
@@ -170,13 +172,21 @@ def _vec(a):
     return "[" + ", ".join(f"{float(x):.6g}" for x in a) + "]"
 
 
+def _toml_string(text):
+    """A TOML basic string (JSON's escapes are TOML's): quotes, backslashes and control
+    characters in a file name stay the file name."""
+    import json
+
+    return json.dumps(str(text))
+
+
 def manifest_text(files, folder, units, units_why, site, place, pixels, shadow_steps, name):
     """The scene.toml text, with a comment on each choice ``init`` made."""
     import os
 
     lat, lon, elev, date, tz, tz_why = site
-    rel = [os.path.relpath(Path(f).resolve(), Path(folder).resolve()) for f in files]
-    chunks = f'"{rel[0]}"' if len(rel) == 1 else "[" + ", ".join(f'"{r}"' for r in rel) + "]"
+    rel = [Path(os.path.relpath(Path(f).resolve(), Path(folder).resolve())).as_posix() for f in files]
+    chunks = _toml_string(rel[0]) if len(rel) == 1 else "[" + ", ".join(_toml_string(r) for r in rel) + "]"
     origin, u, v = place["window"]
     lo, hi = place["room"]
     eye = place["eye"]
@@ -184,12 +194,12 @@ def manifest_text(files, folder, units, units_why, site, place, pixels, shadow_s
 # Edit it freely: `meshprep check scene.toml` says what is wrong, one line per mistake.
 
 [site]                          # where the model stands: the sun's path comes from it
-name = "{name}"
+name = {_toml_string(name)}
 latitude_deg = {lat:.6f}
 longitude_deg = {lon:.6f}
 elevation_m = {elev:.1f}
 date = {date.isoformat()}               # the day shown
-timezone = "{tz}"{' ' * max(1, 22 - len(tz))}# {tz_why}
+timezone = {_toml_string(tz)}{' ' * max(1, 22 - len(tz))}# {tz_why}
 
 [model]
 chunks = {chunks}
@@ -262,15 +272,19 @@ def init_scene(scans, outdir, site, date=None, timezone=None, units=None, view_f
     if not 1 <= shadow_steps <= MAX_SHADOW_STEPS:
         raise InputError(f"--shadow-steps {shadow_steps}: between 1 and {MAX_SHADOW_STEPS}")
 
-    # the scan's bounds, a file at a time (a scan of many chunks is never held whole)
+    # the scan's bounds, a file at a time (a scan of many chunks is never held whole: the picture
+    # keeps a sample of each chunk's faces, PICTURE_FACES in all at most)
     lo, hi, faces = np.full(3, np.inf), np.full(3, -np.inf), 0
     sample = []
+    share = PICTURE_FACES / max(1, len(files))
+    rng = np.random.default_rng(0)
     with progress.task("reading the scan", total=len(files)) as advance:
         for f in files:
             mesh = load_mesh(f)
             lo, hi = np.minimum(lo, mesh.vertices.min(0)), np.maximum(hi, mesh.vertices.max(0))
             faces += mesh.n_faces
-            sample.append(mesh)
+            keep = np.sort(rng.choice(mesh.n_faces, int(share), replace=False)) if mesh.n_faces > share else None
+            sample.append(mesh if keep is None else _faces_of(mesh, keep))
             advance()
     extent = float(np.max(hi - lo))
     units, units_why = detect_units(files, extent, units)
@@ -323,19 +337,21 @@ def _check_in_place(text, out, tmp):
     return dataclasses.replace(scene, path=Path(out) / "scene.toml")
 
 
+def _faces_of(mesh, keep):
+    """The faces ``keep`` of ``mesh`` and the vertices they use, with their albedo."""
+    from meshprep.core.mesh import Mesh
+
+    used, faces = np.unique(mesh.faces[keep], return_inverse=True)
+    albedo = mesh.albedo[used] if mesh.albedo is not None else None
+    return Mesh(mesh.vertices[used], faces.reshape(-1, 3), albedo)
+
+
 def _layout_picture(path, scene, meshes, scale):
-    """The model, the room box, the window and the view frustum, from above the viewer's
-    shoulder (``layout.png``); None where offscreen rendering is not available."""
+    """The model (the sample of its faces read), the room box, the window and the view
+    frustum, from above and behind the room (``layout.png``)."""
     from meshprep.core.mesh import Mesh, concatenate
     from meshprep.pipelines import pictures
 
-    parts = []
-    budget = 400_000
-    total = sum(m.n_faces for m in meshes)
-    rng = np.random.default_rng(0)
-    for m in meshes:
-        keep = m.faces if total <= budget else m.faces[rng.random(m.n_faces) < budget / total]
-        part = Mesh(m.vertices * scale, keep, m.albedo)
-        parts.append(part)
+    parts = [Mesh(m.vertices * scale, m.faces, m.albedo) for m in meshes]
     model = concatenate(parts) if len(parts) > 1 else parts[0]
     return pictures.layout_picture(path, scene, model)

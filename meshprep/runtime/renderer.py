@@ -192,6 +192,10 @@ class BakedPackage:
         return int(np.argmin(np.abs(minutes - target)))
 
 
+#: the widest or highest view drawn [pixels] (as --size allows)
+MAX_VIEW = 8192
+
+
 def view_sizes(size, windows):
     """(W, H) of each window's view, side by side at one height: ``size`` None, each window at
     its own pixels' aspect, the first at its pixels; (W, 0), the first W wide; (W, H), every
@@ -202,8 +206,13 @@ def view_sizes(size, windows):
     first = windows[0].pixels
     width = int(first[0]) if size is None else int(size[0])
     height = max(1, round(width * first[1] / first[0]))
-    return [(width if k == 0 else max(1, round(height * w.pixels[0] / w.pixels[1])), height)
-            for k, w in enumerate(windows)]
+    sizes = [(width if k == 0 else max(1, round(height * w.pixels[0] / w.pixels[1])), height)
+             for k, w in enumerate(windows)]
+    worst = max(max(s) for s in sizes)
+    if worst > MAX_VIEW:
+        raise InputError(f"the windows' aspect makes a view {worst:,} pixels across at {width} wide (at most "
+                         f"{MAX_VIEW:,}): give --size WxH")
+    return sizes
 
 
 class Renderer:

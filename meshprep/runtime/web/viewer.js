@@ -611,16 +611,17 @@ export async function start() {
       return null;
     };
     const want = new Set();
-    let loading = 0;
+    let loading = 0, drawnSky = null;
     const AT_ONCE = 4;
     const load = (name) => {
       want.add(name);
       loading++;
       viewer.sky(name).then(() => {
+        if (skyOf(nav.index) !== drawnSky) frame();  // a nearer sky than the one on screen: drawn now
+      }).catch((e) => fail(e.message)).finally(() => {
         loading--;
-        if (skyNames[nav.index] === name) frame();  // the entry shown: drawn with its own sky now
         ahead();
-      }).catch((e) => fail(e.message));
+      });
     };
     const ahead = () => {  // the next images not asked for yet, from the entry shown on
       for (let d = 0; d < nav.n && loading < AT_ONCE; d++) {
@@ -639,7 +640,8 @@ export async function start() {
       prefetch((nav.index + 1) % nav.n);
       ahead();
       const e = drawn();
-      viewer.draw(views(), size, e, drawnStops(e), skyOf(nav.index));
+      drawnSky = skyOf(nav.index);
+      viewer.draw(views(), size, e, drawnStops(e), drawnSky);
       const s = state();
       clock.textContent = `${s.time}  ${s.playing ? "playing" : "paused"}  exposure ${s.stops >= 0 ? "+" : ""}${s.stops.toFixed(2)} stops${s.manual ? "" : " (auto)"}`;
       slider.value = String(s.index);
