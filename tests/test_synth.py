@@ -214,3 +214,49 @@ def test_manifest_of_synthetic_scene(small_scene):
     assert len(scene.windows) == 2 and all(w.pixels == (1024, 768) for w in scene.windows)
     assert scene.room.size.prod() < 60  # a few cubic metres
     assert scene.room.center[0] < -36 and scene.room.center[1] > 17  # west of the temple, offset north
+
+
+def _numpy_value_noise(points, seed=0):
+    """The numpy value noise the compiled one replaced (a reference: splitmix64 hash of the
+    lattice corners, quintic fade, trilinear blend)."""
+    m1, m2, m3 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+
+    def hash_(ix, iy, iz):
+        with np.errstate(over="ignore"):
+            h = (ix.astype(np.int64).astype(np.uint64) * m1 ^ iy.astype(np.int64).astype(np.uint64) * m2
+                 ^ iz.astype(np.int64).astype(np.uint64) * m3 ^ np.uint64(seed) * np.uint64(0xD6E8FEB86659FD93))
+            h ^= h >> np.uint64(30)
+            h *= m2
+            h ^= h >> np.uint64(27)
+            h *= m3
+            h ^= h >> np.uint64(31)
+        return (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+    p = np.asarray(points, dtype=np.float64)
+    if p.shape[-1] == 2:
+        p = np.concatenate([p, np.zeros(p.shape[:-1] + (1,))], axis=-1)
+    i0 = np.floor(p)
+    f = p - i0
+    w = f * f * f * (f * (f * 6 - 15) + 10)
+    i0 = i0.astype(np.int64)
+    out = np.zeros(p.shape[:-1])
+    for dx in (0, 1):
+        wx = w[..., 0] if dx else 1 - w[..., 0]
+        for dy in (0, 1):
+            wy = w[..., 1] if dy else 1 - w[..., 1]
+            for dz in (0, 1):
+                wz = w[..., 2] if dz else 1 - w[..., 2]
+                out += wx * wy * wz * hash_(i0[..., 0] + dx, i0[..., 1] + dy, i0[..., 2] + dz)
+    return out * 2.0 - 1.0
+
+
+def test_the_compiled_noise_is_the_numpy_noise_to_the_bit():
+    """The synthetic scene's noise, compiled, gives the bits the numpy expression gave (so the
+    scene's files do not change): 2-D and 3-D points, negative and large coordinates, seeds."""
+    from meshprep.synthetic.noise import value_noise
+
+    rng = np.random.default_rng(3)
+    for shape, scale in (((5000, 2), 100.0), ((2000, 3), 1e4), ((7, 11, 3), 3.0)):
+        p = (rng.random(shape) - 0.5) * scale
+        for seed in (0, 31, 7919 * 4 + 101):
+            assert np.array_equal(value_noise(p, seed), _numpy_value_noise(p, seed))

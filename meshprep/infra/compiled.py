@@ -18,3 +18,6 @@ import numba as nb
 jit = nb.njit(nogil=True, cache=True, error_model="numpy", fastmath={"contract"})
 #: a compiled helper of kernels: scalars in, scalars out, always inlined
 helper = nb.njit(nogil=True, cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+#: a compiled kernel whose float arithmetic is numpy's to the bit (no fused multiply-add): for
+#: loops that replace a numpy expression whose results files hold (the synthetic scene's noise)
+exact = nb.njit(nogil=True, cache=True, error_model="numpy")

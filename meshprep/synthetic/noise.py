@@ -2,24 +2,38 @@
 
 import numpy as np
 
-_M1 = np.uint64(0x9E3779B97F4A7C15)
-_M2 = np.uint64(0xBF58476D1CE4E5B9)
-_M3 = np.uint64(0x94D049BB133111EB)
+from meshprep.infra.compiled import exact
 
 
-def _hash(ix, iy, iz, seed):
-    """Integer lattice coordinates -> uniform floats in [0, 1) (splitmix64 finaliser)."""
-    with np.errstate(over="ignore"):
-        h = (ix.astype(np.int64).astype(np.uint64) * _M1
-             ^ iy.astype(np.int64).astype(np.uint64) * _M2
-             ^ iz.astype(np.int64).astype(np.uint64) * _M3
-             ^ np.uint64(seed) * np.uint64(0xD6E8FEB86659FD93))
-        h ^= h >> np.uint64(30)
-        h *= _M2
-        h ^= h >> np.uint64(27)
-        h *= _M3
-        h ^= h >> np.uint64(31)
-    return (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+@exact
+def _value_noise(p, seed, out):
+    """:func:`value_noise` at the rows of ``p`` (n, 3): the same operations, in the same order,
+    as the numpy expression it replaced (so the same bits), in one pass without temporaries."""
+    M1, M2, M3 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+    s = np.uint64(seed) * np.uint64(0xD6E8FEB86659FD93)
+    scale = float(1 << 53)
+    for i in range(p.shape[0]):
+        acc = 0.0
+        fx, fy, fz = np.floor(p[i, 0]), np.floor(p[i, 1]), np.floor(p[i, 2])
+        ix, iy, iz = np.int64(fx), np.int64(fy), np.int64(fz)
+        f0, f1, f2 = p[i, 0] - fx, p[i, 1] - fy, p[i, 2] - fz
+        w0 = f0 * f0 * f0 * (f0 * (f0 * 6 - 15) + 10)  # quintic fade: C2-continuous
+        w1 = f1 * f1 * f1 * (f1 * (f1 * 6 - 15) + 10)
+        w2 = f2 * f2 * f2 * (f2 * (f2 * 6 - 15) + 10)
+        for dx in range(2):
+            wx = w0 if dx else 1 - w0
+            for dy in range(2):
+                wy = w1 if dy else 1 - w1
+                for dz in range(2):
+                    wz = w2 if dz else 1 - w2
+                    h = (np.uint64(ix + dx) * M1 ^ np.uint64(iy + dy) * M2 ^ np.uint64(iz + dz) * M3 ^ s)
+                    h ^= h >> np.uint64(30)
+                    h *= M2
+                    h ^= h >> np.uint64(27)
+                    h *= M3
+                    h ^= h >> np.uint64(31)
+                    acc += wx * wy * wz * (np.float64(h >> np.uint64(11)) / scale)
+        out[i] = acc * 2.0 - 1.0
 
 
 def value_noise(points, seed=0):
@@ -27,19 +41,10 @@ def value_noise(points, seed=0):
     p = np.asarray(points, dtype=np.float64)
     if p.shape[-1] == 2:
         p = np.concatenate([p, np.zeros(p.shape[:-1] + (1,))], axis=-1)
-    i0 = np.floor(p)
-    f = p - i0
-    w = f * f * f * (f * (f * 6 - 15) + 10)  # quintic fade: C2-continuous
-    i0 = i0.astype(np.int64)
-    out = np.zeros(p.shape[:-1])
-    for dx in (0, 1):
-        wx = w[..., 0] if dx else 1 - w[..., 0]
-        for dy in (0, 1):
-            wy = w[..., 1] if dy else 1 - w[..., 1]
-            for dz in (0, 1):
-                wz = w[..., 2] if dz else 1 - w[..., 2]
-                out += wx * wy * wz * _hash(i0[..., 0] + dx, i0[..., 1] + dy, i0[..., 2] + dz, seed)
-    return out * 2.0 - 1.0
+    flat = np.ascontiguousarray(p.reshape(-1, 3))
+    out = np.empty(len(flat))
+    _value_noise(flat, int(seed), out)
+    return out.reshape(p.shape[:-1])
 
 
 def fbm(points, seed=0, octaves=4, lacunarity=2.0, gain=0.5):
