@@ -311,7 +311,10 @@ def test_each_kind_of_day_runs_to_rendered_frames(small_scene, tmp_path):
         path = variant(small_scene, tmp_path / kind, kind)
         report = run_pipeline(path, out, **cheap)
         ran = {s["stage"] for s in report["stages"] if s["ran"]}
-        assert {"sky", "bake", "render"} <= ran, (kind, ran)  # what the day changes runs again
+        # what the day changes runs again, and only that: the geometry stages read the model and
+        # the room of the manifest, not its [sky] or [lapse] (their cache keys say so)
+        assert ran == ({"sky", "split", "lod", "cull", "buffers", "bake", "render"} if kind == "none"
+                       else {"sky", "bake", "render"}), (kind, ran)
         render = next(s for s in report["stages"] if s["stage"] == "render")["report"]
         assert [f["time"] for f in render["frames"]] == ["09:00", "16:30"] and all(f["sky_dome"] for f in render["frames"])
         for name in ("frame_0900.png", "frame_1630.png"):

@@ -81,3 +81,31 @@ def test_the_report_shows_the_pictures_not_the_atlases(small_run, tmp_path):
     shutil.copy(small_run / "lod" / "lod.png", out / "lod" / "lod_atlas0.png")  # an atlas beside lod.ply
     text = markdown_report(rep, out, REGISTRY)
     assert "(lod/lod.png)" in text and "lod_atlas0" not in text
+
+
+def test_the_geometry_stages_key_the_model_and_the_room_not_the_sky(small_scene, tmp_path):
+    """lod and cull key the manifest's [model] and [room]: a change of the day or the site leaves
+    their key (so a run reuses them), one of the room or a window changes it."""
+    import re
+
+    from meshprep.formats.manifest import load_scene
+    from meshprep.pipelines.run import Store
+    from meshprep.pipelines.stages import GEOMETRY, REGISTRY
+
+    folder = small_scene[0]
+    text = (folder / "scene.toml").read_text()
+    text = re.sub(r'= "((?:temple|sky)/[^"]+|ground\.ply|filler\.ply)"', lambda m: f'= "{folder / m.group(1)}"', text)
+    count = iter(range(100))
+
+    def key(edit):
+        path = tmp_path / f"s{next(count)}.toml"
+        path.write_text(edit(text))
+        return Store(load_scene(path), tmp_path, None, REGISTRY, None).digest("scene", GEOMETRY)
+
+    assert [p.sections for p in REGISTRY["lod"].takes if p.upstream == "scene"] == [GEOMETRY]
+    assert [p.sections for p in REGISTRY["cull"].takes if p.upstream == "scene"] == [GEOMETRY]
+    same = key(lambda t: t)
+    assert key(lambda t: t.replace("[lapse]\n", "[lapse]\ndate = 2026-12-21\n")) == same
+    assert key(lambda t: t.replace("latitude_deg = 37.9715", "latitude_deg = 40.0")) == same
+    assert key(lambda t: t.replace("pixels = [1024, 768]", "pixels = [800, 600]", 1)) != same
+    assert key(lambda t: t.replace("max = [-53.0, 54.0, 2.5]", "max = [-53.0, 54.0, 2.6]")) != same

@@ -208,6 +208,9 @@ class Port:
     file : where ``meshprep run`` writes it in the stage's folder (``""``: the folder itself)
     expose : parameters of the upstream stage that this stage's command offers too, for
         when it runs that stage itself
+    sections : for the manifest (``upstream="scene"``), the sections of it the stage reads
+        (``("model", "room")``): its cache key in ``meshprep run`` covers those alone, so
+        that a change of the sky or the day does not rerun the geometry; None, all of it
     """
 
     name: str
@@ -219,6 +222,7 @@ class Port:
     upstream: str | None = None
     file: str | None = None
     expose: tuple = ()
+    sections: tuple | None = None
 
     @property
     def upstream_stage(self):

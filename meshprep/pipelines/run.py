@@ -104,10 +104,16 @@ class Store:
         self.parts = {}
         self.rerun = {}  # stage -> why its cached folder was not reused
 
-    def digest(self, ref):
-        """The key of an upstream reference: a stage's key, or the scene files' digests."""
+    def digest(self, ref, sections=None):
+        """The key of an upstream reference: a stage's key, or the scene files' digests (of the
+        manifest: of the ``sections`` of it that the stage reads, where the port says)."""
         if ref == "scene":
-            return self.hashes(self.scene.path)
+            if sections is None:
+                return self.hashes(self.scene.path)
+            import tomllib
+
+            raw = tomllib.loads(self.scene.path.read_text(encoding="utf-8"))
+            return json.dumps({k: raw.get(k) for k in sections}, sort_keys=True, default=str)
         if ref.startswith("scene."):
             part = ref.split(".", 1)[1]
             return [self.scene.model.units] + [self.hashes(p) for p in artefacts.scene_files(self.scene, part)]
@@ -184,7 +190,7 @@ def run_stage(stage, params, store, progress):
     ran: bool). Outputs are written in a partial folder that replaces the stage's folder
     once its ``.key`` is written."""
     out = store.out
-    sources = {p.name: store.digest(p.upstream) for p in stage.takes if p.upstream}
+    sources = {p.name: store.digest(p.upstream, p.sections) for p in stage.takes if p.upstream}
     key = stage_key(stage, params, sources, CODE_VERSION)
     store.keys[stage.name] = key
     folder = out / stage.name

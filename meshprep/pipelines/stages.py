@@ -25,6 +25,7 @@ The pipeline's graph is the ``upstream`` of each record's inputs::
 """
 
 import datetime as dt
+from dataclasses import replace
 
 from meshprep.cull.sampler import RAYS_PER_PIXEL
 from meshprep.pipelines.bake import bake_stage, bake_summary
@@ -105,6 +106,9 @@ EYE_SEPARATION = Param("eye_separation", float, 0.064, "Stereo eye separation", 
 SCENE = Port("scene", "scene", "The scene manifest (room box, windows, site, sky)", cli="--scene",
              upstream="scene")
 SCENE_ARG = Port("scene", "scene", "The scene manifest", cli="SCENE", upstream="scene")
+#: the manifest as the geometry stages read it: the model's files and units, the room and its
+#: windows (a change of [site], [sky] or [lapse] does not rerun lod or cull)
+GEOMETRY = ("model", "room")
 PACKAGE_SCENE = Port("scene", "scene", "The scene manifest, for its room box and windows; default: the ones the "
                      "package keeps (and its sky dome either way)", cli="--scene", required=False, upstream="scene")
 CHUNKS = Port("chunks", "meshes", "The scanned chunks (full resolution)", upstream="scene.chunks")
@@ -158,7 +162,7 @@ LOD = Stage(
         THREADS,
         SCHEDULER,
     ),
-    takes=(SCENE_ARG, CHUNKS, GROUND, REPAIRED_FILLER),
+    takes=(replace(SCENE_ARG, sections=GEOMETRY), CHUNKS, GROUND, REPAIRED_FILLER),
     writes=(
         Port("mesh", "mesh", "The simplified scene (PLY/OBJ)", cli="-o", file="lod.ply"),
         Port("picture", "picture", "A PNG of the bands", cli="--picture", required=False, file="lod.png",),
@@ -196,7 +200,7 @@ CULL = Stage(
     ),
     takes=(
         Port("mesh", "mesh", "The mesh to cull (lod's output)", cli="MESH", upstream="lod.mesh"),
-        SCENE,
+        replace(SCENE, sections=GEOMETRY),
         Port("occluders", "meshes", "Meshes that block the view but are not culled or written", cli="--occluders",
              required=False, multiple=True),
     ),
