@@ -93,6 +93,13 @@ def _status_kb(field):
     raise RuntimeError(f"/proc/self/status has no {field}")
 
 
+def _send(out, result):
+    """``result`` as JSON down the pipe ``out`` (every byte: a pipe takes a part at a time)."""
+    data = json.dumps(result).encode()
+    while data:
+        data = data[os.write(out, data):]
+
+
 def _child(call, path, limit, out):
     """In the forked child: limit the address space, run the reader, write the result."""
     import resource
@@ -114,14 +121,9 @@ def _child(call, path, limit, out):
         except BaseException as exc:  # noqa: BLE001 - every other outcome is reported as a failure
             result = {"outcome": "error", "error": f"{type(exc).__name__}: {exc}",
                       "traceback": traceback.format_exc(limit=-8)}
-        data = json.dumps(result).encode()
-        while data:
-            data = data[os.write(out, data):]
+        _send(out, result)
     except BaseException as exc:  # noqa: BLE001 - the limits could not be set: said, not a crash
-        data = json.dumps({"outcome": "error", "error": f"sandbox setup: {type(exc).__name__}: {exc}",
-                           "traceback": ""}).encode()
-        while data:
-            data = data[os.write(out, data):]
+        _send(out, {"outcome": "error", "error": f"sandbox setup: {type(exc).__name__}: {exc}", "traceback": ""})
     finally:
         os._exit(0)
 

@@ -293,6 +293,36 @@ def glb_json(path):
         raise InputError(f"{path}: its JSON chunk nests arrays or objects too deeply to read") from None
 
 
+def split_glb(path, data):
+    """(JSON document, BIN chunk bytes) of the GLB bytes ``data``; MeshError (an InputError)
+    naming ``path`` where they are not a GLB 2.0 file."""
+    from meshprep.infra.errors import MeshError
+
+    if len(data) < 20 or data[:4] != b"glTF":
+        raise MeshError(f"{path}: not a glTF binary (GLB) file")
+    _, version, total = struct.unpack_from("<4sII", data, 0)
+    if version != 2 or total > len(data):
+        raise MeshError(f"{path}: GLB version {version}, {total} bytes declared, {len(data)} present: "
+                        "truncated or not glTF 2.0")
+    offset, doc, blob = 12, None, b""
+    while offset + 8 <= total:
+        length, kind = struct.unpack_from("<I4s", data, offset)
+        chunk = data[offset + 8:offset + 8 + length]
+        if kind == b"JSON":
+            try:
+                doc = json.loads(chunk.decode("utf-8"))
+            except (ValueError, UnicodeDecodeError):
+                raise MeshError(f"{path}: its JSON chunk does not parse") from None
+            except RecursionError:
+                raise MeshError(f"{path}: its JSON chunk nests arrays or objects too deeply to read") from None
+        elif kind == b"BIN\x00":
+            blob = chunk
+        offset += 8 + length
+    if not isinstance(doc, dict):
+        raise MeshError(f"{path}: GLB without a JSON chunk")
+    return doc, blob
+
+
 def read_glb(path, textures=True):
     """Read a GLB written by :func:`write_glb` (or any glTF 2.0 binary whose meshes are
     indexed triangle lists in its one BIN buffer, unstrided).
@@ -306,29 +336,8 @@ def read_glb(path, textures=True):
     """
     from meshprep.infra.errors import InputError
 
-    data = open(path, "rb").read()
-    if len(data) < 20 or data[:4] != b"glTF":
-        raise InputError(f"{path}: not a glTF binary (GLB) file")
-    _, version, total = struct.unpack_from("<4sII", data, 0)
-    if version != 2 or total > len(data):
-        raise InputError(f"{path}: GLB version {version}, {total} bytes declared, {len(data)} present: "
-                         "truncated or not glTF 2.0")
-    offset, doc, blob = 12, None, b""
-    while offset + 8 <= total:
-        length, kind = struct.unpack_from("<I4s", data, offset)
-        chunk = data[offset + 8:offset + 8 + length]
-        if kind == b"JSON":
-            try:
-                doc = json.loads(chunk.decode("utf-8"))
-            except (ValueError, UnicodeDecodeError):
-                raise InputError(f"{path}: its JSON chunk does not parse") from None
-            except RecursionError:
-                raise InputError(f"{path}: its JSON chunk nests arrays or objects too deeply to read") from None
-        elif kind == b"BIN\x00":
-            blob = chunk
-        offset += 8 + length
-    if doc is None:
-        raise InputError(f"{path}: GLB without a JSON chunk")
+    with open(path, "rb") as fh:
+        doc, blob = split_glb(path, fh.read())
 
     decoded = {}
 

@@ -21,6 +21,7 @@ import struct
 
 import numpy as np
 
+from meshprep.formats.gltf import split_glb
 from meshprep.infra.errors import MeshError
 
 DRACO = "KHR_draco_mesh_compression"
@@ -35,34 +36,6 @@ SUPPORTED = DECODED + ("KHR_materials_unlit", "KHR_materials_emissive_strength")
 
 _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
-
-
-def split_glb(path, data):
-    """(JSON document, BIN chunk bytes) of the GLB bytes ``data``; MeshError naming ``path``
-    where they are not a GLB 2.0 file."""
-    if len(data) < 20 or data[:4] != b"glTF":
-        raise MeshError(f"{path}: not a glTF binary (GLB) file")
-    _, version, total = struct.unpack_from("<4sII", data, 0)
-    if version != 2 or total > len(data):
-        raise MeshError(f"{path}: GLB version {version}, {total} bytes declared, {len(data)} present: "
-                        "truncated or not glTF 2.0")
-    offset, doc, blob = 12, None, b""
-    while offset + 8 <= total:
-        length, kind = struct.unpack_from("<I4s", data, offset)
-        chunk = data[offset + 8:offset + 8 + length]
-        if kind == b"JSON":
-            try:
-                doc = json.loads(chunk.decode("utf-8"))
-            except (ValueError, UnicodeDecodeError):
-                raise MeshError(f"{path}: its JSON chunk does not parse") from None
-            except RecursionError:
-                raise MeshError(f"{path}: its JSON chunk nests arrays or objects too deeply to read") from None
-        elif kind == b"BIN\x00":
-            blob = chunk
-        offset += 8 + length
-    if not isinstance(doc, dict):
-        raise MeshError(f"{path}: GLB without a JSON chunk")
-    return doc, blob
 
 
 def join_glb(doc, blob):

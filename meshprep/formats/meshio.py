@@ -161,8 +161,15 @@ def _plain_gltf(path):
             raise MeshError(f"{path}: uses {', '.join(sorted(set(used)))}, which meshprep decodes in a GLB only; "
                             "convert it to .glb (e.g. gltf-transform copy or Blender) and give that")
         return None, doc
-    data = path.read_bytes()
-    return gltf_in.plain_glb(path, data), gltf_in.split_glb(path, data)[0]
+    from meshprep.formats.gltf import glb_json
+
+    doc = glb_json(path)  # the JSON chunk alone: a plain GLB is read whole once, by the reader
+    if not isinstance(doc, dict):
+        return None, None
+    gltf_in.check_required(path, doc)
+    if not gltf_in.needs_decoding(doc):
+        return None, doc
+    return gltf_in.plain_glb(path, path.read_bytes()), doc
 
 
 def _warn_undrawn_materials(path, doc):

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from meshprep.core.room import RoomBox
 from meshprep.infra.errors import InputError
 
 #: a scan in a format without units that spans more than this many units is taken to be in mm
@@ -152,8 +153,7 @@ def place_view(lo, hi, view_from=None, look_at=None, fov_deg=FOV_DEG, pixels=(10
     right /= np.linalg.norm(right)
     upv = np.cross(right, f)
     # the window between the eye and the model: halfway to the model's nearest point along the view
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    nearest = float(((corners - eye) @ f).min())
+    nearest = float(((RoomBox(lo, hi).corners() - eye) @ f).min())
     if nearest <= 0:
         raise InputError(f"the viewer at {np.round(eye, 4).tolist()} stands inside or beside the model's box "
                          f"[{np.round(lo, 4).tolist()}, {np.round(hi, 4).tolist()}] along the view: give a "

@@ -211,12 +211,13 @@ def render_stage(inputs, params, progress):
     scene = view_of(package, given)
     windows, eye = _view_setup(scene, params)
     size = None if params["size"] is None else tuple(params["size"])
+    sizes = view_sizes(size, windows)
     frames, rows = render_frames(package, dome_of(package, given), params["times"], size, windows, eye,
                                  params["exposure"], params["stereo"], params["eye_separation"])
     report = {"stage": "render", "input_triangles": package.triangles, "output_triangles": package.triangles,
               "frames": rows, "eye_m": eye.tolist(), "stereo": bool(params["stereo"]),
-              "windows": [w.name for w in windows], "size": list(view_sizes(size, windows)[0]),
-              "view_sizes": [list(x) for x in view_sizes(size, windows)],
+              "windows": [w.name for w in windows], "size": list(sizes[0]),
+              "view_sizes": [list(x) for x in sizes],
               "sky_dome": all(r["sky_dome"] for r in rows), "sky_dome_from": dome_source(package, given),
               "scene_from": "scene" if given is not None else "package"}
     video = None
