@@ -56,6 +56,26 @@ def small_run(small_scene, tmp_path_factory):
     return run
 
 
+#: the real textured scan's scene (the Bali mask from ../shared/data)
+MASK_SCENE = ROOT / "tests" / "data" / "textured_scan.toml"
+
+
+@pytest.fixture(scope="session")
+def mask_run(tmp_path_factory):
+    """``meshprep run`` on the real textured scan (clear-sky model, 24 shadow steps, a 13:00
+    frame at 1024x768), once per test session: (scene path, run folder)."""
+    import subprocess
+    import sys
+
+    shared("meshes", "textured", "bali_mask", "mask-gltf-2.0_separated-valid.gltf")
+    folder = tmp_path_factory.mktemp("mask")
+    r = subprocess.run([sys.executable, "-m", "meshprep", "run", str(MASK_SCENE), "-o", str(folder / "run"),
+                        "--frames", "13:00", "--frame-size", "1024x768", "--no-timelapse"], capture_output=True,
+                       text=True, timeout=900)
+    assert r.returncode == 0, r.stderr
+    return MASK_SCENE, folder / "run"
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)

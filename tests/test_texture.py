@@ -212,16 +212,6 @@ def test_faces_mixing_textured_and_untextured_corners_are_refused():
 SCENE = ROOT / "tests" / "data" / "textured_scan.toml"
 
 
-@pytest.fixture(scope="module")
-def mask_run(tmp_path_factory):
-    """``meshprep run`` on the real textured scan (clear-sky model, 24 shadow steps)."""
-    shared(*MASK)
-    folder = tmp_path_factory.mktemp("mask")
-    r = cli("run", SCENE, "-o", folder / "run", "--frames", "13:00", "--frame-size", "1024x768", "--no-timelapse")
-    assert r.returncode == 0, r.stderr
-    return SCENE, folder / "run"
-
-
 def test_a_textured_scan_runs_through_every_stage_in_colour(mask_run):
     import imagecodecs
 
@@ -271,10 +261,14 @@ def test_the_atlas_is_embedded_in_baked_glb_with_texcoords(mask_run):
 
 
 def test_glsl_and_the_cpu_reference_agree_on_a_textured_model(mask_run):
-    """The GLSL runtime (vertex light, atlas in the fragment shader, an sRGB8 texture) against
-    the CPU reference (numpy evaluator, atlas read by numpy bilinearly): per pixel, at the
-    automatic exposure and 7 stops over it (light above 1 magnifies the GPU's 8-bit filter
-    weights: a few hundred pixels then differ by 3/255)."""
+    """The GLSL runtime (vertex light, atlas in the fragment shader, an sRGB8 texture read
+    trilinearly from its mip chain) against the CPU reference (numpy evaluator, the atlas's
+    box-filtered levels read by numpy between the two levels the pixel's footprint gives),
+    per pixel, at the automatic exposure and 2 stops over it. A GPU's level of detail is the
+    GL specification's approximation of log2 of the footprint (section 8.14: "rho may be
+    approximated"), and its filter weights have a few bits: the two agree on average and at
+    the 99th percentile, not pixel for pixel (light above 1 magnifies the difference). Read
+    without mipmaps, the GPU's picture misses these bounds (mean 1.8/255, p99 42/255)."""
     from meshprep.formats.manifest import load_scene
     from meshprep.runtime.evaluate import step_constants
     from meshprep.runtime.raster import render_package
@@ -286,15 +280,15 @@ def test_glsl_and_the_cpu_reference_agree_on_a_textured_model(mask_run):
     assert all(b["texture"] is not None for b in pkg.buffers)
     r = Renderer(pkg, (1024, 768))
     try:
-        for hhmm, stops in (("13:00", None), ("07:30", 1.0)):
+        for hhmm, over, mean, p99 in (("13:00", 0.0, 0.75, 3), ("07:30", 2.0, 1.5, 6)):
             e = pkg.lapse["entries"][pkg.entry_at(hhmm)]
-            c = step_constants(e, stops=stops)
+            c = step_constants(e, stops=e["exposure_stops"] + over)
             gl = r.frame(scene.windows[0], scene.room.center, c).astype(int)
             cpu, cover = render_package(pkg, c, scene.windows[0], scene.room.center, (1024, 768))
-            d = np.abs(gl - cpu.astype(int))[cover].max(axis=1)
+            d = np.abs(gl - cpu.astype(int))[cover]
             assert cover.mean() > 0.3
-            assert (d <= 2).mean() >= 0.999 and d.max() <= 3, (hhmm, (d > 2).sum(), d.max())
-            assert np.abs(gl - cpu.astype(int))[cover].mean() < 0.5
+            assert d.mean() <= mean and np.percentile(d.max(axis=1), 99) <= p99, \
+                (hhmm, d.mean(), np.percentile(d.max(axis=1), [99, 99.9]))
     finally:
         r.release()
 

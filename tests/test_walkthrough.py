@@ -43,7 +43,7 @@ def test_the_readme_walkthrough_runs_as_written(tmp_path):
         assert r.returncode == 0, (line, r.stderr)
     # what the lines promise: the scene, the run's package and report, the frame, the site
     for path in ("kiosk/scene.toml", "kiosk/layout.png", "run1/report.md", "run1/bake/baked.glb",
-                 "run1/bake/lapse.json", "mask_1030.png", "site/index.html"):
+                 "run1/bake/lapse.json", "mask_1030.png", "mask_1030.glb", "site/index.html"):
         assert (tmp_path / path).is_file(), path
     report = (tmp_path / "run1" / "report.md").read_text()
     assert "100,000" in report  # the whole scan went in (the Draco file read as 100,000 triangles)

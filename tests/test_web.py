@@ -374,22 +374,17 @@ def test_meshprep_serve_serves_the_site_and_the_head_stream(site, tmp_path):
     assert r.returncode == 2 and "bad_heads.txt" in r.stderr and "line 1" in r.stderr, r.stderr
 
 
-def test_a_textured_package_in_the_browser(browser, tmp_path):
-    """The real textured scan baked, in the page: its atlas per fragment, as the GLSL runtime
-    draws it (mean <= 2/255, p99 <= 8/255 over the model's pixels)."""
-    from conftest import ROOT, shared
-
+def test_a_textured_package_in_the_browser(browser, mask_run, tmp_path):
+    """The real textured scan baked, in the page: its atlas per fragment, mipmapped, as the
+    GLSL runtime draws it (mean <= 2/255, p99 <= 8/255 over the model's pixels)."""
     from meshprep.formats.manifest import load_scene
     from meshprep.pipelines.web import make_server
     from meshprep.runtime.evaluate import step_constants
     from meshprep.runtime.raster import render_package
     from meshprep.runtime.renderer import BakedPackage, Renderer
 
-    shared("meshes", "textured", "bali_mask")
-    scene_path = ROOT / "tests" / "data" / "textured_scan.toml"
-    r = cli("run", scene_path, "-o", tmp_path / "run", "--no-timelapse", "--frames", "13:00")
-    assert r.returncode == 0, r.stderr
-    assert cli("web", tmp_path / "run" / "bake", "--scene", scene_path, "-o", tmp_path / "site").returncode == 0
+    scene_path, run = mask_run
+    assert cli("web", run / "bake", "--scene", scene_path, "-o", tmp_path / "site").returncode == 0
     server = make_server(tmp_path / "site", 0)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     try:
@@ -401,7 +396,7 @@ def test_a_textured_package_in_the_browser(browser, tmp_path):
         server.shutdown()
         server.server_close()
     scene = load_scene(scene_path)
-    pkg = BakedPackage.load(tmp_path / "run" / "bake")
+    pkg = BakedPackage.load(run / "bake")
     assert all(b["texture"] is not None for b in pkg.buffers)
     c = step_constants(pkg.lapse["entries"][pkg.entry_at("13:00")])
     renderer = Renderer(pkg, (320, 240))

@@ -67,7 +67,7 @@ def default_origin(meshes):
     return np.round(0.5 * (lo + hi))
 
 
-def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, compress=False):
+def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, compress=False, unlit=False):
     """Write ``meshes`` to ``path`` (GLB), atomically; returns them as :func:`read_glb`
     reads them back (POSITION float64 ENU, as stored: float32 relative to the origin).
 
@@ -92,6 +92,9 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
         scaled back by the mesh's node, where that keeps every position within
         :data:`QUANTIZE_POSITION_M` (a buffer larger than about 38 m keeps float32 positions).
         The shadow words, the transfer and the albedo stay float32 (not quantisable without loss).
+    unlit : bool — every primitive gets a material with ``KHR_materials_unlit`` (an untextured
+        one a white unlit material, so that its COLOR_0 is shown as it is): a model whose light
+        is baked into its colours (``meshprep export``)
     """
     origin = default_origin(meshes) if origin is None else np.asarray(origin, np.float64)
     if compress:
@@ -159,9 +162,18 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
             materials.append({"name": f"atlas_{len(materials)}", "pbrMetallicRoughness": {
                 "baseColorTexture": {"index": len(images) - 1},
                 "baseColorFactor": [float(x) for x in tex.factor] + [1.0],
-                "metallicFactor": 0.0, "roughnessFactor": 1.0}})
+                "metallicFactor": 0.0, "roughnessFactor": 1.0}, **unlit_ext})
             material_of[id(tex)] = len(materials) - 1
         return material_of[id(tex)]
+
+    unlit_ext = {"extensions": {"KHR_materials_unlit": {}}} if unlit else {}
+
+    def plain_material():
+        if None not in material_of:
+            materials.append({"name": "unlit", "pbrMetallicRoughness": {
+                "baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 1.0}, **unlit_ext})
+            material_of[None] = len(materials) - 1
+        return material_of[None]
 
     for m in meshes:
         attrs = {}
@@ -194,6 +206,8 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
         prim = {"attributes": attrs, "indices": add(idx, 34963), "mode": 4}
         if m.get("texture") is not None:
             prim["material"] = material(m["texture"])
+        elif unlit:
+            prim["material"] = plain_material()
         gl_meshes.append({"name": m["name"], "primitives": [prim]})
         node["mesh"] = len(gl_meshes) - 1
         nodes.append(node)
@@ -209,15 +223,19 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
            "scenes": [{"nodes": [len(nodes) - 1]}], "nodes": nodes, "meshes": gl_meshes,
            "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(blob)}]}
     if materials:
-        doc.update({"images": images, "materials": materials,
+        doc["materials"] = materials
+    if images:
+        doc.update({"images": images,
                     "samplers": [{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}],
                     "textures": [{"sampler": 0, "source": k} for k in range(len(images))]})
         doc["buffers"][0]["byteLength"] = len(blob)
+    if unlit:
+        doc["extensionsUsed"] = ["KHR_materials_unlit"]
     if compress:
         while len(packed) % 4:
             packed.append(0)
-        doc["extensionsUsed"] = doc["extensionsRequired"] = (
-            ["EXT_meshopt_compression"] + (["KHR_mesh_quantization"] if quantized else []))
+        doc["extensionsRequired"] = ["EXT_meshopt_compression"] + (["KHR_mesh_quantization"] if quantized else [])
+        doc["extensionsUsed"] = doc.get("extensionsUsed", []) + doc["extensionsRequired"]
         doc["buffers"] = [{"byteLength": len(packed)},
                           {"byteLength": len(blob), "extensions": {"EXT_meshopt_compression": {"fallback": True}}}]
         blob = packed

@@ -398,6 +398,8 @@ KINDS = {k.name: k for k in [
     Kind("frames", save=_save_frames, suffixes=(".png",)),
     Kind("video", save=_save_video, suffixes=(".mp4", ".gif")),
     Kind("folder", save=_save_folder, folder=True),
+    # a model that writes itself as one GLB (``write(path)``, atomic): ``meshprep export``'s
+    Kind("glb", save=lambda model, path: model.write(path), suffixes=(".glb",)),
 ]}
 
 

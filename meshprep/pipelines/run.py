@@ -46,7 +46,7 @@ from meshprep.pipelines.registry import run_params, stage_key
 log = logging.getLogger("meshprep.run")
 
 #: bump when a stage's code changes what it writes, so that old caches are not reused
-CODE_VERSION = "6"  # 6: _ALBEDO on textured primitives, one atlas per buffers folder, frames at the window's aspect
+CODE_VERSION = "7"  # 7: atlases mipmapped in the renderer; 6: _ALBEDO on textured primitives, one atlas per buffers folder, frames at the window's aspect
 
 
 def _digest(path):

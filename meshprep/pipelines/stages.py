@@ -32,6 +32,7 @@ from meshprep.pipelines.bake import bake_stage, bake_summary
 from meshprep.pipelines.buffers import buffers_stage, buffers_summary
 from meshprep.pipelines.check import check_stage, check_summary
 from meshprep.pipelines.cull import cull_stage, cull_summary
+from meshprep.pipelines.export import export_stage, export_summary, parse_time
 from meshprep.pipelines.lod import lod_stage, lod_summary
 from meshprep.pipelines.refine import refine_stage, refine_summary
 from meshprep.pipelines.registry import Param, Port, Stage
@@ -380,6 +381,25 @@ WEB = Stage(
     writes=(Port("site", "folder", "The site's folder", cli="-o"),),
 )
 
+EXPORT = Stage(
+    name="export",
+    help="Write a baked package as a standard glTF with a time's light in its colours (unlit), for any viewer.",
+    doc="""A baked package as a plain glTF 2.0 file (GLB) that Blender, three.js, model-viewer or
+    Sketchfab show as `meshprep render` draws it: the light of --time HH:MM (or the day's mean,
+    --day-mean) baked into the vertex colours, every material KHR_materials_unlit, no custom
+    attributes. A textured buffer keeps its atlas, brightened where the light exceeds what a
+    vertex colour holds; the report measures how far the colours are from render's.""",
+    function=export_stage, summary=export_summary, in_run=False,
+    params=(
+        Param("time", str, None, "Local time HH:MM whose light is baked (the time render draws for it)",
+              metavar="HH:MM", parse=parse_time, normalise=parse_time),
+        Param("day_mean", bool, False, "Bake the day's mean light instead (every lapse entry at its own exposure)"),
+        EXPOSURE,
+    ),
+    takes=(PACKAGE,),
+    writes=(Port("model", "glb", "The model (.glb)", cli="-o"),),
+)
+
 SERVE = Stage(
     name="serve",
     help="Serve a site `meshprep web` wrote on localhost (and a head tracker's positions with --heads).",
@@ -428,7 +448,7 @@ CHECK = Stage(
 #: every stage, in pipeline order (the order of ``meshprep --help`` and ``meshprep run``): the sky
 #: stage first, as it needs no geometry, so that a run that would fail there fails before lod
 REGISTRY = {s.name: s for s in (SYNTH, CHECK, SKY, PROBE, SPLIT, LOD, CULL, REFINE, BUFFERS, BAKE, RENDER, TIMELAPSE, VIEW,
-                                WEB, SERVE)}
+                                WEB, EXPORT, SERVE)}
 
 #: commands made of several records: the first whose required inputs are given runs
 VARIANTS = {"sky": ("probe", "sky")}

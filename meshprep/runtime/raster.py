@@ -61,9 +61,9 @@ def vertex_light(buffer, c):
 def render_package(package, c, window, eye, size):
     """uint8 (H, W, 3) sRGB and (H, W) bool coverage: a baked package shaded on the CPU —
     the light per vertex from the numpy evaluator, interpolated across faces; where a buffer
-    is textured, its atlas read per pixel bilinearly (texels decoded from sRGB first) and
-    multiplied in, then clamped and encoded: the same equation as the GLSL runtime's
-    fragment shader, evaluated by other code."""
+    is textured, its atlas read per pixel trilinearly (texels decoded from sRGB first, the mip
+    level from the pixel's footprint) and multiplied in, then clamped and encoded: the same
+    equation as the GLSL runtime's fragment shader, evaluated by other code."""
     from meshprep.runtime.evaluate import srgb
 
     parts = []
@@ -74,7 +74,7 @@ def render_package(package, c, window, eye, size):
             parts.append((b["position"], b["indices"], colour, None, None, True))
         else:
             parts.append((b["position"], b["indices"], lit, b["texture"], b["texcoord"]))
-    return render_parts(parts, window, eye, size)
+    return render_parts(parts, window, eye, size, mip=True)
 
 
 def render_albedo(mesh, window, eye, size, mip=True):
@@ -106,8 +106,8 @@ def render_parts(parts, window, eye, size, mip=False):
     ``encoded``, the values are display colours already, interpolated as they are. Back faces are
     not drawn; depth is resolved across parts by one float raster of every part's light
     and one of its texture coordinates and part index. ``mip``: trilinear filtering, the
-    level from the pixel's footprint (the larger screen-space step of the texel coordinates
-    to the next pixel of the same part), as a GPU's mipmapped sampler chooses it."""
+    level from the pixel's footprint (the longer screen-space derivative of the texel
+    coordinates, of the pixel's own triangle), as a GPU's mipmapped sampler chooses it."""
     from meshprep.core.texture import SRGB_TO_LINEAR, bilinear
     from meshprep.runtime.evaluate import srgb
 
@@ -125,6 +125,9 @@ def render_parts(parts, window, eye, size, mip=False):
     kw = {"near": 0.05, "far": 20000.0, "cull": True, "origin": origin}
     L, cover = render_vertex_values(V, F, np.concatenate(light), window, eye, size, **kw)
     X, _ = render_vertex_values(V, F, np.concatenate(extra), window, eye, size, **kw)
+    if mip:  # each pixel's texture-coordinate derivatives, from its own triangle (as a GPU's are)
+        TC = np.concatenate([e[:, :2] for e in extra])
+        duv = _uv_derivatives(V, F, TC, _face_ids(V, F, window, eye, size, kw), window, eye, size, origin)
     out = np.maximum(L.astype(np.float64), 0.0)
     which = np.floor(X[..., 2]).astype(int)
     encoded = np.zeros(L.shape[:2], bool)
@@ -138,7 +141,7 @@ def render_parts(parts, window, eye, size, mip=False):
         uv = X[sel][:, :2].astype(np.float64)
         vup = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)
         if mip:
-            albedo = _trilinear(tex, vup, _footprint(X, which == k, tex.size)[sel])
+            albedo = _trilinear(tex, vup, _footprint(duv, tex.size)[sel])
         else:
             albedo = bilinear(tex.image, vup, SRGB_TO_LINEAR) * tex.factor
         out[sel] = out[sel] * albedo
@@ -149,32 +152,78 @@ def render_parts(parts, window, eye, size, mip=False):
     return colour, cover
 
 
-def _footprint(X, same, size):
-    """(H, W) texels per pixel: the larger of the texel-coordinate steps to the next pixel
-    across and down (to the previous one where the next is not of the same part; 1 where
-    neither is)."""
-    T = X[..., :2].astype(np.float64) * np.asarray(size, np.float64)
-    steps = []
-    for axis in (0, 1):
-        d = np.linalg.norm(np.diff(T, axis=axis), axis=-1)
-        both = np.diff(same.astype(np.int8), axis=axis) == 0
-        both &= np.delete(same, 0, axis=axis)
-        d = np.where(both, d, np.nan)
-        widths = [(0, 0), (0, 0)]
-        widths[axis] = (0, 1)
-        nxt = np.pad(d, widths, constant_values=np.nan)
-        widths[axis] = (1, 0)
-        prev = np.pad(d, widths, constant_values=np.nan)
-        steps.append(np.nan_to_num(np.where(np.isfinite(nxt), nxt, prev), nan=1.0))
-    return np.maximum(steps[0], steps[1])
+def _face_ids(V, F, window, eye, size, kw):
+    """(H, W) int: the face drawn at each pixel, -1 where none (every face rasterised with its
+    index as a flat value: exact in float32 below 2**24 faces)."""
+    corners = np.asarray(V, np.float64)[np.asarray(F)].reshape(-1, 3)
+    ids = np.zeros((len(corners), 3))
+    ids[:, 0] = np.repeat(np.arange(len(F), dtype=np.float64), 3)
+    img, cover = render_vertex_values(corners, np.arange(len(corners)).reshape(-1, 3), ids, window, eye, size, **kw)
+    return np.where(cover, np.rint(img[..., 0]).astype(np.int64), -1)
+
+
+def _uv_derivatives(V, F, TC, face, window, eye, size, origin):
+    """(H, W, 2, 2) float64: at each pixel, the derivatives of the texture coordinates ``TC``
+    (per vertex) across and down the image, d(u, v)/dx and d(u, v)/dy, of the pixel's own
+    triangle ``face`` (per pixel), perspective-correct, at the pixel's centre — what a GPU's
+    derivatives of an interpolated attribute measure, without crossing to a neighbouring
+    triangle (whose coordinates may lie in another chart of the atlas). Zero where no face."""
+    W, H = size
+    P, view = window.off_axis_projection(np.asarray(eye, np.float64), near=0.05, far=20000.0)
+    shift = np.eye(4)
+    shift[:3, 3] = origin
+    M = P @ view @ shift
+    out = np.zeros((H, W, 2, 2))
+    ys, xs = np.nonzero(face >= 0)
+    if not len(ys):
+        return out
+    tri = np.asarray(F)[face[ys, xs]]
+    pos = np.hstack([np.asarray(V, np.float64) - origin, np.ones((len(V), 1))])
+    clip = (pos[tri.reshape(-1)] @ M.T).reshape(-1, 3, 4)
+    q = 1.0 / clip[..., 3]  # 1/w per corner
+    sx = (clip[..., 0] * q + 1.0) * 0.5 * W
+    sy = (1.0 - clip[..., 1] * q) * 0.5 * H  # image rows run down
+    t = np.asarray(TC, np.float64)[tri.reshape(-1)].reshape(-1, 3, 2)
+    e1x, e1y = sx[:, 1] - sx[:, 0], sy[:, 1] - sy[:, 0]
+    e2x, e2y = sx[:, 2] - sx[:, 0], sy[:, 2] - sy[:, 0]
+    det = e1x * e2y - e1y * e2x
+    det = np.where(np.abs(det) > 1e-12, det, 1e-12)
+    px, py = xs + 0.5 - sx[:, 0], ys + 0.5 - sy[:, 0]
+    b1 = (px * e2y - py * e2x) / det
+    b2 = (py * e1x - px * e1y) / det
+    b = np.stack([1.0 - b1 - b2, b1, b2], axis=1)  # screen-space barycentrics
+    gx = np.stack([(e1y - e2y) / det, e2y / det, -e1y / det], axis=1)  # their derivatives across
+    gy = np.stack([(e2x - e1x) / det, -e2x / det, e1x / det], axis=1)  # and down
+    A = np.einsum("ni,ni,nic->nc", b, q, t)
+    B = np.einsum("ni,ni->n", b, q)
+    for k, g in enumerate((gx, gy)):
+        dA = np.einsum("ni,ni,nic->nc", g, q, t)
+        dB = np.einsum("ni,ni->n", g, q)
+        out[ys, xs, k] = (dA * B[:, None] - A * dB[:, None]) / (B * B)[:, None]
+    return out
+
+
+def _footprint(duv, size):
+    """(H, W) texels per pixel: the longer of the texel-coordinate steps across and down
+    (``duv`` from :func:`_uv_derivatives`, in an atlas of ``size`` (W, H) texels)."""
+    T = duv * np.asarray(size, np.float64)
+    return np.maximum(np.linalg.norm(T[..., 0, :], axis=-1), np.linalg.norm(T[..., 1, :], axis=-1))
 
 
 def _trilinear(texture, uv, texels):
     """(n, 3) linear albedo: ``texture`` at ``uv`` (v up) between the two mip levels around
-    log2 of ``texels`` (n,) per pixel, each read bilinearly."""
+    log2 of ``texels`` (n,) per pixel, each read bilinearly; a level's texels rounded to the
+    atlas's 8 bits of sRGB, as a GPU stores its mip chain."""
     from meshprep.core.texture import bilinear, sample
 
-    levels = texture.levels()
+    from meshprep.core.texture import SRGB_TO_LINEAR
+    from meshprep.runtime.evaluate import srgb
+
+    f = np.asarray(texture.factor, np.float64)
+    f = np.where(f > 0, f, 1.0)
+    # each level stored as a GPU stores it, in the atlas's format: 8-bit sRGB
+    levels = [SRGB_TO_LINEAR[np.round(srgb(np.clip(x / f, 0.0, 1.0)) * 255).astype(np.uint8)] * f
+              for x in texture.levels()]
     lam = np.clip(np.log2(np.maximum(texels, 1.0)), 0.0, len(levels))
     lo = np.floor(lam).astype(int)
     out = np.zeros((len(uv), 3))

@@ -280,13 +280,15 @@ class Renderer:
 
     def _atlas(self, texture):
         """The atlas as an sRGB8 texture (row 0 the image's top: glTF's v-down coordinates
-        address it directly), filtered bilinearly without mipmaps — the CPU reference
-        (:func:`meshprep.runtime.raster.render_textured`) filters the same way —, repeating."""
+        address it directly), mipmapped and filtered trilinearly — as a stock glTF viewer
+        reads the base-colour texture (the sampler meshprep writes asks for it) and as the CPU
+        reference (:func:`meshprep.runtime.raster.render_package`) filters —, repeating."""
         import moderngl
 
         img = np.ascontiguousarray(texture.image)
         gl_tex = self.ctx.texture((img.shape[1], img.shape[0]), 3, img.tobytes(), internal_format=0x8C41)  # GL_SRGB8
-        gl_tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        gl_tex.build_mipmaps()
+        gl_tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
         gl_tex.repeat_x = gl_tex.repeat_y = True
         return gl_tex
 

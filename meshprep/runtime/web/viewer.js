@@ -338,15 +338,17 @@ function program(gl, vs, fs) {
 }
 
 // an image as a texture, its bytes as they are (no flip, no colour conversion, no premultiplying),
-// repeating; `internal` its format (SRGB8_ALPHA8: decoded from sRGB per texel), `filter` both filters
-function upload(gl, bitmap, internal, filter) {
+// repeating; `internal` its format (SRGB8_ALPHA8: decoded from sRGB per texel), `filter` both filters;
+// `mipmaps`: its mip chain built and read trilinearly (LINEAR_MIPMAP_LINEAR), as the renderer reads an atlas
+function upload(gl, bitmap, internal, filter, mipmaps = false) {
   const tex = gl.createTexture();
   gl.bindTexture(gl.TEXTURE_2D, tex);
   gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
   gl.pixelStorei(gl.UNPACK_PREMULTIPLY_ALPHA_WEBGL, false);
   gl.pixelStorei(gl.UNPACK_COLORSPACE_CONVERSION_WEBGL, gl.NONE);
   gl.texImage2D(gl.TEXTURE_2D, 0, internal, gl.RGBA, gl.UNSIGNED_BYTE, bitmap);
-  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, filter);
+  if (mipmaps) gl.generateMipmap(gl.TEXTURE_2D);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, mipmaps ? gl.LINEAR_MIPMAP_LINEAR : filter);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, filter);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.REPEAT);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.REPEAT);
@@ -440,7 +442,7 @@ export class Viewer {
         throw new Error(`baked.glb: an atlas of ${bitmap.width} x ${bitmap.height} texels is larger than this ` +
           `browser's WebGL allows (${most}); cut or scale the atlas`);
       }
-      this.atlases.set(d.image.key, upload(gl, bitmap, gl.SRGB8_ALPHA8, gl.LINEAR));  // decoded per texel, then filtered
+      this.atlases.set(d.image.key, upload(gl, bitmap, gl.SRGB8_ALPHA8, gl.LINEAR, true));  // decoded per texel, filtered, mipmapped
     }
   }
 
