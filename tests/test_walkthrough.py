@@ -12,6 +12,7 @@ import sys
 import trimesh
 from conftest import ROOT, shared
 from test_gltf_in import MASK, draco
+from test_web import browser, canvas, open_page  # noqa: F401  (browser: the fixture)
 
 
 def walkthrough_lines():
@@ -27,7 +28,7 @@ def walkthrough_lines():
     return lines
 
 
-def test_the_readme_walkthrough_runs_as_written(tmp_path):
+def test_the_readme_walkthrough_runs_as_written(tmp_path, browser):
     lines = walkthrough_lines()
     assert lines[0].startswith("meshprep init mask.glb") and lines[-1] == "meshprep serve site"
     plain = tmp_path / "plain.glb"
@@ -47,3 +48,35 @@ def test_the_readme_walkthrough_runs_as_written(tmp_path):
         assert (tmp_path / path).is_file(), path
     report = (tmp_path / "run1" / "report.md").read_text()
     assert "100,000" in report  # the whole scan went in (the Draco file read as 100,000 triangles)
+    # the kiosk: the site in headless Chromium draws the scan with its atlas, as render does
+    import threading
+
+    import numpy as np
+
+    from meshprep.pipelines.web import make_server
+    from meshprep.runtime.raster import render_package
+    from meshprep.runtime.renderer import BakedPackage, Renderer
+
+    server = make_server(tmp_path / "site", 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html?time=10:30&size=320x240")
+        assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
+        web = canvas(page).astype(int)
+        page.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+    pkg = BakedPackage.load(tmp_path / "run1" / "bake")
+    assert all(b["texture"] is not None for b in pkg.buffers)
+    w, eye = pkg.scene.windows[0], pkg.scene.room.center
+    c = pkg.constants(pkg.position_at("10:30"))
+    r = Renderer(pkg, (320, 240))
+    try:
+        ours = r.frame(w, eye, c).astype(int)
+    finally:
+        r.release()
+    cover = render_package(pkg, c, w, eye, (320, 240))[1]
+    d = np.abs(web - ours)[cover]
+    assert cover.mean() > 0.05 and d.mean(axis=0).max() <= 2, d.mean(axis=0)
+    assert (web[cover].max(axis=1) - web[cover].min(axis=1)).mean() > 15  # the atlas's colours, not a grey
