@@ -417,6 +417,26 @@ def test_factor_and_obj_output_survive_the_round_trip(tmp_path):
     assert {t.image.tobytes() for t in obj.textures} == {t.image.tobytes() for t in mesh.textures}
 
 
+def test_metallic_and_roughness_are_kept_from_the_scan_into_the_package(tmp_path):
+    """The mask's glTF material (metallicFactor 0, roughnessFactor 0.5, typed here from the
+    file) read in; a PLY between stages keeps a material's factors per atlas; baked.glb's
+    material writes them and reads them back."""
+    from meshprep.formats.gltf import read_glb, write_glb
+    from meshprep.formats.meshio import write_mesh
+
+    mesh = load_mesh(shared(*MASK))
+    assert [(t.metallic, t.roughness) for t in mesh.textures] == [(0.0, 0.5)]
+    mesh.textures[0].metallic, mesh.textures[0].roughness = 0.75, 0.25
+    write_mesh(tmp_path / "m.ply", mesh)
+    back = load_mesh(tmp_path / "m.ply")
+    assert [(t.metallic, t.roughness) for t in back.textures] == [(0.75, 0.25)]
+    uv = np.stack([back.uv[:, 0], 1.0 - back.uv[:, 1]], axis=1).astype(np.float32)
+    write_glb(tmp_path / "m.glb", [{"name": "m", "indices": back.faces, "texture": back.textures[0],
+                                    "attributes": {"POSITION": back.vertices, "TEXCOORD_0": uv}}])
+    glb = read_glb(tmp_path / "m.glb")
+    assert (glb[0]["texture"].metallic, glb[0]["texture"].roughness) == (0.75, 0.25)
+
+
 def test_the_run_cache_and_the_overlap_check_see_the_atlases():
     """A scene's files include what its meshes name (atlases, MTL libraries, glTF buffers):
     an edited atlas is a new input to the run's cache."""

@@ -48,6 +48,12 @@ def test_the_readme_walkthrough_runs_as_written(tmp_path, browser):
         assert (tmp_path / path).is_file(), path
     report = (tmp_path / "run1" / "report.md").read_text()
     assert "100,000" in report  # the whole scan went in (the Draco file read as 100,000 triangles)
+    # the scan's material (roughnessFactor 0.5 in the source file) kept into the package
+    from meshprep.formats.gltf import glb_json
+
+    materials = glb_json(tmp_path / "run1" / "bake" / "baked.glb")["materials"]
+    assert {(m["pbrMetallicRoughness"]["metallicFactor"], m["pbrMetallicRoughness"]["roughnessFactor"])
+            for m in materials} == {(0.0, 0.5)}
     # the kiosk: the site in headless Chromium draws the scan with its atlas, as render does
     import threading
 

@@ -37,6 +37,9 @@ class Texture:
     encoded : bytes or None — the image file's own bytes (JPEG or PNG), written unchanged
         where the atlas is written again; None: encoded as PNG when needed
     mime : str — ``image/jpeg`` or ``image/png``
+    metallic, roughness : float — the material's glTF ``metallicFactor`` and
+        ``roughnessFactor``, kept through every stage into baked.glb's material (meshprep's
+        shading is diffuse: they are not drawn, and the reader says so for a metallic one)
     """
 
     name: str
@@ -44,6 +47,8 @@ class Texture:
     factor: np.ndarray = field(default_factory=lambda: np.ones(3, np.float32))
     encoded: bytes | None = None
     mime: str = "image/png"
+    metallic: float = 0.0
+    roughness: float = 1.0
 
     def __post_init__(self):
         img = np.asarray(self.image)
@@ -51,6 +56,7 @@ class Texture:
             img = np.repeat(img[..., None], 3, axis=2)
         self.image = np.ascontiguousarray(img[..., :3], np.uint8)
         self.factor = np.asarray(self.factor, np.float32).reshape(3)
+        self.metallic, self.roughness = float(self.metallic), float(self.roughness)
 
     @property
     def size(self):
@@ -61,6 +67,8 @@ class Texture:
         """A digest of the image and factor: the same atlas read twice is one texture."""
         h = hashlib.sha1(self.image.tobytes())
         h.update(self.factor.tobytes())
+        if (self.metallic, self.roughness) != (0.0, 1.0):  # a material of its own
+            h.update(np.array([self.metallic, self.roughness], np.float64).tobytes())
         return h.hexdigest()
 
     def image_bytes(self):

@@ -162,7 +162,7 @@ def write_glb(path, meshes, generator="meshprep", origin=None, extras=None, comp
             materials.append({"name": f"atlas_{len(materials)}", "pbrMetallicRoughness": {
                 "baseColorTexture": {"index": len(images) - 1},
                 "baseColorFactor": [float(x) for x in tex.factor] + [1.0],
-                "metallicFactor": 0.0, "roughnessFactor": 1.0}, **unlit_ext})
+                "metallicFactor": tex.metallic, "roughnessFactor": tex.roughness}, **unlit_ext})
             material_of[id(tex)] = len(materials) - 1
         return material_of[id(tex)]
 
@@ -416,7 +416,8 @@ def read_glb(path, textures=True):
         if ref is None:
             return None
         src = doc["textures"][ref["index"]]["source"]
-        factor = tuple(float(x) for x in pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])[:3])
+        factor = (tuple(float(x) for x in pbr.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0])[:3]),
+                  float(pbr.get("metallicFactor", 1.0)), float(pbr.get("roughnessFactor", 1.0)))
         if src not in atlases:  # each image decoded once
             from meshprep.core.texture import texture_from_bytes
 
@@ -426,11 +427,11 @@ def read_glb(path, textures=True):
             v = doc["bufferViews"][image["bufferView"]]
             data = bytes(blob[v.get("byteOffset", 0):v.get("byteOffset", 0) + v["byteLength"]])
             atlases[src] = {None: texture_from_bytes(data, f"{path}", f"{path}: image {src}")}
-        if factor not in atlases[src]:  # one Texture per image and factor (materials may share an image)
+        if factor not in atlases[src]:  # one Texture per image and material (materials may share an image)
             from meshprep.core.texture import Texture
 
             base = atlases[src][None]
-            atlases[src][factor] = Texture(base.name, base.image, factor, base.encoded, base.mime)
+            atlases[src][factor] = Texture(base.name, base.image, factor[0], base.encoded, base.mime, *factor[1:])
         return atlases[src][factor]
 
     legacy = doc.get("asset", {}).get("generator") == "meshprep" and "extras" not in doc.get("asset", {})

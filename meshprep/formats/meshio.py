@@ -199,7 +199,8 @@ def _warn_undrawn_materials(path, doc):
     if found:
         logging.getLogger("meshprep.formats.meshio").warning(
             "%s: meshprep draws diffuse light only; %s drawn as diffuse surfaces of their base colour (metal, "
-            "roughness, emission and transmission are not drawn)", path, "; ".join(found))
+            "roughness, emission and transmission are not drawn; a textured material's metallic and roughness "
+            "factors are kept in baked.glb)", path, "; ".join(found))
 
 
 def _part(path, fmt, g, textures):
@@ -275,16 +276,26 @@ def _part_texture(path, visual, textures):
         return None
     factor = _base_factor(material)
     factor = np.ones(3, np.float32) if factor is None else factor
+    pbr = _pbr_factors(material)
     if len(textures) == 1 and tuple(image.size) == textures[0].size:  # the one atlas the file names
         tex = textures[0]
-        return Texture(tex.name, tex.image, factor, tex.encoded, tex.mime)
+        return Texture(tex.name, tex.image, factor, tex.encoded, tex.mime, *pbr)
     with quiet_reader():
         arr = np.ascontiguousarray(np.asarray(image.convert("RGB")))
     key = hashlib.sha1(arr.tobytes()).hexdigest()
     for tex in textures:
         if tex.image.shape == arr.shape and hashlib.sha1(tex.image.tobytes()).hexdigest() == key:
-            return Texture(tex.name, tex.image, factor, tex.encoded, tex.mime)
-    return Texture(f"{path}: embedded image", arr, factor)
+            return Texture(tex.name, tex.image, factor, tex.encoded, tex.mime, *pbr)
+    return Texture(f"{path}: embedded image", arr, factor, metallic=pbr[0], roughness=pbr[1])
+
+
+def _pbr_factors(material):
+    """(metallic, roughness) of a glTF material as trimesh reads it (glTF's defaults, 1 and 1,
+    where the file gives none); (0, 1) for a material that is not glTF's (an OBJ's: diffuse)."""
+    if not hasattr(material, "metallicFactor"):
+        return 0.0, 1.0
+    m, r = material.metallicFactor, material.roughnessFactor
+    return (1.0 if m is None else float(m)), (1.0 if r is None else float(r))
 
 
 def read_atlas(image_path, mesh_path):
@@ -498,6 +509,12 @@ def _read_textured_ply(path, atlases):
                 textures[k].factor = np.array([float(x) for x in parts[3:6]], np.float32)
             except (ValueError, IndexError):
                 raise MeshError(f"{path}: a bad TextureFactor comment: {line!r}") from None
+        if parts[:2] == ["comment", "TextureMaterial"] and len(parts) == 5:  # metallic, roughness per atlas
+            try:
+                k = int(parts[2])
+                textures[k].metallic, textures[k].roughness = float(parts[3]), float(parts[4])
+            except (ValueError, IndexError):
+                raise MeshError(f"{path}: a bad TextureMaterial comment: {line!r}") from None
     return Mesh(V, F, albedo, str(path), uv=uv, material=material, textures=textures)
 
 
@@ -618,6 +635,8 @@ def write_ply(path, mesh, double=None):
         header += [f"comment TextureFile {n}" for n in names]
         header += [f"comment TextureFactor {k} " + " ".join(f"{float(x):.9g}" for x in t.factor)
                    for k, t in enumerate(stored["textures"]) if not np.all(t.factor == 1.0)]
+        header += [f"comment TextureMaterial {k} {t.metallic:.9g} {t.roughness:.9g}"
+                   for k, t in enumerate(stored["textures"]) if (t.metallic, t.roughness) != (0.0, 1.0)]
     header += [f"element vertex {len(V)}", f"property {ptype} x", f"property {ptype} y", f"property {ptype} z"]
     if mesh.albedo is not None:
         header += ["property uchar red", "property uchar green", "property uchar blue"]

@@ -74,7 +74,8 @@ def brightened(texture, k):
     lin = SRGB_TO_LINEAR[texture.image].astype(np.float64) * k
     clipped = float(np.mean(np.any(lin > 1.0, axis=-1)))
     image = np.round(srgb(np.clip(lin, 0.0, 1.0)) * 255.0).astype(np.uint8)
-    return Texture(name=f"{texture.name} (x{k:.3g})", image=image, factor=texture.factor), clipped
+    return Texture(name=f"{texture.name} (x{k:.3g})", image=image, factor=texture.factor, metallic=texture.metallic,
+                   roughness=texture.roughness), clipped
 
 
 def export_meshes(package, lights):
