@@ -307,10 +307,11 @@ def test_the_site_is_self_contained():
         assert not re.search(r"https?://", text), name
 
 
-def test_a_compressed_package_is_decoded_into_the_site(browser, site, small_scene, tmp_path):
-    """`bake --compress` (EXT_meshopt_compression, KHR_mesh_quantization): meshprep web decodes
-    it (the viewer reads plain GLB) and the page draws what the uncompressed package's does
-    (the normals quantised within 0.4 deg: within 1/255 on average)."""
+def test_a_compressed_package_is_decoded_in_the_page(browser, site, small_scene, tmp_path):
+    """`bake --compress` (EXT_meshopt_compression, KHR_mesh_quantization): the site carries the
+    package as it is (byte for byte, smaller than the plain one), the page decodes it and draws
+    what the uncompressed package's page does (the normals quantised within 0.4 deg: within
+    1/255 on average)."""
     from meshprep.pipelines.web import _glb_json, make_server
 
     folder, _ = small_scene
@@ -322,11 +323,14 @@ def test_a_compressed_package_is_decoded_into_the_site(browser, site, small_scen
     assert "EXT_meshopt_compression" in _glb_json(tmp_path / "packed" / "baked.glb")["extensionsRequired"]
     r = cli("web", tmp_path / "packed", "--scene", folder / "scene.toml", "-o", tmp_path / "site")
     assert r.returncode == 0, r.stderr
-    assert not _glb_json(tmp_path / "site" / "baked.glb").get("extensionsRequired")
+    site_glb = (tmp_path / "site" / "baked.glb").read_bytes()
+    assert site_glb == (tmp_path / "packed" / "baked.glb").read_bytes()
+    assert len(site_glb) < 0.8 * (site["site"] / "baked.glb").stat().st_size
     server = make_server(tmp_path / "site", 0)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     try:
         page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html?time=13:00&size=160x120")
+        assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
         packed = canvas(page).astype(int)
         page.close()
     finally:

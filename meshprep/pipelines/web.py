@@ -47,8 +47,9 @@ def site_scene(scene, period_s=30.0):
 
 def web_stage(inputs, params, progress):
     """inputs: ``package`` (checked: it must load), ``scene``; outputs: ``site`` — index.html,
-    viewer.js, baked.glb (the package's, byte for byte; a compressed one decoded: the
-    viewer reads plain GLB), lapse.json, scene.json and the sky images."""
+    viewer.js, baked.glb (the package's, byte for byte; a compressed one too: the page
+    decodes EXT_meshopt_compression and KHR_mesh_quantization), lapse.json, scene.json and
+    the sky images."""
     t0 = time.perf_counter()
     package, given = inputs["package"], inputs.get("scene")
     scene = view_of(package, given)
@@ -58,7 +59,6 @@ def web_stage(inputs, params, progress):
     unknown = sorted(set(required) - {"EXT_meshopt_compression", "KHR_mesh_quantization"})
     if unknown:
         raise InputError(f"{glb}: needs {', '.join(unknown)}, which meshprep does not read")
-    decoded = bool(required)  # the viewer reads plain GLB: a compressed package is decoded here
     scene_doc = site_scene(scene, params["period"])
     with progress.task("sky images", total=len(package.lapse["entries"])) as advance:
         skies, names = sky_images(dome_of(package, given), package.lapse, advance)
@@ -74,22 +74,14 @@ def web_stage(inputs, params, progress):
             (folder / "sky").mkdir()
         for name, data in skies.items():
             write_bytes(folder / name, data)
-        if decoded:
-            from meshprep.formats.gltf import read_glb, write_glb
-
-            meshes = read_glb(glb)
-            extras = doc.get("asset", {}).get("extras", {}).get("meshprep", {})
-            write_glb(folder / "baked.glb", meshes, origin=extras.get("origin_enu"),
-                      extras={k: v for k, v in extras.items() if k not in ("frame", "origin_enu")} or None)
-        else:
-            shutil.copyfile(glb, folder / "baked.glb")
+        shutil.copyfile(glb, folder / "baked.glb")  # as it is: the page decodes a compressed one itself
         write_text(folder / "lapse.json", json.dumps(package.lapse, indent=1) + "\n")
         write_text(folder / "scene.json", json.dumps(scene_doc, indent=1) + "\n")
 
     report = {"stage": "web", "input_triangles": package.triangles, "output_triangles": package.triangles,
               "buffers": len(package.buffers), "entries": len(package.lapse["entries"]),
               "textured_buffers": sum(1 for b in package.buffers if b.get("texture") is not None),
-              "glb_bytes": glb.stat().st_size, "glb_decoded": decoded, "windows": [w.name for w in scene.windows],
+              "glb_bytes": glb.stat().st_size, "glb_compressed": bool(required), "windows": [w.name for w in scene.windows],
               "scene_from": "scene" if given is not None else "package", "sky_dome_from": dome_source(package, given),
               "sky_images": len(skies), "sky_bytes": int(sum(len(d) for d in skies.values())),
               "period_s": float(params["period"]), "seconds": round(time.perf_counter() - t0, 3)}

@@ -218,10 +218,144 @@ export function clampToRoom(eye, room) {
   return eye.map((x, i) => Math.min(room.max[i] - m, Math.max(room.min[i] + m, x)));
 }
 
+// -- EXT_meshopt_compression: the codecs' bitstreams (the extension's Appendix A), decoded ----------
+
+// mode 0, attributes (vertex codec version 0): `count` elements of `stride` bytes from `src`, a
+// Uint8Array; each byte of an element a delta from the element before it (the tail's baseline for
+// the first), zigzag-coded, in blocks of up to 256 elements, groups of 16, 0, 2, 4 or 8 bits a delta
+export function decodeVertexBuffer(count, stride, src) {
+  if (src[0] !== 0xa0) throw new Error(`not meshopt vertex data (header 0x${(src[0] || 0).toString(16)}, not 0xa0)`);
+  const tail = Math.max(stride, 32);
+  if (src.length < 1 + tail) throw new Error("meshopt vertex data: too short for its tail");
+  const out = new Uint8Array(count * stride);
+  const last = src.slice(src.length - stride);
+  const blockMax = Math.min(Math.floor(8192 / stride) & ~15, 256);
+  const deltas = new Uint8Array(256);
+  let pos = 1;
+  const need = (n) => { if (pos + n > src.length - tail) throw new Error("meshopt vertex data: truncated"); };
+  for (let first = 0; first < count; first += blockMax) {
+    const n = Math.min(count - first, blockMax), groups = Math.ceil(n / 16);
+    for (let k = 0; k < stride; k++) {
+      const header = pos;
+      need(Math.ceil(groups / 4));
+      pos += Math.ceil(groups / 4);
+      for (let g = 0; g < groups; g++) {
+        const mode = (src[header + (g >> 2)] >> ((g & 3) * 2)) & 3, at = g * 16;
+        if (mode === 0) {
+          deltas.fill(0, at, at + 16);
+        } else if (mode === 3) {
+          need(16);
+          deltas.set(src.subarray(pos, pos + 16), at);
+          pos += 16;
+        } else {  // 2-bit (mode 1) or 4-bit (mode 2) codes, the first in the high bits; all ones: a byte follows
+          const bits = mode === 1 ? 2 : 4, per = 8 / bits, ones = (1 << bits) - 1, packed = pos;
+          need(2 * bits);
+          pos += 2 * bits;
+          for (let i = 0; i < 16; i++) {
+            const d = (src[packed + Math.floor(i / per)] >> (8 - bits * (1 + (i % per)))) & ones;
+            if (d === ones) { need(1); deltas[at + i] = src[pos++]; } else deltas[at + i] = d;
+          }
+        }
+      }
+      let v = last[k];
+      for (let i = 0; i < n; i++) {
+        const z = deltas[i];
+        v = (v + ((z & 1) ? ~(z >> 1) : (z >> 1))) & 255;
+        out[(first + i) * stride + k] = v;
+      }
+      last[k] = v;
+    }
+  }
+  if (pos !== src.length - tail) throw new Error("meshopt vertex data: its length does not match its elements");
+  return out;
+}
+
+// mode 1, triangles (index codec version 1): `count` indices, a triangle a code byte, with FIFOs of
+// the 16 last edges and vertices, explicit indices as zigzag LEB128 deltas from the last one
+export function decodeIndexBuffer(count, src) {
+  if (src[0] !== 0xe1) throw new Error(`not meshopt triangle data (header 0x${(src[0] || 0).toString(16)}, not 0xe1)`);
+  if (count % 3 || src.length < 17 + count / 3) throw new Error("meshopt triangle data: too short");
+  const out = new Uint32Array(count), aux = src.subarray(src.length - 16), end = src.length - 16;
+  const edges = new Uint32Array(32), verts = new Uint32Array(16);
+  let code = 1, data = 1 + count / 3, next = 0, last = 0, ef = 0, vf = 0;
+  const edge = (x) => { const e = ((ef - 1 - x) & 15) * 2; return [edges[e], edges[e + 1]]; };
+  const vertex = (y) => verts[(vf - 1 - y) & 15];
+  const pushEdge = (a, b) => { edges[ef * 2] = a; edges[ef * 2 + 1] = b; ef = (ef + 1) & 15; };
+  const pushVertex = (v) => { verts[vf] = v; vf = (vf + 1) & 15; };
+  const byte = () => { if (data >= end) throw new Error("meshopt triangle data: truncated"); return src[data++]; };
+  const explicit = () => {
+    let v = 0, shift = 0, b;
+    do { b = byte(); v += (b & 127) * 2 ** shift; shift += 7; } while (b & 128 && shift < 35);
+    last = (last + ((v & 1) ? -Math.floor(v / 2) - 1 : Math.floor(v / 2))) >>> 0;
+    return last;
+  };
+  for (let t = 0; t < count; t += 3) {
+    const c0 = src[code++];
+    let a, b, c;
+    if (c0 < 0xf0) {  // a recent edge and a third vertex: the next, a recent one, last -+ 1 or explicit
+      [a, b] = edge(c0 >> 4);
+      const y = c0 & 15;
+      if (y === 0) { c = next++; pushVertex(c); }
+      else if (y < 0xd) c = vertex(y);
+      else if (y < 0xf) { c = last = (y === 0xd ? last - 1 : last + 1) >>> 0; pushVertex(c); }
+      else { c = explicit(); pushVertex(c); }
+      pushEdge(c, b);
+      pushEdge(a, c);
+    } else {  // three vertices: through the table, or explicitly
+      let z, w;
+      if (c0 < 0xfe) {
+        z = aux[c0 & 15] >> 4; w = aux[c0 & 15] & 15;
+        a = next++;
+        b = z === 0 ? next++ : vertex(z - 1);
+        c = w === 0 ? next++ : vertex(w - 1);
+      } else {
+        const zw = byte();
+        if (zw === 0) next = 0;
+        z = zw >> 4; w = zw & 15;
+        a = c0 === 0xfe ? next++ : explicit();
+        b = z === 0 ? next++ : z < 0xf ? vertex(z - 1) : explicit();
+        c = w === 0 ? next++ : w < 0xf ? vertex(w - 1) : explicit();
+      }
+      pushVertex(a);
+      if (z === 0 || z === 0xf) pushVertex(b);
+      if (w === 0 || w === 0xf) pushVertex(c);
+      pushEdge(b, a);
+      pushEdge(c, b);
+      pushEdge(a, c);
+    }
+    out[t] = a; out[t + 1] = b; out[t + 2] = c;
+  }
+  if (data !== end) throw new Error("meshopt triangle data: its length does not match its triangles");
+  return out;
+}
+
+// a bufferView's bytes: the BIN chunk's, or decoded where the view is EXT_meshopt_compression's
+function viewBytes(doc, bin, index, name) {
+  const view = doc.bufferViews[index], ext = (view.extensions || {}).EXT_meshopt_compression;
+  if (!ext) return new Uint8Array(bin.buffer, bin.byteOffset + (view.byteOffset || 0), view.byteLength);
+  if (ext.buffer !== 0) throw new Error(`${name}: bufferView ${index} is compressed in buffer ${ext.buffer}, not the GLB's`);
+  if (ext.filter && ext.filter !== "NONE") throw new Error(`${name}: bufferView ${index} uses the meshopt filter ${ext.filter}, which this viewer does not decode`);
+  const src = new Uint8Array(bin.buffer, bin.byteOffset + (ext.byteOffset || 0), ext.byteLength);
+  try {
+    if (ext.mode === "ATTRIBUTES") return decodeVertexBuffer(ext.count, ext.byteStride, src);
+    if (ext.mode === "TRIANGLES") {
+      const idx = decodeIndexBuffer(ext.count, src);
+      if (ext.byteStride === 4) return new Uint8Array(idx.buffer);
+      return new Uint8Array(Uint16Array.from(idx).buffer);
+    }
+  } catch (e) {
+    throw new Error(`${name}: bufferView ${index}: ${e.message}`);
+  }
+  throw new Error(`${name}: bufferView ${index} uses the meshopt mode ${ext.mode}, which this viewer does not decode`);
+}
+
 // -- the GLB ------------------------------------------------------------------------------------
 
-const COMPONENTS = { 5126: Float32Array, 5125: Uint32Array, 5123: Uint16Array, 5121: Uint8Array };
+const COMPONENTS = { 5126: Float32Array, 5125: Uint32Array, 5123: Uint16Array, 5122: Int16Array, 5121: Uint8Array,
+  5120: Int8Array };
 const WIDTH = { SCALAR: 1, VEC2: 2, VEC3: 3, VEC4: 4 };
+// what this viewer decodes of a compressed package (bake --compress)
+const DECODED = ["EXT_meshopt_compression", "KHR_mesh_quantization"];
 
 export function parseGLB(buffer, name = "baked.glb") {
   const dv = new DataView(buffer);
@@ -236,32 +370,60 @@ export function parseGLB(buffer, name = "baked.glb") {
     offset += 8 + length;
   }
   if (!doc || !bin) throw new Error(`${name}: no JSON or no BIN chunk`);
-  if ((doc.extensionsRequired || []).length) {
-    throw new Error(`${name}: needs ${doc.extensionsRequired.join(", ")}, which this viewer does not decode yet; ` +
-      "bake without --compress for the web");
-  }
+  const unknown = (doc.extensionsRequired || []).filter((e) => !DECODED.includes(e));
+  if (unknown.length) throw new Error(`${name}: needs ${unknown.join(", ")}, which this viewer does not decode`);
+  const views = new Map();  // each bufferView decoded once
   const accessor = (i) => {
     const a = doc.accessors[i], view = doc.bufferViews[a.bufferView];
     const T = COMPONENTS[a.componentType], k = WIDTH[a.type];
+    if (!T || !k) throw new Error(`${name}: accessor ${i} has component type ${a.componentType} ${a.type}`);
+    if (!views.has(a.bufferView)) views.set(a.bufferView, viewBytes(doc, bin, a.bufferView, name));
+    const bytes = views.get(a.bufferView);
     const stride = view.byteStride || T.BYTES_PER_ELEMENT * k;
-    const start = bin.byteOffset + (view.byteOffset || 0) + (a.byteOffset || 0);
+    const start = bytes.byteOffset + (a.byteOffset || 0);
+    if (a.count && (a.byteOffset || 0) + (a.count - 1) * stride + T.BYTES_PER_ELEMENT * k > bytes.byteLength) {
+      throw new Error(`${name}: accessor ${i} runs past its bufferView`);
+    }
     const out = new T(a.count * k);
     if (stride === T.BYTES_PER_ELEMENT * k && start % T.BYTES_PER_ELEMENT === 0) {
-      out.set(new T(bin.buffer, start, a.count * k));
+      out.set(new T(bytes.buffer, start, a.count * k));
     } else {
-      const src = new DataView(bin.buffer);
+      const src = new DataView(bytes.buffer);
+      const read = { 5126: "getFloat32", 5125: "getUint32", 5123: "getUint16", 5122: "getInt16", 5121: "getUint8",
+        5120: "getInt8" }[a.componentType];
       for (let r = 0; r < a.count; r++) for (let c = 0; c < k; c++) {
-        const at = start + r * stride + c * T.BYTES_PER_ELEMENT;
-        out[r * k + c] = T === Float32Array ? src.getFloat32(at, true) : T === Uint32Array ? src.getUint32(at, true)
-          : T === Uint16Array ? src.getUint16(at, true) : src.getUint8(at);
+        out[r * k + c] = src[read](start + r * stride + c * T.BYTES_PER_ELEMENT, true);
       }
     }
+    if (a.normalized) {  // KHR_mesh_quantization's normalised integers, as floats
+      const top = { 5122: 32767, 5120: 127, 5123: 65535, 5121: 255 }[a.componentType];
+      const f = new Float32Array(out.length);
+      for (let j = 0; j < out.length; j++) f[j] = Math.max(out[j] / top, -1);
+      return { data: f, k, count: a.count };
+    }
     return { data: out, k, count: a.count };
+  };
+  // a mesh's node: its translation and scale (a quantised POSITION's box), applied to its positions
+  const meshNode = (mi) => (doc.nodes || []).find((nd) => nd.mesh === mi) || {};
+  const placed = (pos, node) => {
+    if (node.rotation || node.matrix) throw new Error(`${name}: mesh node ${node.name} is rotated; meshprep writes none`);
+    const t = node.translation || [0, 0, 0], sc = node.scale || [1, 1, 1];
+    if (!node.translation && !node.scale) return pos;
+    const out = new Float32Array(pos.length);
+    for (let j = 0; j < pos.length; j++) out[j] = t[j % 3] + sc[j % 3] * pos[j];
+    return out;
+  };
+  const unit = (n) => {  // quantised normals renormalised, as meshprep's reader does
+    for (let j = 0; j < n.length; j += 3) {
+      const l = Math.hypot(n[j], n[j + 1], n[j + 2]) || 1;
+      n[j] /= l; n[j + 1] /= l; n[j + 2] /= l;
+    }
+    return n;
   };
   const originNode = (doc.nodes || []).find((n) => n.name === "origin_enu");
   const origin = originNode && originNode.translation ? originNode.translation : [0, 0, 0];
   const buffers = [];
-  for (const m of doc.meshes || []) {
+  for (const [mi, m] of (doc.meshes || []).entries()) {
     for (const prim of m.primitives) {
       const a = Object.assign({}, prim.attributes);
       // a textured primitive's albedo is _ALBEDO (glTF would multiply COLOR_0 into its texture)
@@ -306,14 +468,14 @@ export function parseGLB(buffer, name = "baked.glb") {
         const pbr = doc.materials[prim.material].pbrMetallicRoughness || {};
         if (pbr.baseColorTexture) {
           const img = doc.images[doc.textures[pbr.baseColorTexture.index].source];
-          const view = doc.bufferViews[img.bufferView];
-          image = { bytes: new Uint8Array(bin.buffer, bin.byteOffset + (view.byteOffset || 0), view.byteLength),
+          image = { bytes: viewBytes(doc, bin, img.bufferView, name),
             mime: img.mimeType, key: doc.textures[pbr.baseColorTexture.index].source,
             factor: (pbr.baseColorFactor || [1, 1, 1, 1]).slice(0, 3) };
         }
       }
-      buffers.push({ name: m.name, indices: accessor(prim.indices).data, position: get("POSITION").data,
-        normal: get("NORMAL").data, albedo: rgb, mask, transfer, times, soft, bounce,
+      const normal = get("NORMAL");
+      buffers.push({ name: m.name, indices: accessor(prim.indices).data, position: placed(get("POSITION").data, meshNode(mi)),
+        normal: normal.data instanceof Float32Array && doc.accessors[a.NORMAL].normalized ? unit(normal.data) : normal.data, albedo: rgb, mask, transfer, times, soft, bounce,
         texcoord: image ? get("TEXCOORD_0").data : null, image });
     }
   }
