@@ -260,6 +260,20 @@ def test_the_atlas_is_embedded_in_baked_glb_with_texcoords(mask_run):
     assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, issues
 
 
+def test_a_run_keeps_one_copy_of_an_atlas_on_disk(mask_run):
+    """lod, cull and buffers each carry the scan's atlas beside their PLY or OBJ files: one
+    file on disk (hard links to the first stage's copy), the later stages' reports say so;
+    baked.glb embeds its own (the package stands alone)."""
+    scene_path, run = mask_run
+    atlases = [p for stage in ("lod", "cull", "buffers") for p in (run / stage).iterdir()
+               if p.suffix in (".jpg", ".png") and "_atlas" in p.name]
+    assert len(atlases) >= 3, atlases
+    assert len({(p.stat().st_dev, p.stat().st_ino) for p in atlases}) == 1 and atlases[0].stat().st_nlink >= 3
+    for stage in ("cull", "buffers"):
+        linked = json.loads((run / stage / "report.json").read_text())["linked_files"]
+        assert linked["files"] >= 1 and linked["bytes"] == atlases[0].stat().st_size
+
+
 def test_glsl_and_the_cpu_reference_agree_on_a_textured_model(mask_run):
     """The GLSL runtime (vertex light, atlas in the fragment shader, an sRGB8 texture read
     trilinearly from its mip chain) against the CPU reference (numpy evaluator, the atlas's

@@ -22,6 +22,7 @@ either way.
 import hashlib
 import json
 import logging
+import os
 import re
 import shutil
 import time
@@ -103,6 +104,7 @@ class Store:
         self.loaded = {}
         self.parts = {}
         self.rerun = {}  # stage -> why its cached folder was not reused
+        self.images = {}  # digest -> an atlas file a stage folder of the run holds (linked, not copied)
 
     def digest(self, ref, sections=None):
         """The key of an upstream reference: a stage's key, or the scene files' digests (of the
@@ -147,6 +149,40 @@ class Store:
 FILES = ".files.json"
 
 
+
+
+#: the files a stage folder may share with another stage folder of the run (atlases): by hard link
+SHARED_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+def _link_images(tmp, images):
+    """Each atlas in the partial stage folder ``tmp`` whose bytes another stage folder of the
+    run holds (``images``: digest -> path) becomes a hard link to that file — one copy on disk
+    however many stages carry the texture. Returns (files linked, bytes saved); a file system
+    without hard links keeps the copies."""
+    linked, saved = 0, 0
+    for p in sorted(tmp.rglob("*")):
+        if not p.is_file() or p.suffix.lower() not in SHARED_SUFFIXES:
+            continue
+        other = images.get(_digest(p))
+        if other is None or not other.is_file() or other.stat().st_size != p.stat().st_size:
+            continue
+        link = p.with_name(p.name + ".link")
+        try:
+            os.link(other, link)
+            os.replace(link, p)
+        except OSError:
+            link.unlink(missing_ok=True)
+            continue
+        linked, saved = linked + 1, saved + p.stat().st_size
+    return linked, saved
+
+
+def _register_images(folder, files, images):
+    """Remember the atlases of the complete stage folder ``folder`` ({path: [size, digest]})."""
+    for rel, (_, digest) in files.items():
+        if Path(rel).suffix.lower() in SHARED_SUFFIXES:
+            images.setdefault(digest, Path(folder) / rel)
 
 
 def _record_files(tmp):
@@ -196,6 +232,7 @@ def run_stage(stage, params, store, progress):
     folder = out / stage.name
     done, why = _complete(folder, key, store.hashes)
     if done:
+        _register_images(folder, json.loads((folder / FILES).read_text()), store.images)
         return json.loads((folder / "report.json").read_text()), False
     if why is not None:  # the key is there, a file it covers is not as it was written
         log.warning("%s: its cached files are not as written (%s); running it again", stage.name, why)
@@ -219,6 +256,9 @@ def run_stage(stage, params, store, progress):
                 continue
             path = tmp / port.file if port.file else tmp
             stored[port.name] = KINDS[port.kind].save(value, path)
+        linked, saved = _link_images(tmp, store.images)
+        if linked:  # atlases an earlier stage folder of the run holds: hard links to its files
+            report["linked_files"] = {"files": linked, "bytes": saved}
         report["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
         with write_errors(folder / "report.json"):
             (tmp / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
@@ -236,6 +276,7 @@ def run_stage(stage, params, store, progress):
     tmp.rename(folder)
     shutil.rmtree(old, ignore_errors=True)
     store.hashes.remember(folder, files)  # the digests just taken, for the next run's check
+    _register_images(folder, files, store.images)
     store.fresh[stage.name] = stored
     return report, True
 
