@@ -294,7 +294,7 @@ def synopsis(registry=None, width=110):
 
 def _init_command():
     def callback(scans, outdir, site, date=None, timezone=None, units=None, view_from=None, look_at=None, fov=None,
-                 pixels=None, shadow_steps=None, force=False, report=None):
+                 pixels=None, pixels_per_degree=None, shadow_steps=None, force=False, report=None):
         from meshprep.pipelines.init import FOV_DEG, init_scene, parse_triple
 
         def pair(text):
@@ -306,11 +306,19 @@ def _init_command():
                 raise InputError(f"--pixels {text!r}: each between 16 and 32768")
             return w, h
 
+        fov_deg = FOV_DEG if fov is None else fov
+        size = pair(pixels or "1024,768")
+        if pixels_per_degree is not None:  # a display's angular resolution: the window's pixels across the view
+            w = round(fov_deg * pixels_per_degree)
+            size = (w, max(16, round(w * size[1] / size[0])))
+            if not 16 <= w <= 32768:
+                raise InputError(f"--pixels-per-degree {pixels_per_degree:g} over {fov_deg:g}° gives a window {w} "
+                                 "pixels wide; between 16 and 32768 are drawn")
         with _bars() as bars:
             rep = init_scene(list(scans), outdir, parse_triple(site, "--site", 2, 3), date=date, timezone=timezone,
                              units=units, view_from=view_from and parse_triple(view_from, "--view-from"),
                              look_at=look_at and parse_triple(look_at, "--look-at"),
-                             fov_deg=FOV_DEG if fov is None else fov, pixels=pair(pixels or "1024,768"),
+                             fov_deg=fov_deg, pixels=size,
                              shadow_steps=92 if shadow_steps is None else shadow_steps, force=force, progress=bars,
                              report_path=report if report != "-" else None)
         _write_report(report, rep)
@@ -341,6 +349,11 @@ def _init_command():
         click.Option(["fov", "--fov"], type=click.FloatRange(1, 150), metavar="DEG",
                      help="Horizontal field of view through the window [deg; default 50]."),
         click.Option(["pixels", "--pixels"], metavar="W,H", help="The window's pixels [default 1024,768]."),
+        click.Option(["pixels_per_degree", "--pixels-per-degree"], type=click.FloatRange(1, 200, min_open=False),
+                     metavar="PPD",
+                     help="The window's pixels from a display's angular resolution instead: the field of view times "
+                          "PPD across, --pixels' aspect (a headset: about 25 for a Meta Quest 3, 34 for an Apple "
+                          "Vision Pro); lod's pixel error and cull's sampling then are the headset's pixels."),
         click.Option(["shadow_steps", "--shadow-steps"], type=click.IntRange(1, 1024), metavar="N",
                      help="Sun positions over the sunlit day [default 92, the seed system's]."),
         click.Option(["force", "--force"], is_flag=True, default=False,

@@ -95,6 +95,18 @@ def test_a_given_view_is_kept(mask_glb, tmp_path):
     assert abs(2 * np.degrees(np.arctan(0.5 * np.linalg.norm(w.u) / dist)) - 30) < 1e-3
 
 
+def test_a_display_s_angular_resolution_gives_the_window_s_pixels(mask_glb, tmp_path):
+    """--pixels-per-degree 25 (a Meta Quest 3's) over a 50° view: the window 1250 pixels across
+    (the field of view times the resolution), at --pixels' aspect; too many is one line."""
+    out = tmp_path / "h"
+    assert main(["init", str(mask_glb), "--site", "49.01,8.40", "--date", "2026-06-21", "-o", str(out),
+                 "--fov", "50", "--pixels", "1600,900", "--pixels-per-degree", "25"]) == 0
+    [w] = load_scene(out / "scene.toml").windows
+    assert w.pixels == (1250, 703)
+    assert main(["init", str(mask_glb), "--site", "49.01,8.40", "-o", str(tmp_path / "x"), "--fov", "150",
+                 "--pixels-per-degree", "200"]) == 2
+
+
 def test_units_are_detected_or_given(tmp_path):
     mesh = load_mesh(shared(*MASK))
     mm = tmp_path / "mask_mm.ply"

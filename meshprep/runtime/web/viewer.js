@@ -145,6 +145,7 @@ export class Navigator {
 function sub(a, b) { return [a[0] - b[0], a[1] - b[1], a[2] - b[2]]; }
 function dot(a, b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 function scale(a, s) { return [a[0] * s, a[1] * s, a[2] * s]; }
+function add(a, b) { return [a[0] + b[0], a[1] + b[1], a[2] + b[2]]; }
 function norm(a) { return Math.sqrt(dot(a, a)); }
 
 function offAxisParts(win, eye, near, far) {
@@ -216,6 +217,54 @@ export function stereoEyes(win, eye, separation) {
 export function clampToRoom(eye, room) {
   const m = room.margin || 0;
   return eye.map((x, i) => Math.min(room.max[i] - m, Math.max(room.min[i] + m, x)));
+}
+
+// -- WebXR: the room as the user's space ---------------------------------------------------------
+
+// the headset's "local-floor" space (x right, y up, -z forward, the floor at y = 0) placed in the
+// room: its origin at the centre of the room box's floor, forward toward the first window (its
+// normal reversed, level). Row-major 4x4 from XR to ENU coordinates.
+export function xrAnchor(scene) {
+  const n = scene.windows[0].normal, room = scene.room;
+  let f = [-n[0], -n[1], 0];
+  const l = Math.hypot(f[0], f[1]);
+  f = l > 1e-6 ? [f[0] / l, f[1] / l, 0] : [0, 1, 0];  // a window in the ceiling or the floor: north
+  const r = [f[1], -f[0], 0];
+  const c = [(room.min[0] + room.max[0]) / 2, (room.min[1] + room.max[1]) / 2, room.min[2]];
+  return [[r[0], 0, -f[0], c[0]], [r[1], 0, -f[1], c[1]], [0, 1, 0, c[2]], [0, 0, 0, 1]];
+}
+
+// an XR view's pose (`matrix`: the eye-to-XR-space transform, column-major, as XRRigidTransform
+// gives it) in the room: its rotation R (rows: the eye's right, up and back axes in ENU, world to
+// eye) and its position, clamped to the room box as the page's eye is
+export function xrEye(anchor, matrix, room) {
+  const X = (i, j) => matrix[j * 4 + i];
+  const axis = (j) => [0, 1, 2].map((i) => anchor[i][0] * X(0, j) + anchor[i][1] * X(1, j) + anchor[i][2] * X(2, j));
+  const p = [0, 1, 2].map((i) => anchor[i][0] * X(0, 3) + anchor[i][1] * X(1, 3) + anchor[i][2] * X(2, 3) + anchor[i][3]);
+  return { R: [axis(0), axis(1), axis(2)], eye: clampToRoom(p, room) };
+}
+
+// row-major 4x4 of an XRView's projectionMatrix (column-major)
+function rowMajor(m) { return [0, 1, 2, 3].map((i) => [0, 1, 2, 3].map((j) => m[j * 4 + i])); }
+
+// the controllers: trigger (button 0) plays or pauses, squeeze (1) steps on, A/X (4) steps back,
+// the thumbstick up or down (axis 3) changes the exposure by half a stop, its press (3) returns to
+// the automatic exposure; each on the press, not while held
+export function controllerActions(previous, gamepads) {
+  const actions = [], now = [];
+  gamepads.forEach((pad, k) => {
+    const was = previous[k] || { buttons: [], stick: 0 };
+    const pressed = pad.buttons.map((b) => !!(b && b.pressed));
+    const stick = pad.axes && pad.axes.length > 3 ? (pad.axes[3] < -0.5 ? 1 : pad.axes[3] > 0.5 ? -1 : 0) : 0;
+    const edge = (i) => pressed[i] && !was.buttons[i];
+    if (edge(0)) actions.push("toggle");
+    if (edge(1)) actions.push("step+");
+    if (edge(4)) actions.push("step-");
+    if (edge(3)) actions.push("auto");
+    if (stick !== 0 && stick !== was.stick) actions.push(stick > 0 ? "brighter" : "darker");
+    now.push({ buttons: pressed, stick });
+  });
+  return { actions, state: now };
 }
 
 // -- EXT_meshopt_compression: the codecs' bitstreams (the extension's Appendix A), decoded ----------
@@ -521,7 +570,7 @@ function upload(gl, bitmap, internal, filter, mipmaps = false) {
 
 export class Viewer {
   constructor(canvas, pkg, scene, lapse) {
-    const gl = canvas.getContext("webgl2", { antialias: false, preserveDrawingBuffer: true });
+    const gl = canvas.getContext("webgl2", { antialias: false, preserveDrawingBuffer: true, stencil: true });
     if (!gl) throw new Error("this browser has no WebGL 2");
     this.gl = gl;
     this.canvas = canvas;
@@ -653,11 +702,20 @@ export class Viewer {
       gl.scissor(x, 0, w, h);
       gl.clearColor(0, 0, 0, 1);
       gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+      this.drawScene(offAxis(view.window, view.eye, 0.05, 20000.0, this.origin), skyMatrix(view.window, view.eye),
+        entry, stops, sky);
+    });
+    gl.bindVertexArray(null);
+  }
+
+  // the sky dome (`skyInv`: NDC -> world direction, column-major) and the model (`mvp`, column-major)
+  drawScene(mvp, skyInv, entry, stops, sky) {
+    const gl = this.gl;
       if (sky) {
         gl.disable(gl.DEPTH_TEST);
         gl.disable(gl.CULL_FACE);
         gl.useProgram(this.skyProgram);
-        gl.uniformMatrix4fv(gl.getUniformLocation(this.skyProgram, "inv_rot_proj"), false, skyMatrix(view.window, view.eye));
+        gl.uniformMatrix4fv(gl.getUniformLocation(this.skyProgram, "inv_rot_proj"), false, skyInv);
         gl.uniform1f(gl.getUniformLocation(this.skyProgram, "exposure"), Math.pow(2, stops));
         gl.activeTexture(gl.TEXTURE1);
         gl.bindTexture(gl.TEXTURE_2D, sky);
@@ -668,7 +726,6 @@ export class Viewer {
       gl.enable(gl.DEPTH_TEST);
       gl.enable(gl.CULL_FACE);
       gl.frontFace(gl.CCW);
-      const mvp = offAxis(view.window, view.eye, 0.05, 20000.0, this.origin);
       for (const prog of [this.plain, this.textured]) {
         gl.useProgram(prog);
         this.uniforms(prog, entry, stops);
@@ -685,10 +742,130 @@ export class Viewer {
         gl.bindVertexArray(d.vao);
         gl.drawElements(gl.TRIANGLES, d.count, gl.UNSIGNED_INT, 0);
       }
-    });
+    gl.bindVertexArray(null);
+  }
+
+  // immersive: `views` [{viewport: [x, y, w, h], P (row-major 4x4), R (row-major 3x3, world to
+  // eye), eye (ENU)}] into the bound framebuffer; the room's walls dark, the site seen through
+  // the windows' rectangles only (a stencil of the window quads), as the package was culled for;
+  // `panel` (or null) a textured quad in the room: the clock
+  drawXR(views, entry, stops, sky, panel) {
+    const gl = this.gl;
+    if (!this.frameProgram) this.setupRoom();
+    gl.disable(gl.SCISSOR_TEST);
+    gl.clearColor(WALL[0], WALL[1], WALL[2], 1);
+    gl.clearStencil(0);
+    gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT | gl.STENCIL_BUFFER_BIT);
+    for (const v of views) {
+      const [x, y, w, h] = v.viewport;
+      gl.viewport(x, y, w, h);
+      gl.enable(gl.SCISSOR_TEST);
+      gl.scissor(x, y, w, h);
+      const V = [[...v.R[0], -dot(v.R[0], v.eye)], [...v.R[1], -dot(v.R[1], v.eye)], [...v.R[2], -dot(v.R[2], v.eye)],
+        [0, 0, 0, 1]];
+      const PV = matmul(v.P, V);
+      const mvp = columnMajor(matmul(PV, [[1, 0, 0, this.origin[0]], [0, 1, 0, this.origin[1]], [0, 0, 1, this.origin[2]],
+        [0, 0, 0, 1]]));
+      const rot = [[...v.R[0], 0], [...v.R[1], 0], [...v.R[2], 0], [0, 0, 0, 1]];
+      // the windows' rectangles into the stencil (no colour, no depth)
+      gl.enable(gl.STENCIL_TEST);
+      gl.stencilFunc(gl.ALWAYS, 1, 0xff);
+      gl.stencilOp(gl.KEEP, gl.KEEP, gl.REPLACE);
+      gl.colorMask(false, false, false, false);
+      gl.depthMask(false);
+      gl.disable(gl.DEPTH_TEST);
+      gl.disable(gl.CULL_FACE);
+      gl.useProgram(this.frameProgram);
+      gl.uniformMatrix4fv(gl.getUniformLocation(this.frameProgram, "mvp"), false, mvp);
+      gl.bindVertexArray(this.frameVao);
+      gl.drawArrays(gl.TRIANGLES, 0, this.frameCount);
+      gl.colorMask(true, true, true, true);
+      gl.depthMask(true);
+      // the sky and the model where a window is
+      gl.stencilFunc(gl.EQUAL, 1, 0xff);
+      gl.stencilOp(gl.KEEP, gl.KEEP, gl.KEEP);
+      this.drawScene(mvp, columnMajor(inverse(matmul(v.P, rot))), entry, stops, sky);
+      gl.disable(gl.STENCIL_TEST);
+      if (panel) {
+        gl.disable(gl.CULL_FACE);
+        gl.enable(gl.DEPTH_TEST);
+        gl.useProgram(this.panelProgram);
+        gl.uniformMatrix4fv(gl.getUniformLocation(this.panelProgram, "mvp"), false, mvp);
+        gl.activeTexture(gl.TEXTURE2);
+        gl.bindTexture(gl.TEXTURE_2D, panel);
+        gl.uniform1i(gl.getUniformLocation(this.panelProgram, "image"), 2);
+        gl.bindVertexArray(this.panelVao);
+        gl.drawArrays(gl.TRIANGLES, 0, 6);
+      }
+    }
+    gl.disable(gl.SCISSOR_TEST);
+    gl.bindVertexArray(null);
+  }
+
+  // the room's pieces for immersive mode: the windows' quads and the clock's panel (below the
+  // first window, 1 cm into the room), relative to the package's origin
+  setupRoom() {
+    const gl = this.gl, o = this.origin, rel = (p) => [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
+    const quad = (a, b, c, d) => [a, b, c, a, c, d].flatMap(rel);
+    const corners = (w) => {
+      const p0 = w.origin, pu = add(p0, w.u), puv = add(pu, w.v), pv = add(p0, w.v);
+      return [p0, pu, puv, pv];
+    };
+    this.frameProgram = program(gl, FRAME_VERTEX, FRAME_FRAGMENT);
+    const frame = new Float32Array(this.scene.windows.flatMap((w) => quad(...corners(w))));
+    this.frameCount = frame.length / 3;
+    this.frameVao = gl.createVertexArray();
+    gl.bindVertexArray(this.frameVao);
+    let buf = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+    gl.bufferData(gl.ARRAY_BUFFER, frame, gl.STATIC_DRAW);
+    let loc = gl.getAttribLocation(this.frameProgram, "in_pos");
+    gl.enableVertexAttribArray(loc);
+    gl.vertexAttribPointer(loc, 3, gl.FLOAT, false, 0, 0);
+    const w = this.scene.windows[0], right = scale(w.u, 1 / norm(w.u)), up = scale(w.v, 1 / norm(w.v));
+    const centre = add(add(w.origin, scale(w.u, 0.5)), add(scale(up, -0.12), scale(w.normal, 0.01)));
+    const hw = 0.3, hh = 0.0375;  // a 0.6 m x 7.5 cm panel
+    const at = (sx, sy) => add(centre, add(scale(right, sx * hw), scale(up, sy * hh)));
+    const pos = quad(at(-1, -1), at(1, -1), at(1, 1), at(-1, 1));
+    const uv = [0, 1, 1, 1, 1, 0, 0, 1, 1, 0, 0, 0];
+    this.panelProgram = program(gl, PANEL_VERTEX, PANEL_FRAGMENT);
+    this.panelVao = gl.createVertexArray();
+    gl.bindVertexArray(this.panelVao);
+    for (const [name, data, k] of [["in_pos", pos, 3], ["in_uv", uv, 2]]) {
+      buf = gl.createBuffer();
+      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+      gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(data), gl.STATIC_DRAW);
+      loc = gl.getAttribLocation(this.panelProgram, name);
+      gl.enableVertexAttribArray(loc);
+      gl.vertexAttribPointer(loc, k, gl.FLOAT, false, 0, 0);
+    }
     gl.bindVertexArray(null);
   }
 }
+
+// immersive mode's walls (linear, dark grey) and its two small programs: the windows' quads into
+// the stencil, and the clock's panel (an sRGB canvas texture, shown as it is)
+const WALL = [0.08, 0.08, 0.09];
+const FRAME_VERTEX = `#version 300 es
+uniform mat4 mvp;
+in vec3 in_pos;
+void main() { gl_Position = mvp * vec4(in_pos, 1.0); }`;
+const FRAME_FRAGMENT = `#version 300 es
+precision highp float;
+out vec4 colour;
+void main() { colour = vec4(1.0); }`;
+const PANEL_VERTEX = `#version 300 es
+uniform mat4 mvp;
+in vec3 in_pos;
+in vec2 in_uv;
+out vec2 uv;
+void main() { gl_Position = mvp * vec4(in_pos, 1.0); uv = in_uv; }`;
+const PANEL_FRAGMENT = `#version 300 es
+precision highp float;
+uniform sampler2D image;
+in vec2 uv;
+out vec4 colour;
+void main() { colour = vec4(texture(image, uv).rgb, 1.0); }`;
 
 // -- the page -----------------------------------------------------------------------------------
 
@@ -758,7 +935,7 @@ export async function start() {
       }
       return out;
     };
-    let frames = 0;
+    let frames = 0, xrFrames = 0, xrSession = null, pads = [];
     const skyNames = scene.sky || [];
     const noSky = q.get("sky") === "0";
     // the sky is never black: an entry whose image has not arrived yet is drawn under the image
@@ -800,6 +977,7 @@ export async function start() {
     };
     await Promise.all([...new Set([nav.index].map((i) => skyNames[i]).filter(Boolean))].map((n) => noSky ? null : viewer.sky(n)));
     const frame = () => {
+      if (xrSession) return;  // immersive: the session's frames draw
       prefetch(nav.index);
       prefetch((nav.index + 1) % nav.n);
       ahead();
@@ -853,7 +1031,103 @@ export async function start() {
         if (v.length === 3 && v.every(Number.isFinite)) { eye = clampToRoom(v, room); frame(); }
       };
     }
-    const loop = () => { if (nav.playing) frame(); requestAnimationFrame(loop); };
+    const anchor = xrAnchor(scene);
+    const act = (actions) => {
+      for (const a of actions) {
+        if (a === "toggle") nav.toggle();
+        else if (a === "step+") nav.step(1);
+        else if (a === "step-") nav.step(-1);
+        else if (a === "brighter") nav.nudgeExposure(0.5);
+        else if (a === "darker") nav.nudgeExposure(-0.5);
+        else if (a === "auto") { nav.manualStops = null; nav.offsetStops = 0; }
+      }
+    };
+    // the clock in the room: a canvas drawn into a texture, updated when its text changes
+    const clockCanvas = document.createElement("canvas");
+    clockCanvas.width = 512; clockCanvas.height = 64;
+    let clockText = null, clockTexture = null;
+    const clockPanel = () => {
+      const s = state();
+      const text = `${s.time}  ${s.playing ? "playing" : "paused"}  ${s.stops >= 0 ? "+" : ""}${s.stops.toFixed(1)} stops`;
+      if (text !== clockText) {
+        const c = clockCanvas.getContext("2d");
+        c.fillStyle = "#1a1a1e"; c.fillRect(0, 0, 512, 64);
+        c.fillStyle = "#e8e8e8"; c.font = "36px sans-serif"; c.textBaseline = "middle";
+        c.fillText(text, 16, 32);
+        const gl = viewer.gl;
+        if (!clockTexture) clockTexture = gl.createTexture();
+        gl.bindTexture(gl.TEXTURE_2D, clockTexture);
+        gl.pixelStorei(gl.UNPACK_FLIP_Y_WEBGL, false);
+        gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, gl.RGBA, gl.UNSIGNED_BYTE, clockCanvas);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.LINEAR);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+        clockText = text;
+      }
+      return clockTexture;
+    };
+    const xrFrame = (session, space, layer) => (t, xf) => {
+      session.requestAnimationFrame(xrFrame(session, space, layer));
+      const pose = xf.getViewerPose(space);
+      if (!pose) return;
+      const gamepads = [...session.inputSources].map((s) => s.gamepad).filter(Boolean);
+      const polled = controllerActions(pads, gamepads);
+      pads = polled.state;
+      act(polled.actions);
+      const e = drawn();
+      const views = pose.views.map((v) => {
+        const vp = layer.getViewport(v);
+        return { viewport: [vp.x, vp.y, vp.width, vp.height], P: rowMajor(v.projectionMatrix),
+          ...xrEye(anchor, v.transform.matrix, room) };
+      });
+      eye = views.reduce((m, v) => m.map((x, i) => x + v.eye[i] / views.length), [0, 0, 0]);
+      viewer.gl.bindFramebuffer(viewer.gl.FRAMEBUFFER, layer.framebuffer);
+      viewer.drawXR(views, e, drawnStops(e), skyOf(nav.index), clockPanel());
+      prefetch(nav.index);
+      ahead();
+      xrFrames++;
+    };
+    const enterXR = async () => {
+      const session = await navigator.xr.requestSession("immersive-vr", { requiredFeatures: ["local-floor"] });
+      const gl = viewer.gl;
+      if (gl.makeXRCompatible) await gl.makeXRCompatible();
+      const layer = new XRWebGLLayer(session, gl, { antialias: false, stencil: true, depth: true });
+      session.updateRenderState({ baseLayer: layer });
+      const space = await session.requestReferenceSpace("local-floor");
+      xrSession = session;
+      session.addEventListener("end", () => {
+        xrSession = null;
+        gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+        frame();
+      });
+      session.requestAnimationFrame(xrFrame(session, space, layer));
+    };
+    const xrButton = document.getElementById("xr");
+    if (navigator.xr && xrButton) {
+      navigator.xr.isSessionSupported("immersive-vr").then((ok) => {
+        if (!ok) return;
+        xrButton.hidden = false;
+        xrButton.addEventListener("click", () => enterXR().catch((err) => fail(`immersive mode: ${err.message}`)));
+      }).catch(() => {});
+    }
+    // ?track=xr: the desktop page's eye from WebXR's viewer pose (an inline session: a phone, a
+    // tracked display), through the same room anchoring, clamped to the room box
+    if (q.get("track") === "xr") {
+      if (!navigator.xr) throw new Error("track=xr: this browser has no WebXR");
+      const session = await navigator.xr.requestSession("inline", { optionalFeatures: ["local"] });
+      let space;
+      try { space = await session.requestReferenceSpace("local"); } catch { space = await session.requestReferenceSpace("viewer"); }
+      const tracked = (t, xf) => {
+        session.requestAnimationFrame(tracked);
+        const pose = xf.getViewerPose(space);
+        if (!pose) return;
+        const next = xrEye(anchor, pose.transform.matrix, room).eye;
+        if (next.some((x, i) => x !== eye[i])) { eye = next; frame(); }
+        xrFrames++;
+      };
+      session.requestAnimationFrame(tracked);
+    }
+    const loop = () => { if (nav.playing && !xrSession) frame(); requestAnimationFrame(loop); };
     frame();
     requestAnimationFrame(loop);
     const timing = (n) => {  // ms per frame over n frames, each finished by the GPU
@@ -868,6 +1142,7 @@ export async function start() {
       return (performance.now() - t) / n;
     };
     window.meshprep = { nav, state, frame, setEye: (v) => { eye = clampToRoom(v, room); frame(); },
+      xrFrames: () => xrFrames, inXR: () => xrSession !== null, exitXR: () => xrSession && xrSession.end(),
       frames: () => frames, views: () => views().map((v) => v.eye), timing,
       loadSeconds: (performance.now() - t0) / 1000, triangles: pkg.buffers.reduce((s, b) => s + b.indices.length / 3, 0) };
     document.body.dataset.state = "ready";
