@@ -711,37 +711,37 @@ export class Viewer {
   // the sky dome (`skyInv`: NDC -> world direction, column-major) and the model (`mvp`, column-major)
   drawScene(mvp, skyInv, entry, stops, sky) {
     const gl = this.gl;
-      if (sky) {
-        gl.disable(gl.DEPTH_TEST);
-        gl.disable(gl.CULL_FACE);
-        gl.useProgram(this.skyProgram);
-        gl.uniformMatrix4fv(gl.getUniformLocation(this.skyProgram, "inv_rot_proj"), false, skyInv);
-        gl.uniform1f(gl.getUniformLocation(this.skyProgram, "exposure"), Math.pow(2, stops));
-        gl.activeTexture(gl.TEXTURE1);
-        gl.bindTexture(gl.TEXTURE_2D, sky);
-        gl.uniform1i(gl.getUniformLocation(this.skyProgram, "probe"), 1);
-        gl.bindVertexArray(this.skyVao);
-        gl.drawArrays(gl.TRIANGLES, 0, 3);
+    if (sky) {
+      gl.disable(gl.DEPTH_TEST);
+      gl.disable(gl.CULL_FACE);
+      gl.useProgram(this.skyProgram);
+      gl.uniformMatrix4fv(gl.getUniformLocation(this.skyProgram, "inv_rot_proj"), false, skyInv);
+      gl.uniform1f(gl.getUniformLocation(this.skyProgram, "exposure"), Math.pow(2, stops));
+      gl.activeTexture(gl.TEXTURE1);
+      gl.bindTexture(gl.TEXTURE_2D, sky);
+      gl.uniform1i(gl.getUniformLocation(this.skyProgram, "probe"), 1);
+      gl.bindVertexArray(this.skyVao);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+    }
+    gl.enable(gl.DEPTH_TEST);
+    gl.enable(gl.CULL_FACE);
+    gl.frontFace(gl.CCW);
+    for (const prog of [this.plain, this.textured]) {
+      gl.useProgram(prog);
+      this.uniforms(prog, entry, stops);
+      gl.uniformMatrix4fv(gl.getUniformLocation(prog, "mvp"), false, mvp);
+    }
+    for (const d of this.draws) {
+      gl.useProgram(d.prog);
+      if (d.image) {
+        gl.activeTexture(gl.TEXTURE0);
+        gl.bindTexture(gl.TEXTURE_2D, this.atlases.get(d.image.key));
+        gl.uniform1i(gl.getUniformLocation(d.prog, "atlas"), 0);
+        gl.uniform3fv(gl.getUniformLocation(d.prog, "factor"), d.image.factor);
       }
-      gl.enable(gl.DEPTH_TEST);
-      gl.enable(gl.CULL_FACE);
-      gl.frontFace(gl.CCW);
-      for (const prog of [this.plain, this.textured]) {
-        gl.useProgram(prog);
-        this.uniforms(prog, entry, stops);
-        gl.uniformMatrix4fv(gl.getUniformLocation(prog, "mvp"), false, mvp);
-      }
-      for (const d of this.draws) {
-        gl.useProgram(d.prog);
-        if (d.image) {
-          gl.activeTexture(gl.TEXTURE0);
-          gl.bindTexture(gl.TEXTURE_2D, this.atlases.get(d.image.key));
-          gl.uniform1i(gl.getUniformLocation(d.prog, "atlas"), 0);
-          gl.uniform3fv(gl.getUniformLocation(d.prog, "factor"), d.image.factor);
-        }
-        gl.bindVertexArray(d.vao);
-        gl.drawElements(gl.TRIANGLES, d.count, gl.UNSIGNED_INT, 0);
-      }
+      gl.bindVertexArray(d.vao);
+      gl.drawElements(gl.TRIANGLES, d.count, gl.UNSIGNED_INT, 0);
+    }
     gl.bindVertexArray(null);
   }
 
