@@ -23,6 +23,11 @@ its rank-4 fit over the day as bake stores it; against full path tracing), a sof
 over the disc; the reference's sun is a point), and with ``--refine B`` every figure on the mesh
 refined where the light changes (the refine stage). ``error_split`` gives the sun's direct term
 and the sky's term apart, each against its own reference render.
+
+``reference_noise``: every reference render is made again with another seed; the difference of
+the two is sqrt(2) times one render's noise — the floor under every figure, per term (sun
+direct, sky with interreflections, full path tracing). Each headline figure is also given less
+that noise in quadrature (``*_less_noise``): the part that is meshprep's.
 """
 
 import argparse
@@ -50,6 +55,28 @@ def render_vertex_radiance(mesh, radiance, window, eye, size, supersample=1):
     H, W = size[1], size[0]
     img = img.reshape(H, k, W, k, -1).mean(axis=(1, 3))
     return img, cover.reshape(H, k, W, k).all(axis=(1, 3))
+
+
+def per_pixel_sun(mesh, albedo, normals, l, E, rest, rays, window, eye, size, supersample=1):
+    """The image with the sun's direct term per pixel (each sample's point, normal and albedo
+    interpolated, its visibility a shadow ray toward the sun: the limit a shadow map tends to)
+    over ``rest``, the per-vertex radiance without it (the sky, bounced light), box-filtered."""
+    from meshprep.bake.shadows import shadow_bits
+    from meshprep.runtime.raster import render_vertex_values
+
+    k = int(supersample)
+    big = (size[0] * k, size[1] * k)
+    pos, cover = render_vertex_values(mesh.vertices, mesh.faces, mesh.vertices, window, eye, big)
+    nrm = render_vertex_values(mesh.vertices, mesh.faces, normals, window, eye, big)[0]
+    alb = render_vertex_values(mesh.vertices, mesh.faces, albedo, window, eye, big)[0]
+    img = render_vertex_values(mesh.vertices, mesh.faces, rest, window, eye, big)[0].astype(np.float64)
+    p = pos[cover].astype(np.float64)
+    n = nrm[cover].astype(np.float64)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    vis = shadow_bits(p, n, np.asarray(l, np.float64)[None], rays)[0][:, 0]
+    img[cover] += alb[cover] / math.pi * np.asarray(E)[None] * (np.clip(n @ l, 0, None) * vis)[:, None]
+    H, W = size[1], size[0]
+    return img.reshape(H, k, W, k, -1).mean(axis=(1, 3))
 
 
 def mitsuba_render(mesh, albedo, normals, eye, window, size, spp, sun_dir, sun_rgb, env, integrator, seed=0):
@@ -90,6 +117,9 @@ def main(argv=None):
     ap.add_argument("--scene", default=None, help="a synthetic scene folder (default: synthesise small)")
     ap.add_argument("--entry", type=int, default=60, help="lapse entry (time of day)")
     ap.add_argument("--spp", type=int, default=256)
+    ap.add_argument("--no-noise-floor", dest="noise_floor", action="store_false",
+                    help="skip rendering every reference again with another seed (its noise, the floor under "
+                         "every figure)")
     ap.add_argument("--order", type=int, default=1)
     ap.add_argument("--rays", type=int, default=256)
     ap.add_argument("--out", default="validate_bake")
@@ -187,6 +217,14 @@ def main(argv=None):
     ours, covered = render_vertex_radiance(mesh, radiance, window, eye, size, ss)
     images = {k: render_vertex_radiance(mesh, v, window, eye, size, ss)[0] for k, v in variants.items()}
     sun_only = render_vertex_radiance(mesh, radiance - albedo / math.pi * sky_light, window, eye, size, ss)[0]
+    # the sun per pixel (a shadow ray a sample) over the per-vertex sky, and with the bounced sun
+    sky_rad = albedo / math.pi * sky_light
+    pixel_images = {
+        "per_pixel_sun": per_pixel_sun(mesh, albedo, N, l, E, sky_rad, rays, window, eye, size, ss),
+        "per_pixel_sun_bounced_sun": per_pixel_sun(
+            mesh, albedo, N, l, E, sky_rad + albedo / math.pi * (U.astype(np.float64) @ W[:, step])[:, None] * E[None],
+            rays, window, eye, size, ss)}
+    images.update(pixel_images)
 
     probe = read_probe(scene.sky.probes[0].parent / entry["sky_image"])
     d, omega = probe_geometry(probe, "equirect")
@@ -199,6 +237,15 @@ def main(argv=None):
     full = mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, E, env, {"type": "path", "max_depth": 6})
     t_mts = time.perf_counter() - t
     reference = sun_direct + sky_path
+    # the reference's own noise: every reference render again with another seed
+    again = {}
+    if args.noise_floor:
+        again = {"sun_direct": mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, E, None,
+                                              {"type": "direct"}, seed=1),
+                 "sky_with_interreflections": mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, None,
+                                                             env, {"type": "path", "max_depth": 6}, seed=1),
+                 "full_path_tracing": mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, E, env,
+                                                     {"type": "path", "max_depth": 6}, seed=1)}
 
     lum = np.array([0.2126, 0.7152, 0.0722])
     mask = covered & (reference @ lum > 0)
@@ -240,6 +287,29 @@ def main(argv=None):
                               "relative_rmse_vs_full_path_tracing": rel_rmse(img, full),
                               "relative_rmse_sunlit_vs_full_path_tracing": rel_rmse(img, full, sunlit)}
                           for k, img in images.items()}}
+    if again:  # the difference of two seeds: sqrt(2) times one render's noise
+        first = {"sun_direct": sun_direct, "sky_with_interreflections": sky_path, "full_path_tracing": full}
+        floor = {}
+        for name, b in again.items():
+            diff = float(np.sqrt(np.mean(((first[name] - b) @ lum)[mask] ** 2)) / np.mean((reference @ lum)[mask]))
+            floor[name] = {"two_seeds_relative_rmse": diff, "one_render_noise": diff / math.sqrt(2.0)}
+        model = np.sqrt(floor["sun_direct"]["one_render_noise"] ** 2
+                        + floor["sky_with_interreflections"]["one_render_noise"] ** 2)
+        floor["model_reference"] = {"one_render_noise": float(model)}
+        floor["note"] = ("the reference's noise over the model's pixels, relative to its mean luminance: a figure "
+                         "near it measures the reference, not meshprep; each figure less this noise (in quadrature) "
+                         "is in *_less_noise")
+        result["reference_noise"] = floor
+
+        def less(x, noise):
+            return float(math.sqrt(max(x * x - noise * noise, 0.0)))
+
+        result["relative_rmse_vs_model_reference_less_noise"] = less(result["relative_rmse_vs_model_reference"], model)
+        result["relative_rmse_vs_full_path_tracing_less_noise"] = less(
+            result["relative_rmse_vs_full_path_tracing"], floor["full_path_tracing"]["one_render_noise"])
+        for term, noise in (("sun_direct", floor["sun_direct"]["one_render_noise"]),
+                            ("sky_with_interreflections", floor["sky_with_interreflections"]["one_render_noise"])):
+            result["error_split"][term + "_less_noise"] = less(result["error_split"][term], noise)
     (out / "validate_bake.json").write_text(json.dumps(result, indent=2))
     import imagecodecs
 
