@@ -291,25 +291,36 @@ def main(argv=None):
         first = {"sun_direct": sun_direct, "sky_with_interreflections": sky_path, "full_path_tracing": full}
         floor = {}
         for name, b in again.items():
-            diff = float(np.sqrt(np.mean(((first[name] - b) @ lum)[mask] ** 2)) / np.mean((reference @ lum)[mask]))
-            floor[name] = {"two_seeds_relative_rmse": diff, "one_render_noise": diff / math.sqrt(2.0)}
-        model = np.sqrt(floor["sun_direct"]["one_render_noise"] ** 2
-                        + floor["sky_with_interreflections"]["one_render_noise"] ** 2)
-        floor["model_reference"] = {"one_render_noise": float(model)}
-        floor["note"] = ("the reference's noise over the model's pixels, relative to its mean luminance: a figure "
-                         "near it measures the reference, not meshprep; each figure less this noise (in quadrature) "
-                         "is in *_less_noise")
+            # in each figure's own measure: every channel over the reference's mean (the headline
+            # figures, rel_rmse), and luminance over its mean luminance (error_split)
+            base = full if name == "full_path_tracing" else reference
+            rgb = float(np.sqrt(np.mean(((first[name] - b)[mask]) ** 2)) / np.mean(base[mask]))
+            y = float(np.sqrt(np.mean(((first[name] - b) @ lum)[mask] ** 2)) / np.mean((reference @ lum)[mask]))
+            floor[name] = {"two_seeds_relative_rmse": rgb, "one_render_noise": rgb / math.sqrt(2.0),
+                           "one_render_noise_luminance": y / math.sqrt(2.0)}
+        quad = lambda *xs: float(math.sqrt(sum(x * x for x in xs)))  # noqa: E731
+        floor["model_reference"] = {"one_render_noise": quad(floor["sun_direct"]["one_render_noise"],
+                                                             floor["sky_with_interreflections"]["one_render_noise"])}
+        floor["note"] = ("the reference's noise over the model's pixels, relative to its mean: a figure near it "
+                         "measures the reference, not meshprep; each figure less this noise (in quadrature) is in "
+                         "*_less_noise")
         result["reference_noise"] = floor
 
         def less(x, noise):
             return float(math.sqrt(max(x * x - noise * noise, 0.0)))
 
-        result["relative_rmse_vs_model_reference_less_noise"] = less(result["relative_rmse_vs_model_reference"], model)
+        result["relative_rmse_vs_model_reference_less_noise"] = less(
+            result["relative_rmse_vs_model_reference"], floor["model_reference"]["one_render_noise"])
         result["relative_rmse_vs_full_path_tracing_less_noise"] = less(
             result["relative_rmse_vs_full_path_tracing"], floor["full_path_tracing"]["one_render_noise"])
-        for term, noise in (("sun_direct", floor["sun_direct"]["one_render_noise"]),
-                            ("sky_with_interreflections", floor["sky_with_interreflections"]["one_render_noise"])):
-            result["error_split"][term + "_less_noise"] = less(result["error_split"][term], noise)
+        for term in ("sun_direct", "sky_with_interreflections"):
+            result["error_split"][term + "_less_noise"] = less(result["error_split"][term],
+                                                              floor[term]["one_render_noise_luminance"])
+        for name, opt in result["options"].items():
+            opt["relative_rmse_vs_model_reference_less_noise"] = less(
+                opt["relative_rmse_vs_model_reference"], floor["model_reference"]["one_render_noise"])
+            opt["relative_rmse_vs_full_path_tracing_less_noise"] = less(
+                opt["relative_rmse_vs_full_path_tracing"], floor["full_path_tracing"]["one_render_noise"])
     (out / "validate_bake.json").write_text(json.dumps(result, indent=2))
     import imagecodecs
 

@@ -311,9 +311,9 @@ def _init_command():
         if pixels_per_degree is not None:  # a display's angular resolution: the window's pixels across the view
             w = round(fov_deg * pixels_per_degree)
             size = (w, max(16, round(w * size[1] / size[0])))
-            if not 16 <= w <= 32768:
-                raise InputError(f"--pixels-per-degree {pixels_per_degree:g} over {fov_deg:g}° gives a window {w} "
-                                 "pixels wide; between 16 and 32768 are drawn")
+            if not (16 <= size[0] <= 32768 and size[1] <= 32768):
+                raise InputError(f"--pixels-per-degree {pixels_per_degree:g} over {fov_deg:g}° gives a window of "
+                                 f"{size[0]} x {size[1]} pixels; each side between 16 and 32768 is drawn")
         with _bars() as bars:
             rep = init_scene(list(scans), outdir, parse_triple(site, "--site", 2, 3), date=date, timezone=timezone,
                              units=units, view_from=view_from and parse_triple(view_from, "--view-from"),

@@ -31,8 +31,10 @@ FAKE_XR = """
     constructor(mode) { super(); this.mode = mode; this.ended = false; this.inputSources = xr.inputSources; }
     updateRenderState(state) { this.renderState = state; }
     async requestReferenceSpace(type) { return { type }; }
-    requestAnimationFrame(callback) {
-      if (!this.ended) setTimeout(() => callback(performance.now(), this.frame()), 10);
+    requestAnimationFrame(callback) {  // as the specification has it: no frames without a base layer
+      if (!this.ended && this.renderState && this.renderState.baseLayer) {
+        setTimeout(() => callback(performance.now(), this.frame()), 10);
+      }
       return 1;
     }
     frame() {
@@ -144,6 +146,9 @@ def test_each_eye_in_immersive_mode_is_meshprep_render_for_that_eye(browser, sit
     page.click("#xr")
     page.wait_for_function("window.meshprep.inXR()", timeout=60_000)
     next_frames(page)
+    # the renderer's clip distances, not WebXR's default far plane of 1 km
+    assert page.evaluate("[window.__xr.sessions[0].renderState.depthNear, window.__xr.sessions[0].renderState.depthFar]") \
+        == [0.05, 20000.0]
     got = canvas(page).astype(int)
     ours = renders(pkg, entry, sky, w, eyes)
     for k in range(2):

@@ -33,6 +33,9 @@ def export_stage(inputs, params, progress):
     package = inputs["package"]
     if (params["time"] is None) == (not params["day_mean"]):
         raise InputError("give --time HH:MM (the light of that time) or --day-mean (the day's mean light), one of them")
+    if params["day_mean"] and params["exposure"] is not None:
+        raise InputError("--exposure fixes one time's exposure; the day's mean is every entry at its own (give --time "
+                         "HH:MM with --exposure, or --day-mean alone)")
     meshes, what, report = export_package(package, params["time"], params["day_mean"], params["exposure"], progress)
     glb = package.folder / "baked.glb"
     info = glb_json(glb).get("asset", {}).get("extras", {}).get("meshprep", {}) if glb.is_file() else {}
@@ -43,7 +46,8 @@ def export_stage(inputs, params, progress):
 
 
 def export_summary(r):
-    what = f"the light of {r['time_local']}" if r["light"] == "time" else f"the day's mean light ({r['entries']} entries)"
+    what = (f"the light of {r['time']} (lapse entry {r['time_local']})" if r["light"] == "time"
+            else f"the day's mean light ({r['entries']} entries)")
     line = f"{r['output_triangles']:,} triangles in {r['buffers']} buffers with {what}, unlit"
     e = r.get("textured_vertex_error")
     if e:

@@ -104,11 +104,10 @@ def export_meshes(package, lights):
             attrs["TEXCOORD_0"] = b["texcoord"]
             # the textured fragment at each vertex's own texel, through render's equation and the viewer's
             uv = np.stack([b["texcoord"][:, 0], 1.0 - b["texcoord"][:, 1]], axis=1)
-            t0 = sample(tex, uv).astype(np.float64)
+            t0 = sample(tex, uv).astype(np.float64)  # the texel times the base-colour factor
             t1 = sample(new, uv).astype(np.float64)
-            f = np.asarray(tex.factor, np.float64)
-            want = srgb(np.clip(light * t0 * f, 0.0, 1.0))
-            got = srgb(np.clip(colour.astype(np.float32) * t1 * f, 0.0, 1.0))
+            want = srgb(np.clip(light * t0, 0.0, 1.0))
+            got = srgb(np.clip(colour.astype(np.float32) * t1, 0.0, 1.0))
             vertex_err.append(np.abs(want - got).mean(axis=1) * 255.0)
         else:
             colour = light

@@ -3,27 +3,30 @@
 import numpy as np
 
 
-def render_vertex_values(vertices, faces, values, window, eye, size, near=0.05, far=5000.0, cull=False, origin=None):
+def render_vertex_values(vertices, faces, values, window, eye, size, near=0.05, far=5000.0, cull=False, origin=None,
+                         flat=False):
     """Float32 image (H, W, 3) of per-vertex ``values`` (n_verts, 3), interpolated across
     faces, seen from ``eye`` through ``window`` with its off-axis projection; and the
     (H, W) bool coverage. Row 0 is the top. Vertices are shifted to the eye before the
     float32 conversion (georeferenced scenes keep their precision; ``origin`` shifts them
     to another point instead: the runtime's, to rasterise the very same float32 triangles).
-    ``cull``: back faces (clockwise seen from the eye) are not drawn, as the runtime draws them."""
+    ``cull``: back faces (clockwise seen from the eye) are not drawn, as the runtime draws them.
+    ``flat``: each face takes its last corner's values, not interpolated (exact: an index)."""
     import moderngl
 
     ctx = moderngl.create_standalone_context(backend="egl")
     try:
-        prog = ctx.program(vertex_shader="""
+        qualifier = "flat " if flat else ""
+        prog = ctx.program(vertex_shader=f"""
             #version 330
             uniform mat4 mvp;
             in vec3 in_pos; in vec3 in_val;
-            out vec3 val;
-            void main() { gl_Position = mvp * vec4(in_pos, 1.0); val = in_val; }""",
-                           fragment_shader="""
+            {qualifier}out vec3 val;
+            void main() {{ gl_Position = mvp * vec4(in_pos, 1.0); val = in_val; }}""",
+                           fragment_shader=f"""
             #version 330
-            in vec3 val; out vec4 colour;
-            void main() { colour = vec4(val, 1.0); }""")
+            {qualifier}in vec3 val; out vec4 colour;
+            void main() {{ colour = vec4(val, 1.0); }}""")
         eye = np.asarray(eye, np.float64)
         P, V = window.off_axis_projection(eye, near=near, far=far)
         origin = eye if origin is None else np.asarray(origin, np.float64)
@@ -154,11 +157,12 @@ def render_parts(parts, window, eye, size, mip=False):
 
 def _face_ids(V, F, window, eye, size, kw):
     """(H, W) int: the face drawn at each pixel, -1 where none (every face rasterised with its
-    index as a flat value: exact in float32 below 2**24 faces)."""
+    index, not interpolated: exact in float32 below 2**24 faces)."""
     corners = np.asarray(V, np.float64)[np.asarray(F)].reshape(-1, 3)
     ids = np.zeros((len(corners), 3))
     ids[:, 0] = np.repeat(np.arange(len(F), dtype=np.float64), 3)
-    img, cover = render_vertex_values(corners, np.arange(len(corners)).reshape(-1, 3), ids, window, eye, size, **kw)
+    img, cover = render_vertex_values(corners, np.arange(len(corners)).reshape(-1, 3), ids, window, eye, size, flat=True,
+                                      **kw)
     return np.where(cover, np.rint(img[..., 0]).astype(np.int64), -1)
 
 

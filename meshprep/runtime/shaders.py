@@ -183,8 +183,38 @@ void main() {
 }
 """
 
+# The web viewer's immersive mode (WebXR): the windows' rectangles into the stencil, and the
+# clock's panel in the room (a canvas texture, shown as it is). No light: the renderer has no use
+# for them, they are here so that every shader has one source.
+_FRAME_VERTEX = """
+uniform mat4 mvp;
+in vec3 in_pos;
+void main() { gl_Position = mvp * vec4(in_pos, 1.0); }
+"""
+
+_FRAME_FRAGMENT = """
+out vec4 colour;
+void main() { colour = vec4(1.0); }
+"""
+
+_PANEL_VERTEX = """
+uniform mat4 mvp;
+in vec3 in_pos;
+in vec2 in_uv;
+out vec2 uv;
+void main() { gl_Position = mvp * vec4(in_pos, 1.0); uv = in_uv; }
+"""
+
+_PANEL_FRAGMENT = """
+uniform sampler2D image;
+in vec2 uv;
+out vec4 colour;
+void main() { colour = vec4(texture(image, uv).rgb, 1.0); }
+"""
+
 #: the shaders by name
-NAMES = ("vertex", "fragment", "textured_vertex", "textured_fragment", "sky_vertex", "sky_fragment")
+NAMES = ("vertex", "fragment", "textured_vertex", "textured_fragment", "sky_vertex", "sky_fragment", "frame_vertex",
+         "frame_fragment", "panel_vertex", "panel_fragment")
 
 
 def shader(name, dialect="330"):
@@ -198,6 +228,10 @@ def shader(name, dialect="330"):
         "textured_fragment": _TEXTURED_FRAGMENT,
         "sky_vertex": _SKY_VERTEX,
         "sky_fragment": SRGB + _SKY_SAMPLE[dialect] + _SKY_FRAGMENT_MAIN,
+        "frame_vertex": _FRAME_VERTEX,
+        "frame_fragment": _FRAME_FRAGMENT,
+        "panel_vertex": _PANEL_VERTEX,
+        "panel_fragment": _PANEL_FRAGMENT,
     }[name]
     return HEADERS[dialect] + body.lstrip("\n")
 

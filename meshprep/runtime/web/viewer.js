@@ -29,6 +29,7 @@
 // the renderer uses (meshprep/runtime/shaders.py)
 import {
   BITS_PER_FLOAT, CODE_RANGE, VERTEX, FRAGMENT, TEXTURED_VERTEX, TEXTURED_FRAGMENT, SKY_VERTEX, SKY_FRAGMENT,
+  FRAME_VERTEX, FRAME_FRAGMENT, PANEL_VERTEX, PANEL_FRAGMENT,
 } from "./shaders.js";
 
 // the parts of a step a change is placed in: the largest power of two S with steps * S < 4096
@@ -274,6 +275,9 @@ export function controllerActions(previous, gamepads) {
 // the first), zigzag-coded, in blocks of up to 256 elements, groups of 16, 0, 2, 4 or 8 bits a delta
 export function decodeVertexBuffer(count, stride, src) {
   if (src[0] !== 0xa0) throw new Error(`not meshopt vertex data (header 0x${(src[0] || 0).toString(16)}, not 0xa0)`);
+  if (!(Number.isInteger(stride) && stride >= 1 && stride <= 256) || !(Number.isInteger(count) && count >= 0)) {
+    throw new Error(`meshopt vertex data: ${count} elements of ${stride} bytes (the codec takes 1 to 256 bytes)`);
+  }
   const tail = Math.max(stride, 32);
   if (src.length < 1 + tail) throw new Error("meshopt vertex data: too short for its tail");
   const out = new Uint8Array(count * stride);
@@ -323,7 +327,8 @@ export function decodeVertexBuffer(count, stride, src) {
 // the 16 last edges and vertices, explicit indices as zigzag LEB128 deltas from the last one
 export function decodeIndexBuffer(count, src) {
   if (src[0] !== 0xe1) throw new Error(`not meshopt triangle data (header 0x${(src[0] || 0).toString(16)}, not 0xe1)`);
-  if (count % 3 || src.length < 17 + count / 3) throw new Error("meshopt triangle data: too short");
+  if (!Number.isInteger(count) || count < 0 || count % 3) throw new Error(`meshopt triangle data: ${count} indices`);
+  if (src.length < 17 + count / 3) throw new Error("meshopt triangle data: too short");
   const out = new Uint32Array(count), aux = src.subarray(src.length - 16), end = src.length - 16;
   const edges = new Uint32Array(32), verts = new Uint32Array(16);
   let code = 1, data = 1 + count / 3, next = 0, last = 0, ef = 0, vf = 0;
@@ -843,30 +848,9 @@ export class Viewer {
   }
 }
 
-// immersive mode's walls (linear, dark grey) and its two small programs: the windows' quads into
-// the stencil, and the clock's panel (an sRGB canvas texture, shown as it is)
+// immersive mode's walls (dark grey); its two small programs (shaders.js: FRAME_*, the windows'
+// quads into the stencil; PANEL_*, the clock's panel, a canvas texture shown as it is)
 const WALL = [0.08, 0.08, 0.09];
-const FRAME_VERTEX = `#version 300 es
-uniform mat4 mvp;
-in vec3 in_pos;
-void main() { gl_Position = mvp * vec4(in_pos, 1.0); }`;
-const FRAME_FRAGMENT = `#version 300 es
-precision highp float;
-out vec4 colour;
-void main() { colour = vec4(1.0); }`;
-const PANEL_VERTEX = `#version 300 es
-uniform mat4 mvp;
-in vec3 in_pos;
-in vec2 in_uv;
-out vec2 uv;
-void main() { gl_Position = mvp * vec4(in_pos, 1.0); uv = in_uv; }`;
-const PANEL_FRAGMENT = `#version 300 es
-precision highp float;
-uniform sampler2D image;
-in vec2 uv;
-out vec4 colour;
-void main() { colour = vec4(texture(image, uv).rgb, 1.0); }`;
-
 // -- the page -----------------------------------------------------------------------------------
 
 function fail(message) {
@@ -1090,10 +1074,17 @@ export async function start() {
     const enterXR = async () => {
       const session = await navigator.xr.requestSession("immersive-vr", { requiredFeatures: ["local-floor"] });
       const gl = viewer.gl;
-      if (gl.makeXRCompatible) await gl.makeXRCompatible();
-      const layer = new XRWebGLLayer(session, gl, { antialias: false, stencil: true, depth: true });
-      session.updateRenderState({ baseLayer: layer });
-      const space = await session.requestReferenceSpace("local-floor");
+      let layer, space;
+      try {
+        if (gl.makeXRCompatible) await gl.makeXRCompatible();
+        layer = new XRWebGLLayer(session, gl, { antialias: false, stencil: true, depth: true });
+        // the renderer's clip distances (the default far plane, 1 km, would cut a site's distance off)
+        session.updateRenderState({ baseLayer: layer, depthNear: 0.05, depthFar: 20000.0 });
+        space = await session.requestReferenceSpace("local-floor");
+      } catch (err) {
+        session.end().catch(() => {});  // no session left open behind a failure
+        throw err;
+      }
       xrSession = session;
       session.addEventListener("end", () => {
         xrSession = null;
@@ -1115,6 +1106,8 @@ export async function start() {
     if (q.get("track") === "xr") {
       if (!navigator.xr) throw new Error("track=xr: this browser has no WebXR");
       const session = await navigator.xr.requestSession("inline", { optionalFeatures: ["local"] });
+      // an inline session runs its frames only with a layer (the page's canvas; the page draws as it does)
+      session.updateRenderState({ baseLayer: new XRWebGLLayer(session, viewer.gl) });
       let space;
       try { space = await session.requestReferenceSpace("local"); } catch { space = await session.requestReferenceSpace("viewer"); }
       const tracked = (t, xf) => {
