@@ -12,7 +12,7 @@ import sys
 import trimesh
 from conftest import ROOT, shared
 from test_gltf_in import MASK, draco
-from test_web import browser, canvas, open_page  # noqa: F401  (browser: the fixture)
+from test_web import browser, served_picture  # noqa: F401  (browser: the fixture)
 
 
 def walkthrough_lines():
@@ -55,24 +55,12 @@ def test_the_readme_walkthrough_runs_as_written(tmp_path, browser):
     assert {(m["pbrMetallicRoughness"]["metallicFactor"], m["pbrMetallicRoughness"]["roughnessFactor"])
             for m in materials} == {(0.0, 0.5)}
     # the kiosk: the site in headless Chromium draws the scan with its atlas, as render does
-    import threading
-
     import numpy as np
 
-    from meshprep.pipelines.web import make_server
     from meshprep.runtime.raster import render_package
     from meshprep.runtime.renderer import BakedPackage, Renderer
 
-    server = make_server(tmp_path / "site", 0)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    try:
-        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html?time=10:30&size=320x240")
-        assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
-        web = canvas(page).astype(int)
-        page.close()
-    finally:
-        server.shutdown()
-        server.server_close()
+    web = served_picture(browser, tmp_path / "site", "?time=10:30&size=320x240")
     pkg = BakedPackage.load(tmp_path / "run1" / "bake")
     assert all(b["texture"] is not None for b in pkg.buffers)
     w, eye = pkg.scene.windows[0], pkg.scene.room.center

@@ -66,6 +66,23 @@ def open_page(browser, url):
     return page
 
 
+def served_picture(browser, folder, query):
+    """A site folder served on localhost, opened with ``query``: its canvas (H, W, 3) int."""
+    from meshprep.pipelines.web import make_server
+
+    server = make_server(folder, 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html{query}")
+        assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
+        picture = canvas(page).astype(int)
+        page.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+    return picture
+
+
 def canvas(page):
     import imagecodecs
 
@@ -312,7 +329,7 @@ def test_a_compressed_package_is_decoded_in_the_page(browser, site, small_scene,
     package as it is (byte for byte, smaller than the plain one), the page decodes it and draws
     what the uncompressed package's page does (the normals quantised within 0.4 deg: within
     1/255 on average)."""
-    from meshprep.pipelines.web import _glb_json, make_server
+    from meshprep.pipelines.web import _glb_json
 
     folder, _ = small_scene
     run = site["run"]
@@ -326,16 +343,7 @@ def test_a_compressed_package_is_decoded_in_the_page(browser, site, small_scene,
     site_glb = (tmp_path / "site" / "baked.glb").read_bytes()
     assert site_glb == (tmp_path / "packed" / "baked.glb").read_bytes()
     assert len(site_glb) < 0.8 * (site["site"] / "baked.glb").stat().st_size
-    server = make_server(tmp_path / "site", 0)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    try:
-        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html?time=13:00&size=160x120")
-        assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
-        packed = canvas(page).astype(int)
-        page.close()
-    finally:
-        server.shutdown()
-        server.server_close()
+    packed = served_picture(browser, tmp_path / "site", "?time=13:00&size=160x120")
     page = open_page(browser, site["url"] + "?time=13:00&size=160x120")
     plain = canvas(page).astype(int)
     page.close()
@@ -382,23 +390,13 @@ def test_a_textured_package_in_the_browser(browser, mask_run, tmp_path):
     """The real textured scan baked, in the page: its atlas per fragment, mipmapped, as the
     GLSL runtime draws it (mean <= 2/255, p99 <= 8/255 over the model's pixels)."""
     from meshprep.formats.manifest import load_scene
-    from meshprep.pipelines.web import make_server
     from meshprep.runtime.evaluate import step_constants
     from meshprep.runtime.raster import render_package
     from meshprep.runtime.renderer import BakedPackage, Renderer
 
     scene_path, run = mask_run
     assert cli("web", run / "bake", "--scene", scene_path, "-o", tmp_path / "site").returncode == 0
-    server = make_server(tmp_path / "site", 0)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    try:
-        page = open_page(browser, f"http://127.0.0.1:{server.server_address[1]}/index.html?time=13:00&size=320x240")
-        assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
-        web = canvas(page).astype(int)
-        page.close()
-    finally:
-        server.shutdown()
-        server.server_close()
+    web = served_picture(browser, tmp_path / "site", "?time=13:00&size=320x240")
     scene = load_scene(scene_path)
     pkg = BakedPackage.load(run / "bake")
     assert all(b["texture"] is not None for b in pkg.buffers)

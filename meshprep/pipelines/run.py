@@ -158,13 +158,15 @@ SHARED_SUFFIXES = (".jpg", ".jpeg", ".png")
 def _link_images(tmp, images):
     """Each atlas in the partial stage folder ``tmp`` whose bytes another stage folder of the
     run holds (``images``: digest -> path) becomes a hard link to that file — one copy on disk
-    however many stages carry the texture. Returns (files linked, bytes saved); a file system
-    without hard links keeps the copies."""
-    linked, saved = 0, 0
+    however many stages carry the texture. Returns (files linked, bytes saved, {path in ``tmp``:
+    digest} of the atlases, for :func:`_record_files`); a file system without hard links keeps
+    the copies."""
+    linked, saved, digests = 0, 0, {}
     for p in sorted(tmp.rglob("*")):
         if not p.is_file() or p.suffix.lower() not in SHARED_SUFFIXES:
             continue
-        other = images.get(_digest(p))
+        digest = digests[str(p.relative_to(tmp))] = _digest(p)
+        other = images.get(digest)
         if other is None or not other.is_file() or other.stat().st_size != p.stat().st_size:
             continue
         link = p.with_name(p.name + ".link")
@@ -175,7 +177,7 @@ def _link_images(tmp, images):
             link.unlink(missing_ok=True)
             continue
         linked, saved = linked + 1, saved + p.stat().st_size
-    return linked, saved
+    return linked, saved, digests
 
 
 def _register_images(folder, files, images):
@@ -185,11 +187,15 @@ def _register_images(folder, files, images):
             images.setdefault(digest, Path(folder) / rel)
 
 
-def _record_files(tmp):
+def _record_files(tmp, known=None):
     """The stage folder ``tmp``'s files (but its record and key) with their sizes and
-    digests, written to :data:`FILES`; returns them."""
-    files = {str(p.relative_to(tmp)): [p.stat().st_size, _digest(p)]
-             for p in sorted(tmp.rglob("*")) if p.is_file() and p.name not in (FILES, ".key")}
+    digests (``known``: {path: digest} already taken), written to :data:`FILES`; returns them."""
+    known = known or {}
+    files = {}
+    for p in sorted(tmp.rglob("*")):
+        if p.is_file() and p.name not in (FILES, ".key"):
+            rel = str(p.relative_to(tmp))
+            files[rel] = [p.stat().st_size, known[rel] if rel in known else _digest(p)]
     (tmp / FILES).write_text(json.dumps(files, indent=0, sort_keys=True) + "\n")
     return files
 
@@ -256,13 +262,13 @@ def run_stage(stage, params, store, progress):
                 continue
             path = tmp / port.file if port.file else tmp
             stored[port.name] = KINDS[port.kind].save(value, path)
-        linked, saved = _link_images(tmp, store.images)
+        linked, saved, digests = _link_images(tmp, store.images)
         if linked:  # atlases an earlier stage folder of the run holds: hard links to its files
             report["linked_files"] = {"files": linked, "bytes": saved}
         report["files"] = sorted(str(p.relative_to(tmp)) for p in tmp.rglob("*") if p.is_file())
         with write_errors(folder / "report.json"):
             (tmp / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
-            files = _record_files(tmp)  # the digests a later run checks before it reuses the folder
+            files = _record_files(tmp, digests)  # the digests a later run checks before it reuses the folder
             (tmp / ".key").write_text(key + "\n")  # last: the folder is complete
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)  # the stage's previous folder stays as it was

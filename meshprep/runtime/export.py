@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 from meshprep.core.texture import SRGB_TO_LINEAR, Texture, sample
-from meshprep.runtime.evaluate import bounce_light, radiance, shadow_state, srgb
+from meshprep.runtime.evaluate import srgb
 
 #: the extension that tells a viewer to show the base colour unlit
 UNLIT = "KHR_materials_unlit"
@@ -36,17 +36,15 @@ UNLIT = "KHR_materials_unlit"
 
 def vertex_light(package, c):
     """Per buffer, (n, 3) float64: the exposed linear light ``render`` computes at constants
-    ``c`` — for an untextured buffer the displayed colour in [0, 1] (albedo included,
-    clamped), for a textured one the light the atlas is multiplied by (not clamped)."""
+    ``c`` (:func:`meshprep.runtime.raster.vertex_light`) — for an untextured buffer the
+    displayed colour in [0, 1] (albedo included, clamped), for a textured one the light the
+    atlas is multiplied by (not clamped)."""
+    from meshprep.runtime.raster import vertex_light as light_of
+
     out = []
-    k = len(c.sky_sh)
     for b in package.buffers:
-        bit = shadow_state(b["mask"], b.get("times"), c, b.get("soft"))
-        textured = b.get("texture") is not None
-        albedo = np.ones((len(b["position"]), 3)) if textured else b["albedo"]
-        x = radiance(albedo, b["normal"], bit, b["transfer"][:, :k], c.sun_direction, c.sun_rgb, c.sky_sh,
-                     bounce_light(b.get("bounce"), c)) * c.exposure
-        out.append(x if textured else np.clip(x, 0.0, 1.0))
+        x = light_of(b, c)
+        out.append(x if b.get("texture") is not None else np.clip(x * np.asarray(b["albedo"], np.float64), 0.0, 1.0))
     return out
 
 
@@ -81,15 +79,15 @@ def brightened(texture, k):
 def export_meshes(package, lights):
     """glTF meshes for :func:`meshprep.formats.gltf.write_glb` (``unlit``) from the package and
     its per-buffer ``lights`` (:func:`vertex_light`), and the figures of what was approximated."""
-    textures = {}  # id -> (texture, the largest light of its vertices)
+    textures, peaks = {}, {}  # id -> the texture, and the largest light of the vertices that use it
     for b, light in zip(package.buffers, lights):
         tex = b.get("texture")
         if tex is not None:
-            peak = float(light.max()) if len(light) else 0.0
-            textures[id(tex)] = (tex, max(textures.get(id(tex), (tex, 0.0))[1], peak))
+            textures[id(tex)] = tex
+            peaks[id(tex)] = max(peaks.get(id(tex), 0.0), float(light.max()) if len(light) else 0.0)
     scaled, atlases = {}, []
-    for key, (tex, peak) in textures.items():
-        k = max(1.0, peak)
+    for key, tex in textures.items():
+        k = max(1.0, peaks[key])
         new, clipped = brightened(tex, k)
         scaled[key] = (new, k)
         atlases.append({"name": str(tex.name), "scale": round(k, 4), "texels_clamped": round(clipped, 6),

@@ -1050,8 +1050,8 @@ export async function start() {
       }
       return clockTexture;
     };
-    const xrFrame = (session, space, layer) => (t, xf) => {
-      session.requestAnimationFrame(xrFrame(session, space, layer));
+    const xrFrame = (session, space, layer) => function onFrame(t, xf) {
+      session.requestAnimationFrame(onFrame);
       const pose = xf.getViewerPose(space);
       if (!pose) return;
       const gamepads = [...session.inputSources].map((s) => s.gamepad).filter(Boolean);
