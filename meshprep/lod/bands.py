@@ -78,8 +78,11 @@ def band_limits(max_distance, first_band=10.0, ratio=2.0):
     return np.array(limits)
 
 
-#: a band is cut into spatial tiles of at most this many faces, simplified in parallel
-TILE_FACES = 100_000
+#: a band is cut into spatial tiles of at most this many faces, simplified in parallel (the
+#: medium scene, two workers: 50,000 gave 590,764 triangles against 608,916 with 100,000, in
+#: the same time: a seam piece holds as many output faces as a tile's input became, and
+#: smaller pieces lock less around a sample beyond the bound)
+TILE_FACES = 50_000
 #: vertex rings of faces around the tile borders that the second pass simplifies again
 SEAM_RINGS = 3
 #: texture coordinates weigh in the simplification: a shift of this many texels of the
@@ -235,6 +238,7 @@ def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS, prove=False):
     the locks grow by rings around the offending vertices (one more ring each time), so the
     loop converges (a region locked whole is its input again). Returns (faces, figures)."""
     lock = np.zeros(n_verts, bool)
+    asked = np.zeros(n_verts, np.int64)
     first = None
     level = 0
     t_measure = 0.0
@@ -252,6 +256,14 @@ def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS, prove=False):
         seeds = np.zeros(n_verts, bool)
         seeds[m.lock] = True
         new = seeds & ~lock
+        # a vertex asked for again was locked and did not mend what is next to it: the ring
+        # around it too, one ring wider each time it is asked for
+        again = np.flatnonzero(seeds & lock)
+        asked[again] += 1
+        for k in np.unique(asked[again]).tolist():
+            ring = np.zeros(n_verts, bool)
+            ring[again[asked[again] == k]] = True
+            new |= vertex_rings(measure.F, ring, k, n_verts) & ~lock
         if not new.any():
             level += 1
             new = vertex_rings(measure.F, seeds, level, n_verts) & ~lock
@@ -264,16 +276,28 @@ def _enforce(simplifier, measure, n_verts, max_rounds=MAX_ROUNDS, prove=False):
 class _InContext:
     """A piece's measure: the piece's output with the output around it (``context``, faces
     in the same vertices) against the input around it; only the piece's faces are measured
-    to the input (:meth:`~meshprep.core.distance.BandDistance.measure`'s ``check``)."""
+    to the input (:meth:`~meshprep.core.certified.CertifiedDistance.measure`'s ``check``).
+    The piece's faces (``faces``) are what is simplified: an input vertex to lock that is
+    not one of theirs (the tiles removed it) stands for the vertex of theirs fewest input
+    edges away, and the locks' rings grow on their faces."""
 
-    def __init__(self, distance, context):
-        self.distance, self.context, self.F = distance, context, distance.F
+    def __init__(self, distance, context, faces):
+        from meshprep.core.certified import nearest_marked
+
+        self.distance, self.context, self.F = distance, context, faces
+        marked = np.zeros(len(distance.V), bool)
+        marked[faces.reshape(-1)] = True
+        self.anchor = nearest_marked(distance.adj_off, distance.adj, marked)
+
+    def _mapped(self, m):
+        m.lock = np.unique(self.anchor[m.lock])
+        return m
 
     def measure(self, G):
-        return self.distance.measure(np.concatenate([G, self.context]), check=len(G))
+        return self._mapped(self.distance.measure(np.concatenate([G, self.context]), check=len(G)))
 
     def prove(self, G):
-        return self.distance.prove(np.concatenate([G, self.context]), check=len(G))
+        return self._mapped(self.distance.prove(np.concatenate([G, self.context]), check=len(G)))
 
 
 def enforce_piece(VL, V32, F, attrs, weights, error, lock, inputs=None, context=None):
@@ -286,10 +310,10 @@ def enforce_piece(VL, V32, F, attrs, weights, error, lock, inputs=None, context=
     ``attrs``: the piece's own vertices. Where no round meets the bound the piece stays as it
     was (``kept``: a tile is its input; a seam piece, its tiles' enforced faces).
     Returns (faces, figures)."""
-    from meshprep.core.distance import BandDistance
+    from meshprep.core.certified import CertifiedDistance
 
-    measured = BandDistance(VL, F if inputs is None else inputs, error)
-    measure = measured if context is None else _InContext(measured, context)
+    measured = CertifiedDistance(VL, F if inputs is None else inputs, error)
+    measure = measured if context is None else _InContext(measured, context, F)
 
     def simplifier(extra):
         return simplify_piece(F, V32, attrs, weights, error, lock | extra)

@@ -47,10 +47,12 @@ from pathlib import Path
 
 import numpy as np
 
+from meshprep.core.certified import triangle_boxes, triangle_spheres, within
 from meshprep.core.colour import DEFAULT_ALBEDO, FILLER_ALBEDO
 from meshprep.core.geometry import boundary_edges
 from meshprep.core.mesh import Mesh, weld
 from meshprep.core.normals import normalise, vertex_normal_sums
+from meshprep.infra.compiled import jit
 from meshprep.lod.bands import (
     SEAM_RINGS,
     TILE_FACES,
@@ -122,6 +124,28 @@ def _rows_in(rows, table):
     return np.isin(a, t)
 
 
+@jit
+def _band_boxes(V, F, band, n):
+    """Per band (0 .. n - 1): its faces, their corners' box (lo, hi) and mean."""
+    count = np.zeros(n, np.int64)
+    lo = np.full((n, 3), np.inf)
+    hi = np.full((n, 3), -np.inf)
+    total = np.zeros((n, 3))
+    for t in range(F.shape[0]):
+        b = band[t]
+        count[b] += 1
+        for m in range(3):
+            for k in range(3):
+                x = V[F[t, m], k]
+                lo[b, k] = min(lo[b, k], x)
+                hi[b, k] = max(hi[b, k], x)
+                total[b, k] += x
+    for b in range(n):
+        if count[b]:
+            total[b] /= 3.0 * count[b]
+    return count, lo, hi, total
+
+
 def _chunk_arrays(w, part, box, all_limits, max_faces, path, known=None):
     """One welded chunk ``w`` (Mesh, faces) spooled to ``path`` (npz): its positions, faces,
     normals' sums, bands (by the faces' distance to ``box``), albedo, texture coordinates and
@@ -152,10 +176,11 @@ def _chunk_arrays(w, part, box, all_limits, max_faces, path, known=None):
         fm = w.material[F[:, 0]]
         atlas_faces = np.bincount(fm[fm >= 0], minlength=len(keys))
     bands = {}
-    for b in np.unique(band).tolist():
+    count, lo_b, hi_b, mean_b = _band_boxes(np.ascontiguousarray(V, np.float64), np.ascontiguousarray(F, np.int64),
+                                            band, len(all_limits))
+    for b in np.flatnonzero(count).tolist():
+        bands[b] = (int(count[b]), lo_b[b], hi_b[b], mean_b[b])
         idx = np.flatnonzero(band == b)
-        T = V[F[idx]]
-        bands[b] = (len(idx), T.min(axis=(0, 1)), T.max(axis=(0, 1)), T.mean(axis=(0, 1)))
         if len(idx) > max_faces:  # a chunk larger than a tile: its own tiles
             cut = tiles(V, F[idx], max_faces)
             arrays[f"cut{b}"] = np.concatenate(cut)
@@ -510,8 +535,8 @@ class ChunkStore:
         d = self.load(c)
         if ("boxes", b) not in d:
             idx = self.band_faces(c, b)
-            T = d["V"][d["F"][idx]] - self.origin
-            d[("boxes", b)] = (idx, T.min(axis=1), T.max(axis=1))
+            d[("boxes", b)] = (idx, *triangle_boxes(np.ascontiguousarray(d["V"], np.float64),
+                                                    np.ascontiguousarray(d["F"][idx], np.int64), self.origin))
         return d[("boxes", b)]
 
     def band_non_manifold(self, c, b):
@@ -686,8 +711,7 @@ class StreamedBand:
         per_piece = max(int(self.max_faces * len(self.G) / max(n_in, 1)), self.max_faces // 20, 1)
         self.parts = [Z[idx] for idx in tiles(OVL, Z, per_piece)]
         self.G = np.concatenate([self.rest] + self.parts)  # the faces off the seams, then piece by piece
-        T = OVL[self.G]
-        self.G_lo, self.G_hi = T.min(axis=1), T.max(axis=1)
+        self.G_lo, self.G_hi = triangle_boxes(np.ascontiguousarray(OVL, np.float64), self.G, np.zeros(3))
         self.which = np.concatenate([np.full(len(self.rest), -1)] + [np.full(len(p), k)
                                                                       for k, p in enumerate(self.parts)])
         self.boxes = [(OVL[P].reshape(-1, 3).min(axis=0) - 2 * self.error,
@@ -717,12 +741,12 @@ class StreamedBand:
         chunk's at a time (read again from the spool, at most a tile's faces together, with
         the output faces around them); returns the numbers of those next to a sample beyond
         the bound."""
-        from meshprep.core.distance import BandDistance
+        from meshprep.core.certified import CertifiedDistance
 
         st, e = self.store, self.error
         OVL = self.out["V"] - st.origin
-        T = OVL[G]
-        g_lo, g_hi = T.min(axis=1), T.max(axis=1)
+        g_lo, g_hi = triangle_boxes(np.ascontiguousarray(OVL, np.float64), np.ascontiguousarray(G, np.int64),
+                                    np.zeros(3))
         og = self.out["gid"]
         starts = np.array([ch["face0"] for ch in st.chunks])
         owner = np.searchsorted(starts, shared, side="right") - 1
@@ -736,7 +760,7 @@ class StreamedBand:
                 vg = np.concatenate([t["gid"], og[C].reshape(-1)])
                 vp = np.concatenate([t["V"], self.out["V"][C].reshape(-1, 3)]) - st.origin
                 keep, first = np.unique(vg, return_index=True)
-                m = BandDistance(vp[first], np.searchsorted(keep, t["gid"][t["F"]]), e).measure(
+                m = CertifiedDistance(vp[first], np.searchsorted(keep, t["gid"][t["F"]]), e).measure(
                     np.searchsorted(keep, og[C]), check=0)
                 if m.violations:
                     hit = np.isin(t["gid"][t["F"]], keep[m.lock]).any(axis=1)
@@ -791,8 +815,6 @@ def _seam_job(st, band, k):
     """Seam piece ``k`` of ``band`` (a :class:`StreamedBand` after its seams, or the
     :class:`_SeamState` a worker reads): its :func:`~meshprep.lod.bands.enforce_piece` arguments,
     its vertices' numbers, and the numbers of the input faces another piece measures too."""
-    from meshprep.core.distance import SurfaceIndex
-
     e, P = band.error, band.parts[k]
     OVL = band.out["V"] - st.origin
     p_lo, p_hi = band.boxes[k]
@@ -806,21 +828,19 @@ def _seam_job(st, band, k):
         if len(idx):
             parts.append((c, idx))
     t = st.gather(parts, band.b)
-    T = t["V"][t["F"]] - st.origin
-    centroid = T.mean(axis=1)
-    radius = np.linalg.norm(T - centroid[:, None], axis=2).max(axis=1)
-    dist, _ = SurfaceIndex(OVL, P).nearest(centroid)
-    sel = dist <= 2 * e + radius
-    I_local, ids, T = t["F"][sel], t["ids"][sel], T[sel]
+    V = np.ascontiguousarray(t["V"], np.float64)
+    centroid, radius = triangle_spheres(V, np.ascontiguousarray(t["F"], np.int64), st.origin)
+    sel = within(OVL, P, centroid, 2 * e + radius)
+    I_local, ids = t["F"][sel], t["ids"][sel]
     I_g = t["gid"][I_local]
     # the input faces another piece may measure too: kept for the check where pieces meet
-    lo, hi = T.min(axis=1), T.max(axis=1)
+    lo, hi = triangle_boxes(V, np.ascontiguousarray(I_local), st.origin)
     other = np.zeros(len(I_g), bool)
     for j, (o_lo, o_hi) in enumerate(band.boxes):
         if j != k and _overlaps(p_lo[None], p_hi[None], o_lo, o_hi)[0]:
             other |= _overlaps(lo, hi, o_lo, o_hi)
     shared = np.sort(ids[other])  # numbers only: 8 bytes a face, read again to check
-    if len(T):
+    if len(lo):
         i_lo, i_hi = lo.min(axis=0) - 2 * e, hi.max(axis=0) + 2 * e
         C = band.G[(band.which != k) & _overlaps(band.G_lo, band.G_hi, i_lo, i_hi)]
     else:
@@ -855,8 +875,9 @@ class _SeamState:
             self.boxes = [(x[0], x[1]) for x in z["boxes"]]
         self.b = b
         self.parts = [self.G[at[k]:at[k + 1]] for k in range(len(at) - 1)]
-        T = self.out["V"][self.G] - _store_at(str(Path(path).parent)).origin
-        self.G_lo, self.G_hi = T.min(axis=1), T.max(axis=1)
+        self.G_lo, self.G_hi = triangle_boxes(np.ascontiguousarray(self.out["V"], np.float64),
+                                              np.ascontiguousarray(self.G, np.int64),
+                                              _store_at(str(Path(path).parent)).origin)
 
 
 #: what a worker process has read back: the store of a spool, the last bands' output
