@@ -88,7 +88,12 @@ class Mesh:
 
     def bounds(self):
         """(2, 3) float64 [m]: min and max corner of the vertices used by faces."""
-        used = self.vertices[np.unique(self.faces)] if len(self.faces) else self.vertices
+        if len(self.faces):
+            mask = np.zeros(self.n_verts, bool)
+            mask[self.faces.reshape(-1)] = True
+            used = self.vertices[mask]
+        else:
+            used = self.vertices
         return np.array([used.min(axis=0), used.max(axis=0)])
 
     def triangles(self):
@@ -124,6 +129,29 @@ class Mesh:
         return sub, face_src, vert_map
 
 
+def _unique_rows(key):
+    """The ``return_index`` and ``return_inverse`` of ``np.unique(key, axis=0)`` for float64
+    rows equal byte for byte (the groups and, per group, its first row's index; the groups'
+    order aside), through a 64-bit digest of each row's bytes sorted as one number — much
+    faster than sorting rows; a digest shared by rows that differ falls back to the rows."""
+    w = key.view(np.uint64).reshape(len(key), -1)
+    h = np.full(len(w), 0x9E3779B97F4A7C15, np.uint64)
+    for j in range(w.shape[1]):  # splitmix64's finaliser over the words
+        x = h ^ w[:, j]
+        x ^= x >> np.uint64(30)
+        x *= np.uint64(0xBF58476D1CE4E5B9)
+        x ^= x >> np.uint64(27)
+        x *= np.uint64(0x94D049BB133111EB)
+        x ^= x >> np.uint64(31)
+        h = x
+    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    if not np.array_equal(w[first[inverse]], w):  # two rows, one digest
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+    return first, inverse
+
+
 def weld_arrays(V, F, tol=0.0, extra=None):
     """Merge vertices that coincide (``tol`` 0) or fall in one ``tol``-sized grid cell [m]
     — and, where ``extra`` (n_verts, k) is given, agree in it exactly (texture coordinates
@@ -136,7 +164,7 @@ def weld_arrays(V, F, tol=0.0, extra=None):
     key = V if tol == 0 else np.round(V / tol)
     if extra is not None:
         key = np.hstack([key, np.asarray(extra, np.float64).reshape(len(V), -1)])
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    first, inverse = _unique_rows(np.ascontiguousarray(key, np.float64))
     order = np.argsort(first)
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
