@@ -1,7 +1,10 @@
-"""What the benchmarks share: the scene they run on, and pymeshlab's Hausdorff distance (the peer measure)."""
+"""What the benchmarks share: the scene they run on, pymeshlab's Hausdorff distance (the peer
+measure) and a dense exact one (libigl)."""
 
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 
 def scene_folder(path, scale):
@@ -13,6 +16,31 @@ def scene_folder(path, scale):
     folder = Path(tempfile.mkdtemp()) / scale
     synth(folder, scale, 0)
     return folder
+
+
+def dense_distance(a, b, steps=12):
+    """The largest distance [m] from ``a`` to ``b`` (meshes) at every vertex of ``a`` and on a
+    barycentric grid of ``steps`` steps an edge over every face of it (91 points a face at 12),
+    each an exact point-to-mesh distance (libigl's AABB tree): another library and another
+    sampling than lod's measure, dense where pymeshlab samples at random."""
+    import igl
+
+    c = a.vertices.mean(axis=0)
+    Vb = np.ascontiguousarray(b.vertices - c, np.float64)
+    Fb = np.ascontiguousarray(b.faces, np.int64)
+    tree = igl.AABB()
+    tree.init(Vb, Fb)
+    i, j = np.meshgrid(np.arange(steps + 1), np.arange(steps + 1), indexing="ij")
+    keep = i + j <= steps
+    u, v = i[keep] / steps, j[keep] / steps
+    worst = 0.0
+    for at in range(0, a.n_faces, 20_000):  # a block of faces at a time
+        T = a.vertices[a.faces[at:at + 20_000]] - c
+        P = T[:, None, 0] + u[None, :, None] * (T[:, None, 1] - T[:, None, 0]) + \
+            v[None, :, None] * (T[:, None, 2] - T[:, None, 0])
+        d2, _, _ = tree.squared_distance(Vb, Fb, np.ascontiguousarray(P.reshape(-1, 3)))
+        worst = max(worst, float(np.sqrt(np.max(d2))))
+    return worst
 
 
 def hausdorff(a, b, samples=200_000):

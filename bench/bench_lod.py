@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _common import hausdorff, scene_folder
+from _common import dense_distance, hausdorff, scene_folder
 
 
 def scene_targets(folder, repeat=1, whole=True):
@@ -37,6 +37,7 @@ def scene_targets(folder, repeat=1, whole=True):
     time, a tile at a time) on 1 and 2 threads, and the scan's chunks joined in memory and read
     as one chunk on 2 threads (``--no-stream``) beside it; one raw meshoptimizer pass over the same bands at
     the streamed output's counts; every band's two-sided distance re-measured with pymeshlab
+    and densely with libigl (:func:`_common.dense_distance`)
     (another library and sampling than lod's). Returns the figures.
 
     libigl is given one thread, as ``meshprep lod --threads 1`` gives it: the one-thread run is
@@ -97,17 +98,22 @@ def scene_targets(folder, repeat=1, whole=True):
     V32 = np.ascontiguousarray(mesh.vertices - mesh.vertices.mean(axis=0), np.float32)
     attrs = np.hstack([mesh.albedo, vertex_normals(mesh.vertices, mesh.faces)]).astype(np.float32)
     opts = meshoptimizer.SIMPLIFY_LOCK_BORDER
-    raw_s = 0.0
-    for k, b in enumerate(rep["bands"]):
-        F = mesh.faces[band == k]
-        if not len(F) or b["triangles_out"] == len(F):
-            continue
-        keep, local = np.unique(F, return_inverse=True)
-        err = b["target_error_m"]
-        w = np.array([err / 0.05] * 3 + [err / 0.25] * 3, np.float32)
-        t = time.perf_counter()
-        simplify(local.reshape(-1, 3), V32[keep], 1.0, attrs[keep], w, options=opts, target_triangles=b["triangles_out"])
-        raw_s += time.perf_counter() - t
+    raw_runs = []
+    for _ in range(max(repeat, 1)):  # the best of as many runs as lod's
+        raw_s = 0.0
+        for k, b in enumerate(rep["bands"]):
+            F = mesh.faces[band == k]
+            if not len(F) or b["triangles_out"] == len(F):
+                continue
+            keep, local = np.unique(F, return_inverse=True)
+            err = b["target_error_m"]
+            w = np.array([err / 0.05] * 3 + [err / 0.25] * 3, np.float32)
+            t = time.perf_counter()
+            simplify(local.reshape(-1, 3), V32[keep], 1.0, attrs[keep], w, options=opts,
+                     target_triangles=b["triangles_out"])
+            raw_s += time.perf_counter() - t
+        raw_runs.append(raw_s)
+    raw_s = min(raw_runs)
     print(f"raw meshoptimizer, the same bands to the same counts: {raw_s:.2f} s", flush=True)
     bands = []
     for k, b in enumerate(rep["bands"]):
@@ -116,8 +122,10 @@ def scene_targets(folder, repeat=1, whole=True):
             continue
         s = _compact(out.vertices, out.faces[out_band == b["band"]])
         h = hausdorff(a, s)
+        dense = max(dense_distance(a, s, steps=4), dense_distance(s, a, steps=12))  # 15 and 91 points a face
         bands.append({"band": k, "target_m": b["target_error_m"], "pymeshlab_hausdorff_m": float(max(h[0], h[1])),
-                      "lod_measured_m": b.get("hausdorff_m"), "within": bool(max(h[0], h[1]) <= b["target_error_m"]),
+                      "dense_libigl_m": dense, "lod_measured_m": b.get("hausdorff_m"),
+                      "within": bool(max(h[0], h[1], dense) <= b["target_error_m"]),
                       "triangles_in": b["triangles_in"], "at_target": b.get("triangles_at_target"),
                       "out": b["triangles_out"], "locked_vertices": b.get("locked_vertices"),
                       "certified_area_share": b.get("certified_area_share")})

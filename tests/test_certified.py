@@ -6,9 +6,9 @@ planted in a scan and enforced by lod."""
 import numpy as np
 import pytest
 from test_distance import brute_distance, bumpy
-from test_lod import BOX, WINDOW, grid, one_sided_distance
+from test_lod import BOX, WINDOW, one_sided_distance
 
-from meshprep.core.certified import CertifiedDistance
+from meshprep.core.certified import NEAR, CertifiedDistance
 from meshprep.core.normals import vertex_normals
 from meshprep.lod.bands import simplify_piece
 from meshprep.lod.model import lod
@@ -80,8 +80,10 @@ def test_each_input_vertex_gets_an_upper_bound_exact_beyond_the_bound(scene):
 
 def test_what_is_proven_holds_at_every_point_and_what_is_beyond_is(scene, rng):
     """Every input face proven (status 0) lies within the bound at 40 random points of it, by
-    brute force; every output face proven, likewise back to the input; a face called beyond
-    has points beyond (meshoptimizer's error is no bound: there are some); and a second
+    brute force; every output face proven, likewise back to the input; an input face called
+    beyond has points beyond (meshoptimizer's error is no bound: there are some), an output
+    face points beyond or within :data:`NEAR` of it (left unproven there, it counts as beyond);
+    and a second
     measurement of the same output measures again only what was beyond."""
     V, F, G, bound = scene
     sheet = F[:-50]  # the sheet alone
@@ -95,11 +97,12 @@ def test_what_is_proven_holds_at_every_point_and_what_is_beyond_is(scene, rng):
     assert far_in.max() <= bound and far_out.max() <= bound
     beyond_in, beyond_out = sheet[m.input_status == 1], G[m.output_status == 1]
     assert r.violations > 0 and len(beyond_in) + len(beyond_out) > 0
-    for faces, other in ((beyond_in, G), (beyond_out, sheet)):
-        for f in faces:
-            # the points measured are the corners, midpoints and centroids of its quarters, ...
-            # of its quarters: on the barycentric grid of step 1/96 down to five cuts
-            assert brute_distance(grid_points(V[f], 96), V, other).max() > bound
+    # the points measured are the corners, midpoints and centroids of its quarters, ... of its
+    # quarters: on the barycentric grid of step 1/96 down to five cuts
+    for f in beyond_in:  # an input face called beyond has a point beyond
+        assert brute_distance(grid_points(V[f], 96), V, G).max() > bound
+    for f in beyond_out:  # an output face, a point beyond or one too near the bound to leave unproven
+        assert brute_distance(grid_points(V[f], 96), V, sheet).max() > NEAR * bound
     assert r.in_to_out > bound or r.out_to_in > bound
     again = m.measure(G)
     assert again.violations == r.violations

@@ -2,33 +2,40 @@
 it made of the input's own vertices, certified within a bound (:class:`CertifiedDistance`),
 in compiled kernels that hold no interpreter lock.
 
-A point's distance to the other surface is first found by a *walk*: from a face near it (the
-face a neighbouring point found, or the face of the simplification a kept vertex belongs to)
-to whichever face around the current one's corners lies nearer, until none does. A walk's
-answer is the distance to a face of the surface, so it is an upper bound of the distance to
-the surface, found in a few dozen point-triangle distances because the simplification is
-local: a removed vertex lies near the faces its kept neighbours span. Where the walk's answer
-exceeds the bound, a uniform grid of the surface's triangles (each in every cell its box
-overlaps) answers exactly: every triangle within the bound of the point lies in the cells
+A point's distance to the other surface is first bounded from above by a *walk*: from a face
+near it (the face a neighbouring point found; for an input vertex, breadth first from the
+vertices the output keeps) across the current face's edges, then around its corners, to
+whichever face lies nearer, until one lies within :data:`NEAR` of the bound or none nearer.
+A walk's answer is the distance to a face of the surface, so it is an upper bound of the
+distance to the surface, found in a few point-triangle distances because the simplification
+is local: a removed vertex lies near the faces its kept neighbours span. Where the walk's
+answer exceeds the bound, a uniform grid of the surface's triangles (each in every cell its
+box overlaps) answers exactly: every triangle within the bound of the point lies in the cells
 within the bound of it, so the nearest of those is the nearest within the bound, and none
 there means the point lies beyond it.
 
 Each triangle of one surface (an input face; an output face that is not an input face) is then
-proven within the bound of the other with no sample inside it, by the convex certificate of
-:mod:`meshprep.core.distance` (the distance to one triangle is convex, so its largest value
-over a triangle is at a corner) against its corners' nearest faces; where that fails, by the
-distance's Lipschitz bound (no point lies farther from its nearest corner than the longest
-edge / √3); where both fail, the triangle is cut at its edges' midpoints into four and each
-quarter is tried, down to a depth (an input face: two cuts, the quarters' corners the face's
-vertices, edge midpoints and more; an output face: until its pieces are the input's own
-spacing under it, the density at which the input holds shape). A piece still unproven there
-has its corners and centroid sampled within the bound, is counted with its area, and is not
-proven between them — the input's resolution, below which it holds nothing to lose. A corner
-or centroid beyond the bound is a violation: the input vertices next to it are locked.
+proven within the bound of the other with no sample inside it where the convex certificate
+of :mod:`meshprep.core.distance` (the distance to one triangle is convex, so its largest value
+over a triangle is at a corner) against its corners' nearest faces holds. Else it is sampled:
+an input face at its edges' midpoints and centroid, an output face on a barycentric grid
+whose step is the input's own spacing under it, both no coarser than :data:`SAMPLE_BOUNDS` x
+the bound. Where every sample lies within :data:`NEAR` of the bound, the samples are the
+measure (the rest of the bound stands for the distance between them). Else the triangle is
+proven by cuts: at its edges' midpoints into four, each quarter proven by the certificate or
+by the distance's Lipschitz bound (no point lies farther from its nearest corner than the
+longest edge / √3), down to a depth (an input face: two cuts; an output face: until its
+pieces are half the sampling step). A piece of an input face still unproven there has its
+corners and centroid sampled within the bound, is counted with its area, and is not proven
+between them — the input's resolution, below which it holds nothing to lose; a piece of an
+output face (large: between its samples the distance can rise past the bound) left unproven
+with a sample within :data:`NEAR` of the bound counts as beyond it (:data:`STRICT_OUT`). A
+point beyond the bound is a violation: the input vertices next to it are locked.
 
-Measurements are incremental: an output face proven once stays proven (the input does not
-change), and an input face proven by one output face's certificate stays proven while that
-face is kept.
+Measurements are incremental: an output face measured once keeps its figures (the input does
+not change), an input face keeps its own while the output faces its points were measured to
+are all kept (:data:`WITNESSES`), and an input vertex keeps the face it found while that face
+is kept.
 """
 
 import numpy as np
@@ -48,6 +55,16 @@ DEPTH_OUT = 6
 #: proven: the rest of the bound stands for the distance between samples, which the input's
 #: spacing limits
 NEAR = 0.7
+#: samples no farther apart than this many bounds: where the input is coarse against the bound
+#: (its edges metres long, the bound centimetres), its own spacing would leave the distance
+#: between samples free to grow past the bound (the medium scene's far band: a 4.5 m output
+#: face over 3 m input faces, 1.05x the bound between samples at the input's spacing)
+SAMPLE_BOUNDS = 10.0
+#: an output face's piece left unproven at the last cut with a sample within NEAR of the bound
+#: or more is a point beyond it (its vertices locked): the output's faces are large, and
+#: between its samples the distance can rise past the bound (the input's faces are the
+#: input's own resolution: theirs are left unproven, counted)
+STRICT_OUT = True
 #: the output faces a sampled input face's samples were measured to, kept between measurements
 #: (its corners, edge midpoints and centroid: while they are all kept, so are its distances)
 WITNESSES = 7
@@ -374,14 +391,15 @@ def _certificate(P, f0, f1, f2, SV, SF):
 
 
 @jit
-def _certify(C, D, Fc, steps, min_edge, depth_max, near, bound, SV, SF, off, items, nbr, origin, inv_h, dims, keys, tris,
-             large):
+def _certify(C, D, Fc, steps, min_edge, depth_max, near, bound, strict, SV, SF, off, items, nbr, origin, inv_h, dims,
+             keys, tris, large):
     """Prove triangles ``C`` (n, 3, 3) within ``bound`` of the surface (SV, SF), their corners'
     distances ``D`` (n, 3) and nearest faces ``Fc`` (n, 3) given (module text). A triangle
     the certificate against its corners' faces does not prove is sampled on a barycentric
     grid of ``steps`` (n,) steps an edge and at its centroid; where every sample lies within
     ``near`` x the bound it is left so (sampled); else it is proven by cuts (the certificate,
-    the Lipschitz bound, down to ``depth_max`` cuts or pieces no longer than ``min_edge``).
+    the Lipschitz bound, down to ``depth_max`` cuts or pieces no longer than ``min_edge``;
+    there, ``strict``: a piece with a sample within ``near`` x the bound counts as beyond).
     Returns per triangle: status (0 proven, 1 a point beyond the bound, 2 partly unproven,
     3 sampled), the largest distance bounded or sampled, the unproven area, the cut at which a point beyond was found
     (0: a given corner), the surface face nearest to it, the depth-0 certificate's face (-1:
@@ -505,7 +523,8 @@ def _certify(C, D, Fc, steps, min_edge, depth_max, near, bound, SV, SF, off, ite
                 if md + edge / _SQRT3 > top_worst:
                     top_worst = md + edge / _SQRT3
                 continue
-            if lv >= depth_max or edge <= min_edge[i]:
+            # strict: a piece near the bound is cut on past ``min_edge``, down to ``depth_max``
+            if lv >= depth_max or (edge <= min_edge[i] and not (strict and md > good)):
                 # the input's resolution: its centroid sampled too, the rest counted unproven
                 cx = (P[0, 0] + P[1, 0] + P[2, 0]) / 3.0
                 cy = (P[0, 1] + P[1, 1] + P[2, 1]) / 3.0
@@ -514,8 +533,9 @@ def _certify(C, D, Fc, steps, min_edge, depth_max, near, bound, SV, SF, off, ite
                                   tris, large)
                 queries += 1
                 asked += a
-                if dc > bound:
-                    status[i], level_bad[i], near_face[i], worst[i] = 1, lv + 1, fc, dc
+                if dc > bound or (strict and max(md, dc) > good):
+                    # beyond; or, strict, too near the bound to leave unproven
+                    status[i], level_bad[i], near_face[i], worst[i] = 1, lv + 1, fc, max(dc, md)
                     break
                 if max(md, dc) > top_worst:
                     top_worst = max(md, dc)
@@ -710,13 +730,14 @@ class CertifiedDistance:
     """The two-sided distance between a band's input surface (``vertices`` float64 [m],
     ``faces``) and successive simplified versions of it made of its own vertices, certified
     within ``bound`` (module text); the interface of
-    :class:`~meshprep.core.distance.BandDistance`, which samples instead and proves after.
+    :class:`~meshprep.core.distance.BandDistance` (exact queries at samples, which the raw
+    path's report uses).
 
     - input to output: every input vertex (0 where kept), then every input face that is not an
-      output face, proven or cut down to :data:`DEPTH_IN` times;
-    - output to input: every output face that is not an input face, proven or cut until its
-      pieces are the input's spacing under it (the mean over its corners of the longest input
-      edge at each)."""
+      output face: certified, sampled, or cut down to :data:`DEPTH_IN` times;
+    - output to input: every output face that is not an input face: certified, sampled at the
+      input's spacing under it (the mean over its corners of the longest input edge at each),
+      or cut until its pieces are half that."""
 
     def __init__(self, vertices, faces, bound):
         self.V = np.ascontiguousarray(vertices, np.float64)
@@ -731,6 +752,11 @@ class CertifiedDistance:
         self.input = _Surface(self.V, self.F, self.bound)
         self.C_in = np.ascontiguousarray(self.V[self.F])
         self.area_in = _areas(self.C_in)
+        # an input face's samples: its edges' midpoints and centroid, or on a finer grid where
+        # its edges are longer than SAMPLE_BOUNDS x the bound (a coarse input)
+        longest = np.linalg.norm(self.C_in - np.roll(self.C_in, 1, axis=1), axis=2).max(axis=1) \
+            if len(self.F) else np.zeros(0)
+        self._in_steps = np.clip(np.ceil(longest / (SAMPLE_BOUNDS * max(self.bound, 1e-300))), 2, 64).astype(np.int64)
         self.samples = 0
         # kept between measurements: the output faces each input face was measured to (indices
         # into the last output, -1 pads; only where all of them are kept its distances hold),
@@ -789,7 +815,7 @@ class CertifiedDistance:
         at = self.F[todo]
         st, worst, unp, lvl, _, _, wit, pieces, qn, a, lips = _certify(
             np.ascontiguousarray(self.C_in[todo]), np.ascontiguousarray(vd[at]), np.ascontiguousarray(vf[at]),
-            np.full(len(todo), 2, np.int64), np.zeros(len(todo)), DEPTH_IN, NEAR, b, *out.args())
+            self._in_steps[todo], np.zeros(len(todo)), DEPTH_IN, NEAR, b, False, *out.args())
         queries, asked = queries + qn, asked + a
         self._wit[same_in] = -1
         self._wit_ok[same_in] = True
@@ -832,12 +858,13 @@ class CertifiedDistance:
                 D0[r, c], F0[r, c], _ = _near(p[0], p[1], p[2], -1, -1.0, b, *inp.args())
                 queries += 1
             C = np.ascontiguousarray(self.V[T])
-            spacing = self.step[T].mean(axis=1)  # the input's spacing under the face
+            # the input's spacing under the face, no coarser than SAMPLE_BOUNDS x the bound
+            spacing = np.minimum(self.step[T].mean(axis=1), SAMPLE_BOUNDS * b)
             longest = np.linalg.norm(C - np.roll(C, 1, axis=1), axis=2).max(axis=1)
             with np.errstate(divide="ignore", invalid="ignore"):
                 steps = np.clip(np.nan_to_num(np.ceil(longest / spacing), nan=1.0, posinf=64.0), 1, 64)
             st_o, w_o, unp_o, _, near_o, _, _, p, qn, a, lp = _certify(
-                C, D0, np.ascontiguousarray(F0), steps.astype(np.int64), 0.5 * spacing, DEPTH_OUT, NEAR, b,
+                C, D0, np.ascontiguousarray(F0), steps.astype(np.int64), 0.5 * spacing, DEPTH_OUT, NEAR, b, STRICT_OUT,
                 *inp.args())
             pieces, queries, asked, lips = pieces + p, queries + qn, asked + a, lips + lp
             good = st_o != 1

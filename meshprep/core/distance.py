@@ -1,7 +1,8 @@
-"""The distance between a surface and a simplified version of it, as lod measures it to
-enforce its bound (:class:`BandDistance`): exact point-to-triangle distances through
-libigl's AABB tree (:class:`SurfaceIndex`) at dense samples, and convex certificates that
-prove the bound for whole edges and faces.
+"""The distance between a surface and a simplified version of it at dense samples
+(:class:`BandDistance`, what lod's raw path ``--no-enforce`` reports): exact point-to-triangle
+distances through libigl's AABB tree (:class:`SurfaceIndex`), and convex certificates that
+prove the bound for whole edges and faces — the kernels (point-triangle distance, the
+certificate) that lod's enforced measure, :mod:`meshprep.core.certified`, is built on.
 
 The certificate: for a piece P of a surface (a triangle, or a segment) and any triangle t
 of the other surface S, the distance d(p, t) is a convex function of p (the distance to a
