@@ -83,12 +83,12 @@ def test_what_is_proven_holds_at_every_point_and_what_is_beyond_is(scene, rng):
     brute force; every output face proven, likewise back to the input; an input face called
     beyond has points beyond (meshoptimizer's error is no bound: there are some), an output
     face points beyond or within :data:`NEAR` of it (left unproven there, it counts as beyond);
-    and a second
-    measurement of the same output measures again only what was beyond."""
+    and a second measurement of the same output measures again only what was not sampled."""
     V, F, G, bound = scene
     sheet = F[:-50]  # the sheet alone
     m = CertifiedDistance(V, sheet, bound)
     r = m.measure(G)
+    first = m.proof["input_faces_to_prove"]
     proven_in = sheet[m.input_status == 0]
     proven_out = G[m.output_status == 0]
     assert len(proven_in) > 100 and len(proven_out) > 10
@@ -106,7 +106,10 @@ def test_what_is_proven_holds_at_every_point_and_what_is_beyond_is(scene, rng):
     assert r.in_to_out > bound or r.out_to_in > bound
     again = m.measure(G)
     assert again.violations == r.violations
-    assert m.proof["input_faces_to_prove"] <= len(beyond_in) + (m.input_status == 2).sum()
+    # measured again: at most the faces not sampled (beyond, partly unproven, proven by cuts),
+    # far fewer than the first time
+    assert m.proof["input_faces_to_prove"] <= (m.input_status != 3).sum()
+    assert m.proof["input_faces_to_prove"] < 0.5 * first
     assert m.proof["output_faces_to_prove"] == len(beyond_out)
 
 
@@ -148,3 +151,57 @@ def test_a_thin_spike_and_pit_the_simplifier_lets_go_are_kept_within_the_bound(r
     for a, b in ((wall, out), (out, wall)):
         assert one_sided_distance(a.vertices, a.faces, b.vertices, b.faces) <= bound
     assert rep["bands"][-1]["locked_vertices"] > 0
+
+
+def test_an_incremental_measurement_misses_nothing_a_fresh_one_finds(rng):
+    """Measured after other outputs — the input itself (every face kept), meshoptimizer's
+    output, that output with a hole cut in it, the output again — a measure must find what a
+    fresh one finds: the same input vertices beyond the bound, every input face with a sample
+    (corner, edge midpoint, centroid) beyond it called beyond or left unproven, and every face
+    it calls proven within the bound at 40 random points (brute force). A face kept by one
+    output and dropped by the next, or proven by cuts against faces the next drops, must be
+    measured again."""
+    V, F = bumpy(24, 0.004, rng)
+    bound = 0.01
+    G = simplified(V, F, 3 * 0.004)
+    centre = V[F[27]].mean(axis=0)
+    hole = G[np.linalg.norm(V[G].mean(axis=1) - centre, axis=1) > 0.12]
+    m = CertifiedDistance(V, F, bound)
+    for out in (F, G, hole, G, F, hole):
+        r = m.measure(out)
+        fresh = CertifiedDistance(V, F, bound)
+        f = fresh.measure(out)
+        truth = brute_distance(V, V, out)
+        used = np.unique(F)
+        assert np.array_equal(m.vertex_distance[used] > bound, truth[used] > bound)
+        assert np.array_equal(m.vertex_distance[used] > bound, fresh.vertex_distance[used] > bound)
+        T = V[F]
+        samples = np.concatenate([T, 0.5 * (T + np.roll(T, 1, axis=1)), T.mean(axis=1)[:, None]], axis=1)
+        far = brute_distance(samples.reshape(-1, 3), V, out).reshape(len(F), -1).max(axis=1)
+        assert (m.input_status[far > bound] != 0).all() and (m.input_status[far > bound] != 3).all()
+        proven = F[m.input_status == 0]
+        if len(proven):
+            assert brute_distance(on_faces(V, proven, 40, rng).reshape(-1, 3), V, out).max() <= bound
+        assert (r.violations > 0) == (f.violations > 0)
+
+
+def test_a_face_proven_by_cuts_is_measured_again_when_the_output_changes_around_it():
+    """An input face proven only by cutting it (its pieces against faces its samples did not
+    find) stays proven only while those faces are kept: the output faces near it are dropped
+    but for those its samples were measured to (the measure's witnesses), and it is measured
+    again — beyond the bound there by brute force, it must not stay proven."""
+    rng = np.random.default_rng(3)
+    V, F = bumpy(24, 0.004, rng)
+    bound = 0.01
+    G = simplified(V, F, 3 * 0.004)
+    m = CertifiedDistance(V, F, bound)
+    m.measure(G)
+    witnesses = m._wit[27][m._wit[27] >= 0]
+    T = V[F[27]]
+    keep = np.linalg.norm(V[G].mean(axis=1) - T.mean(axis=0), axis=1) > 0.12
+    keep[witnesses] = True
+    changed = G[keep]
+    m.measure(changed)
+    true_max = brute_distance(grid_points(T, 48), V, changed).max()
+    assert true_max > bound  # the case: beyond, though every witness is kept
+    assert m.input_status[27] != 0 and m.input_status[27] != 3

@@ -708,8 +708,8 @@ class _Surface:
         self.nbr = _edge_neighbours(self.F, self.off, self.items)
         lo, hi, ext = _extent(self.V, self.F)
         # cells a few triangles wide (the grid is built for every output measured, and asked
-        # seldom), no smaller than the bound (a query spans 2 cells an axis), at most 2^20
-        # along the box
+        # seldom), no smaller than the bound (a query spans at most 4 cells an axis), at most
+        # 2^20 along the box
         h = max(float(bound), (CELL if cell is None else cell) * ext, float((hi - lo).max()) / 2**20, 1e-9)
         self.origin = lo - h
         self.inv_h = 1.0 / h
@@ -741,7 +741,9 @@ class CertifiedDistance:
 
     def __init__(self, vertices, faces, bound):
         self.V = np.ascontiguousarray(vertices, np.float64)
-        self.F = np.ascontiguousarray(faces, np.int64)
+        self.F = np.ascontiguousarray(faces, np.int64).reshape(-1, 3)
+        if not len(self.F):
+            raise ValueError("CertifiedDistance: no input faces to measure against")
         self.bound = float(bound)
         n = len(self.V)
         # per vertex: its longest input edge [m]; the vertices it shares an edge with (CSR,
@@ -790,6 +792,11 @@ class CertifiedDistance:
             lock = np.flatnonzero(self.in_f)
             self.proof = None
             self._status_in[:] = 1
+            self._wit_ok[:] = False
+            self._G = None
+            self.vertex_distance = np.full(len(self.V), np.inf)
+            self.vertex_face = np.full(len(self.V), -1, np.int64)
+            self.G, self.input_status, self.output_status = G, self._status_in.copy(), np.zeros(0, np.int8)
             self._m = Measurement(np.inf, 0.0, lock, len(lock), 0)
             return self._m
         out = _Surface(self.V, G, b)
@@ -802,9 +809,10 @@ class CertifiedDistance:
         prev_f = moved[self.vertex_face] if self._G is not None else np.full(len(self.V), -1, np.int64)
         vd, vf, queries, asked = _vertex_walks(self.V, self.in_f, first, self.vertex_distance, prev_f, self.adj_off,
                                                self.adj, NEAR * b, b, *out.args()[1:])
-        same_in = np.zeros(len(self.F), bool)  # an input face the output keeps: at distance 0
+        same = np.full(len(self.F), -1, np.int64)  # an input face the output keeps: at distance 0
         kept = (first[self.F] >= 0).all(axis=1)
-        same_in[kept] = _find_faces(np.ascontiguousarray(self.F[kept]), G, out.off, out.items) >= 0
+        same[kept] = _find_faces(np.ascontiguousarray(self.F[kept]), G, out.off, out.items)
+        same_in = same >= 0
         # measured before to output faces all still there: its distances hold
         held = np.zeros(len(self.F), bool)
         if self._G is not None:
@@ -813,14 +821,17 @@ class CertifiedDistance:
             self._wit = np.where(self._wit >= 0, wit, -1)
         todo = np.flatnonzero(~same_in & ~held)
         at = self.F[todo]
-        st, worst, unp, lvl, _, _, wit, pieces, qn, a, lips = _certify(
+        st, worst, unp, lvl, _, pf, wit, pieces, qn, a, lips = _certify(
             np.ascontiguousarray(self.C_in[todo]), np.ascontiguousarray(vd[at]), np.ascontiguousarray(vf[at]),
             self._in_steps[todo], np.zeros(len(todo)), DEPTH_IN, NEAR, b, False, *out.args())
         queries, asked = queries + qn, asked + a
         self._wit[same_in] = -1
+        self._wit[same_in, 0] = same[same_in]  # its own face: while the output keeps it
         self._wit_ok[same_in] = True
         self._wit[todo] = wit
-        self._wit_ok[todo] = ((st == 0) | (st == 3)) & (wit[:, 0] != -2)
+        # kept: a face proven by one output face's certificate, or sampled (its samples' faces);
+        # not one proven by cuts (the faces its pieces were proven against are not kept)
+        self._wit_ok[todo] = ((pf >= 0) | (st == 3)) & (wit[:, 0] != -2)
         self._G = G
         self._worst_in[same_in] = 0.0
         self._worst_in[todo] = np.where(st == 1, 0.0, worst)

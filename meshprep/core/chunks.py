@@ -28,6 +28,9 @@ def _unique_cells(cell):
     if not len(cell):
         return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
     lo = cell.min(axis=0)
+    if (lo < -2**40).any() or (cell.max(axis=0) > 2**40).any():  # a centroid not finite, or far out
+        keys, inverse = np.unique(cell, axis=0, return_inverse=True)
+        return keys, inverse.reshape(-1)
     c = cell - lo
     dims = c.max(axis=0) + 1
     if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0**62:  # too many cells for one key

@@ -131,10 +131,14 @@ class Mesh:
 
 def _unique_rows(key):
     """The ``return_index`` and ``return_inverse`` of ``np.unique(key, axis=0)`` for float64
-    rows equal byte for byte (the groups and, per group, its first row's index; the groups'
-    order aside), through a 64-bit digest of each row's bytes sorted as one number — much
-    faster than sorting rows; a digest shared by rows that differ falls back to the rows."""
-    w = key.view(np.uint64).reshape(len(key), -1)
+    rows (the groups of equal rows, -0.0 equal to 0.0, and per group its first row's index;
+    the groups' order aside), through a 64-bit digest of each row's bytes sorted as one
+    number — much faster than sorting rows; a digest shared by rows that differ, a NaN or no
+    row falls back to the rows."""
+    if not len(key) or np.isnan(key).any():  # NaN rows: np.unique's own rule for them
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        return first, inverse.reshape(-1)
+    w = np.ascontiguousarray(key + 0.0).view(np.uint64).reshape(len(key), -1)  # -0.0 is 0.0
     h = np.full(len(w), 0x9E3779B97F4A7C15, np.uint64)
     for j in range(w.shape[1]):  # splitmix64's finaliser over the words
         x = h ^ w[:, j]

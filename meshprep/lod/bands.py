@@ -13,8 +13,8 @@ borders locked, and the faces near the tile borders are simplified again in a se
 Meshoptimizer's error is an area-weighted quadric, not a bound on the distance; the enforced
 lod (:mod:`meshprep.lod.stream`, the only one: a mesh in memory is a store of one chunk,
 :func:`meshprep.lod.model.lod`) measures each tile's two-sided distance to its own input at
-dense samples (:class:`~meshprep.core.distance.BandDistance`), locks the input vertices next
-to every sample beyond the bound and simplifies the tile again, until every sample fits
+certified points (:class:`~meshprep.core.certified.CertifiedDistance`), locks the input
+vertices next to every point beyond the bound and simplifies the tile again, until all fit
 (:func:`enforce_piece`, here); its tiles run at the same time on the schedulers here
 (:func:`_tiles_at_once`: :func:`here`, :func:`tile_processes` or a cluster's tasks) and its
 seam pieces are joined by :func:`take_back`. This module holds the pieces it is made of: the
@@ -91,7 +91,8 @@ SEAM_RINGS = 3
 UV_TEXELS = 2.0
 #: enforcement rounds at most: each locks the input vertices next to samples beyond the bound
 MAX_ROUNDS = 32
-#: after every sample fits, prove the bound between samples too (:meth:`BandDistance.prove`)
+#: after every sample fits, prove the bound between samples too (the measure's ``prove``;
+#: :class:`~meshprep.core.certified.CertifiedDistance` proves as it measures)
 PROVE = True
 
 
