@@ -195,6 +195,19 @@ def _grid_build(V, F, origin, inv_h, dims, large_cells):
 
 
 @jit
+def _lower_bound(keys, key):
+    """The first index of sorted ``keys`` not below ``key``."""
+    a, b = 0, keys.shape[0]
+    while a < b:
+        mid = (a + b) // 2
+        if keys[mid] < key:
+            a = mid + 1
+        else:
+            b = mid
+    return a
+
+
+@jit
 def _grid_nearest(px, py, pz, r, V, F, origin, inv_h, dims, keys, tris, large):
     """The nearest triangle of the grid's surface among those within ``r`` of the point (and
     the large ones): (distance, face), or (inf, -1) where none lies within ``r``."""
@@ -216,13 +229,7 @@ def _grid_nearest(px, py, pz, r, V, F, origin, inv_h, dims, keys, tris, large):
         for y in range(max(0, int(lo1)), min(dims[1] - 1, int(hi1)) + 1):
             for z in range(max(0, int(lo2)), min(dims[2] - 1, int(hi2)) + 1):
                 key = (x * dims[1] + y) * dims[2] + z
-                a, b = 0, n
-                while a < b:
-                    mid = (a + b) // 2
-                    if keys[mid] < key:
-                        a = mid + 1
-                    else:
-                        b = mid
+                a = _lower_bound(keys, key)
                 while a < n and keys[a] == key:
                     t = tris[a]
                     d = _tri(px, py, pz, V, F, t)
@@ -635,13 +642,7 @@ def _within(P, R, V, F, origin, inv_h, dims, keys, tris, large):
             for y in range(max(0, int(lo[1])), min(dims[1] - 1, int(hi[1])) + 1):
                 for z in range(max(0, int(lo[2])), min(dims[2] - 1, int(hi[2])) + 1):
                     key = (x * dims[1] + y) * dims[2] + z
-                    a, b = 0, n
-                    while a < b:
-                        mid = (a + b) // 2
-                        if keys[mid] < key:
-                            a = mid + 1
-                        else:
-                            b = mid
+                    a = _lower_bound(keys, key)
                     while a < n and keys[a] == key and not out[i]:
                         if _tri(px, py, pz, V, F, tris[a]) <= r:
                             out[i] = True

@@ -129,6 +129,22 @@ class Mesh:
         return sub, face_src, vert_map
 
 
+def row_digests(rows, salt=0):
+    """(n,) uint64: a digest of each row's float64 bytes (-0.0 taken as 0.0), and ``salt``
+    (splitmix64's finaliser over the words)."""
+    w = np.ascontiguousarray(np.asarray(rows, np.float64) + 0.0).view(np.uint64).reshape(len(rows), -1)
+    h = np.full(len(w), (0x9E3779B97F4A7C15 * (int(salt) + 1)) % (1 << 64), np.uint64)
+    for j in range(w.shape[1]):
+        x = h ^ w[:, j]
+        x ^= x >> np.uint64(30)
+        x *= np.uint64(0xBF58476D1CE4E5B9)
+        x ^= x >> np.uint64(27)
+        x *= np.uint64(0x94D049BB133111EB)
+        x ^= x >> np.uint64(31)
+        h = x
+    return h
+
+
 def _unique_rows(key):
     """The ``return_index`` and ``return_inverse`` of ``np.unique(key, axis=0)`` for float64
     rows (the groups of equal rows, -0.0 equal to 0.0, and per group its first row's index;
@@ -139,16 +155,7 @@ def _unique_rows(key):
         _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
         return first, inverse.reshape(-1)
     w = np.ascontiguousarray(key + 0.0).view(np.uint64).reshape(len(key), -1)  # -0.0 is 0.0
-    h = np.full(len(w), 0x9E3779B97F4A7C15, np.uint64)
-    for j in range(w.shape[1]):  # splitmix64's finaliser over the words
-        x = h ^ w[:, j]
-        x ^= x >> np.uint64(30)
-        x *= np.uint64(0xBF58476D1CE4E5B9)
-        x ^= x >> np.uint64(27)
-        x *= np.uint64(0x94D049BB133111EB)
-        x ^= x >> np.uint64(31)
-        h = x
-    _, first, inverse = np.unique(h, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(row_digests(key), return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
     if not np.array_equal(w[first[inverse]], w):  # two rows, one digest
         _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)

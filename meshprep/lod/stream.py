@@ -50,7 +50,7 @@ import numpy as np
 from meshprep.core.certified import triangle_boxes, triangle_spheres, within
 from meshprep.core.colour import DEFAULT_ALBEDO, FILLER_ALBEDO
 from meshprep.core.geometry import boundary_edges
-from meshprep.core.mesh import Mesh, weld
+from meshprep.core.mesh import Mesh, row_digests, weld
 from meshprep.core.normals import normalise, vertex_normal_sums
 from meshprep.infra.compiled import jit
 from meshprep.lod.bands import (
@@ -83,19 +83,8 @@ CACHED_TILES = 10
 
 
 def _hash_rows(rows, salt):
-    """(n,) uint64: a digest of each row's float64 bytes (-0.0 taken as 0.0), and ``salt``
-    (splitmix64's finaliser over the words)."""
-    w = np.ascontiguousarray(np.asarray(rows, np.float64) + 0.0).view(np.uint64)
-    h = np.full(len(w), (0x9E3779B97F4A7C15 * (int(salt) + 1)) % (1 << 64), np.uint64)
-    for j in range(w.shape[1]):
-        x = h ^ w[:, j]
-        x ^= x >> np.uint64(30)
-        x *= np.uint64(0xBF58476D1CE4E5B9)
-        x ^= x >> np.uint64(27)
-        x *= np.uint64(0x94D049BB133111EB)
-        x ^= x >> np.uint64(31)
-        h = x
-    return h
+    """(n,) uint64: :func:`meshprep.core.mesh.row_digests` of the rows with ``salt``."""
+    return row_digests(rows, salt)
 
 
 def _twins(V32, attrs, n_uv):
