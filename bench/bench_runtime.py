@@ -10,8 +10,10 @@ renderer's frames per second.
    shadow words, transfer; write colours) with a plain numpy copy of that size.
 2. With ``--package`` (a folder `meshprep bake` wrote) and its ``--scene``: the OpenGL
    renderer's frames per second at each window's resolution (one window, then all side by
-   side, with the sky dome), and the largest difference between the vertex shader's output
-   and the numpy evaluator at the vertices.
+   side, with the sky dome), with the sun's shadow from the bake's bits (the seed's) and from
+   the sun's map per pixel (drawn again every frame: every entry's sun differs), side by side,
+   and the largest difference between the vertex shader's output and the numpy evaluator at
+   the vertices.
 """
 
 import argparse
@@ -80,42 +82,44 @@ def main(argv=None):
         pkg = BakedPackage.load(args.package)
         scene = load_scene(args.scene)
         w0 = scene.windows[0]
-        r = Renderer(pkg, tuple(w0.pixels))
-        try:
-            entries = pkg.lapse["entries"]
-            skies = SkyImages(scene)
-            P = pkg.concatenated()
-            diffs = []
-            for e in entries[:: max(1, len(entries) // 8)]:
-                ce = step_constants(e)
-                gl = r.vertex_colours(ce)
-                diffs.append(float(np.abs(gl - evaluate_reference(P["albedo"], P["normal"], P["mask"],
-                                                                   P["transfer"], ce)).max()))
-            frames = [entries[k] for k in np.linspace(0, len(entries) - 1, args.frames).astype(int)]
-            sky0 = skies(frames[0])
-            r.frame(w0, scene.room.center, step_constants(frames[0]), sky0)  # warm up
-            t = time.perf_counter()
-            for e in frames:
-                r.frame(w0, scene.room.center, step_constants(e), sky0)
-            one = args.frames / (time.perf_counter() - t)
-            t = time.perf_counter()
-            for e in frames:
-                compose(r, scene.windows, scene.room.center, step_constants(e), sky0)
-            every = args.frames / (time.perf_counter() - t)
-            import moderngl
-
-            info = r.ctx.info.get("GL_RENDERER", "")
-        finally:
-            r.release()
-        del moderngl
+        entries = pkg.lapse["entries"]
+        skies = SkyImages(scene)
+        P = pkg.concatenated()
+        frames = [entries[k] for k in np.linspace(0, len(entries) - 1, args.frames).astype(int)]
+        sky0 = skies(frames[0])
+        modes = {}
+        for mode in ("baked", "map"):  # the seed's bits per vertex; the sun's map per pixel (drawn each frame)
+            r = Renderer(pkg, tuple(w0.pixels), shadows=mode)
+            try:
+                diffs = []
+                for e in entries[:: max(1, len(entries) // 8)]:
+                    ce = step_constants(e)
+                    gl = r.vertex_colours(ce)
+                    diffs.append(float(np.abs(gl - evaluate_reference(P["albedo"], P["normal"], P["mask"],
+                                                                       P["transfer"], ce)).max()))
+                r.frame(w0, scene.room.center, step_constants(frames[0]), sky0)  # warm up
+                t = time.perf_counter()
+                for e in frames:
+                    r.frame(w0, scene.room.center, step_constants(e), sky0)
+                one = args.frames / (time.perf_counter() - t)
+                t = time.perf_counter()
+                for e in frames:
+                    compose(r, scene.windows, scene.room.center, step_constants(e), sky0)
+                every = args.frames / (time.perf_counter() - t)
+                info = r.ctx.info.get("GL_RENDERER", "")
+            finally:
+                r.release()
+            modes[mode] = {"frames_per_second_one_window": round(one, 2),
+                           "frames_per_second_all_windows": round(every, 2),
+                           "glsl_vs_numpy_max": max(diffs)}
+            print(f"renderer ({info}), shadows {mode}: {pkg.triangles:,} triangles at {w0.pixels[0]}x{w0.pixels[1]} "
+                  f"with the sky dome: {one:.1f} frames/s one window, {every:.1f} frames/s all {len(scene.windows)}; "
+                  f"GLSL vs numpy at the vertices max {max(diffs):.1e}")
         result["renderer"] = {"package_vertices": pkg.vertices, "package_triangles": pkg.triangles,
-                              "gl_renderer": info, "resolution": list(w0.pixels),
-                              "frames_per_second_one_window": round(one, 2),
-                              "frames_per_second_all_windows": round(every, 2), "windows": len(scene.windows),
-                              "glsl_vs_numpy_max": max(diffs)}
-        print(f"renderer ({info}): {pkg.triangles:,} triangles at {w0.pixels[0]}x{w0.pixels[1]} with the sky dome: "
-              f"{one:.1f} frames/s one window, {every:.1f} frames/s all {len(scene.windows)}; GLSL vs numpy at the "
-              f"vertices max {max(diffs):.1e}")
+                              "gl_renderer": info, "resolution": list(w0.pixels), "windows": len(scene.windows),
+                              **modes["map"], "shadows": modes,
+                              "map_over_baked_frame_time": round(modes["baked"]["frames_per_second_one_window"]
+                                                                 / modes["map"]["frames_per_second_one_window"], 2)}
     result["peak_memory_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}")

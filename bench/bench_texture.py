@@ -97,7 +97,7 @@ def glsl_vs_cpu(scene, run, picture=None):
 
     pkg = BakedPackage.load(run / "bake")
     out = {}
-    r = Renderer(pkg, (1024, 768))
+    r = Renderer(pkg, (1024, 768), shadows="baked")  # the CPU reference's light is per vertex
     try:
         for hhmm in ("07:30", "13:00", "19:00"):
             c = step_constants(pkg.lapse["entries"][pkg.entry_at(hhmm)])

@@ -7,7 +7,10 @@ the CPU: software rendering, as in CI): load time and frames per second per pack
 Each package is written as a site (`meshprep web`), served on localhost and opened; the page
 reports its load time (fetch, parse, upload, first frame; in a fresh browser context, after
 the browser's GPU process started) and the time per frame over
-``--frames`` frames, each finished by the GPU (a pixel read back), both windows side by side.
+``--frames`` frames, each finished by the GPU (a pixel read back), both windows side by side —
+once per ``--shadows`` mode, side by side in one browser: ``baked`` (the bake's bits per vertex,
+the seed's), ``map`` (the sun's map per pixel, the default; drawn again every frame, since every
+timed frame is another entry's sun), ``map:2048`` (a map of 2048 texels a side).
 """
 
 import argparse
@@ -29,6 +32,7 @@ def main(argv=None):
     ap.add_argument("--scene", action="append", required=True)
     ap.add_argument("--size", default="1024x768")
     ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--shadows", default="baked,map,map:2048", help="the modes timed, comma-separated")
     ap.add_argument("--out", default="bench_web.json")
     args = ap.parse_args(argv)
     if len(args.package) != len(args.scene):
@@ -53,30 +57,34 @@ def main(argv=None):
                            check=True)
             server = make_server(site, 0)
             threading.Thread(target=server.serve_forever, daemon=True).start()
-            context = browser.new_context()  # a fresh cache: the package is fetched, not reused
-            page = context.new_page()
-            page.goto(f"http://127.0.0.1:{server.server_address[1]}/index.html?time=13:00&size={args.size}")
-            page.wait_for_function("document.body.dataset.state !== 'loading'", timeout=600_000)
-            if page.evaluate("document.body.dataset.state") != "ready":
-                sys.exit(f"{package}: {page.evaluate('window.meshprepError')}")
-            load = page.evaluate("window.meshprep.loadSeconds")
-            ms = page.evaluate(f"window.meshprep.timing({args.frames})")
-            tris = page.evaluate("window.meshprep.triangles")
-            views = len(page.evaluate("window.meshprep.views()"))
-            rows.append({"package": str(package), "triangles": int(tris), "glb_bytes": (site / "baked.glb").stat().st_size,
-                         "load_seconds": round(load, 3), "ms_per_frame": round(ms, 2),
-                         "frames_per_second": round(1000.0 / ms, 2), "views": views, "size": args.size,
-                         "renderer": "headless Chromium, WebGL 2 on SwiftShader (software, the CPU)"})
-            context.close()
+            for mode in args.shadows.split(","):
+                shadows, _, texels = mode.partition(":")
+                query = f"?time=13:00&size={args.size}&shadows={shadows}" + (f"&shadowmap={texels}" if texels else "")
+                context = browser.new_context()  # a fresh cache: the package is fetched, not reused
+                page = context.new_page()
+                page.goto(f"http://127.0.0.1:{server.server_address[1]}/index.html{query}")
+                page.wait_for_function("document.body.dataset.state !== 'loading'", timeout=600_000)
+                if page.evaluate("document.body.dataset.state") != "ready":
+                    sys.exit(f"{package}: {page.evaluate('window.meshprepError')}")
+                load = page.evaluate("window.meshprep.loadSeconds")
+                ms = page.evaluate(f"window.meshprep.timing({args.frames})")
+                tris = page.evaluate("window.meshprep.triangles")
+                views = len(page.evaluate("window.meshprep.views()"))
+                rows.append({"package": str(package), "shadows": mode, "triangles": int(tris),
+                             "glb_bytes": (site / "baked.glb").stat().st_size, "load_seconds": round(load, 3),
+                             "ms_per_frame": round(ms, 2), "frames_per_second": round(1000.0 / ms, 2), "views": views,
+                             "size": args.size,
+                             "renderer": "headless Chromium, WebGL 2 on SwiftShader (software, the CPU)"})
+                context.close()
             server.shutdown()
             server.server_close()
         browser.close()
     shutil.rmtree(work, ignore_errors=True)
     Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
-    print(f"{'package':40s} {'triangles':>10s} {'GLB MB':>7s} {'load s':>7s} {'fps':>6s}")
+    print(f"{'package':40s} {'shadows':>9s} {'triangles':>10s} {'GLB MB':>7s} {'load s':>7s} {'fps':>6s}")
     for r in rows:
-        print(f"{r['package'][-40:]:40s} {r['triangles']:10,d} {r['glb_bytes'] / 1e6:7.1f} {r['load_seconds']:7.2f} "
-              f"{r['frames_per_second']:6.2f}  ({r['views']} views of {r['size']})")
+        print(f"{r['package'][-40:]:40s} {r['shadows']:>9s} {r['triangles']:10,d} {r['glb_bytes'] / 1e6:7.1f} "
+              f"{r['load_seconds']:7.2f} {r['frames_per_second']:6.2f}  ({r['views']} views of {r['size']})")
 
 
 if __name__ == "__main__":

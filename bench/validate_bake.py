@@ -20,8 +20,10 @@ x 4, the sun term's error x 4).
 
 The lighting options are measured too (``options``): bounced sunlight (exact at the step, and
 its rank-4 fit over the day as bake stores it; against full path tracing), a soft sun (8 rays
-over the disc; the reference's sun is a point), and with ``--refine B`` every figure on the mesh
-refined where the light changes (the refine stage). ``error_split`` gives the sun's direct term
+over the disc; the reference's sun is a point), the sun per pixel (a shadow ray a sample, the
+limit; and the runtimes' own sun map, ``runtime_sun_map``, as ``meshprep render`` draws it),
+and with ``--refine B`` every figure on the mesh refined where the light changes (the refine
+stage). ``error_split`` gives the sun's direct term
 and the sky's term apart, each against its own reference render.
 
 ``reference_noise``: every reference render is made again with another seed; the difference of
@@ -75,6 +77,39 @@ def per_pixel_sun(mesh, albedo, normals, l, E, rest, rays, window, eye, size, su
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     vis = shadow_bits(p, n, np.asarray(l, np.float64)[None], rays)[0][:, 0]
     img[cover] += alb[cover] / math.pi * np.asarray(E)[None] * (np.clip(n @ l, 0, None) * vis)[:, None]
+    H, W = size[1], size[0]
+    return img.reshape(H, k, W, k, -1).mean(axis=(1, 3))
+
+
+def runtime_sun_map(mesh, albedo, normals, l, E, rest, bits, window, eye, size, supersample=1):
+    """The image the runtimes draw with the sun's map (``meshprep render``'s default): the
+    renderer's own per-pixel share of the sun's disc (GLSL, the map drawn from the sun, the
+    step's baked bits as its fallback) times the per-vertex sun term, over ``rest``, the
+    per-vertex radiance without the sun; box-filtered."""
+    from meshprep.bake.shadows import pack_float23
+    from meshprep.runtime.evaluate import StepConstants
+    from meshprep.runtime.raster import render_vertex_values
+    from meshprep.runtime.renderer import BakedPackage, Renderer
+
+    k = int(supersample)
+    big = (size[0] * k, size[1] * k)
+    n = mesh.n_verts
+    mask = np.zeros((n, 4), np.float32)
+    mask[:, :1] = pack_float23(np.asarray(bits, bool)[:, :1])
+    buf = {"name": "scene", "indices": mesh.faces, "position": mesh.vertices, "normal": normals.astype(np.float32),
+           "albedo": albedo.astype(np.float32), "mask": mask, "transfer": np.zeros((n, 12), np.float32),
+           "texture": None, "times": None, "soft": None, "bounce": None}
+    lapse = {"entries": [{"index": 0, "shadow_step": 0}], "sky_per_step": 1, "shadow_steps": 1, "sh_order": 1}
+    c = StepConstants(index=0, step=0, word=0, divisor=1.0, sun_direction=np.asarray(l, np.float32),
+                      sun_rgb=np.asarray(E, np.float32), sky_sh=np.zeros((4, 3), np.float32), stops=0.0)
+    r = Renderer(BakedPackage([buf], lapse, "."), big)
+    try:
+        share = np.nan_to_num(r.sun_share(window, eye, c, big))
+    finally:
+        r.release()
+    sun = albedo / math.pi * np.asarray(E)[None] * np.clip(normals @ l, 0, None)[:, None]
+    img = render_vertex_values(mesh.vertices, mesh.faces, rest, window, eye, big)[0].astype(np.float64)
+    img += share[..., None] * render_vertex_values(mesh.vertices, mesh.faces, sun, window, eye, big)[0]
     H, W = size[1], size[0]
     return img.reshape(H, k, W, k, -1).mean(axis=(1, 3))
 
@@ -225,6 +260,11 @@ def main(argv=None):
             mesh, albedo, N, l, E, sky_rad + albedo / math.pi * (U.astype(np.float64) @ W[:, step])[:, None] * E[None],
             rays, window, eye, size, ss)}
     images.update(pixel_images)
+    # the runtimes' sun map (render's default) over the per-vertex sky, and with the bounced sun
+    bounce_rad = albedo / math.pi * (U.astype(np.float64) @ W[:, step])[:, None] * E[None]
+    images["runtime_sun_map"] = runtime_sun_map(mesh, albedo, N, l, E, sky_rad, bits, window, eye, size, ss)
+    images["runtime_sun_map_bounced_sun"] = runtime_sun_map(mesh, albedo, N, l, E, sky_rad + bounce_rad, bits, window,
+                                                            eye, size, ss)
 
     probe = read_probe(scene.sky.probes[0].parent / entry["sky_image"])
     d, omega = probe_geometry(probe, "equirect")

@@ -100,7 +100,7 @@ def rendered(pkg, c, w, eye, size):
     from meshprep.runtime.raster import render_package
     from meshprep.runtime.renderer import Renderer
 
-    r = Renderer(pkg, size)
+    r = Renderer(pkg, size, shadows="baked")  # an export holds the light per vertex, the bake's shadows
     try:
         image = r.frame(w, eye, c, None, size)
     finally:
@@ -159,7 +159,7 @@ def test_three_js_shows_the_day_mean_as_the_mean_of_the_day_s_frames(browser, pa
 
     pkg = BakedPackage.load(packages["small"])
     w, eye, P, V, size = camera(pkg)
-    r = Renderer(pkg, size)
+    r = Renderer(pkg, size, shadows="baked")
     total = np.zeros((size[1], size[0], 3))
     try:
         for k in range(len(pkg.lapse["entries"])):

@@ -157,7 +157,7 @@ def window_north():
 
 def test_frame_shows_the_cube_lit_and_shadowed(package):
     pkg = BakedPackage.load(package)
-    r = Renderer(pkg, (160, 120))
+    r = Renderer(pkg, (160, 120), shadows="baked")  # the bits set and cleared by hand
     try:
         w = window_north()
         eye = np.array([0.0, 0.0, 1.2])

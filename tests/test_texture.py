@@ -292,7 +292,7 @@ def test_glsl_and_the_cpu_reference_agree_on_a_textured_model(mask_run):
     scene = load_scene(scene_path)
     pkg = BakedPackage.load(run / "bake")
     assert all(b["texture"] is not None for b in pkg.buffers)
-    r = Renderer(pkg, (1024, 768))
+    r = Renderer(pkg, (1024, 768), shadows="baked")  # the CPU reference's light is per vertex
     try:
         for hhmm, over, mean, p99 in (("13:00", 0.0, 0.75, 3), ("07:30", 2.0, 1.5, 6)):
             e = pkg.lapse["entries"][pkg.entry_at(hhmm)]

@@ -137,6 +137,45 @@ def test_the_page_equals_meshprep_render(browser, site):
         r.release()
 
 
+def test_the_pages_sun_share_is_the_renderers(browser, site):
+    """The sun's share per pixel (?shadows=share) in Chromium against the renderer's
+    (moderngl): two implementations of one map and filter, within 2/255 on average and 3 % of
+    the pixels off by more than a tenth of the sun (texel and depth rounding at shadow edges);
+    and the page with ?shadows=baked against the renderer's baked frame (the seed's shader)."""
+    from meshprep.formats.manifest import load_scene
+    from meshprep.runtime.raster import render_package
+    from meshprep.runtime.renderer import BakedPackage, Renderer
+
+    scene = load_scene(site["scene"])
+    pkg = BakedPackage.load(site["package"])
+    eye = scene.room.center
+    for hhmm in ("07:40", "16:00"):
+        c = pkg.constants(pkg.entry_at(hhmm))
+        cover = side_by_side(scene, lambda w: render_package(pkg, c, w, eye, (320, 240))[1], False)
+        page = open_page(browser, site["url"] + f"?time={hhmm}&size=320x240&sky=0&shadows=share")
+        assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
+        web = canvas(page).astype(int)[..., 0] / 255.0
+        page.close()
+        r = Renderer(pkg, (320, 240))
+        try:
+            ours = side_by_side(scene, lambda w: r.sun_share(w, eye, c, (320, 240)), np.nan)
+        finally:
+            r.release()
+        assert np.isfinite(ours[cover]).all() and 0.05 < ours[cover].mean() < 0.95
+        d = np.abs(web - ours)[cover]
+        assert d.mean() <= 2 / 255 and (d > 0.1).mean() <= 0.03, (hhmm, d.mean(), (d > 0.1).mean())
+    page = open_page(browser, site["url"] + "?time=16:00&size=320x240&sky=0&shadows=baked")
+    web = canvas(page).astype(int)
+    page.close()
+    r = Renderer(pkg, (320, 240), shadows="baked")
+    try:
+        ours = side_by_side(scene, lambda w: r.frame(w, eye, c)).astype(int)
+    finally:
+        r.release()
+    d = np.abs(web - ours)[cover]
+    assert d.mean(axis=0).max() <= 2 and np.percentile(d, 99, axis=0).max() <= 8
+
+
 def test_the_navigator_is_the_python_one_on_a_fake_clock(browser, site):
     """viewer.js's Navigator and meshprep.runtime.navigator's, driven by the same fake clock
     and moves, give the same entry and exposure at every step."""
@@ -481,7 +520,7 @@ def test_continuous_shadows_bake_and_render_between_steps(continuous, site):
     assert rep["tolerance_minutes"] < 0.5 and rep["bytes_per_vertex"] == rep["mask_bytes_per_vertex"] == 16
     scene = load_scene(site["scene"])
     plain = BakedPackage.load(continuous["plain"])
-    ra, rb = Renderer(pkg, (320, 240)), Renderer(plain, (320, 240))
+    ra, rb = Renderer(pkg, (320, 240), shadows="baked"), Renderer(plain, (320, 240), shadows="baked")  # the bits
     try:
         w = scene.windows[0]
         e = pkg.lapse["entries"]
@@ -496,12 +535,13 @@ def test_continuous_shadows_bake_and_render_between_steps(continuous, site):
         rb.release()
 
 
-def page_between(browser, url, pkg, k):
-    """The page paused half-way between lapse entries k and k + 1, no sky: (image, "HH:MM")."""
+def page_between(browser, url, pkg, k, shadows="baked"):
+    """The page paused half-way between lapse entries k and k + 1, no sky, the sun's shadow
+    from ``shadows``: (image, "HH:MM")."""
     minutes = [int(x["time_local"][11:13]) * 60 + int(x["time_local"][14:16]) for x in pkg.lapse["entries"]]
     m = (minutes[k] + minutes[k + 1]) // 2
     hhmm = f"{m // 60:02d}:{m % 60:02d}"
-    page = open_page(browser, url + f"?time={hhmm}&size=320x240&sky=0")
+    page = open_page(browser, url + f"?time={hhmm}&size=320x240&sky=0&shadows={shadows}")
     assert page.evaluate("document.body.dataset.state") == "ready", page.evaluate("window.meshprepError")
     web = canvas(page).astype(int)
     page.close()
@@ -520,8 +560,9 @@ def side_by_side(scene, draw, gap_value=255):
 
 
 def test_continuous_shadows_in_the_browser(browser, continuous, site):
-    """The page of a package with continuous shadows, at a time between two steps, against
-    the GLSL runtime at the same position (the same bounds as the plain page)."""
+    """The page of a package with continuous shadows drawn from the baked bits (the map is
+    continuous by construction), at a time between two steps, against the GLSL runtime at the
+    same position (the same bounds as the plain page)."""
     from meshprep.formats.manifest import load_scene
     from meshprep.runtime.raster import render_package
     from meshprep.runtime.renderer import BakedPackage, Renderer
@@ -534,7 +575,7 @@ def test_continuous_shadows_in_the_browser(browser, continuous, site):
     assert k < p < k + 1
     c = pkg.constants(p)
     eye = scene.room.center
-    r = Renderer(pkg, (320, 240))
+    r = Renderer(pkg, (320, 240), shadows="baked")
     try:
         ours = side_by_side(scene, lambda w: r.frame(w, eye, c)).astype(int)
         # the step's own mask at the same sun: what the page would show without the change times
@@ -567,7 +608,7 @@ def test_a_soft_sun_and_bounced_sunlight_in_the_browser(browser, soft, site):
     web, hhmm = page_between(browser, soft["url"], pkg, 40)
     c = pkg.constants(pkg.position_at(hhmm))
     eye = scene.room.center
-    r = Renderer(pkg, (320, 240))
+    r = Renderer(pkg, (320, 240), shadows="baked")  # the bake's shares (the map makes its own)
     try:
         ours = side_by_side(scene, lambda w: r.frame(w, eye, c)).astype(int)
         unbounced = side_by_side(scene, lambda w: r.frame(w, eye, dataclasses.replace(c, bounce_weights=np.zeros(4))))
@@ -611,3 +652,41 @@ def test_playing_the_day_on_a_slow_link_never_shows_a_black_sky(browser, site):
     page.close()
     assert len(seen) > 20  # the day played on
     assert worst < 0.01, f"{100 * worst:.1f} % of a frame was black"
+
+
+def test_the_pages_penumbra_is_the_suns_disc(browser, tmp_path):
+    """The analytic edge of tests/test_sunmap.py (a roof's straight edge 30 m above the
+    ground, the sun at 60 deg) as a site, in Chromium: the page's share across the penumbra
+    within the renderer's bounds of the circle segment the sun's disc makes (mean 4 % of the
+    sun, largest 10 %)."""
+    from test_sunmap import EYE, SIZE, WINDOW, edge_error, edge_package, sun
+
+    from meshprep.formats.gltf import write_glb
+    from meshprep.pipelines.web import ASSETS
+    from meshprep.runtime.shaders import javascript_module
+
+    pkg, c = edge_package(), sun()
+    site = tmp_path / "site"
+    site.mkdir()
+    write_glb(site / "baked.glb", [{"name": b["name"], "indices": b["indices"],
+                                    "attributes": {"POSITION": b["position"], "NORMAL": b["normal"],
+                                                   "COLOR_0": b["albedo"], "_SHADOWMASK": b["mask"],
+                                                   "_SHTRANSFER": b["transfer"][:, :4]}} for b in pkg.buffers])
+    entry = {"index": 0, "time_local": "2026-06-21T12:00:00+02:00", "shadow_step": 0,
+             "sun_direction_enu": [float(x) for x in c.sun_direction], "sun_elevation_deg": 60.0,
+             "sun_irradiance_rgb": [50.0, 50.0, 50.0], "sky_sh_rgb": [[0.0, 0.0, 0.0]] * 4, "exposure_stops": -3.0}
+    (site / "lapse.json").write_text(json.dumps({"entries": [entry], "sky_per_step": 1, "shadow_steps": 1,
+                                                 "sh_order": 1}))
+    w = {"name": WINDOW.name, "origin": WINDOW.origin.tolist(), "u": WINDOW.u.tolist(), "v": WINDOW.v.tolist(),
+         "normal": WINDOW.normal.tolist(), "pixels": list(SIZE)}
+    room = {"min": (EYE - 0.5).tolist(), "max": (EYE + 0.5).tolist(), "center": EYE.tolist(), "margin": 0.0}
+    (site / "scene.json").write_text(json.dumps({"name": "edge", "date": "2026-06-21", "room": room, "windows": [w],
+                                                 "navigator": {"period_s": 30.0, "loop": True}, "sky": [None]}))
+    for name in ("index.html", "viewer.js"):
+        (site / name).write_bytes((ASSETS / name).read_bytes())
+    (site / "shaders.js").write_text(javascript_module())
+    web = served_picture(browser, site, f"?time=12:00&size={SIZE[0]}x{SIZE[1]}&sky=0&shadows=share")
+    share = web[..., 0] / 255.0
+    assert web.shape[:2] == (SIZE[1], SIZE[0]) and np.ptp(share) > 0.9
+    mean, worst = edge_error(share)
+    assert mean < 0.04 and worst < 0.10, (mean, worst)

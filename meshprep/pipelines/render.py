@@ -170,12 +170,14 @@ def _view_setup(scene, params):
     return windows, eye
 
 
-def render_frames(package, skies, times, size, windows, eye, exposure=None, stereo=False, separation=0.064):
+def render_frames(package, skies, times, size, windows, eye, exposure=None, stereo=False, separation=0.064,
+                  shadows="map"):
     """One frame per local time in ``times`` (the nearest lapse entry each), every window side
-    by side, the sky dome from ``skies`` (:func:`dome_of`); returns
+    by side, the sky dome from ``skies`` (:func:`dome_of`), the sun's shadow from the map or the
+    bake (``shadows``, :class:`~meshprep.runtime.renderer.Renderer`); returns
     (:class:`~meshprep.pipelines.artefacts.Frames` labelled HHMM, a dict per frame)."""
     sizes = view_sizes(size, windows)
-    renderer = Renderer(package, (max(w for w, _ in sizes), sizes[0][1]))
+    renderer = Renderer(package, (max(w for w, _ in sizes), sizes[0][1]), shadows=shadows)
     images, rows = {}, []
     try:
         for hhmm in times:
@@ -213,17 +215,17 @@ def render_stage(inputs, params, progress):
     size = None if params["size"] is None else tuple(params["size"])
     sizes = view_sizes(size, windows)
     frames, rows = render_frames(package, dome_of(package, given), params["times"], size, windows, eye,
-                                 params["exposure"], params["stereo"], params["eye_separation"])
+                                 params["exposure"], params["stereo"], params["eye_separation"], params["shadows"])
     report = {"stage": "render", "input_triangles": package.triangles, "output_triangles": package.triangles,
               "frames": rows, "eye_m": eye.tolist(), "stereo": bool(params["stereo"]),
-              "windows": [w.name for w in windows], "size": list(sizes[0]),
+              "windows": [w.name for w in windows], "size": list(sizes[0]), "shadows": params["shadows"],
               "view_sizes": [list(x) for x in sizes],
               "sky_dome": all(r["sky_dome"] for r in rows), "sky_dome_from": dome_source(package, given),
               "scene_from": "scene" if given is not None else "package"}
     video = None
     if params["timelapse"]:
         clip, stats = day_frames(package, scene, dome_of(package, given), RUN_VIDEO["size"], windows, eye,
-                                 every=RUN_VIDEO["every"], progress=progress)
+                                 every=RUN_VIDEO["every"], progress=progress, shadows=params["shadows"])
         video = Video(clip, RUN_VIDEO["fps"])
         report["timelapse"] = {"file": "day.mp4", **stats}
     report["seconds"] = round(time.perf_counter() - t0, 3)
@@ -246,17 +248,17 @@ def render_summary(r):
 
 
 def day_frames(package, scene, skies, size, windows, eye, exposure=None, every=1, heads=None, stereo=False,
-               separation=0.064, progress=None):
+               separation=0.064, progress=None, shadows="map"):
     """The whole day through ``windows``, one frame per ``every``-th lapse entry; the eye
     fixed, or per frame from ``heads`` (a list of (3,) positions, cycled, each checked against
-    ``scene``'s room), the sky dome from ``skies`` (:func:`dome_of`). Returns (frames,
-    figures)."""
+    ``scene``'s room), the sky dome from ``skies`` (:func:`dome_of`), the sun's shadow from the
+    map or the bake (``shadows``). Returns (frames, figures)."""
     from meshprep.infra.progress import Silent
 
     progress = progress or Silent()
     indices = list(range(0, len(package.lapse["entries"]), every))
     sizes = view_sizes(size, windows)
-    renderer = Renderer(package, (max(w for w, _ in sizes), sizes[0][1]))
+    renderer = Renderer(package, (max(w for w, _ in sizes), sizes[0][1]), shadows=shadows)
     frames, render_s = [], 0.0
     try:
         with progress.task("time-lapse frames", total=len(indices)) as advance:
@@ -311,9 +313,10 @@ def timelapse_stage(inputs, params, progress):
     heads = read_heads(params["heads"]) if params["heads"] is not None else None
     frames, stats = day_frames(package, scene, dome_of(package, given), tuple(params["size"]), windows, eye,
                                params["exposure"], params["every"], heads, params["stereo"], params["eye_separation"],
-                               progress)
+                               progress, params["shadows"])
     report = {"stage": "timelapse", "input_triangles": package.triangles, "output_triangles": package.triangles,
-              **stats, "gl_renderer": _gl_renderer(), "seconds": round(time.perf_counter() - t0, 3)}
+              **stats, "shadows": params["shadows"], "gl_renderer": _gl_renderer(),
+              "seconds": round(time.perf_counter() - t0, 3)}
     return {"video": Video(frames, params["fps"])}, report
 
 

@@ -101,6 +101,9 @@ EXPOSURE = Param("exposure", float, None, "Exposure", unit="stops", derived="eac
                  metavar="STOPS", run=False, low=-40.0, high=40.0)
 STEREO = Param("stereo", bool, False, "A left | right pair per window (off-axis from each eye)", run=False)
 EYE_SEPARATION = Param("eye_separation", float, 0.064, "Stereo eye separation", unit="m", above=0, run=False, high=1.0)
+SHADOWS = Param("shadows", str, "map", "The sun's shadow: map (per pixel, from a depth map drawn from the sun and "
+                "filtered to its 0.53 deg disc; the baked state where the map cannot tell) or baked (the bake's state "
+                "per vertex, the seed's)", choices=("map", "baked"), metavar="map|baked")
 
 # -- the artefacts stages hand on ------------------------------------------------------------
 
@@ -321,8 +324,9 @@ RENDER = Stage(
     name="render",
     help="Render a baked package through the windows at a time of day (PNG; stereo pairs).",
     doc="""Render a baked package (the folder `meshprep bake` wrote) through the scene's windows:
-    the seed system's vertex shader (shadow bit x Lambert + SH dot product, x albedo,
-    exposure, sRGB) in OpenGL, headless, with the sky probe on a dome.""",
+    the seed system's shading equation (shadow x Lambert + SH dot product, x albedo,
+    exposure, sRGB) in OpenGL, headless, with the sky probe on a dome; the sun's shadow per
+    pixel from a depth map drawn from the sun (--shadows baked: the bake's bit per vertex).""",
     function=render_stage, summary=render_summary,
     params=(
         Param("times", tuple, None, "Local time HH:MM (the nearest lapse entry is drawn; with continuous "
@@ -333,7 +337,7 @@ RENDER = Stage(
         Param("size", tuple, None, "Pixels per view (W alone: the height from the window's aspect)",
               derived="the window's", metavar="WxH", parse=parse_size, normalise=normal_size, format=_wxh,
               run_flag="--frame-size", run_default=(512, 0)),
-        EXPOSURE, EYE, STEREO, EYE_SEPARATION, WINDOW,
+        EXPOSURE, EYE, STEREO, EYE_SEPARATION, WINDOW, SHADOWS,
         Param("timelapse", bool, False, "Also write the day's video (day.mp4)", cli=False, run_default=True),
     ),
     takes=(PACKAGE, PACKAGE_SCENE),
@@ -354,7 +358,7 @@ TIMELAPSE = Stage(
         Param("every", int, 1, "Use every N-th lapse entry", low=1, high=1_000_000),
         WINDOW, EYE,
         Param("heads", str, None, "Head positions, one 'x y z' line per frame (a file, or - for stdin)", metavar="FILE"),
-        EXPOSURE, STEREO, EYE_SEPARATION,
+        EXPOSURE, STEREO, EYE_SEPARATION, SHADOWS,
     ),
     takes=(PACKAGE, PACKAGE_SCENE),
     writes=(Port("video", "video", "DAY.mp4 (H.264) or DAY.gif", cli="-o"),),

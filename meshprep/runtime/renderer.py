@@ -220,10 +220,23 @@ class Renderer:
 
     Vertex positions are uploaded relative to ``origin`` (the package's centre) so that
     georeferenced scenes keep their precision in float32.
+
+    ``shadows``: "map", the sun's shadow per pixel from a depth map drawn from the sun
+    (:mod:`meshprep.runtime.sunmap`; the baked state where the map cannot tell), or "baked",
+    the baked state per vertex (the seed's shader). ``map_size``: the map's texels a side.
+    ``trust_baked``: a face shadowed at every corner by the bake stays shadowed (a caster cull
+    removed from the package).
     """
 
-    def __init__(self, package, size=(1024, 768)):
+    def __init__(self, package, size=(1024, 768), shadows="map", map_size=None, trust_baked=True):
         import moderngl
+
+        from meshprep.runtime.sunmap import MAP_SIZE, MODES
+
+        if shadows not in ("map", "baked"):
+            raise ValueError(f"shadows must be 'map' or 'baked', got {shadows!r}")
+        self.shadows = shadows
+        self.trust_baked = bool(trust_baked)
 
         self.package = package
         self.size = tuple(int(x) for x in size)
@@ -246,6 +259,7 @@ class Renderer:
                                "in_soft", "in_bounce")
         self.soft = package.soft
         self.atlases = []  # per buffer: (moderngl texture, factor) or None
+        draws = []  # per buffer: (vertex buffer, index buffer, index count), for the sun's map
         for b in package.buffers:
             pos = (b["position"].astype(np.float64) - self.origin).astype(np.float32)
             times = b["times"] if b.get("times") is not None else np.zeros((len(pos), 4), np.float32)
@@ -255,6 +269,7 @@ class Renderer:
                               bounce]).astype("f4")
             vbo = self.ctx.buffer(data.tobytes())
             ibo = self.ctx.buffer(b["indices"].astype("i4").tobytes())
+            draws.append((vbo, ibo, len(b["indices"]) * 3))
             tex = b.get("texture")
             if tex is not None:
                 if id(tex) not in atlases:
@@ -274,6 +289,13 @@ class Renderer:
                                         depth_attachment=self.ctx.depth_renderbuffer(self.size))
         self._probe_key = None
         self._probe_tex = None
+        self._mode = MODES[shadows]
+        self.sun_map = None
+        if shadows == "map":
+            from meshprep.runtime.sunmap import SunMap
+
+            self.sun_map = SunMap(self.ctx, draws, layout, lo - self.origin, hi - self.origin,
+                                  MAP_SIZE if map_size is None else int(map_size))
 
     def release(self):
         self.ctx.release()
@@ -310,6 +332,10 @@ class Renderer:
         prog["soft"].value = 1.0 if self.soft else 0.0
         w = c.bounce_weights if c.bounce_weights is not None else np.zeros(4)
         prog["bounce_w"].value = tuple(float(x) for x in w)
+        if "shadows" in prog:  # the drawing programs (not the vertex capture)
+            prog["shadows"].value = self._mode
+            if self.sun_map is not None:
+                self.sun_map.uniforms(prog, 2, self.trust_baked)
 
     def vertex_colours(self, c, dialect="330"):
         """The vertex shader's output colour for every vertex (transform feedback), buffer
@@ -353,9 +379,29 @@ class Renderer:
         with self.ctx:  # current again, where another context was made current since
             return self._frame(window, eye, c, sky_image, size)
 
-    def _frame(self, window, eye, c, sky_image=None, size=None):
+    def sun_share(self, window, eye, c, size=None):
+        """float64 (H, W): the share of the sun's disc the runtime's map gives each pixel of
+        the model (0..1 in steps of 1/255), NaN where no face is drawn — what the tests hold
+        against the CPU reference (:func:`meshprep.runtime.sunmap.reference_share`)."""
+        if self.sun_map is None:
+            raise ValueError("a renderer with shadows='baked' has no map")
+        from meshprep.runtime.sunmap import MODES
+
+        with self.ctx:
+            self._mode = MODES["share"]
+            try:
+                img = self._frame(window, eye, c, None, size, background=(1.0, 0.0, 1.0))
+            finally:
+                self._mode = MODES["map"]
+        out = img[..., 0].astype(np.float64) / 255.0
+        out[(img[..., 0] == 255) & (img[..., 1] == 0) & (img[..., 2] == 255)] = np.nan
+        return out
+
+    def _frame(self, window, eye, c, sky_image=None, size=None, background=(0.0, 0.0, 0.0)):
         import moderngl
 
+        if self.sun_map is not None:
+            self.sun_map.update(c.sun_direction)
         w, h = self.size if size is None else (int(size[0]), int(size[1]))
         if w > self.size[0] or h > self.size[1]:
             raise ValueError(f"a view of {w}x{h} in a renderer of {self.size[0]}x{self.size[1]}")
@@ -365,7 +411,7 @@ class Renderer:
         shift[:3, 3] = self.origin
         self.fbo.use()
         self.ctx.viewport = (0, 0, w, h)
-        self.ctx.clear(0.0, 0.0, 0.0, 1.0)
+        self.ctx.clear(*background, 1.0)
         if sky_image is not None:
             self.ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
             rot = V.copy()

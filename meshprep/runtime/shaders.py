@@ -71,7 +71,7 @@ float state(int k, float d) {{  // the bit; with a soft sun the visible share 0,
     return h;
 }}
 
-vec3 irradiance() {{  // the sun through its shadow state, the bounced sun, the sky's SH
+float sun_state() {{  // the baked shadow state at this step (between two, with continuous shadows)
     float bit = state(word, divisor);
     if (parts > 0.0) {{  // between two steps: the first's state before the change, the next's after
         float b1 = state(word_next, divisor_next);
@@ -86,27 +86,133 @@ vec3 irradiance() {{  // the sun through its shadow state, the bounced sun, the 
             if (fraction >= change) bit = b1;
         }}
     }}
+    return bit;
+}}
+
+vec3 sun_light() {{  // the direct sun where nothing shadows it: Lambert toward the sun
+    return max(dot(in_normal, sun_dir), 0.0) * sun_rgb;
+}}
+
+vec3 sky_light() {{  // the rest: the bounced sun and the sky's SH through the transfer
     float t[9] = float[9](in_t0.x, in_t0.y, in_t0.z, in_t0.w, in_t1.x, in_t1.y, in_t1.z, in_t1.w, in_t2.x);
-    vec3 e = (bit * max(dot(in_normal, sun_dir), 0.0) + dot(in_bounce, bounce_w)) * sun_rgb;
+    vec3 e = dot(in_bounce, bounce_w) * sun_rgb;
     for (int i = 0; i < 9; ++i) {{
         if (i < n_sh) e += t[i] * sky_sh[i];
     }}
     return e;
 }}
+
+vec3 irradiance() {{  // the baked light: the sun through its shadow state, and the rest
+    return sun_state() * sun_light() + sky_light();
+}}
+"""
+
+#: what the vertex shaders hand the fragment shaders for the sun's shadow per pixel
+PER_PIXEL_OUT = """
+out float v_bit;           // the baked shadow state (the fallback where the map cannot tell)
+out vec3 v_pos;            // the position, relative to the package's origin [m]
+"""
+
+PER_PIXEL_IN = """
+in float v_bit;
+in vec3 v_pos;
+"""
+
+#: the sun's shadow per pixel (fragment shaders): a depth map drawn from the sun each time it
+#: moves (orthographic, over the package's box), read with percentage-closer soft shadows — a
+#: blocker search, then a filter as wide as the sun's disc makes the penumbra at the blockers'
+#: distance —, each sample compared against the receiver's own plane (no acne, no peter-panning).
+#: Where the pixel lies outside the map, or the baked state says every corner of its face is in
+#: shadow (a caster the package does not hold: cull removed it), the baked state stands.
+SUN_MAP = f"""
+uniform vec3 sun_dir;         // toward the sun (unit)
+uniform int shadows;          // 0: the baked state per vertex (the seed's); 1: the map per pixel; 2: show its share
+uniform highp sampler2D shadow_map;  // depth from the sun, 0 at the near plane, 1 at the far
+uniform mat4 light_mvp;       // origin-relative position -> the map's clip space
+uniform vec3 light_x;         // the map's axes (unit, world): x, y; its depth runs away from the sun
+uniform vec3 light_y;
+uniform float texel;          // one texel [m]
+uniform float depth_range;    // far - near [m]
+uniform float sun_tan;        // tan of the sun's angular radius
+uniform float max_radius;     // the widest filter [texels]
+uniform float trust_baked;    // 1: a face shadowed at every corner by the bake stays shadowed
+
+vec2 vogel(int i, float n) {{  // the i-th of n points spread evenly over the unit disc
+    float r = sqrt((float(i) + 0.5) / n);
+    float a = float(i) * {2.399963229728653:.9f} + 0.5;
+    return r * vec2(cos(a), sin(a));
+}}
+
+float sun_share(vec3 pos, float baked) {{  // the share of the sun's disc seen at this pixel
+    // the receiver's plane in the map's frame (its geometric normal, from the pixel's neighbours,
+    // taken before any branch): the depth a sample offset by (x, y) texels would have on it
+    vec3 ng = cross(dFdx(pos), dFdy(pos));
+    vec4 q = light_mvp * vec4(pos, 1.0);
+    vec2 uv = q.xy * 0.5 + 0.5;
+    float d = q.z * 0.5 + 0.5;
+    if (uv.x <= 0.0 || uv.x >= 1.0 || uv.y <= 0.0 || uv.y >= 1.0 || d <= 0.0 || d >= 1.0) return baked;
+    if (trust_baked > 0.0 && baked <= 0.0) return 0.0;
+    float nz = -dot(ng, sun_dir);
+    vec2 g = vec2(0.0);
+    if (abs(nz) > 1e-6 * length(ng)) g = -vec2(dot(ng, light_x), dot(ng, light_y)) / nz;
+    float slope = length(g);
+    if (slope > 8.0) g *= 8.0 / slope;
+    vec2 gd = g * texel / depth_range;            // depth per texel of offset, in the map's units
+    float bias = texel * (0.5 + 0.75 * min(slope, 8.0)) / depth_range + 2e-6;
+    vec2 size = vec2(textureSize(shadow_map, 0));
+    vec2 at = uv * size;                            // in texels
+    // blockers: within the widest penumbra a blocker at the near plane would make
+    float rs = clamp(d * depth_range * sun_tan / texel, 1.0, max_radius);
+    float sum = 0.0, count = 0.0;
+    for (int i = 0; i < 17; ++i) {{
+        vec2 o = i == 16 ? vec2(0.0) : rs * vogel(i, 16.0);
+        float z = texelFetch(shadow_map, ivec2(floor(at + o)), 0).r;
+        if (z < d + dot(gd, o) - bias) {{ sum += z; count += 1.0; }}
+    }}
+    if (count == 0.0) return 1.0;
+    // the penumbra's radius at the blockers' mean distance, then the share of lit samples
+    float r = clamp((d - sum / count) * depth_range * sun_tan / texel, 0.7, max_radius);
+    float lit = 0.0;
+    for (int i = 0; i < 32; ++i) {{
+        vec2 o = r * vogel(i, 32.0);
+        float z = texelFetch(shadow_map, ivec2(floor(at + o)), 0).r;
+        if (z >= d + dot(gd, o) - bias) lit += 1.0;
+    }}
+    return lit / 32.0;
+}}
 """
 
 _VERTEX_MAIN = """
-out vec3 v_colour;
+out vec3 v_colour;         // the baked light's display colour (the seed's shader)
+out vec3 v_sun;            // the exposed direct sun where unshadowed, times the albedo (linear)
+out vec3 v_rest;           // the exposed rest of the light, times the albedo (linear)
+""" + PER_PIXEL_OUT + """
 void main() {
     gl_Position = mvp * vec4(in_pos, 1.0);
-    v_colour = srgb(clamp(scale * in_albedo * irradiance(), 0.0, 1.0));
+    float bit = sun_state();
+    vec3 sun = scale * in_albedo * sun_light();
+    vec3 rest = scale * in_albedo * sky_light();
+    v_colour = srgb(clamp(bit * sun + rest, 0.0, 1.0));
+    v_sun = sun;
+    v_rest = rest;
+    v_bit = bit;
+    v_pos = in_pos;
 }
 """
 
 _FRAGMENT = """
 in vec3 v_colour;
+in vec3 v_sun;
+in vec3 v_rest;
+""" + PER_PIXEL_IN + """
 out vec4 colour;
-void main() { colour = vec4(v_colour, 1.0); }
+""" + SRGB + SUN_MAP + """
+void main() {
+    if (shadows == 0) { colour = vec4(v_colour, 1.0); return; }
+    float share = sun_share(v_pos, v_bit);
+    if (shadows == 2) { colour = vec4(vec3(share), 1.0); return; }
+    colour = vec4(srgb(clamp(v_rest + share * v_sun, 0.0, 1.0)), 1.0);
+}
 """
 
 # A textured buffer: the vertex shader's light without the albedo (linear, exposed); the
@@ -114,12 +220,22 @@ void main() { colour = vec4(v_colour, 1.0); }
 # then filtered bilinearly) and the base-colour factor, clamps and encodes, as the seed's did.
 _TEXTURED_VERTEX_MAIN = """
 in vec2 in_uv;
-out vec3 v_light;
+out vec3 v_light;          // the exposed baked light (linear)
+out vec3 v_sun;            // the exposed direct sun where unshadowed (linear)
+out vec3 v_rest;           // the exposed rest of the light (linear)
 out vec2 v_uv;
+""" + PER_PIXEL_OUT + """
 void main() {
     gl_Position = mvp * vec4(in_pos, 1.0);
-    v_light = scale * irradiance();
+    float bit = sun_state();
+    vec3 sun = scale * sun_light();
+    vec3 rest = scale * sky_light();
+    v_light = bit * sun + rest;
+    v_sun = sun;
+    v_rest = rest;
     v_uv = in_uv;
+    v_bit = bit;
+    v_pos = in_pos;
 }
 """
 
@@ -127,13 +243,34 @@ _TEXTURED_FRAGMENT = """
 uniform sampler2D atlas;   // sRGB8: texels decoded to linear before filtering
 uniform vec3 factor;       // the material's base-colour factor (linear)
 in vec3 v_light;
+in vec3 v_sun;
+in vec3 v_rest;
 in vec2 v_uv;
+""" + PER_PIXEL_IN + """
 out vec4 colour;
-""" + SRGB + """
+""" + SRGB + SUN_MAP + """
 void main() {
-    vec3 x = clamp(v_light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
+    vec3 light = v_light;
+    if (shadows != 0) {
+        float share = sun_share(v_pos, v_bit);
+        if (shadows == 2) { colour = vec4(vec3(share), 1.0); return; }
+        light = v_rest + share * v_sun;
+    }
+    vec3 x = clamp(light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
     colour = vec4(srgb(x), 1.0);
 }
+"""
+
+# The sun's depth map: every face, both sides (the package is open where cull cut it), depth only.
+_SHADOW_VERTEX = """
+uniform mat4 light_mvp;
+in vec3 in_pos;
+void main() { gl_Position = light_mvp * vec4(in_pos, 1.0); }
+"""
+
+_SHADOW_FRAGMENT = """
+out vec4 colour;
+void main() { colour = vec4(1.0); }
 """
 
 _SKY_VERTEX = """
@@ -214,7 +351,7 @@ void main() { colour = vec4(texture(image, uv).rgb, 1.0); }
 
 #: the shaders by name
 NAMES = ("vertex", "fragment", "textured_vertex", "textured_fragment", "sky_vertex", "sky_fragment", "frame_vertex",
-         "frame_fragment", "panel_vertex", "panel_fragment")
+         "frame_fragment", "panel_vertex", "panel_fragment", "shadow_vertex", "shadow_fragment")
 
 
 def shader(name, dialect="330"):
@@ -232,17 +369,27 @@ def shader(name, dialect="330"):
         "frame_fragment": _FRAME_FRAGMENT,
         "panel_vertex": _PANEL_VERTEX,
         "panel_fragment": _PANEL_FRAGMENT,
+        "shadow_vertex": _SHADOW_VERTEX,
+        "shadow_fragment": _SHADOW_FRAGMENT,
     }[name]
     return HEADERS[dialect] + body.lstrip("\n")
 
 
 def javascript_module():
     """``shaders.js`` for the web viewer: the GLSL ES shaders and the constants of the shadow
-    words and change codes, as an ES module."""
+    words and change codes and of the sun's map, as an ES module."""
+    import json
+
+    from meshprep.runtime import sunmap
+
     lines = ["// Written by meshprep web from meshprep/runtime/shaders.py: the shading equation's",
              "// GLSL ES shaders and the constants of the packed shadow data. Do not edit.",
              f"export const BITS_PER_FLOAT = {BITS_PER_FLOAT};",
-             f"export const CODE_RANGE = {CODE_RANGE};"]
+             f"export const CODE_RANGE = {CODE_RANGE};",
+             f"export const MAP_SIZE = {sunmap.MAP_SIZE};",
+             f"export const SUN_TAN = {sunmap.SUN_TAN!r};",
+             f"export const MAX_RADIUS = {sunmap.MAX_RADIUS!r};",
+             f"export const SHADOW_MODES = {json.dumps(sunmap.MODES)};"]
     for name in NAMES:
         text = shader(name, "300 es")
         assert "`" not in text and "${" not in text  # a template literal holds it as it is

@@ -20,7 +20,15 @@
 //
 // URL parameters: time=HH:MM (start there, paused), eye=X,Y,Z [m], exposure=STOPS (manual),
 // offset=STOPS, window=NAME, size=WxH (per view), stereo=1, separation=M, period=S, play=1,
-// heads=1 (eye positions from the server's /heads stream), sky=0 (no sky dome).
+// heads=1 (eye positions from the server's /heads stream), sky=0 (no sky dome), shadows=map|baked|share
+// (the sun's shadow per pixel from a depth map drawn from the sun, the default; the baked state
+// per vertex, the seed's; or the map's share of the sun's disc drawn as grey, for inspection),
+// shadowmap=N (the map's texels a side).
+//
+// The sun's shadow per pixel is the renderer's (meshprep/runtime/sunmap.py): the map drawn
+// again whenever the sun moves, orthographic over the package's box (lightFrame, as
+// light_frame there), read with percentage-closer soft shadows filtered to the sun's disc; the
+// baked state where the map cannot tell.
 //
 // The sky dome is each entry's image (sky/*.png, written by meshprep web: the probe or the
 // clear-sky model as the renderer draws it), stored as RGBE texels and decoded in the shader.
@@ -29,7 +37,8 @@
 // the renderer uses (meshprep/runtime/shaders.py)
 import {
   BITS_PER_FLOAT, CODE_RANGE, VERTEX, FRAGMENT, TEXTURED_VERTEX, TEXTURED_FRAGMENT, SKY_VERTEX, SKY_FRAGMENT,
-  FRAME_VERTEX, FRAME_FRAGMENT, PANEL_VERTEX, PANEL_FRAGMENT,
+  FRAME_VERTEX, FRAME_FRAGMENT, PANEL_VERTEX, PANEL_FRAGMENT, SHADOW_VERTEX, SHADOW_FRAGMENT, MAP_SIZE, SUN_TAN,
+  MAX_RADIUS, SHADOW_MODES,
 } from "./shaders.js";
 
 // the parts of a step a change is placed in: the largest power of two S with steps * S < 4096
@@ -185,6 +194,37 @@ function inverse(A) {  // 4x4, Gauss-Jordan with partial pivoting
     for (let r = 0; r < 4; r++) if (r !== c) { const f = m[r][c]; for (let j = 0; j < 8; j++) m[r][j] -= f * m[c][j]; }
   }
   return m.map((row) => row.slice(4));
+}
+
+// -- the sun's map: its frame, as meshprep/runtime/sunmap.py's light_axes and light_frame ------
+
+function cross(a, b) { return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]; }
+
+export function lightAxes(sun) {
+  const s = scale(sun, 1 / norm(sun)), z = scale(s, -1);
+  const up = Math.abs(s[2]) < 0.9 ? [0, 0, 1] : [1, 0, 0];
+  let x = cross(up, z);
+  x = scale(x, 1 / norm(x));
+  return [x, cross(z, x), z];
+}
+
+// the map's frame over the box lo..hi (relative to the package's origin [m]): the matrix
+// (column-major, origin-relative position -> clip space), its axes, a texel [m], the depth range [m]
+export function lightFrame(sun, lo, hi, size) {
+  const [x, y, z] = lightAxes(sun);
+  const px = [], py = [], pz = [];
+  for (let i = 0; i < 8; i++) {
+    const c = [(i & 1 ? hi : lo)[0], (i & 2 ? hi : lo)[1], (i & 4 ? hi : lo)[2]];
+    px.push(dot(c, x)); py.push(dot(c, y)); pz.push(dot(c, z));
+  }
+  const lo_ = (a) => Math.min(...a), hi_ = (a) => Math.max(...a);
+  const cx = 0.5 * (lo_(px) + hi_(px)), cy = 0.5 * (lo_(py) + hi_(py));
+  const half = 0.5 * Math.max(hi_(px) - lo_(px), hi_(py) - lo_(py), 1e-3) * (1 + 2 / size);
+  const pad = 0.01 * (hi_(pz) - lo_(pz)) + 0.1;
+  const z0 = lo_(pz) - pad, z1 = hi_(pz) + pad;
+  const M = [[...scale(x, 1 / half), -cx / half], [...scale(y, 1 / half), -cy / half],
+    [...scale(z, 2 / (z1 - z0)), -(z0 + z1) / (z1 - z0)], [0, 0, 0, 1]];
+  return { matrix: columnMajor(M), x, y, texel: 2 * half / size, depthRange: z1 - z0 };
 }
 
 // the sky's NDC -> world direction matrix (eye at the origin), column-major
@@ -574,7 +614,8 @@ function upload(gl, bitmap, internal, filter, mipmaps = false) {
 // -- the renderer -------------------------------------------------------------------------------
 
 export class Viewer {
-  constructor(canvas, pkg, scene, lapse) {
+  // options: shadows "map" (the default) or "baked"; mapSize, the map's texels a side
+  constructor(canvas, pkg, scene, lapse, options = {}) {
     const gl = canvas.getContext("webgl2", { antialias: false, preserveDrawingBuffer: true, stencil: true });
     if (!gl) throw new Error("this browser has no WebGL 2");
     this.gl = gl;
@@ -589,6 +630,11 @@ export class Viewer {
     this.continuous = pkg.buffers.every((b) => b.times !== null);
     this.soft = pkg.buffers.every((b) => b.soft !== null);
     for (const b of pkg.buffers) this.draws.push(this.upload(b));
+    this.shadows = options.shadows || "map";
+    if (!Object.prototype.hasOwnProperty.call(SHADOW_MODES, this.shadows)) {
+      throw new Error(`shadows=${this.shadows}: one of ${Object.keys(SHADOW_MODES).join(", ")}`);
+    }
+    if (this.shadows !== "baked") this.setupSunMap(pkg, options.mapSize);
     this.skyProgram = program(gl, SKY_VERTEX, SKY_FRAGMENT);
     this.skyVao = gl.createVertexArray();
     gl.bindVertexArray(this.skyVao);
@@ -644,7 +690,100 @@ export class Viewer {
     const idx = b.indices instanceof Uint32Array ? b.indices : new Uint32Array(b.indices);
     gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, idx, gl.STATIC_DRAW);
     gl.bindVertexArray(null);
-    return { vao, count: idx.length, prog, image: b.image };
+    return { vao, count: idx.length, prog, image: b.image, ibo, position: b.position };
+  }
+
+  // the sun's depth map: a depth texture, its framebuffer, a position-only vertex array a
+  // buffer, and the package's box (relative to its origin)
+  setupSunMap(pkg, mapSize) {
+    const gl = this.gl;
+    const most = gl.getParameter(gl.MAX_TEXTURE_SIZE);
+    this.mapSize = Math.min(mapSize || MAP_SIZE, most);
+    const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+    for (const b of pkg.buffers) {
+      const p = b.position;
+      for (let i = 0; i < p.length; i += 3) {
+        for (let k = 0; k < 3; k++) { if (p[i + k] < lo[k]) lo[k] = p[i + k]; if (p[i + k] > hi[k]) hi[k] = p[i + k]; }
+      }
+    }
+    this.box = [lo, hi];
+    this.shadowProgram = program(gl, SHADOW_VERTEX, SHADOW_FRAGMENT);
+    const loc = gl.getAttribLocation(this.shadowProgram, "in_pos");
+    this.shadowDraws = this.draws.map((d) => {
+      const vao = gl.createVertexArray();
+      gl.bindVertexArray(vao);
+      const buf = gl.createBuffer();
+      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+      gl.bufferData(gl.ARRAY_BUFFER, d.position, gl.STATIC_DRAW);
+      gl.enableVertexAttribArray(loc);
+      gl.vertexAttribPointer(loc, 3, gl.FLOAT, false, 0, 0);
+      gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, d.ibo);
+      gl.bindVertexArray(null);
+      return { vao, count: d.count };
+    });
+    this.depth = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, this.depth);
+    gl.texStorage2D(gl.TEXTURE_2D, 1, gl.DEPTH_COMPONENT32F, this.mapSize, this.mapSize);
+    gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+    gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+    gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+    gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+    this.depthFbo = gl.createFramebuffer();
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.depthFbo);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.TEXTURE_2D, this.depth, 0);
+    if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) {
+      throw new Error("this browser cannot draw the sun's depth map (open the page with ?shadows=baked)");
+    }
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    this.mapKey = null;
+  }
+
+  // the map for the sun of `entry`, drawn again when the sun has moved; the framebuffer bound
+  // before is bound again after
+  sunMap(entry) {
+    if (this.shadows === "baked") return;
+    const sun = entry.sun_direction_enu.map(Math.fround);  // as the shader sees it (float32)
+    const key = sun.join(",");
+    if (key === this.mapKey) return;
+    const gl = this.gl, bound = gl.getParameter(gl.FRAMEBUFFER_BINDING);
+    const scissor = gl.isEnabled(gl.SCISSOR_TEST), viewport = gl.getParameter(gl.VIEWPORT);
+    this.frame = lightFrame(sun, this.box[0], this.box[1], this.mapSize);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.depthFbo);
+    gl.disable(gl.SCISSOR_TEST);
+    gl.viewport(0, 0, this.mapSize, this.mapSize);
+    gl.clearDepth(1);
+    gl.clear(gl.DEPTH_BUFFER_BIT);
+    gl.enable(gl.DEPTH_TEST);
+    gl.disable(gl.CULL_FACE);  // both sides: the package is open where cull cut it
+    gl.useProgram(this.shadowProgram);
+    gl.uniformMatrix4fv(gl.getUniformLocation(this.shadowProgram, "light_mvp"), false, this.frame.matrix);
+    for (const d of this.shadowDraws) {
+      gl.bindVertexArray(d.vao);
+      gl.drawElements(gl.TRIANGLES, d.count, gl.UNSIGNED_INT, 0);
+    }
+    gl.bindVertexArray(null);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, bound);
+    gl.viewport(...viewport);
+    if (scissor) gl.enable(gl.SCISSOR_TEST);
+    this.mapKey = key;
+  }
+
+  mapUniforms(prog) {
+    const gl = this.gl, u = (name) => gl.getUniformLocation(prog, name);
+    gl.uniform1i(u("shadows"), SHADOW_MODES[this.shadows]);
+    if (this.shadows === "baked") return;
+    const f = this.frame;
+    gl.activeTexture(gl.TEXTURE3);
+    gl.bindTexture(gl.TEXTURE_2D, this.depth);
+    gl.uniform1i(u("shadow_map"), 3);
+    gl.uniformMatrix4fv(u("light_mvp"), false, f.matrix);
+    gl.uniform3fv(u("light_x"), f.x);
+    gl.uniform3fv(u("light_y"), f.y);
+    gl.uniform1f(u("texel"), f.texel);
+    gl.uniform1f(u("depth_range"), f.depthRange);
+    gl.uniform1f(u("sun_tan"), SUN_TAN);
+    gl.uniform1f(u("max_radius"), MAX_RADIUS);
+    gl.uniform1f(u("trust_baked"), 1);
   }
 
   async loadAtlases() {
@@ -695,6 +834,7 @@ export class Viewer {
   // views: [{window, eye}] side by side, each `size` [w, h], 4 px white gaps (as meshprep render)
   draw(views, size, entry, stops, sky = null) {
     const gl = this.gl, [w, h] = size, gap = 4;
+    this.sunMap(entry);
     const width = views.length * w + (views.length - 1) * gap;
     if (this.canvas.width !== width || this.canvas.height !== h) { this.canvas.width = width; this.canvas.height = h; }
     gl.disable(gl.SCISSOR_TEST);
@@ -734,6 +874,7 @@ export class Viewer {
     for (const prog of [this.plain, this.textured]) {
       gl.useProgram(prog);
       this.uniforms(prog, entry, stops);
+      this.mapUniforms(prog);
       gl.uniformMatrix4fv(gl.getUniformLocation(prog, "mvp"), false, mvp);
     }
     for (const d of this.draws) {
@@ -757,6 +898,7 @@ export class Viewer {
   drawXR(views, entry, stops, sky, panel) {
     const gl = this.gl;
     if (!this.frameProgram) this.setupRoom();
+    this.sunMap(entry);
     gl.disable(gl.SCISSOR_TEST);
     gl.clearColor(WALL[0], WALL[1], WALL[2], 1);
     gl.clearStencil(0);
@@ -882,7 +1024,8 @@ export async function start() {
     if (!lapse.entries || !lapse.entries.length) throw new Error("lapse.json: no entries");
     const pkg = parseGLB(glb);
     const canvas = document.getElementById("view");
-    const viewer = new Viewer(canvas, pkg, scene, lapse);
+    const viewer = new Viewer(canvas, pkg, scene, lapse, { shadows: q.get("shadows") || "map",
+      mapSize: q.has("shadowmap") ? parseInt(q.get("shadowmap"), 10) : undefined });
     await viewer.loadAtlases();
     const cfg = scene.navigator || {};
     const nav = new Navigator(lapse.entries, { period: parseFloat(q.get("period") || cfg.period_s || 30),
