@@ -33,6 +33,8 @@ def main(argv=None):
     ap.add_argument("--size", default="1024x768")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--shadows", default="baked,map,map:2048", help="the modes timed, comma-separated")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="every mode timed this many times, interleaved; the best of each is reported")
     ap.add_argument("--out", default="bench_web.json")
     args = ap.parse_args(argv)
     if len(args.package) != len(args.scene):
@@ -57,7 +59,7 @@ def main(argv=None):
                            check=True)
             server = make_server(site, 0)
             threading.Thread(target=server.serve_forever, daemon=True).start()
-            for mode in args.shadows.split(","):
+            for mode in args.shadows.split(",") * args.repeat:
                 shadows, _, texels = mode.partition(":")
                 query = f"?time=13:00&size={args.size}&shadows={shadows}" + (f"&shadowmap={texels}" if texels else "")
                 context = browser.new_context()  # a fresh cache: the package is fetched, not reused
@@ -80,11 +82,27 @@ def main(argv=None):
             server.server_close()
         browser.close()
     shutil.rmtree(work, ignore_errors=True)
-    Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
+    best = {}  # per package and mode, the best of the repeats (the machine is shared: noise only slows)
+    for r in rows:
+        key = (r["package"], r["shadows"])
+        if key not in best or r["frames_per_second"] > best[key]["frames_per_second"]:
+            best[key] = r
+    modes = args.shadows.split(",")
+    summary = []
+    for package in args.package:
+        base = best[str(package), modes[0]]["frames_per_second"]
+        for mode in modes:
+            b = best[str(package), mode]
+            summary.append({"package": str(package), "shadows": mode, "best_frames_per_second": b["frames_per_second"],
+                            f"over_{modes[0]}": round(b["frames_per_second"] / base, 3), "repeats": args.repeat})
+    Path(args.out).write_text(json.dumps({"runs": rows, "best": summary}, indent=1) + "\n")
     print(f"{'package':40s} {'shadows':>9s} {'triangles':>10s} {'GLB MB':>7s} {'load s':>7s} {'fps':>6s}")
     for r in rows:
         print(f"{r['package'][-40:]:40s} {r['shadows']:>9s} {r['triangles']:10,d} {r['glb_bytes'] / 1e6:7.1f} "
               f"{r['load_seconds']:7.2f} {r['frames_per_second']:6.2f}  ({r['views']} views of {r['size']})")
+    for r in summary:
+        print(f"best of {r['repeats']}: {r['package'][-40:]:40s} {r['shadows']:>9s} {r['best_frames_per_second']:6.2f} "
+              f"frames/s, {r[f'over_{modes[0]}']:.2f}x {modes[0]}")
 
 
 if __name__ == "__main__":

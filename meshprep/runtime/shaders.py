@@ -111,11 +111,14 @@ vec3 irradiance() {{  // the baked light: the sun through its shadow state, and 
 PER_PIXEL_OUT = """
 out float v_bit;           // the baked shadow state (the fallback where the map cannot tell)
 out vec3 v_pos;            // the position, relative to the package's origin [m]
+out vec3 v_map;            // ... in the map's clip space (orthographic: exact when interpolated)
+uniform mat4 light_mvp;
 """
 
 PER_PIXEL_IN = """
 in float v_bit;
 in vec3 v_pos;
+in vec3 v_map;
 """
 
 #: the sun's shadow per pixel (fragment shaders): a depth map drawn from the sun each time it
@@ -135,6 +138,7 @@ uniform float texel;          // one texel [m]
 uniform float depth_range;    // far - near [m]
 uniform float sun_tan;        // tan of the sun's angular radius
 uniform float max_radius;     // the widest filter [texels]
+uniform float map_size;       // texels a side
 uniform float trust_baked;    // 1: a face shadowed at every corner by the bake stays shadowed
 
 vec2 vogel(int i, float n) {{  // the i-th of n points spread evenly over the unit disc
@@ -143,11 +147,10 @@ vec2 vogel(int i, float n) {{  // the i-th of n points spread evenly over the un
     return r * vec2(cos(a), sin(a));
 }}
 
-float sun_share(vec3 pos, float baked) {{  // the share of the sun's disc seen at this pixel
+float sun_share(vec3 pos, vec3 q, float baked) {{  // the share of the sun's disc seen at this pixel
     // the receiver's plane in the map's frame (its geometric normal, from the pixel's neighbours,
     // taken before any branch): the depth a sample offset by (x, y) texels would have on it
     vec3 ng = cross(dFdx(pos), dFdy(pos));
-    vec4 q = light_mvp * vec4(pos, 1.0);
     vec2 uv = q.xy * 0.5 + 0.5;
     float d = q.z * 0.5 + 0.5;
     if (uv.x <= 0.0 || uv.x >= 1.0 || uv.y <= 0.0 || uv.y >= 1.0 || d <= 0.0 || d >= 1.0) return baked;
@@ -159,17 +162,25 @@ float sun_share(vec3 pos, float baked) {{  // the share of the sun's disc seen a
     if (slope > 8.0) g *= 8.0 / slope;
     vec2 gd = g * texel / depth_range;            // depth per texel of offset, in the map's units
     float bias = texel * (0.5 + 0.75 * min(slope, 8.0)) / depth_range + 2e-6;
-    vec2 size = vec2(textureSize(shadow_map, 0));
+    vec2 size = vec2(map_size);
     vec2 at = uv * size;                            // in texels
     // blockers: within the widest penumbra a blocker at the near plane would make
     float rs = clamp(d * depth_range * sun_tan / texel, 1.0, max_radius);
     float sum = 0.0, count = 0.0;
-    for (int i = 0; i < 17; ++i) {{
-        vec2 o = i == 16 ? vec2(0.0) : rs * vogel(i, 16.0);
+    // first the centre and four points at the search radius: where all five agree the pixel is in
+    // full sun or in the umbra (no filter to run: most pixels), else the full search
+    for (int i = 0; i < 5; ++i) {{
+        vec2 o = i == 0 ? vec2(0.0) : rs * vec2(i == 1 ? 1.0 : i == 2 ? -1.0 : 0.0, i == 3 ? 1.0 : i == 4 ? -1.0 : 0.0);
         float z = texelFetch(shadow_map, ivec2(floor(at + o)), 0).r;
         if (z < d + dot(gd, o) - bias) {{ sum += z; count += 1.0; }}
     }}
     if (count == 0.0) return 1.0;
+    if (count == 5.0) return 0.0;
+    for (int i = 0; i < 16; ++i) {{
+        vec2 o = rs * vogel(i, 16.0);
+        float z = texelFetch(shadow_map, ivec2(floor(at + o)), 0).r;
+        if (z < d + dot(gd, o) - bias) {{ sum += z; count += 1.0; }}
+    }}
     // the penumbra's radius at the blockers' mean distance, then the share of lit samples
     float r = clamp((d - sum / count) * depth_range * sun_tan / texel, 0.7, max_radius);
     float lit = 0.0;
@@ -197,6 +208,7 @@ void main() {
     v_rest = rest;
     v_bit = bit;
     v_pos = in_pos;
+    v_map = (light_mvp * vec4(in_pos, 1.0)).xyz;
 }
 """
 
@@ -209,7 +221,8 @@ out vec4 colour;
 """ + SRGB + SUN_MAP + """
 void main() {
     if (shadows == 0) { colour = vec4(v_colour, 1.0); return; }
-    float share = sun_share(v_pos, v_bit);
+    // no map read where the sun adds nothing (a face turned from it, the sun down)
+    float share = shadows == 1 && max(v_sun.r, max(v_sun.g, v_sun.b)) <= 0.0 ? 0.0 : sun_share(v_pos, v_map, v_bit);
     if (shadows == 2) { colour = vec4(vec3(share), 1.0); return; }
     colour = vec4(srgb(clamp(v_rest + share * v_sun, 0.0, 1.0)), 1.0);
 }
@@ -236,6 +249,7 @@ void main() {
     v_uv = in_uv;
     v_bit = bit;
     v_pos = in_pos;
+    v_map = (light_mvp * vec4(in_pos, 1.0)).xyz;
 }
 """
 
@@ -252,7 +266,7 @@ out vec4 colour;
 void main() {
     vec3 light = v_light;
     if (shadows != 0) {
-        float share = sun_share(v_pos, v_bit);
+        float share = shadows == 1 && max(v_sun.r, max(v_sun.g, v_sun.b)) <= 0.0 ? 0.0 : sun_share(v_pos, v_map, v_bit);
         if (shadows == 2) { colour = vec4(vec3(share), 1.0); return; }
         light = v_rest + share * v_sun;
     }

@@ -121,6 +121,7 @@ class SunMap:
         prog["depth_range"].value = float(f["depth_range"])
         prog["sun_tan"].value = SUN_TAN
         prog["max_radius"].value = MAX_RADIUS
+        prog["map_size"].value = float(self.size)
         prog["trust_baked"].value = 1.0 if trust_baked else 0.0
 
     def release(self):

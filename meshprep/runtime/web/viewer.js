@@ -783,6 +783,7 @@ export class Viewer {
     gl.uniform1f(u("depth_range"), f.depthRange);
     gl.uniform1f(u("sun_tan"), SUN_TAN);
     gl.uniform1f(u("max_radius"), MAX_RADIUS);
+    gl.uniform1f(u("map_size"), this.mapSize);
     gl.uniform1f(u("trust_baked"), 1);
   }
 
