@@ -10,11 +10,15 @@ the browser's GPU process started) and the time per frame over
 ``--frames`` frames, each finished by the GPU (a pixel read back), both windows side by side —
 once per ``--shadows`` mode, side by side in one browser: ``baked`` (the bake's bits per vertex,
 the seed's), ``map`` (the sun's map per pixel, the default; drawn again every frame, since every
-timed frame is another entry's sun), ``map:2048`` (a map of 2048 texels a side).
+timed frame is another entry's sun), ``map:2048`` (a map of 2048 texels a side). With
+``--baseline REV`` the site as the project at git revision REV wrote it (its viewer and
+shaders, from a temporary worktree) is timed beside them, as mode ``REV``: today's against
+before, in one run.
 """
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -22,6 +26,7 @@ import tempfile
 import threading
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parents[1]
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run"]
 
@@ -33,6 +38,7 @@ def main(argv=None):
     ap.add_argument("--size", default="1024x768")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--shadows", default="baked,map,map:2048", help="the modes timed, comma-separated")
+    ap.add_argument("--baseline", default=None, help="a git revision whose site is timed beside the modes")
     ap.add_argument("--repeat", type=int, default=3,
                     help="every mode timed this many times, interleaved; the best of each is reported")
     ap.add_argument("--out", default="bench_web.json")
@@ -57,11 +63,25 @@ def main(argv=None):
             site = work / f"site{k}"
             subprocess.run([sys.executable, "-m", "meshprep", "-q", "web", package, "--scene", scene, "-o", str(site)],
                            check=True)
-            server = make_server(site, 0)
-            threading.Thread(target=server.serve_forever, daemon=True).start()
-            for mode in args.shadows.split(",") * args.repeat:
+            servers = {None: make_server(site, 0)}
+            if args.baseline:  # the same package as the project at that revision writes its site
+                old = work / f"old{k}"
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(old), args.baseline],
+                               check=True)
+                try:
+                    subprocess.run([sys.executable, "-m", "meshprep", "-q", "web", package, "--scene", scene, "-o",
+                                    str(work / f"oldsite{k}")], check=True, cwd=old,
+                                   env={**os.environ, "PYTHONPATH": str(old)})
+                finally:
+                    subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(old)], check=True)
+                servers[args.baseline] = make_server(work / f"oldsite{k}", 0)
+            for server in servers.values():
+                threading.Thread(target=server.serve_forever, daemon=True).start()
+            for mode in (args.shadows.split(",") + ([args.baseline] if args.baseline else [])) * args.repeat:
                 shadows, _, texels = mode.partition(":")
-                query = f"?time=13:00&size={args.size}&shadows={shadows}" + (f"&shadowmap={texels}" if texels else "")
+                server = servers[args.baseline if mode == args.baseline else None]
+                query = (f"?time=13:00&size={args.size}" + ("" if mode == args.baseline else f"&shadows={shadows}")
+                         + (f"&shadowmap={texels}" if texels else ""))
                 context = browser.new_context()  # a fresh cache: the package is fetched, not reused
                 page = context.new_page()
                 page.goto(f"http://127.0.0.1:{server.server_address[1]}/index.html{query}")
@@ -78,8 +98,9 @@ def main(argv=None):
                              "size": args.size,
                              "renderer": "headless Chromium, WebGL 2 on SwiftShader (software, the CPU)"})
                 context.close()
-            server.shutdown()
-            server.server_close()
+            for server in servers.values():
+                server.shutdown()
+                server.server_close()
         browser.close()
     shutil.rmtree(work, ignore_errors=True)
     best = {}  # per package and mode, the best of the repeats (the machine is shared: noise only slows)
@@ -87,7 +108,7 @@ def main(argv=None):
         key = (r["package"], r["shadows"])
         if key not in best or r["frames_per_second"] > best[key]["frames_per_second"]:
             best[key] = r
-    modes = args.shadows.split(",")
+    modes = args.shadows.split(",") + ([args.baseline] if args.baseline else [])
     summary = []
     for package in args.package:
         base = best[str(package), modes[0]]["frames_per_second"]

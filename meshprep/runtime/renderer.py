@@ -241,11 +241,12 @@ class Renderer:
         self.package = package
         self.size = tuple(int(x) for x in size)
         self.ctx = moderngl.create_standalone_context(backend="egl")
-        self.prog = self.ctx.program(vertex_shader=shader("vertex"), fragment_shader=shader("fragment"))
+        mode = "_map" if shadows == "map" else ""  # the map's programs, or the seed's (per vertex)
+        self.prog = self.ctx.program(vertex_shader=shader("vertex" + mode), fragment_shader=shader("fragment" + mode))
         self.textured = None
         if any(b.get("texture") is not None for b in package.buffers):
-            self.textured = self.ctx.program(vertex_shader=shader("textured_vertex"),
-                                             fragment_shader=shader("textured_fragment"))
+            self.textured = self.ctx.program(vertex_shader=shader("textured_vertex" + mode),
+                                             fragment_shader=shader("textured_fragment" + mode))
         atlases = {}
         self.sky = self.ctx.program(vertex_shader=shader("sky_vertex"), fragment_shader=shader("sky_fragment"))
         lo = np.min([b["position"].min(axis=0) for b in package.buffers], axis=0).astype(np.float64)
@@ -332,10 +333,9 @@ class Renderer:
         prog["soft"].value = 1.0 if self.soft else 0.0
         w = c.bounce_weights if c.bounce_weights is not None else np.zeros(4)
         prog["bounce_w"].value = tuple(float(x) for x in w)
-        if "shadows" in prog:  # the drawing programs (not the vertex capture)
+        if "shadows" in prog:  # the map's drawing programs
             prog["shadows"].value = self._mode
-            if self.sun_map is not None:
-                self.sun_map.uniforms(prog, 2, self.trust_baked)
+            self.sun_map.uniforms(prog, 2, self.trust_baked)
 
     def vertex_colours(self, c, dialect="330"):
         """The vertex shader's output colour for every vertex (transform feedback), buffer

@@ -107,33 +107,33 @@ vec3 irradiance() {{  // the baked light: the sun through its shadow state, and 
 }}
 """
 
-#: what the vertex shaders hand the fragment shaders for the sun's shadow per pixel
+#: what the map programs' vertex shaders hand their fragment shaders (the baked programs hand
+#: on the display colour alone: the seed's shader, as few varyings as it had)
 PER_PIXEL_OUT = """
+out vec3 v_sun;            // the exposed direct sun where unshadowed (linear; times the albedo untextured)
+out vec3 v_rest;           // the exposed rest of the light (linear; likewise)
 out float v_bit;           // the baked shadow state (the fallback where the map cannot tell)
-out vec3 v_pos;            // the position, relative to the package's origin [m]
-out vec3 v_map;            // ... in the map's clip space (orthographic: exact when interpolated)
-uniform mat4 light_mvp;
+out vec3 v_map;            // the position in the map's clip space (orthographic: exact when interpolated)
+uniform mat4 light_mvp;    // origin-relative position -> the map's clip space
 """
 
 PER_PIXEL_IN = """
+in vec3 v_sun;
+in vec3 v_rest;
 in float v_bit;
-in vec3 v_pos;
 in vec3 v_map;
 """
 
 #: the sun's shadow per pixel (fragment shaders): a depth map drawn from the sun each time it
 #: moves (orthographic, over the package's box), read with percentage-closer soft shadows — a
 #: blocker search, then a filter as wide as the sun's disc makes the penumbra at the blockers'
-#: distance —, each sample compared against the receiver's own plane (no acne, no peter-panning).
-#: Where the pixel lies outside the map, or the baked state says every corner of its face is in
-#: shadow (a caster the package does not hold: cull removed it), the baked state stands.
+#: distance —, each sample compared against the receiver's own plane in the map (its depth's
+#: gradient over the map, from the pixel's screen derivatives: no acne, no light leaking under
+#: thin casters). Where the pixel lies outside the map, or the baked state says every corner of
+#: its face is in shadow (a caster the package does not hold: cull removed it), the baked state.
 SUN_MAP = f"""
-uniform vec3 sun_dir;         // toward the sun (unit)
-uniform int shadows;          // 0: the baked state per vertex (the seed's); 1: the map per pixel; 2: show its share
+uniform int shadows;          // 1: the map's share shades the sun; 2: the share is shown (grey)
 uniform highp sampler2D shadow_map;  // depth from the sun, 0 at the near plane, 1 at the far
-uniform mat4 light_mvp;       // origin-relative position -> the map's clip space
-uniform vec3 light_x;         // the map's axes (unit, world): x, y; its depth runs away from the sun
-uniform vec3 light_y;
 uniform float texel;          // one texel [m]
 uniform float depth_range;    // far - near [m]
 uniform float sun_tan;        // tan of the sun's angular radius
@@ -147,23 +147,21 @@ vec2 vogel(int i, float n) {{  // the i-th of n points spread evenly over the un
     return r * vec2(cos(a), sin(a));
 }}
 
-float sun_share(vec3 pos, vec3 q, float baked) {{  // the share of the sun's disc seen at this pixel
-    // the receiver's plane in the map's frame (its geometric normal, from the pixel's neighbours,
-    // taken before any branch): the depth a sample offset by (x, y) texels would have on it
-    vec3 ng = cross(dFdx(pos), dFdy(pos));
-    vec2 uv = q.xy * 0.5 + 0.5;
-    float d = q.z * 0.5 + 0.5;
-    if (uv.x <= 0.0 || uv.x >= 1.0 || uv.y <= 0.0 || uv.y >= 1.0 || d <= 0.0 || d >= 1.0) return baked;
+float sun_share(vec3 q, float baked) {{  // the share of the sun's disc seen at this pixel
+    vec2 at = (q.xy * 0.5 + 0.5) * map_size;       // the map's texel coordinates
+    float d = q.z * 0.5 + 0.5;                      // the receiver's depth
+    // the receiver's plane: the depth's change per texel across the map, from the screen
+    // derivatives of (at, d) (taken before any branch)
+    vec2 ax = dFdx(at), ay = dFdy(at);
+    vec2 dd = vec2(dFdx(d), dFdy(d));
+    float det = ax.x * ay.y - ay.x * ax.y;
+    vec2 gd = abs(det) > 1e-12 ? vec2(dd.x * ay.y - dd.y * ax.y, dd.y * ax.x - dd.x * ay.x) / det : vec2(0.0);
+    float most = 8.0 * texel / depth_range;          // a slope of 8 at most (the sun within 7 deg of the face)
+    float slope = length(gd);
+    if (slope > most) gd *= most / slope;
+    if (at.x <= 0.0 || at.x >= map_size || at.y <= 0.0 || at.y >= map_size || d <= 0.0 || d >= 1.0) return baked;
     if (trust_baked > 0.0 && baked <= 0.0) return 0.0;
-    float nz = -dot(ng, sun_dir);
-    vec2 g = vec2(0.0);
-    if (abs(nz) > 1e-6 * length(ng)) g = -vec2(dot(ng, light_x), dot(ng, light_y)) / nz;
-    float slope = length(g);
-    if (slope > 8.0) g *= 8.0 / slope;
-    vec2 gd = g * texel / depth_range;            // depth per texel of offset, in the map's units
-    float bias = texel * (0.5 + 0.75 * min(slope, 8.0)) / depth_range + 2e-6;
-    vec2 size = vec2(map_size);
-    vec2 at = uv * size;                            // in texels
+    float bias = 0.5 * texel / depth_range + 0.75 * min(slope, most) + 2e-6;
     // blockers: within the widest penumbra a blocker at the near plane would make
     float rs = clamp(d * depth_range * sun_tan / texel, 1.0, max_radius);
     float sum = 0.0, count = 0.0;
@@ -191,40 +189,42 @@ float sun_share(vec3 pos, vec3 q, float baked) {{  // the share of the sun's dis
     }}
     return lit / 32.0;
 }}
+
+float pixel_share() {{  // no map read where the sun adds nothing (a face turned from it, the sun down)
+    return shadows == 1 && max(v_sun.r, max(v_sun.g, v_sun.b)) <= 0.0 ? 0.0 : sun_share(v_map, v_bit);
+}}
 """
 
 _VERTEX_MAIN = """
-out vec3 v_colour;         // the baked light's display colour (the seed's shader)
-out vec3 v_sun;            // the exposed direct sun where unshadowed, times the albedo (linear)
-out vec3 v_rest;           // the exposed rest of the light, times the albedo (linear)
-""" + PER_PIXEL_OUT + """
+out vec3 v_colour;
 void main() {
     gl_Position = mvp * vec4(in_pos, 1.0);
-    float bit = sun_state();
-    vec3 sun = scale * in_albedo * sun_light();
-    vec3 rest = scale * in_albedo * sky_light();
-    v_colour = srgb(clamp(bit * sun + rest, 0.0, 1.0));
-    v_sun = sun;
-    v_rest = rest;
-    v_bit = bit;
-    v_pos = in_pos;
-    v_map = (light_mvp * vec4(in_pos, 1.0)).xyz;
+    v_colour = srgb(clamp(scale * in_albedo * irradiance(), 0.0, 1.0));
 }
 """
 
 _FRAGMENT = """
 in vec3 v_colour;
-in vec3 v_sun;
-in vec3 v_rest;
-""" + PER_PIXEL_IN + """
+out vec4 colour;
+void main() { colour = vec4(v_colour, 1.0); }
+"""
+
+_VERTEX_MAP_MAIN = PER_PIXEL_OUT + """
+void main() {
+    gl_Position = mvp * vec4(in_pos, 1.0);
+    v_sun = scale * in_albedo * sun_light();
+    v_rest = scale * in_albedo * sky_light();
+    v_bit = sun_state();
+    v_map = (light_mvp * vec4(in_pos, 1.0)).xyz;
+}
+"""
+
+_FRAGMENT_MAP = PER_PIXEL_IN + """
 out vec4 colour;
 """ + SRGB + SUN_MAP + """
 void main() {
-    if (shadows == 0) { colour = vec4(v_colour, 1.0); return; }
-    // no map read where the sun adds nothing (a face turned from it, the sun down)
-    float share = shadows == 1 && max(v_sun.r, max(v_sun.g, v_sun.b)) <= 0.0 ? 0.0 : sun_share(v_pos, v_map, v_bit);
-    if (shadows == 2) { colour = vec4(vec3(share), 1.0); return; }
-    colour = vec4(srgb(clamp(v_rest + share * v_sun, 0.0, 1.0)), 1.0);
+    float share = pixel_share();
+    colour = shadows == 2 ? vec4(vec3(share), 1.0) : vec4(srgb(clamp(v_rest + share * v_sun, 0.0, 1.0)), 1.0);
 }
 """
 
@@ -233,44 +233,50 @@ void main() {
 # then filtered bilinearly) and the base-colour factor, clamps and encodes, as the seed's did.
 _TEXTURED_VERTEX_MAIN = """
 in vec2 in_uv;
-out vec3 v_light;          // the exposed baked light (linear)
-out vec3 v_sun;            // the exposed direct sun where unshadowed (linear)
-out vec3 v_rest;           // the exposed rest of the light (linear)
+out vec3 v_light;
+out vec2 v_uv;
+void main() {
+    gl_Position = mvp * vec4(in_pos, 1.0);
+    v_light = scale * irradiance();
+    v_uv = in_uv;
+}
+"""
+
+_ATLAS = """
+uniform sampler2D atlas;   // sRGB8: texels decoded to linear before filtering
+uniform vec3 factor;       // the material's base-colour factor (linear)
+in vec2 v_uv;
+out vec4 colour;
+"""
+
+_TEXTURED_FRAGMENT = """
+in vec3 v_light;
+""" + _ATLAS + SRGB + """
+void main() {
+    vec3 x = clamp(v_light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
+    colour = vec4(srgb(x), 1.0);
+}
+"""
+
+_TEXTURED_VERTEX_MAP_MAIN = """
+in vec2 in_uv;
 out vec2 v_uv;
 """ + PER_PIXEL_OUT + """
 void main() {
     gl_Position = mvp * vec4(in_pos, 1.0);
-    float bit = sun_state();
-    vec3 sun = scale * sun_light();
-    vec3 rest = scale * sky_light();
-    v_light = bit * sun + rest;
-    v_sun = sun;
-    v_rest = rest;
-    v_uv = in_uv;
-    v_bit = bit;
-    v_pos = in_pos;
+    v_sun = scale * sun_light();
+    v_rest = scale * sky_light();
+    v_bit = sun_state();
     v_map = (light_mvp * vec4(in_pos, 1.0)).xyz;
+    v_uv = in_uv;
 }
 """
 
-_TEXTURED_FRAGMENT = """
-uniform sampler2D atlas;   // sRGB8: texels decoded to linear before filtering
-uniform vec3 factor;       // the material's base-colour factor (linear)
-in vec3 v_light;
-in vec3 v_sun;
-in vec3 v_rest;
-in vec2 v_uv;
-""" + PER_PIXEL_IN + """
-out vec4 colour;
-""" + SRGB + SUN_MAP + """
+_TEXTURED_FRAGMENT_MAP = PER_PIXEL_IN + _ATLAS + SRGB + SUN_MAP + """
 void main() {
-    vec3 light = v_light;
-    if (shadows != 0) {
-        float share = shadows == 1 && max(v_sun.r, max(v_sun.g, v_sun.b)) <= 0.0 ? 0.0 : sun_share(v_pos, v_map, v_bit);
-        if (shadows == 2) { colour = vec4(vec3(share), 1.0); return; }
-        light = v_rest + share * v_sun;
-    }
-    vec3 x = clamp(light * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
+    float share = pixel_share();
+    if (shadows == 2) { colour = vec4(vec3(share), 1.0); return; }
+    vec3 x = clamp((v_rest + share * v_sun) * texture(atlas, v_uv).rgb * factor, 0.0, 1.0);
     colour = vec4(srgb(x), 1.0);
 }
 """
@@ -364,8 +370,9 @@ void main() { colour = vec4(texture(image, uv).rgb, 1.0); }
 """
 
 #: the shaders by name
-NAMES = ("vertex", "fragment", "textured_vertex", "textured_fragment", "sky_vertex", "sky_fragment", "frame_vertex",
-         "frame_fragment", "panel_vertex", "panel_fragment", "shadow_vertex", "shadow_fragment")
+NAMES = ("vertex", "fragment", "textured_vertex", "textured_fragment", "vertex_map", "fragment_map",
+         "textured_vertex_map", "textured_fragment_map", "sky_vertex", "sky_fragment", "frame_vertex", "frame_fragment",
+         "panel_vertex", "panel_fragment", "shadow_vertex", "shadow_fragment")
 
 
 def shader(name, dialect="330"):
@@ -377,6 +384,10 @@ def shader(name, dialect="330"):
         "fragment": _FRAGMENT,
         "textured_vertex": SRGB + LIGHT + _TEXTURED_VERTEX_MAIN,
         "textured_fragment": _TEXTURED_FRAGMENT,
+        "vertex_map": SRGB + LIGHT + _VERTEX_MAP_MAIN,
+        "fragment_map": _FRAGMENT_MAP,
+        "textured_vertex_map": SRGB + LIGHT + _TEXTURED_VERTEX_MAP_MAIN,
+        "textured_fragment_map": _TEXTURED_FRAGMENT_MAP,
         "sky_vertex": _SKY_VERTEX,
         "sky_fragment": SRGB + _SKY_SAMPLE[dialect] + _SKY_FRAGMENT_MAIN,
         "frame_vertex": _FRAME_VERTEX,

@@ -115,8 +115,6 @@ class SunMap:
         self.depth.use(unit)
         prog["shadow_map"].value = unit
         prog["light_mvp"].write(f["matrix"].T.astype("f4").tobytes())
-        prog["light_x"].value = tuple(float(v) for v in f["x"])
-        prog["light_y"].value = tuple(float(v) for v in f["y"])
         prog["texel"].value = float(f["texel"])
         prog["depth_range"].value = float(f["depth_range"])
         prog["sun_tan"].value = SUN_TAN
@@ -143,12 +141,14 @@ def disc_directions(sun_direction, k):
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def reference_share(package, sun_direction, window, eye, size, samples=64, threads=None):
+def reference_share(package, sun_direction, window, eye, size, samples=64, threads=None, casters=None):
     """The CPU reference of the runtimes' per-pixel sun share: (H, W) float64 — at each pixel
     the model's surface point seen from ``eye`` through ``window`` (rasterised: the package's
     own triangles, back faces culled), the share of ``samples`` rays toward points of the sun's
-    disc that no face of the package stops (Embree, robust), NaN where no face is drawn; and
-    (H, W) float64 n·l of the pixel's face (its geometric normal), NaN where none."""
+    disc that no face of the package stops (Embree, robust) — or no face of ``casters`` (a list
+    of :class:`~meshprep.core.mesh.Mesh`: the whole model, as the bake's rays saw it) —, NaN
+    where no face is drawn; and (H, W) float64 n·l of the pixel's face (its geometric normal),
+    NaN where none."""
     from meshprep.core.mesh import Mesh
     from meshprep.core.rays import EmbreeRays
     from meshprep.runtime.raster import _face_ids, render_vertex_values
@@ -174,7 +174,7 @@ def reference_share(package, sun_direction, window, eye, size, samples=64, threa
     scale = max(1.0, float(np.abs(V).max()))
     p += n * (2e-6 * scale + 1e-4)
     dirs = disc_directions(s, samples)
-    rays = EmbreeRays([Mesh(V, F)], threads=threads)
+    rays = EmbreeRays([Mesh(V, F)] if casters is None else list(casters), threads=threads)
     try:
         o = np.repeat(p, samples, axis=0)
         d = np.tile(dirs, (len(p), 1))

@@ -38,7 +38,7 @@
 import {
   BITS_PER_FLOAT, CODE_RANGE, VERTEX, FRAGMENT, TEXTURED_VERTEX, TEXTURED_FRAGMENT, SKY_VERTEX, SKY_FRAGMENT,
   FRAME_VERTEX, FRAME_FRAGMENT, PANEL_VERTEX, PANEL_FRAGMENT, SHADOW_VERTEX, SHADOW_FRAGMENT, MAP_SIZE, SUN_TAN,
-  MAX_RADIUS, SHADOW_MODES,
+  MAX_RADIUS, SHADOW_MODES, VERTEX_MAP, FRAGMENT_MAP, TEXTURED_VERTEX_MAP, TEXTURED_FRAGMENT_MAP,
 } from "./shaders.js";
 
 // the parts of a step a change is placed in: the largest power of two S with steps * S < 4096
@@ -623,17 +623,19 @@ export class Viewer {
     this.scene = scene;
     this.lapse = lapse;
     this.origin = pkg.origin;
-    this.plain = program(gl, VERTEX, FRAGMENT);
-    this.textured = program(gl, TEXTURED_VERTEX, TEXTURED_FRAGMENT);
+    this.shadows = options.shadows || "map";
+    if (!Object.prototype.hasOwnProperty.call(SHADOW_MODES, this.shadows)) {
+      throw new Error(`shadows=${this.shadows}: one of ${Object.keys(SHADOW_MODES).join(", ")}`);
+    }
+    // the map's programs, or the seed's (the light per vertex, as few varyings as it had)
+    const map = this.shadows !== "baked";
+    this.plain = map ? program(gl, VERTEX_MAP, FRAGMENT_MAP) : program(gl, VERTEX, FRAGMENT);
+    this.textured = map ? program(gl, TEXTURED_VERTEX_MAP, TEXTURED_FRAGMENT_MAP) : program(gl, TEXTURED_VERTEX, TEXTURED_FRAGMENT);
     this.draws = [];
     this.atlases = new Map();
     this.continuous = pkg.buffers.every((b) => b.times !== null);
     this.soft = pkg.buffers.every((b) => b.soft !== null);
     for (const b of pkg.buffers) this.draws.push(this.upload(b));
-    this.shadows = options.shadows || "map";
-    if (!Object.prototype.hasOwnProperty.call(SHADOW_MODES, this.shadows)) {
-      throw new Error(`shadows=${this.shadows}: one of ${Object.keys(SHADOW_MODES).join(", ")}`);
-    }
     if (this.shadows !== "baked") this.setupSunMap(pkg, options.mapSize);
     this.skyProgram = program(gl, SKY_VERTEX, SKY_FRAGMENT);
     this.skyVao = gl.createVertexArray();
@@ -769,16 +771,14 @@ export class Viewer {
   }
 
   mapUniforms(prog) {
+    if (this.shadows === "baked") return;
     const gl = this.gl, u = (name) => gl.getUniformLocation(prog, name);
     gl.uniform1i(u("shadows"), SHADOW_MODES[this.shadows]);
-    if (this.shadows === "baked") return;
     const f = this.frame;
     gl.activeTexture(gl.TEXTURE3);
     gl.bindTexture(gl.TEXTURE_2D, this.depth);
     gl.uniform1i(u("shadow_map"), 3);
     gl.uniformMatrix4fv(u("light_mvp"), false, f.matrix);
-    gl.uniform3fv(u("light_x"), f.x);
-    gl.uniform3fv(u("light_y"), f.y);
     gl.uniform1f(u("texel"), f.texel);
     gl.uniform1f(u("depth_range"), f.depthRange);
     gl.uniform1f(u("sun_tan"), SUN_TAN);
