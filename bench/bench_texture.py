@@ -117,7 +117,7 @@ def glsl_vs_cpu(scene, run, picture=None):
                     continue
                 bufs = [dict(b, texture=None, albedo=np.full_like(b["albedo"], 0.5) if variant == "grey" else b["albedo"])
                         for b in pkg.buffers]
-                rv = Renderer(BakedPackage(bufs, pkg.lapse, pkg.folder), (1024, 768))
+                rv = Renderer(BakedPackage(bufs, pkg.lapse, pkg.folder), (1024, 768), shadows="baked")
                 views.append(rv.frame(scene.windows[0], scene.room.center, c))
                 rv.release()
             gap = np.full((768, 8, 3), 255, np.uint8)

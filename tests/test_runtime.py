@@ -137,7 +137,7 @@ def package(tmp_path, rng):
 def test_glsl_vertex_shader_equals_the_numpy_evaluator(package):
     pkg = BakedPackage.load(package)
     A = pkg.concatenated()
-    r = Renderer(pkg, (64, 48))
+    r = Renderer(pkg, (64, 48), shadows="baked")  # the vertex shader alone: no map to draw
     try:
         for e in pkg.lapse["entries"]:
             for stops in (None, -3.0):

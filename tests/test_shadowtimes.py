@@ -220,7 +220,7 @@ def test_numpy_compiled_and_glsl_agree_between_steps(baked, rng):
                          "albedo": A["albedo"], "mask": A["mask"], "transfer": t12, "texture": None,
                          "times": A["times"]}], b["lapse"], ".")
     assert pkg.continuous
-    r = Renderer(pkg, (32, 24))
+    r = Renderer(pkg, (32, 24), shadows="baked")  # the vertex shader alone: no map to draw
     try:
         for p in (3.0, 7.3, 12.77, 20.5, 33.1, 40.9):
             c = pkg.constants(p, stops=-3.0)

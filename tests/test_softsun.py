@@ -130,7 +130,7 @@ def test_the_runtimes_decode_the_share(rng):
                          "normal": A["normal"], "albedo": A["albedo"], "mask": A["mask"], "transfer": t12,
                          "texture": None, "times": None, "soft": A["soft"]}], lapse, ".")
     assert pkg.soft and not pkg.continuous
-    r = Renderer(pkg, (32, 24))
+    r = Renderer(pkg, (32, 24), shadows="baked")  # the vertex shader alone: no map to draw
     try:
         for k in (0, 9, 30, 47):
             c = step_constants(lapse["entries"][k], stops=-3.0)
@@ -155,7 +155,7 @@ def test_the_runtimes_decode_the_share(rng):
     times, _ = st.pack(n, v, t, part, st.subdivisions(24))
     pkg.buffers[0]["times"] = times
     assert pkg.continuous
-    r = Renderer(pkg, (32, 24))
+    r = Renderer(pkg, (32, 24), shadows="baked")  # the vertex shader alone: no map to draw
     try:
         for p in (5.5, 17.2, 30.9):
             c = pkg.constants(p, stops=-3.0)

@@ -99,7 +99,7 @@ def test_the_runtimes_add_the_bounced_sunlight(rng):
                          "normal": A["normal"], "albedo": A["albedo"], "mask": A["mask"], "transfer": t12,
                          "texture": None, "times": None, "soft": None, "bounce": A["bounce"]}], lapse, ".")
     assert pkg.bounced_sun
-    r = Renderer(pkg, (32, 24))
+    r = Renderer(pkg, (32, 24), shadows="baked")  # the vertex shader alone: no map to draw
     try:
         for p in (4.0, 17.5, 31.0):
             c = pkg.constants(p, stops=-4.0)

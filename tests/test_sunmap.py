@@ -147,6 +147,16 @@ def test_the_runtimes_penumbra_is_the_suns_disc(edge):
         assert bad_mean >= 0.04 or bad_worst >= 0.10, (wrong, bad_mean, bad_worst)
 
 
+def test_a_sun_grazing_the_ground_does_not_shadow_it(edge):
+    """The sun 5 deg above the horizon on the far side of the roof (its shadow falls away from
+    the view): the ground is lit at every pixel — each sample compared with the receiver's own
+    plane, steep as the sun makes it (11:1, not clamped to 8:1, which left 9 % in shadow). Below
+    4 deg the share falls (0.72 at 3 deg, where the sun gives the ground 5 % of its light)."""
+    pkg, r = edge
+    share = r.sun_share(WINDOW, EYE, sun(5.0, 180.0), SIZE)
+    assert np.isfinite(share).all() and share.min() >= 0.98, (share.min(), share.mean())
+
+
 def small_views(small_scene, small_run):
     from meshprep.formats.manifest import load_scene
     from meshprep.runtime.renderer import BakedPackage
@@ -165,7 +175,7 @@ def share_error(gl, ref, ndl):
 
 
 def test_the_renderer_holds_the_cpu_reference_on_the_small_scene(small_scene, small_run):
-    """The small temple at three times through both windows: the map's share against rays a
+    """The small temple at two times through both windows: the map's share against rays a
     pixel (64 toward the disc, through the package's own faces): the sun's light off by under
     0.4 % on average, under 1.2 % of the pixels off by more than a quarter (at shadow edges and
     grazing faces); the sun 2 deg off fails the same bounds."""
@@ -261,9 +271,9 @@ def test_render_draws_the_map_by_default_and_the_bits_when_asked(small_scene, sm
     folder, _ = small_scene
     out = {}
     for mode in ("map", "baked", None):
-        args = [sys.executable, "-m", "meshprep", "render", str(small_run / "bake"), "--scene", str(folder / "scene.toml"),
-                "--time", "16:00", "--size", "320x240", "-o", str(tmp_path / f"{mode}.png"), "--report",
-                str(tmp_path / f"{mode}.json")] + (["--shadows", mode] if mode else [])
+        args = [sys.executable, "-m", "meshprep", "render", str(small_run / "bake"), "--scene",
+                str(folder / "scene.toml"), "--time", "16:00", "--size", "320x240", "-o", str(tmp_path / f"{mode}.png"),
+                "--report", str(tmp_path / f"{mode}.json")] + (["--shadows", mode] if mode else [])
         r = subprocess.run(args, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stderr
         assert json.loads((tmp_path / f"{mode}.json").read_text())["shadows"] == (mode or "map")
@@ -272,6 +282,7 @@ def test_render_draws_the_map_by_default_and_the_bits_when_asked(small_scene, sm
     d = np.abs(out["map"] - out["baked"]).max(axis=2)
     assert (d <= 2).mean() > 0.8 and (d > 16).sum() > 50, ((d <= 2).mean(), (d > 16).sum())
     r = subprocess.run([sys.executable, "-m", "meshprep", "render", str(small_run / "bake"), "--time", "16:00",
-                        "--shadows", "soft", "-o", str(tmp_path / "x.png")], capture_output=True, text=True, timeout=600)
+                        "--shadows", "soft", "-o", str(tmp_path / "x.png")], capture_output=True, text=True,
+                       timeout=600)
     assert r.returncode == 2 and "--shadows" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (tmp_path / "x.png").exists()

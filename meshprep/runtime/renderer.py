@@ -235,6 +235,8 @@ class Renderer:
 
         if shadows not in ("map", "baked"):
             raise ValueError(f"shadows must be 'map' or 'baked', got {shadows!r}")
+        if map_size is not None and not 16 <= int(map_size) <= 16384:
+            raise ValueError(f"map_size must be 16 to 16384 texels, got {map_size!r}")
         self.shadows = shadows
         self.trust_baked = bool(trust_baked)
 
@@ -299,6 +301,8 @@ class Renderer:
                                   MAP_SIZE if map_size is None else int(map_size))
 
     def release(self):
+        if self.sun_map is not None:
+            self.sun_map.release()
         self.ctx.release()
 
     def _atlas(self, texture):

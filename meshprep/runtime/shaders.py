@@ -147,21 +147,17 @@ vec2 vogel(int i, float n) {{  // the i-th of n points spread evenly over the un
     return r * vec2(cos(a), sin(a));
 }}
 
-float sun_share(vec3 q, float baked) {{  // the share of the sun's disc seen at this pixel
-    vec2 at = (q.xy * 0.5 + 0.5) * map_size;       // the map's texel coordinates
-    float d = q.z * 0.5 + 0.5;                      // the receiver's depth
-    // the receiver's plane: the depth's change per texel across the map, from the screen
-    // derivatives of (at, d) (taken before any branch)
-    vec2 ax = dFdx(at), ay = dFdy(at);
-    vec2 dd = vec2(dFdx(d), dFdy(d));
-    float det = ax.x * ay.y - ay.x * ax.y;
-    vec2 gd = abs(det) > 1e-12 ? vec2(dd.x * ay.y - dd.y * ax.y, dd.y * ax.x - dd.x * ay.x) / det : vec2(0.0);
-    float most = 8.0 * texel / depth_range;          // a slope of 8 at most (the sun within 7 deg of the face)
-    float slope = length(gd);
-    if (slope > most) gd *= most / slope;
+float texel_at(vec2 p) {{  // the map's depth at texel coordinates p (clamped to the map: reads past it are undefined)
+    return texelFetch(shadow_map, ivec2(clamp(floor(p), vec2(0.0), vec2(map_size - 1.0))), 0).r;
+}}
+
+float sun_share(vec2 at, float d, vec2 gd, float baked) {{  // the share of the sun's disc seen at this pixel
     if (at.x <= 0.0 || at.x >= map_size || at.y <= 0.0 || at.y >= map_size || d <= 0.0 || d >= 1.0) return baked;
     if (trust_baked > 0.0 && baked <= 0.0) return 0.0;
-    float bias = 0.5 * texel / depth_range + 0.75 * min(slope, most) + 2e-6;
+    // the bias: half a texel and the depth the receiver's plane spans within the texel, the slope
+    // counted up to 8 (the sun within 7 deg of the face: a plane that steep is mostly noise)
+    float slope = length(gd);
+    float bias = 0.5 * texel / depth_range + 0.75 * min(slope, 8.0 * texel / depth_range) + 2e-6;
     // blockers: within the widest penumbra a blocker at the near plane would make
     float rs = clamp(d * depth_range * sun_tan / texel, 1.0, max_radius);
     float sum = 0.0, count = 0.0;
@@ -169,14 +165,14 @@ float sun_share(vec3 q, float baked) {{  // the share of the sun's disc seen at 
     // full sun or in the umbra (no filter to run: most pixels), else the full search
     for (int i = 0; i < 5; ++i) {{
         vec2 o = i == 0 ? vec2(0.0) : rs * vec2(i == 1 ? 1.0 : i == 2 ? -1.0 : 0.0, i == 3 ? 1.0 : i == 4 ? -1.0 : 0.0);
-        float z = texelFetch(shadow_map, ivec2(floor(at + o)), 0).r;
+        float z = texel_at(at + o);
         if (z < d + dot(gd, o) - bias) {{ sum += z; count += 1.0; }}
     }}
     if (count == 0.0) return 1.0;
     if (count == 5.0) return 0.0;
     for (int i = 0; i < 16; ++i) {{
         vec2 o = rs * vogel(i, 16.0);
-        float z = texelFetch(shadow_map, ivec2(floor(at + o)), 0).r;
+        float z = texel_at(at + o);
         if (z < d + dot(gd, o) - bias) {{ sum += z; count += 1.0; }}
     }}
     // the penumbra's radius at the blockers' mean distance, then the share of lit samples
@@ -184,14 +180,25 @@ float sun_share(vec3 q, float baked) {{  // the share of the sun's disc seen at 
     float lit = 0.0;
     for (int i = 0; i < 32; ++i) {{
         vec2 o = r * vogel(i, 32.0);
-        float z = texelFetch(shadow_map, ivec2(floor(at + o)), 0).r;
+        float z = texel_at(at + o);
         if (z >= d + dot(gd, o) - bias) lit += 1.0;
     }}
     return lit / 32.0;
 }}
 
-float pixel_share() {{  // no map read where the sun adds nothing (a face turned from it, the sun down)
-    return shadows == 1 && max(v_sun.r, max(v_sun.g, v_sun.b)) <= 0.0 ? 0.0 : sun_share(v_map, v_bit);
+float pixel_share() {{
+    vec2 at = (v_map.xy * 0.5 + 0.5) * map_size;   // the map's texel coordinates
+    float d = v_map.z * 0.5 + 0.5;                  // the receiver's depth
+    // the receiver's plane: the depth's change per texel across the map, from the screen
+    // derivatives of (at, d) — here, in uniform control flow, before any branch
+    vec2 ax = dFdx(at), ay = dFdy(at);
+    vec2 dd = vec2(dFdx(d), dFdy(d));
+    float det = ax.x * ay.y - ay.x * ax.y;
+    vec2 gd = abs(det) > 1e-12 ? vec2(dd.x * ay.y - dd.y * ax.y, dd.y * ax.x - dd.x * ay.x) / det : vec2(0.0);
+    float most = 64.0 * texel / depth_range;        // a slope of 64 at most (the sun within 0.9 deg of the face)
+    if (length(gd) > most) gd *= most / length(gd);
+    // no map read where the sun adds nothing (a face turned from it, the sun down)
+    return shadows == 1 && max(v_sun.r, max(v_sun.g, v_sun.b)) <= 0.0 ? 0.0 : sun_share(at, d, gd, v_bit);
 }}
 """
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from meshprep.sky.skymodel import SUN_RADIUS_DEG
 
-#: texels along each side of the map the renderer draws (the web viewer's default is its own)
+#: texels along each side of the map both runtimes draw by default
 MAP_SIZE = 4096
 #: tan of the sun's angular radius (0.2666 deg: a disc 0.533 deg across)
 SUN_TAN = math.tan(math.radians(SUN_RADIUS_DEG))

@@ -614,7 +614,8 @@ function upload(gl, bitmap, internal, filter, mipmaps = false) {
 // -- the renderer -------------------------------------------------------------------------------
 
 export class Viewer {
-  // options: shadows "map" (the default) or "baked"; mapSize, the map's texels a side
+  // options: shadows "map" (the default), "baked" or "share" (the map's share shown grey);
+  // mapSize, the map's texels a side (at most the browser's largest texture)
   constructor(canvas, pkg, scene, lapse, options = {}) {
     const gl = canvas.getContext("webgl2", { antialias: false, preserveDrawingBuffer: true, stencil: true });
     if (!gl) throw new Error("this browser has no WebGL 2");
@@ -665,6 +666,7 @@ export class Viewer {
     const gl = this.gl, prog = b.image ? this.textured : this.plain;
     const vao = gl.createVertexArray();
     gl.bindVertexArray(vao);
+    const buffers = {};
     const attr = (name, data, k) => {
       const loc = gl.getAttribLocation(prog, name);
       if (loc < 0) return;
@@ -673,6 +675,7 @@ export class Viewer {
       gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
       gl.enableVertexAttribArray(loc);
       gl.vertexAttribPointer(loc, k, gl.FLOAT, false, 0, 0);
+      buffers[name] = buf;
     };
     const n = b.position.length / 3;
     const t = (k) => { const out = new Float32Array(n * 4); for (let r = 0; r < n; r++) for (let c = 0; c < 4; c++) out[r * 4 + c] = b.transfer[r * 12 + 4 * k + c]; return out; };
@@ -692,7 +695,7 @@ export class Viewer {
     const idx = b.indices instanceof Uint32Array ? b.indices : new Uint32Array(b.indices);
     gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, idx, gl.STATIC_DRAW);
     gl.bindVertexArray(null);
-    return { vao, count: idx.length, prog, image: b.image, ibo, position: b.position };
+    return { vao, count: idx.length, prog, image: b.image, ibo, positions: buffers.in_pos };
   }
 
   // the sun's depth map: a depth texture, its framebuffer, a position-only vertex array a
@@ -714,9 +717,7 @@ export class Viewer {
     this.shadowDraws = this.draws.map((d) => {
       const vao = gl.createVertexArray();
       gl.bindVertexArray(vao);
-      const buf = gl.createBuffer();
-      gl.bindBuffer(gl.ARRAY_BUFFER, buf);
-      gl.bufferData(gl.ARRAY_BUFFER, d.position, gl.STATIC_DRAW);
+      gl.bindBuffer(gl.ARRAY_BUFFER, d.positions);  // the drawing's own position buffer
       gl.enableVertexAttribArray(loc);
       gl.vertexAttribPointer(loc, 3, gl.FLOAT, false, 0, 0);
       gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, d.ibo);
@@ -756,6 +757,7 @@ export class Viewer {
     gl.clearDepth(1);
     gl.clear(gl.DEPTH_BUFFER_BIT);
     gl.enable(gl.DEPTH_TEST);
+    gl.depthMask(true);
     gl.disable(gl.CULL_FACE);  // both sides: the package is open where cull cut it
     gl.useProgram(this.shadowProgram);
     gl.uniformMatrix4fv(gl.getUniformLocation(this.shadowProgram, "light_mvp"), false, this.frame.matrix);
@@ -1025,8 +1027,14 @@ export async function start() {
     if (!lapse.entries || !lapse.entries.length) throw new Error("lapse.json: no entries");
     const pkg = parseGLB(glb);
     const canvas = document.getElementById("view");
-    const viewer = new Viewer(canvas, pkg, scene, lapse, { shadows: q.get("shadows") || "map",
-      mapSize: q.has("shadowmap") ? parseInt(q.get("shadowmap"), 10) : undefined });
+    let mapSize;
+    if (q.has("shadowmap")) {
+      mapSize = Number(q.get("shadowmap"));
+      if (!Number.isInteger(mapSize) || mapSize < 16) {
+        throw new Error(`shadowmap=${q.get("shadowmap")}: the map's texels a side, a whole number of at least 16`);
+      }
+    }
+    const viewer = new Viewer(canvas, pkg, scene, lapse, { shadows: q.get("shadows") || "map", mapSize });
     await viewer.loadAtlases();
     const cfg = scene.navigator || {};
     const nav = new Navigator(lapse.entries, { period: parseFloat(q.get("period") || cfg.period_s || 30),
