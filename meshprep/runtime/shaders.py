@@ -11,8 +11,11 @@ filtered by the hardware, the viewer's RGBE texels (WebGL 2 filters no float tex
 an extension) decoded exactly and filtered bilinearly in the shader.
 """
 
+import json
+
 from meshprep.bake.shadows import BITS_PER_FLOAT
 from meshprep.bake.shadowtimes import CODE_RANGE
+from meshprep.runtime import sunmap
 
 #: the dialects: their first lines
 HEADERS = {
@@ -410,10 +413,6 @@ def shader(name, dialect="330"):
 def javascript_module():
     """``shaders.js`` for the web viewer: the GLSL ES shaders and the constants of the shadow
     words and change codes and of the sun's map, as an ES module."""
-    import json
-
-    from meshprep.runtime import sunmap
-
     lines = ["// Written by meshprep web from meshprep/runtime/shaders.py: the shading equation's",
              "// GLSL ES shaders and the constants of the packed shadow data. Do not edit.",
              f"export const BITS_PER_FLOAT = {BITS_PER_FLOAT};",

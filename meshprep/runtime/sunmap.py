@@ -69,16 +69,15 @@ class SunMap:
     """The sun's depth map of a renderer's vertex buffers (moderngl): drawn again only when
     the sun's direction changes."""
 
-    def __init__(self, ctx, draws, layout, lo, hi, size=MAP_SIZE):
-        """``draws``: (vertex buffer, index buffer, index count) each, the vertex buffer in
-        ``layout`` (moderngl's format string, position first, floats only); ``lo``, ``hi``: the
-        package's box, origin-relative [m]."""
+    def __init__(self, ctx, prog, draws, layout, lo, hi, size=MAP_SIZE):
+        """``prog``: the depth pass's program (the shaders ``shadow_vertex`` and
+        ``shadow_fragment``); ``draws``: (vertex buffer, index buffer, index count) each, the
+        vertex buffer in ``layout`` (moderngl's format string, position first, floats only);
+        ``lo``, ``hi``: the package's box, origin-relative [m]."""
         import moderngl
 
-        from meshprep.runtime.shaders import shader
-
         self.ctx, self.size, self.lo, self.hi = ctx, int(size), lo, hi
-        self.prog = ctx.program(vertex_shader=shader("shadow_vertex"), fragment_shader=shader("shadow_fragment"))
+        self.prog = prog
         floats = sum(int(t[:-1]) for t in layout.split())
         fmt = f"3f {4 * (floats - 3)}x"  # the position alone
         self.vaos = [(ctx.vertex_array(self.prog, [(vbo, fmt, "in_pos")], ibo), count) for vbo, ibo, count in draws]
