@@ -40,7 +40,7 @@ is kept.
 
 import numpy as np
 
-from meshprep.core.distance import Measurement, RowIndex, _point_triangle_distance
+from meshprep.core.distance import Measurement, RowIndex, _lower_bound, _point_triangle_distance
 from meshprep.infra.compiled import jit
 
 #: a grid cell's side, in the triangles' mean box side
@@ -192,19 +192,6 @@ def _grid_build(V, F, origin, inv_h, dims, large_cells):
                     j += 1
     order = np.argsort(keys)
     return keys[order], tris[order], np.flatnonzero(large)
-
-
-@jit
-def _lower_bound(keys, key):
-    """The first index of sorted ``keys`` not below ``key``."""
-    a, b = 0, keys.shape[0]
-    while a < b:
-        mid = (a + b) // 2
-        if keys[mid] < key:
-            a = mid + 1
-        else:
-            b = mid
-    return a
 
 
 @jit

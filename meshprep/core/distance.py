@@ -186,21 +186,27 @@ def _row_keys(rows):
 
 
 @jit
+def _lower_bound(keys, key):
+    """The first index of sorted ``keys`` not below ``key``."""
+    a, b = 0, keys.shape[0]
+    while a < b:
+        mid = (a + b) // 2
+        if keys[mid] < key:
+            a = mid + 1
+        else:
+            b = mid
+    return a
+
+
+@jit
 def _find_rows(keys, order, sorted_rows, qkeys, qrows, out):
     """For each query: the index of an equal row among the indexed ones, or -1 (a binary
     search on the keys, then the run of equal keys compared row by row)."""
     n = keys.shape[0]
     for i in range(qkeys.shape[0]):
         k = qkeys[i]
-        lo, hi = 0, n
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if keys[mid] < k:
-                lo = mid + 1
-            else:
-                hi = mid
         out[i] = -1
-        j = lo
+        j = _lower_bound(keys, k)
         while j < n and keys[j] == k:
             r = order[j]
             if (sorted_rows[r, 0] == qrows[i, 0] and sorted_rows[r, 1] == qrows[i, 1]

@@ -297,7 +297,7 @@ class Renderer:
         if shadows == "map":
             from meshprep.runtime.sunmap import SunMap
 
-            depth = self.ctx.program(vertex_shader=shader("shadow_vertex"), fragment_shader=shader("shadow_fragment"))
+            depth = self.ctx.program(vertex_shader=shader("frame_vertex"), fragment_shader=shader("frame_fragment"))
             self.sun_map = SunMap(self.ctx, depth, draws, layout, lo - self.origin, hi - self.origin,
                                   MAP_SIZE if map_size is None else int(map_size))
 

@@ -291,18 +291,6 @@ void main() {
 }
 """
 
-# The sun's depth map: every face, both sides (the package is open where cull cut it), depth only.
-_SHADOW_VERTEX = """
-uniform mat4 light_mvp;
-in vec3 in_pos;
-void main() { gl_Position = light_mvp * vec4(in_pos, 1.0); }
-"""
-
-_SHADOW_FRAGMENT = """
-out vec4 colour;
-void main() { colour = vec4(1.0); }
-"""
-
 _SKY_VERTEX = """
 in vec2 in_xy;
 out vec2 ndc;
@@ -350,9 +338,10 @@ void main() {
 }
 """
 
-# The web viewer's immersive mode (WebXR): the windows' rectangles into the stencil, and the
-# clock's panel in the room (a canvas texture, shown as it is). No light: the renderer has no use
-# for them, they are here so that every shader has one source.
+# Positions alone through one matrix: the web viewer's immersive mode (WebXR) draws the windows'
+# rectangles into the stencil with them, and both runtimes the sun's depth map (mvp the map's
+# matrix; every face, both sides, the colour unused). The clock's panel in the room (a canvas
+# texture, shown as it is) is the immersive mode's too.
 _FRAME_VERTEX = """
 uniform mat4 mvp;
 in vec3 in_pos;
@@ -382,7 +371,7 @@ void main() { colour = vec4(texture(image, uv).rgb, 1.0); }
 #: the shaders by name
 NAMES = ("vertex", "fragment", "textured_vertex", "textured_fragment", "vertex_map", "fragment_map",
          "textured_vertex_map", "textured_fragment_map", "sky_vertex", "sky_fragment", "frame_vertex", "frame_fragment",
-         "panel_vertex", "panel_fragment", "shadow_vertex", "shadow_fragment")
+         "panel_vertex", "panel_fragment")
 
 
 def shader(name, dialect="330"):
@@ -404,8 +393,6 @@ def shader(name, dialect="330"):
         "frame_fragment": _FRAME_FRAGMENT,
         "panel_vertex": _PANEL_VERTEX,
         "panel_fragment": _PANEL_FRAGMENT,
-        "shadow_vertex": _SHADOW_VERTEX,
-        "shadow_fragment": _SHADOW_FRAGMENT,
     }[name]
     return HEADERS[dialect] + body.lstrip("\n")
 

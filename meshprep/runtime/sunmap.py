@@ -47,7 +47,7 @@ def light_axes(sun_direction):
 def light_frame(sun_direction, lo, hi, size=MAP_SIZE):
     """The map's frame for a sun toward ``sun_direction`` over the box ``lo``..``hi``
     (origin-relative [m]): dict with ``matrix`` (4, 4) float64 (origin-relative position ->
-    clip space, row-major), ``x``, ``y`` (the map's axes), ``texel`` [m] and ``depth_range`` [m]."""
+    clip space, row-major), ``texel`` [m] and ``depth_range`` [m]."""
     x, y, z = light_axes(sun_direction)
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     corners = np.array([[(hi if i & 1 else lo)[0], (hi if i & 2 else lo)[1], (hi if i & 4 else lo)[2]]
@@ -62,7 +62,7 @@ def light_frame(sun_direction, lo, hi, size=MAP_SIZE):
     m[1, :3], m[1, 3] = y / half, -cy / half
     m[2, :3], m[2, 3] = 2.0 * z / (z1 - z0), -(z0 + z1) / (z1 - z0)
     m[3, 3] = 1.0
-    return {"matrix": m, "x": x, "y": y, "texel": 2.0 * half / size, "depth_range": z1 - z0}
+    return {"matrix": m, "texel": 2.0 * half / size, "depth_range": z1 - z0}
 
 
 class SunMap:
@@ -70,8 +70,8 @@ class SunMap:
     the sun's direction changes."""
 
     def __init__(self, ctx, prog, draws, layout, lo, hi, size=MAP_SIZE):
-        """``prog``: the depth pass's program (the shaders ``shadow_vertex`` and
-        ``shadow_fragment``); ``draws``: (vertex buffer, index buffer, index count) each, the
+        """``prog``: the depth pass's program (the shaders ``frame_vertex`` and
+        ``frame_fragment``: positions through ``mvp``); ``draws``: (vertex buffer, index buffer, index count) each, the
         vertex buffer in ``layout`` (moderngl's format string, position first, floats only);
         ``lo``, ``hi``: the package's box, origin-relative [m]."""
         import moderngl
@@ -102,7 +102,7 @@ class SunMap:
         self.ctx.clear(depth=1.0)
         self.ctx.enable(moderngl.DEPTH_TEST)
         self.ctx.disable(moderngl.CULL_FACE)  # both sides: the package is open where cull cut it
-        self.prog["light_mvp"].write(self.frame["matrix"].T.astype("f4").tobytes())
+        self.prog["mvp"].write(self.frame["matrix"].T.astype("f4").tobytes())
         for vao, count in self.vaos:
             vao.render(moderngl.TRIANGLES, vertices=count)
         self._key = key

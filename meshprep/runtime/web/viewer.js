@@ -37,7 +37,7 @@
 // the renderer uses (meshprep/runtime/shaders.py)
 import {
   BITS_PER_FLOAT, CODE_RANGE, VERTEX, FRAGMENT, TEXTURED_VERTEX, TEXTURED_FRAGMENT, SKY_VERTEX, SKY_FRAGMENT,
-  FRAME_VERTEX, FRAME_FRAGMENT, PANEL_VERTEX, PANEL_FRAGMENT, SHADOW_VERTEX, SHADOW_FRAGMENT, MAP_SIZE, SUN_TAN,
+  FRAME_VERTEX, FRAME_FRAGMENT, PANEL_VERTEX, PANEL_FRAGMENT, MAP_SIZE, SUN_TAN,
   MAX_RADIUS, SHADOW_MODES, VERTEX_MAP, FRAGMENT_MAP, TEXTURED_VERTEX_MAP, TEXTURED_FRAGMENT_MAP,
 } from "./shaders.js";
 
@@ -209,7 +209,7 @@ export function lightAxes(sun) {
 }
 
 // the map's frame over the box lo..hi (relative to the package's origin [m]): the matrix
-// (column-major, origin-relative position -> clip space), its axes, a texel [m], the depth range [m]
+// (column-major, origin-relative position -> clip space), a texel [m], the depth range [m]
 export function lightFrame(sun, lo, hi, size) {
   const [x, y, z] = lightAxes(sun);
   const px = [], py = [], pz = [];
@@ -224,7 +224,7 @@ export function lightFrame(sun, lo, hi, size) {
   const z0 = lo_(pz) - pad, z1 = hi_(pz) + pad;
   const M = [[...scale(x, 1 / half), -cx / half], [...scale(y, 1 / half), -cy / half],
     [...scale(z, 2 / (z1 - z0)), -(z0 + z1) / (z1 - z0)], [0, 0, 0, 1]];
-  return { matrix: columnMajor(M), x, y, texel: 2 * half / size, depthRange: z1 - z0 };
+  return { matrix: columnMajor(M), texel: 2 * half / size, depthRange: z1 - z0 };
 }
 
 // the sky's NDC -> world direction matrix (eye at the origin), column-major
@@ -712,7 +712,7 @@ export class Viewer {
       }
     }
     this.box = [lo, hi];
-    this.shadowProgram = program(gl, SHADOW_VERTEX, SHADOW_FRAGMENT);
+    this.shadowProgram = program(gl, FRAME_VERTEX, FRAME_FRAGMENT);  // positions through mvp: the map's matrix
     const loc = gl.getAttribLocation(this.shadowProgram, "in_pos");
     this.shadowDraws = this.draws.map((d) => {
       const vao = gl.createVertexArray();
@@ -760,7 +760,7 @@ export class Viewer {
     gl.depthMask(true);
     gl.disable(gl.CULL_FACE);  // both sides: the package is open where cull cut it
     gl.useProgram(this.shadowProgram);
-    gl.uniformMatrix4fv(gl.getUniformLocation(this.shadowProgram, "light_mvp"), false, this.frame.matrix);
+    gl.uniformMatrix4fv(gl.getUniformLocation(this.shadowProgram, "mvp"), false, this.frame.matrix);
     for (const d of this.shadowDraws) {
       gl.bindVertexArray(d.vao);
       gl.drawElements(gl.TRIANGLES, d.count, gl.UNSIGNED_INT, 0);
