@@ -1,6 +1,6 @@
 """The baked shading against a Mitsuba 3 path-traced reference, through a window.
 
-    python bench/validate_bake.py [--scene DIR] [--entry K] [--spp 256] [--order 1] [--out DIR]
+    python bench/validate_bake.py [--scene DIR] [--scan MESH] [--entry K] [--spp 256] [--order 1] [--out DIR]
 
 Scene: the small synthetic temple (chunks welded) and its ground, baked here with shadows
 and transfer cast against that same mesh. One lapse entry gives the sun (direction, RGB
@@ -12,7 +12,8 @@ irradiance) and the sky (the nearest probe, sun masked out, as an environment ma
   the masked probe as an envmap, from the same eye. The seed's equation has the sun's direct
   light and the sky's light with interreflections, but no bounced sunlight, so the reference
   is the sum of two renders: sun with the ``direct`` integrator, sky with ``path``
-  (max_depth 6). A third render (``path`` with both) shows what bounced sunlight adds.
+  (max_depth 6). A third render (``path`` with both, at ``--full-spp``, four times the samples:
+  the sun's bounced light is the noisiest term) shows what bounced sunlight adds.
 
 Reports the relative RMSE over the pixels the model covers, and writes the images side by
 side (PNG, one exposure: meshprep, the model reference, full path tracing, the per-pixel error
@@ -25,6 +26,12 @@ limit; and the runtimes' own sun map, ``runtime_sun_map``, as ``meshprep render`
 and with ``--refine B`` every figure on the mesh refined where the light changes (the refine
 stage). ``error_split`` gives the sun's direct term
 and the sky's term apart, each against its own reference render.
+
+The sky term's transfer is estimated twice at the same rays: uniformly (every vertex
+``--rays``) and adaptively (``--adaptive`` of them held back and cast where the estimated noise
+is largest, as ``bake --adaptive-transfer``): ``options.adaptive_transfer``, the sky term of each
+in ``error_split``, and the estimated noise per vertex of each in ``transfer_noise``. ``--scan
+MESH`` stands a real scan on the ground in the temple's place: a scene that is not the temple.
 
 ``reference_noise``: every reference render is made again with another seed; the difference of
 the two is sqrt(2) times one render's noise — the floor under every figure, per term (sun
@@ -152,6 +159,9 @@ def main(argv=None):
     ap.add_argument("--scene", default=None, help="a synthetic scene folder (default: synthesise small)")
     ap.add_argument("--entry", type=int, default=60, help="lapse entry (time of day)")
     ap.add_argument("--spp", type=int, default=256)
+    ap.add_argument("--full-spp", type=int, default=None,
+                    help="samples a pixel of the full path tracing (the noisiest reference: the sun's light after "
+                         "its bounces) [default: 4 x --spp]")
     ap.add_argument("--no-noise-floor", dest="noise_floor", action="store_false",
                     help="skip rendering every reference again with another seed (its noise, the floor under "
                          "every figure)")
@@ -161,13 +171,21 @@ def main(argv=None):
     ap.add_argument("--supersample", type=int, default=4,
                     help="meshprep's picture at k x k samples a pixel, box-filtered as Mitsuba's film filters "
                          "(1: one sample a pixel — the silhouettes' aliasing then counts as error)")
+    ap.add_argument("--scan", default=None,
+                    help="a real scan (any mesh meshprep reads) stood on the scene's ground in the temple's place, "
+                         "scaled to --scan-height, instead of the temple: a scene that is not the temple")
+    ap.add_argument("--scan-height", type=float, default=12.0, help="the scan's height [m]")
+    ap.add_argument("--adaptive", type=float, default=0.5,
+                    help="the share of the transfer rays the adaptive estimate holds back for the noisiest vertices "
+                         "(measured beside the uniform one, at the same rays; 0: not measured)")
     ap.add_argument("--refine", type=float, default=0.0,
                     help="refine the mesh where the light changes first (the refine stage), this share more triangles")
     args = ap.parse_args(argv)
 
     from meshprep.bake.shadows import shadow_bits
     from meshprep.bake.transfer import sh_transfer
-    from meshprep.core.mesh import concatenate, weld
+    from meshprep.core.colour import DEFAULT_ALBEDO
+    from meshprep.core.mesh import Mesh, concatenate, weld
     from meshprep.core.normals import vertex_normals
     from meshprep.core.rays import EmbreeRays
     from meshprep.formats.manifest import load_scene
@@ -181,6 +199,16 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     scene = load_scene(folder / "scene.toml")
     temple, _ = weld(concatenate([load_mesh(p) for p in scene.model.chunks]))
+    scan_name = None
+    if args.scan:  # the scan, its base on the ground at the temple's centre, its height --scan-height
+        scan = load_mesh(args.scan)
+        scan_name = Path(args.scan).name
+        lo, hi = scan.bounds()
+        k = args.scan_height / float(hi[2] - lo[2])
+        base = temple.bounds()
+        at = np.array([(base[0][0] + base[1][0]) / 2, (base[0][1] + base[1][1]) / 2, base[0][2]])
+        V = (scan.vertices - [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]]) * k + at
+        temple = Mesh(V, scan.faces, np.full((scan.n_verts, 3), DEFAULT_ALBEDO, np.float32), "scan")
     mesh = concatenate([temple, load_mesh(scene.model.ground)], name="scene")
     albedo = mesh.albedo.astype(np.float64)
     N = vertex_normals(mesh.vertices, mesh.faces)
@@ -207,11 +235,17 @@ def main(argv=None):
         rays = EmbreeRays([mesh])
         albedo = mesh.albedo.astype(np.float64)
         N = vertex_normals(mesh.vertices, mesh.faces)
+    from meshprep.pipelines.bake import mean_sky_luminance
+
+    sky_w = mean_sky_luminance(lapse)  # the noise per vertex is measured under the day's mean sky
     t = time.perf_counter()
     bits, _ = shadow_bits(mesh.vertices, N, l[None], rays)
     T, trep, M = sh_transfer(mesh.vertices, N, mesh.faces, mesh.albedo, rays, args.order, args.rays, 4,
-                             keep_matrix=True)
+                             keep_matrix=True, sky=sky_w)
     t_bake = time.perf_counter() - t
+    # the same rays placed where the estimate is noisy (bake --adaptive-transfer)
+    Ta, arep = (sh_transfer(mesh.vertices, N, mesh.faces, mesh.albedo, rays, args.order, args.rays, 4,
+                            adaptive=args.adaptive, sky=sky_w) if args.adaptive > 0 else (T, trep))
     sky_light = T.astype(np.float64) @ S
     irradiance = bits[:, :1] * E[None] * np.clip(N @ l, 0, None)[:, None] + sky_light
     radiance = albedo / math.pi * irradiance
@@ -231,6 +265,7 @@ def main(argv=None):
         "bounced_sun_exact": radiance + albedo / math.pi * G[:, step:step + 1] * E[None],
         "bounced_sun": radiance + albedo / math.pi * (U.astype(np.float64) @ W[:, step])[:, None] * E[None],
         "soft_sun": albedo / math.pi * (share[:, None] * E[None] * np.clip(N @ l, 0, None)[:, None] + sky_light),
+        "adaptive_transfer": radiance + albedo / math.pi * ((Ta.astype(np.float64) - T.astype(np.float64)) @ S),
     }
 
     # a virtual window in the room facing the temple (so the comparison sees the temple), the
@@ -274,7 +309,8 @@ def main(argv=None):
     sun_direct = mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, E, None, {"type": "direct"})
     sky_path = mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, None, env,
                               {"type": "path", "max_depth": 6})
-    full = mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, E, env, {"type": "path", "max_depth": 6})
+    full_spp = args.full_spp or 4 * args.spp
+    full = mitsuba_render(mesh, albedo, N, eye, window, size, full_spp, l, E, env, {"type": "path", "max_depth": 6})
     t_mts = time.perf_counter() - t
     reference = sun_direct + sky_path
     # the reference's own noise: every reference render again with another seed
@@ -284,7 +320,7 @@ def main(argv=None):
                                               {"type": "direct"}, seed=1),
                  "sky_with_interreflections": mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, None,
                                                              env, {"type": "path", "max_depth": 6}, seed=1),
-                 "full_path_tracing": mitsuba_render(mesh, albedo, N, eye, window, size, args.spp, l, E, env,
+                 "full_path_tracing": mitsuba_render(mesh, albedo, N, eye, window, size, full_spp, l, E, env,
                                                      {"type": "path", "max_depth": 6}, seed=1)}
 
     lum = np.array([0.2126, 0.7152, 0.0722])
@@ -307,7 +343,8 @@ def main(argv=None):
     block_rmse = float(np.sqrt(np.mean((ob - rb)[full_blocks] ** 2)) / np.mean(rb[full_blocks]))
 
     result = {"entry": entry["time_local"], "sun_elevation_deg": entry["sun_elevation_deg"], "sh_order": args.order,
-              "transfer_rays": args.rays, "spp": args.spp, "supersample": ss, "pixels_compared": int(mask.sum()),
+              "transfer_rays": args.rays, "spp": args.spp, "full_path_tracing_spp": full_spp, "supersample": ss,
+              "pixels_compared": int(mask.sum()),
               "relative_rmse_vs_model_reference": rel_rmse(ours, reference),
               "relative_rmse_luminance": float(np.sqrt(np.mean(((ours - reference) @ lum)[mask] ** 2))
                                                / np.mean((reference @ lum)[mask])),
@@ -320,8 +357,13 @@ def main(argv=None):
                   "sun_direct": float(np.sqrt(np.mean(((sun_only - sun_direct) @ lum)[mask] ** 2))
                                       / np.mean((reference @ lum)[mask])),
                   "sky_with_interreflections": float(np.sqrt(np.mean((((ours - sun_only) - sky_path) @ lum)[mask] ** 2))
-                                                     / np.mean((reference @ lum)[mask]))},
-              "bounced_sun_fit": fit, "triangles": int(mesh.n_faces), "refine": refined,
+                                                     / np.mean((reference @ lum)[mask])),
+                  "sky_with_interreflections_adaptive_transfer": float(np.sqrt(np.mean(
+                      (((images["adaptive_transfer"] - sun_only) - sky_path) @ lum)[mask] ** 2))
+                      / np.mean((reference @ lum)[mask]))},
+              "bounced_sun_fit": fit, "triangles": int(mesh.n_faces), "refine": refined, "scan": scan_name,
+              "transfer_noise": {"uniform": trep["noise"], "adaptive": arep["noise"],
+                                 "uniform_rays": trep["transfer_rays"], "adaptive_rays": arep["transfer_rays"]},
               "options": {k: {"relative_rmse_vs_model_reference": rel_rmse(img, reference),
                               "relative_rmse_sunlit_pixels": rel_rmse(img, reference, sunlit),
                               "relative_rmse_vs_full_path_tracing": rel_rmse(img, full),
@@ -353,9 +395,9 @@ def main(argv=None):
             result["relative_rmse_vs_model_reference"], floor["model_reference"]["one_render_noise"])
         result["relative_rmse_vs_full_path_tracing_less_noise"] = less(
             result["relative_rmse_vs_full_path_tracing"], floor["full_path_tracing"]["one_render_noise"])
-        for term in ("sun_direct", "sky_with_interreflections"):
-            result["error_split"][term + "_less_noise"] = less(result["error_split"][term],
-                                                              floor[term]["one_render_noise_luminance"])
+        for term in ("sun_direct", "sky_with_interreflections", "sky_with_interreflections_adaptive_transfer"):
+            own = floor[term.replace("_adaptive_transfer", "")]["one_render_noise_luminance"]
+            result["error_split"][term + "_less_noise"] = less(result["error_split"][term], own)
         for name, opt in result["options"].items():
             opt["relative_rmse_vs_model_reference_less_noise"] = less(
                 opt["relative_rmse_vs_model_reference"], floor["model_reference"]["one_render_noise"])

@@ -170,3 +170,65 @@ def test_inside_an_open_sphere_each_bounce_gathers_the_area_mean_of_the_last():
         assert per_bounce[k].mean() == pytest.approx(expected, rel=5e-4), (k, per_bounce[k].mean() / expected - 1)
     T0 = totals[0].astype(np.float64)
     assert np.allclose(T4, T0 + bounced(M, T0, 4), rtol=0, atol=1e-6)
+
+
+def test_noise_estimate_against_two_seeds(small_run):
+    """The per-vertex noise bake reports (the spread of four stratum groups) against the noise
+    measured independently: the same transfer cast twice with different seeds, whose difference
+    is sqrt(2) times one estimate's noise. An upper estimate (the groups are coarser stratified
+    sets than the whole), but not by much on a real scene; and the package stores it per vertex."""
+    import json
+
+    from meshprep.formats.meshio import load_mesh
+    from meshprep.pipelines.bake import mean_sky_luminance
+
+    mesh = load_mesh(small_run / "cull" / "cull.ply")
+    w = mean_sky_luminance(json.loads((small_run / "sky" / "lapse.json").read_text()))
+    N = vertex_normals(mesh.vertices, mesh.faces)
+    rays = EmbreeRays([mesh])
+    try:
+        runs = [sh_transfer(mesh.vertices, N, mesh.faces, mesh.albedo, rays, 1, 64, 4, seed=s, sky=w) for s in (0, 1)]
+    finally:
+        rays.close()
+    E = [T.astype(np.float64) @ w for T, _ in runs]
+    measured = np.sqrt(np.mean((E[0] - E[1]) ** 2) / 2)
+    predicted = np.sqrt(np.mean(np.concatenate([r["noise_per_vertex"] for _, r in runs]).astype(np.float64) ** 2))
+    assert 0.9 * measured <= predicted <= 1.6 * measured
+    rel = runs[0][1]["noise"]["relative_rms"]
+    assert rel == pytest.approx(predicted / np.mean(E[0]), rel=0.1)
+    # the package keeps it per vertex, per buffer, beside the shadow words
+    noise = np.load(small_run / "bake" / "transfer_noise.npz")
+    words = np.load(small_run / "bake" / "shadow_uint32.npz")
+    assert sorted(noise.files) == sorted(words.files)
+    for k in noise.files:
+        assert noise[k].shape == (len(words[k]),) and np.isfinite(noise[k]).all() and noise[k].min() >= 0
+
+
+def test_adaptive_rays_go_where_the_noise_is():
+    """A box on a plane: the open plane's sky light is nearly exact with a few rays, the box's
+    foot and sides are not. Holding half the rays back and casting them where the estimated
+    noise is largest lowers the error against a 4096-ray estimate, at no more rays in all."""
+    import trimesh
+
+    from meshprep.core.mesh import concatenate
+
+    box = trimesh.creation.box([2.0, 2.0, 2.0])
+    box.apply_translation([0.0, 0.0, 1.0])
+    Vb, Fb = trimesh.remesh.subdivide_to_size(box.vertices, box.faces, 0.3)
+    mesh = concatenate([_plane(60, 20.0), Mesh(Vb, Fb)])
+    N = vertex_normals(mesh.vertices, mesh.faces)
+    albedo = np.full((mesh.n_verts, 3), 0.5)
+    w = np.array([3.5, 0.0, 1.5, 0.3])  # a sky brighter overhead
+    rays = EmbreeRays([mesh])
+    try:
+        ref = sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, 4096, 4, seed=99)[0].astype(np.float64) @ w
+        (Tu, ru), (Ta, ra) = [sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, 64, 4, seed=0, sky=w,
+                                          adaptive=a) for a in (0.0, 0.5)]
+    finally:
+        rays.close()
+    err = [np.sqrt(np.mean((T.astype(np.float64) @ w - ref) ** 2)) for T in (Tu, Ta)]
+    assert ra["transfer_rays"] <= ru["transfer_rays"]
+    assert ra["noise"]["adaptive"]["vertices_refined"] > 0
+    assert err[1] <= 0.85 * err[0]
+    with pytest.raises(ValueError, match="0 to 0.9"):
+        sh_transfer(mesh.vertices, N, mesh.faces, albedo, EmbreeRays([mesh]), 1, 64, 4, adaptive=1.0)

@@ -89,11 +89,11 @@ def _worker_transfer(key, ctx):
         EmbreeRays([Mesh(ctx["V"], ctx["F"])], threads=1)))
 
 
-def _transfer_task(ctx, key, start, stop, angles):
+def _transfer_task(ctx, key, verts, angles, local, group):
     t = time.perf_counter()
     full, rays = _worker_transfer(key, ctx)
-    T0, M, n_sky, n_back = transfer_block(full, rays, start, stop, angles)
-    return T0, M, n_sky, n_back, time.perf_counter() - t
+    T0g, Mg, n_sky, n_back = transfer_block(full, rays, verts, angles, local, group)
+    return T0g, Mg, n_sky, n_back, time.perf_counter() - t
 
 
 def transfer_blocks(cluster, progress=None):
@@ -103,14 +103,21 @@ def transfer_blocks(cluster, progress=None):
     def map_blocks(context, jobs):
         t0 = time.perf_counter()
         scattered = cluster.scatter(context)
-        futures = [cluster.submit(_transfer_task, scattered, scattered.key, a, b, ang) for a, b, ang in jobs]
+        futures = [cluster.submit(_transfer_task, scattered, scattered.key, *job) for job in jobs]
         results = cluster.gather(futures, progress)
         scattered.release()
         out = [r[:4] for r in results]
         ctx_bytes = sum(v.nbytes for v in context.values() if isinstance(v, np.ndarray)) * cluster.workers
         received = sum(r[0].nbytes + r[1].data.nbytes + r[1].indices.nbytes + r[1].indptr.nbytes for r in out)
-        map_blocks.report = task_report(cluster, len(jobs), ctx_bytes, sum(ang.nbytes + 16 for _, _, ang in jobs),
-                                         received, [r[4] for r in results], time.perf_counter() - t0)
+        sent = sum(ang.nbytes + local.nbytes + group.nbytes + getattr(verts, "nbytes", 16)
+                   for verts, ang, local, group in jobs)
+        report = task_report(cluster, len(jobs), ctx_bytes, sent, received, [r[4] for r in results],
+                             time.perf_counter() - t0)
+        if map_blocks.report:  # a second pass (the adaptive rays): the figures add up
+            for k in ("tasks", "bytes_sent", "bytes_received"):
+                if k in report and k in map_blocks.report:
+                    report[k] += map_blocks.report[k]
+        map_blocks.report = report
         return out
 
     map_blocks.report = {}

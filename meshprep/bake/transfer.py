@@ -57,48 +57,97 @@ def _face_normals(V, F):
     return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
 
 
-def transfer_block(ctx, rays, start, stop, angles):
-    """One block of :func:`sh_transfer`'s first pass: vertices ``start:stop``, their random
-    turns ``angles``. Returns (T0 (B, n_coef) float64, the block's rows of the bounce matrix
-    (CSR), rays to the sky, rays meeting a back face). ``ctx`` holds the mesh (V, N, F), the
-    albedo's luminance, the stratified directions, the offset and the order — and, built once
-    by the caller, ``face_n`` and ``frames``."""
+def stratum_groups(n_rays, groups=4):
+    """(s*s,) int: the group of each of :func:`stratified_cosine`'s strata — the grid's 2 x 2
+    checkerboard (four groups), so that each group covers the hemisphere as a coarser stratified
+    set of its own; one group where the grid is a single stratum."""
+    s = max(1, int(round(math.sqrt(n_rays))))
+    if s < 2:
+        return np.zeros(s * s, np.int64)
+    i, j = np.meshgrid(np.arange(s), np.arange(s), indexing="ij")
+    return ((i % 2) * 2 + (j % 2)).reshape(-1).astype(np.int64)
+
+
+def transfer_block(ctx, rays, verts, angles, local, group):
+    """One block of :func:`sh_transfer`'s passes: the vertices ``verts`` (indices or a slice),
+    their random turns ``angles``, the directions ``local`` (R, 3) and each direction's group
+    ``group`` (R,) (:func:`stratum_groups`, G groups). Returns (T0 by group (B, G, n_coef) float64,
+    the block's rows of the bounce matrix by group (CSR, B * G rows: vertex b's group g is row
+    b * G + g), rays to the sky, rays meeting a back face). Summed over the groups they are the
+    block's first-pass transfer and bounce rows; apart, each group is an estimate of its own (the
+    noise, :func:`transfer_noise`). ``ctx`` holds the mesh (V, N, F), the albedo's luminance, the
+    offset and the order — and, built once by the caller, ``face_n`` and ``frames``."""
     from scipy import sparse
 
-    V, N, F, rho, local = ctx["V"], ctx["N"], ctx["F"], ctx["rho"], ctx["local"]
+    V, N, F, rho = ctx["V"], ctx["N"], ctx["F"], ctx["rho"]
     face_n, frames, offset, order = ctx["face_n"], ctx["frames"], ctx["offset"], ctx["order"]
     R = len(local)
-    sl = slice(start, stop)
-    B = stop - start
+    G = int(group.max()) + 1 if len(group) else 1
+    Vb, Nb, fr = V[verts], N[verts], frames[verts]
+    B = len(Vb)
     c, si = np.cos(angles)[:, None], np.sin(angles)[:, None]
     lx = local[None, :, 0] * c - local[None, :, 1] * si
     ly = local[None, :, 0] * si + local[None, :, 1] * c
-    fr = frames[sl]
     dirs = (lx[..., None] * fr[:, None, 0] + ly[..., None] * fr[:, None, 1]
             + local[None, :, 2, None] * fr[:, None, 2])  # (B, R, 3)
-    origins = np.repeat(V[sl] + offset * N[sl], R, axis=0)
+    origins = np.repeat(Vb + offset * Nb, R, axis=0)
     hit = rays.first_hits(origins, dirs.reshape(-1, 3))
     sky = ~hit["hit"].reshape(B, R)
     Y = sh.basis(dirs, order)  # (B, R, n_coef)
-    T0 = (math.pi / R) * np.einsum("br,brk->bk", sky, Y)
+    onehot = np.eye(G)[group]  # (R, G)
+    T0g = (math.pi / R) * np.einsum("br,brk,rg->bgk", sky, Y, onehot)
     # rays that reach a front face of this mesh carry light back from it
     ok = hit["hit"] & (hit["geom"] == 0)
     prim = hit["prim"]
     ok[ok] &= np.einsum("ij,ij->i", face_n[prim[ok]], dirs.reshape(-1, 3)[ok]) < 0
     n_sky = int(sky.sum())
     n_back = int((hit["hit"] & (hit["geom"] == 0)).sum() - ok.sum())
-    rows = np.repeat(np.arange(B), R)[ok]
+    rows = (np.repeat(np.arange(B), R) * G + np.tile(group, B))[ok]
     u, v = hit["u"][ok], hit["v"][ok]
     w = np.stack([1 - u - v, u, v], axis=1)  # (n_ok, 3)
     corners = F[prim[ok]]  # (n_ok, 3)
     rho_hit = (w * rho[corners]).sum(axis=1)
-    M = sparse.coo_matrix(((w * (rho_hit / R)[:, None]).reshape(-1), (np.repeat(rows, 3), corners.reshape(-1))),
-                          shape=(B, len(V))).tocsr()
-    return T0, M, n_sky, n_back
+    Mg = sparse.coo_matrix(((w * (rho_hit / R)[:, None]).reshape(-1), (np.repeat(rows, 3), corners.reshape(-1))),
+                           shape=(B * G, len(V))).tocsr()
+    return T0g, Mg, n_sky, n_back
+
+
+def _sum_groups(Mg, G):
+    """The bounce rows summed over their G groups (rows b * G + g -> b)."""
+    from scipy import sparse
+
+    B = Mg.shape[0] // G
+    A = sparse.csr_matrix((np.ones(B * G), (np.repeat(np.arange(B), G), np.arange(B * G))), shape=(B, B * G))
+    return (A @ Mg).tocsr()
+
+
+def transfer_noise(T0g, Mg, T, weights, group):
+    """The standard deviation of each vertex's sky irradiance ``T @ weights`` as estimated from
+    the spread of its G groups of rays (``group`` (R,): each ray's group). A group's part of the
+    sum (T0_g + M_g T, T the converged transfer at the hits) over its share of the rays is an
+    estimate of its own; their sample variance over G is the whole's. ``weights`` (n_coef,): a
+    sky's SH (the day's mean luminance). The groups are coarser stratified sets than the whole:
+    the estimate is an upper one where stratification pays (measured against two seeds in the
+    tests). (B,) float64, nan with one group."""
+    B, G, K = T0g.shape
+    if G < 2:
+        return np.full(B, np.nan)
+    X = T0g + (Mg @ T).reshape(B, G, K)
+    share = np.bincount(group, minlength=G) / len(group)  # each group's share of the rays
+    e = (X @ weights) / share[None]  # (B, G): each group's estimate
+    return np.sqrt(e.var(axis=1, ddof=1) / G)
+
+
+def uniform_sky(order):
+    """The SH of a sky of radiance 1 everywhere: irradiance ``T @ uniform_sky(order)`` is the
+    cosine-weighted visible sky plus its interreflections (pi where nothing is in the way)."""
+    w = np.zeros(sh.n_coefficients(order))
+    w[0] = math.sqrt(4 * math.pi)
+    return w
 
 
 def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=256, bounces=4, seed=0, offset=None,
-                block=4096, map_blocks=None, keep_matrix=False):
+                block=4096, map_blocks=None, keep_matrix=False, adaptive=0.0, sky=None):
     """Transfer coefficients (n_verts, n_coef) float32 and a report.
 
     ``rays`` is a facade over the mesh itself (geometry 0 = ``faces``): its hits are where
@@ -109,49 +158,149 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
     here, once, in the order the blocks use them, so the result does not depend on where the
     blocks run. ``keep_matrix``: return the bounce matrix M too (for the bounced sunlight,
     :mod:`meshprep.bake.sunbounce`), as a third value.
+
+    The noise: every vertex's rays fall in four groups (:func:`stratum_groups`) whose spread
+    estimates the standard deviation of its sky irradiance under ``sky`` (SH (n_coef,), the
+    day's mean luminance; default a uniform sky, :func:`uniform_sky`) — ``report["noise"]``
+    and, per vertex, ``report["noise_per_vertex"]`` (popped by the caller that stores it).
+    ``adaptive`` (0 to 0.9): that share of the ``transfer_rays`` x n_verts budget is held back
+    from the first pass and cast again, three times a vertex's first-pass rays, at the vertices
+    whose estimated noise is largest (the same total of rays, placed where the estimate is
+    noisy); 0 is the uniform estimate.
     """
     t0 = time.perf_counter()
     V = np.asarray(vertices, np.float64)
     N = np.asarray(normals, np.float64)
     F = np.asarray(faces, np.int64)
     rho = (np.full(len(V), float(REC709_Y @ DEFAULT_ALBEDO)) if albedo is None else np.asarray(albedo, np.float64) @ REC709_Y)
+    if not 0.0 <= adaptive <= 0.9:
+        raise ValueError(f"adaptive {adaptive}: the share of the rays held back for the noisy vertices, 0 to 0.9")
     rng = np.random.default_rng(seed)
     check_transfer_memory(len(V), transfer_rays)
-    local = stratified_cosine(transfer_rays, rng)  # (R, 3): transfer_rays rounded to a square
+    budget = max(1, int(round(math.sqrt(transfer_rays)))) ** 2 * len(V)  # the uniform estimate's rays
+    first_rays = transfer_rays * (1.0 - adaptive) if adaptive > 0 else transfer_rays
+    local = stratified_cosine(first_rays, rng)  # (R, 3): rounded to a square
+    group = stratum_groups(first_rays)
     R = len(local)
+    G = int(group.max()) + 1
     if offset is None:
         offset = tolerance.transfer_offset(rays.extent if hasattr(rays, "extent") else float(np.ptp(V, axis=0).max()))
     from scipy import sparse
 
     # a random turn about the normal per vertex decorrelates neighbours' strata (drawn in block order)
     angles = rng.random(len(V)) * 2 * math.pi
-    context = {"V": V, "N": N, "F": F, "rho": rho, "local": local, "offset": float(offset), "order": order}
-    jobs = [(s, min(s + block, len(V)), angles[s:min(s + block, len(V))]) for s in range(0, len(V), block)]
+    context = {"V": V, "N": N, "F": F, "rho": rho, "offset": float(offset), "order": order}
     if map_blocks is None:
         context["face_n"], context["frames"] = _face_normals(V, F), tangent_frames(N)
-        results = [transfer_block(context, rays, *job) for job in jobs]
-    else:
-        results = map_blocks(context, jobs)
-    T0 = np.concatenate([r[0] for r in results]) if results else np.zeros((0, sh.n_coefficients(order)))
-    blocks = [r[1] for r in results]
-    n_sky = sum(r[2] for r in results)
-    n_back = sum(r[3] for r in results)
-    M = sparse.vstack(blocks, format="csr") if blocks else sparse.csr_matrix((len(V), len(V)))
+
+    def run(jobs):
+        if map_blocks is None:
+            return [transfer_block(context, rays, *job) for job in jobs]
+        return map_blocks(context, jobs)
+
+    def gather(results, n):
+        T0g = np.concatenate([r[0] for r in results]) if results else np.zeros((0, G, sh.n_coefficients(order)))
+        Mg = sparse.vstack([r[1] for r in results], format="csr") if results else sparse.csr_matrix((0, len(V)))
+        return T0g, Mg, sum(r[2] for r in results), sum(r[3] for r in results)
+
+    def converge(T0, M):
+        total, prev, changes = T0.copy(), T0, []
+        ref = float(np.abs(T0).sum()) or 1.0
+        for b in range(bounces):
+            prev = M @ prev
+            total += prev
+            changes.append(round(float(np.abs(prev).sum()) / ref, 6))
+        return total, changes
+
+    n = len(V)
+    jobs = [(slice(s, min(s + block, n)), angles[s:min(s + block, n)], local, group) for s in range(0, n, block)]
+    T0g, Mg, n_sky, n_back = gather(run(jobs), n)
+    T0, M = T0g.sum(axis=1), _sum_groups(Mg, G) if n else sparse.csr_matrix((0, n))
     first = time.perf_counter() - t0
-    total = T0.copy()
-    prev = T0
-    changes = []
-    ref = float(np.abs(T0).sum()) or 1.0
-    for b in range(bounces):
-        prev = M @ prev
-        total += prev
-        changes.append(round(float(np.abs(prev).sum()) / ref, 6))
-    n_all = len(V) * R
+    total, changes = converge(T0, M)
+    weights = uniform_sky(order) if sky is None else np.asarray(sky, np.float64)
+    noise = transfer_noise(T0g, Mg, total, weights, group) if n else np.zeros(0)
+    n_all = n * R
+    refined = None
+    if adaptive > 0 and n:
+        # the rays held back, three times a vertex's first-pass rays each, where the noise is largest
+        local2 = stratified_cosine(3 * R, rng)
+        group2 = stratum_groups(3 * R)
+        R2 = len(local2)
+        k = min(n, max(0, (budget - n * R) // R2))
+        # chosen by the variance averaged over each vertex's neighbours (the estimate of one vertex
+        # has three degrees of freedom; its neighbours' noise is much the same)
+        order_ = np.argsort(-np.nan_to_num(_ring_mean(noise ** 2, F, n), nan=np.inf), kind="stable")
+        pick = np.sort(order_[:k])
+        angles2 = rng.random(k) * 2 * math.pi
+        if k:
+            jobs2 = [(pick[s:s + block], angles2[s:s + block], local2, group2) for s in range(0, k, block)]
+            T0g2, Mg2, sky2, back2 = gather(run(jobs2), k)
+            G2 = T0g2.shape[1]
+            # the vertex's estimate: both passes, each weighted by its rays
+            a, b = R / (R + R2), R2 / (R + R2)
+            T0[pick] = a * T0[pick] + b * T0g2.sum(axis=1)
+            M2 = _sum_groups(Mg2, G2)
+            keep = np.ones(n, bool)
+            keep[pick] = False
+            D = sparse.diags(np.where(keep, 1.0, a))
+            E = sparse.csr_matrix((np.full(k, b), (pick, np.arange(k))), shape=(n, k))
+            M = (D @ M + E @ M2).tocsr()
+            total, changes = converge(T0, M)
+            first_noise = noise.copy()
+            n1 = transfer_noise(T0g[pick], Mg[_group_rows(pick, G)], total, weights, group)
+            n2 = transfer_noise(T0g2, Mg2, total, weights, group2)
+            noise = transfer_noise(T0g, Mg, total, weights, group)
+            noise[pick] = np.sqrt((a * n1) ** 2 + (b * n2) ** 2)
+            n_sky += sky2
+            n_back += back2
+            n_all += k * R2
+            mean_e = float(np.mean(total @ weights)) or 1.0
+            refined = {"share_held_back": float(adaptive), "vertices_refined": int(k), "rays_at_refined": int(R + R2),
+                       "first_pass_rays_per_vertex": int(R),
+                       "noise_before_relative_rms": round(float(np.sqrt(np.mean(first_noise ** 2))) / mean_e, 6)}
     seconds = time.perf_counter() - t0
-    report = {"transfer_rays_per_vertex": int(R), "transfer_rays": int(R * len(V)), "bounces": int(bounces),
+    report = {"transfer_rays_per_vertex": int(R) if refined is None else round(n_all / n, 3),
+              "transfer_rays": int(n_all), "bounces": int(bounces),
               "bounce_change": changes, "sky_fraction": round(n_sky / n_all, 6) if n_all else 0.0,
-              "back_face_fraction": round(n_back / n_all, 6) if n_all else 0.0, "bounce_matrix_nonzeros": int(M.nnz), "transfer_first_pass_seconds": round(first, 3),
-              "transfer_seconds": round(seconds, 3), "sh_order": order}
+              "back_face_fraction": round(n_back / n_all, 6) if n_all else 0.0, "bounce_matrix_nonzeros": int(M.nnz),
+              "transfer_first_pass_seconds": round(first, 3), "transfer_seconds": round(seconds, 3), "sh_order": order,
+              "noise": noise_summary(noise, total @ weights, "a uniform sky of radiance 1" if sky is None
+                                     else "the day's mean sky (luminance)", refined),
+              "noise_per_vertex": noise.astype(np.float32)}
     if keep_matrix:
         return total.astype(np.float32), report, M
     return total.astype(np.float32), report
+
+
+def _ring_mean(x, F, n):
+    """(n,) the mean of ``x`` over each vertex and the vertices it shares a face with (each
+    counted once a face)."""
+    from scipy import sparse
+
+    A = sparse.csr_matrix((np.ones(F.size), (F.reshape(-1), np.repeat(np.arange(len(F)), 3))), shape=(n, len(F)))
+    P = A @ A.T  # vertex-vertex, weighted by the faces they share
+    return (P @ x) / np.maximum(np.asarray(P.sum(axis=1)).ravel(), 1)
+
+
+def _group_rows(pick, G):
+    """The rows b * G + g of the vertices ``pick`` in a by-group bounce matrix."""
+    return (np.asarray(pick)[:, None] * G + np.arange(G)[None]).reshape(-1)
+
+
+def noise_summary(noise, irradiance, sky, refined=None):
+    """The report's figures of the per-vertex noise ``noise`` (the standard deviation of each
+    vertex's sky irradiance) against the mean of ``irradiance`` over the vertices — the measure
+    the pictures' relative RMSE uses."""
+    mean_e = float(np.mean(irradiance)) if len(irradiance) else 0.0
+    out = {"estimator": "the spread of four stratum groups' estimates per vertex (an upper estimate)",
+           "sky": sky, "mean_sky_irradiance": round(mean_e, 6)}
+    if len(noise) and mean_e > 0 and np.isfinite(noise).all():
+        rel = noise / mean_e
+        out.update({"relative_rms": round(float(np.sqrt(np.mean(rel ** 2))), 6),
+                    "relative_median": round(float(np.median(rel)), 6),
+                    "relative_p95": round(float(np.percentile(rel, 95)), 6),
+                    "relative_max": round(float(rel.max()), 6)})
+    if refined is not None:
+        out["adaptive"] = refined
+    return out

@@ -12,7 +12,7 @@ coordinates), ``meshes`` (several), ``lapse``
 (lapse.json), ``path`` (a file the stage reads itself: one probe), ``probes`` (a scene's probe
 files), ``sh`` (one probe's SH, JSON), ``buffers`` (a
 folder of buffer OBJs, buffers.glb and index_maps.npz; read back as the buffer layout),
-``package`` (baked.glb, lapse.json, shadow_uint32.npz and baked_view.png), ``site`` (the
+``package`` (baked.glb, lapse.json, shadow_uint32.npz, transfer_noise.npz and baked_view.png), ``site`` (the
 folder `meshprep web` wrote, checked and read by its server), ``picture``
 (a PNG drawn on request), ``frames`` (PNG frames), ``video`` (.mp4 or .gif), and
 ``folder`` (a folder a stage fills itself: the synthetic scene).

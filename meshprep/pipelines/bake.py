@@ -10,7 +10,7 @@ import numpy as np
 from meshprep.bake import tasks as bake_tasks
 from meshprep.bake.shadows import pack_float23, pack_uint32, shadow_bits
 from meshprep.bake.transfer import sh_transfer
-from meshprep.core.colour import DEFAULT_ALBEDO
+from meshprep.core.colour import DEFAULT_ALBEDO, REC709_Y
 from meshprep.core.mesh import Mesh
 from meshprep.core.normals import vertex_normals
 from meshprep.core.rays import EmbreeRays
@@ -79,9 +79,10 @@ class BakeResult:
     crs: str = ""  # the scene's reference system, into the GLB's asset extras
     scene: dict = None  # the room, windows and sky dome the package keeps (scene.json)
     domes: dict = None  # {file name: RGBE PNG bytes} of the sky dome (sky/)
+    noise: dict = None  # buffer name -> (n_verts,) float32: the sky light's estimated noise per vertex
 
     def write(self, folder):
-        """baked.glb, lapse.json, shadow_uint32.npz, scene.json with the sky dome's images
+        """baked.glb, lapse.json, shadow_uint32.npz, transfer_noise.npz, scene.json with the sky dome's images
         (sky/) and baked_view.png into ``folder``; returns the package as
         :class:`~meshprep.runtime.renderer.BakedPackage` reads it."""
         from meshprep.formats.gltf import write_glb
@@ -94,6 +95,8 @@ class BakeResult:
                            extras={"crs": self.crs} if self.crs else None)
         write_text(folder / "lapse.json", lapse_text(self.lapse))
         write_npz(folder / "shadow_uint32.npz", self.words)
+        if self.noise is not None:
+            write_npz(folder / NOISE_FILE, self.noise)
         if self.domes:
             (folder / "sky").mkdir(exist_ok=True)
         for name, data in (self.domes or {}).items():
@@ -105,6 +108,16 @@ class BakeResult:
         # its scene handed on from memory, not read back: the folder may be renamed (meshprep run)
         scene = PackageScene(self.scene, folder, self.lapse, self.domes) if self.scene is not None else None
         return BakedPackage.from_gltf_meshes(stored, self.lapse, folder, scene=scene)
+
+
+NOISE_FILE = "transfer_noise.npz"  # per buffer: the standard deviation of each vertex's sky irradiance
+
+
+def mean_sky_luminance(lapse):
+    """The SH (n_coef,) of the day's mean sky, luminance (Rec. 709): the sky under which the
+    transfer's noise per vertex is measured."""
+    S = np.array([e["sky_sh_rgb"] for e in lapse["entries"]], np.float64)  # (entries, n_coef, 3)
+    return S.mean(axis=0) @ REC709_Y
 
 
 def _sun_shadows(cast, steps, samples):
@@ -245,7 +258,9 @@ def bake_stage(inputs, params, progress):
                 transfer, transfer_report, *matrix = sh_transfer(
                     mesh.vertices, normals, mesh.faces, mesh.albedo, receivers, order,
                     transfer_rays=params["transfer_rays"], bounces=params["bounces"], seed=params["seed"],
-                    map_blocks=runner, keep_matrix=bool(params.get("bounced_sun")))
+                    map_blocks=runner, keep_matrix=bool(params.get("bounced_sun")),
+                    adaptive=float(params.get("adaptive_transfer") or 0.0), sky=mean_sky_luminance(lapse))
+                noise = transfer_report.pop("noise_per_vertex")
                 if runner is None:
                     advance()
         finally:
@@ -267,7 +282,7 @@ def bake_stage(inputs, params, progress):
     words = pack_uint32(bits)
     soft_masks = pack_float23(soft) if soft is not None else None
     albedo = mesh.albedo if mesh.albedo is not None else np.full((mesh.n_verts, 3), DEFAULT_ALBEDO, np.float32)
-    gl, shadow_words = [], {}
+    gl, shadow_words, noise_words = [], {}, {}
     for b in layout:
         v = b.vert_src
         # POSITION in float64: write_glb stores it relative to its origin
@@ -287,6 +302,7 @@ def bake_stage(inputs, params, progress):
         gl.append({"name": b.name, "indices": b.faces, "attributes": attrs,
                    "texture": mesh.textures[atlas] if atlas >= 0 else None})
         shadow_words[b.name] = words[v]
+        noise_words[b.name] = noise[v]
     from meshprep.bake import softsun
     from meshprep.pipelines.artefacts import Picture
 
@@ -318,7 +334,7 @@ def bake_stage(inputs, params, progress):
                           "bytes": int(sum(len(d) for d in domes.values()))}
     report["seconds"] = round(time.perf_counter() - t0, 3)  # the dome's probes read too
     return {"package": BakeResult(gl, lapse, shadow_words, picture, bool(params.get("compress", False)),
-                                  crs, package_scene, domes)}, report
+                                  crs, package_scene, domes, noise_words)}, report
 
 
 def bake_summary(r):

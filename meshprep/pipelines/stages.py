@@ -292,12 +292,16 @@ BAKE = Stage(
         Param("transfer_rays", int, 256, "Transfer rays per vertex (stratified, cosine-weighted)", unit="rays",
               low=1, aliases=("--rays",), run_aliases=("--bake-rays",), high=65_536),
         Param("bounces", int, 4, "Interreflection bounces", low=0, high=64),
+        Param("adaptive_transfer", float, 0.0, "Share of the transfer rays held back from the first pass and cast "
+              "again where the estimated noise of a vertex's sky light is largest (three times its first-pass rays "
+              "there; the same rays in all); 0: the same rays at every vertex", low=0, high=0.9),
         Param("continuous_shadows", bool, False, "Shadows that sweep between steps: the time of every change of a "
               "vertex's shadow state, found by bisection with extra rays, as one more VEC4 attribute (_SHADOWTIME); "
               "the seed's mask alone by default"),
-        Param("bounced_sun", bool, False, "Sunlight after the interreflection bounces, per shadow step, fitted by "
+        Param("bounced_sun", bool, True, "Sunlight after the interreflection bounces, per shadow step, fitted by "
               "four basis functions of the day per vertex (one more VEC4 attribute, _SUNBOUNCE; their weights per "
-              "lapse entry in lapse.json); the seed's equation has none"),
+              "lapse entry in lapse.json): closer to a full path tracer on every scene measured; --no-bounced-sun: "
+              "the seed's equation, which has none"),
         Param("sun_samples", int, 1, "Shadow rays per vertex and step toward points of the sun's disc (0.53 deg): "
               "above 1, a soft sun — the visible share in four levels (a second bit-plane, _SHADOWSOFT) instead of "
               "the centre's one bit", unit="rays", low=1, high=256),
@@ -317,7 +321,7 @@ BAKE = Stage(
         CHUNKS, GROUND, REPAIRED_FILLER,
     ),
     writes=(Port("package", "package", "The baked package: baked.glb, lapse.json, shadow_uint32.npz, "
-                 "baked_view.png", cli="-o", file=""),),
+                 "transfer_noise.npz, baked_view.png", cli="-o", file=""),),
 )
 
 RENDER = Stage(
