@@ -172,8 +172,9 @@ def main(argv=None):
                     help="meshprep's picture at k x k samples a pixel, box-filtered as Mitsuba's film filters "
                          "(1: one sample a pixel — the silhouettes' aliasing then counts as error)")
     ap.add_argument("--scan", default=None,
-                    help="a real scan (any mesh meshprep reads) stood on the scene's ground in the temple's place, "
-                         "scaled to --scan-height, instead of the temple: a scene that is not the temple")
+                    help="a real scan (any mesh meshprep reads; its z axis taken as up) stood on the scene's ground "
+                         "in the temple's place, scaled to --scan-height, instead of the temple: a scene that is not "
+                         "the temple")
     ap.add_argument("--scan-height", type=float, default=12.0, help="the scan's height [m]")
     ap.add_argument("--adaptive", type=float, default=0.5,
                     help="the share of the transfer rays the adaptive estimate holds back for the noisiest vertices "

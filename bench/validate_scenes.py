@@ -1,13 +1,14 @@
 """`validate_bake.py` on three scenes in one run, every lighting option's figures side by side.
 
     python bench/validate_scenes.py [--small DIR] [--medium DIR] [--scan MESH] [--spp 256]
-        [--rays 256] [--medium-rays 64] [--out DIR]
+        [--rays 256] [--medium-rays 64] [--order 1] [--out DIR]
 
 The scenes: the small synthetic temple, the medium one (synthesised when not given; the
 welded 2.5M-triangle model, so its transfer rays default to 64: the bounce matrix of 256 a
 vertex would not fit in this machine's memory), and one that is not the temple — a real scan
-(default: the ISTI-CNR gargoyle from ../shared/data) stood 12 m high on the small scene's
-ground, under its sky. Each scene's full figures are in OUT/<scene>/validate_bake.json (and its
+(default: the ISTI-CNR gargoyle from ../shared/data; its file's z axis taken as up, so the
+gargoyle, whose file has y up, lies on its side) 12 m high on the small scene's ground, under
+its sky. Each scene's full figures are in OUT/<scene>/validate_bake.json (and its
 picture beside them); the table, in OUT/validate_scenes.json and on standard output, gives for
 every option the relative RMSE over every model pixel against the model reference, over the
 sunlit pixels, and against full path tracing, each with the reference's own noise (two seeds)
@@ -38,6 +39,7 @@ def main(argv=None):
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--rays", type=int, default=256, help="transfer rays a vertex on small and the scan")
     ap.add_argument("--medium-rays", type=int, default=64, help="transfer rays a vertex on medium")
+    ap.add_argument("--order", type=int, default=1, choices=(1, 2), help="the SH order of the sky and the transfer")
     ap.add_argument("--out", default="validate_scenes")
     args = ap.parse_args(argv)
     if not Path(args.scan).is_file():
@@ -50,21 +52,22 @@ def main(argv=None):
     results = {}
     for name, extra in runs.items():
         print(f"== {name}", flush=True)
-        validate_bake.main([*extra, "--spp", str(args.spp), "--out", str(out / name)])
+        validate_bake.main([*extra, "--spp", str(args.spp), "--order", str(args.order), "--out", str(out / name)])
         results[name] = json.loads((out / name / "validate_bake.json").read_text())
     table = []
     for name, r in results.items():
-        for option, figures in {"default (bits per vertex)": r, **r["options"]}.items():
+        for option, figures in r["options"].items():  # "seed": the bits per vertex, the seed's equation
             row = {"scene": name, "option": option}
             for key, _ in FIGURES:
                 row[key] = figures[key]
                 if key + "_less_noise" in figures:
                     row[key + "_less_noise"] = figures[key + "_less_noise"]
             table.append(row)
-    summary = {"scenes": {k: {"triangles": r["triangles"], "scan": r.get("scan"), "entry": r["entry"],
-                              "transfer_rays": r["transfer_rays"], "error_split": r["error_split"],
-                              "reference_noise": r.get("reference_noise"), "transfer_noise": r["transfer_noise"]}
-                          for k, r in results.items()}, "table": table}
+    scenes = {k: {"triangles": r["triangles"], "scan": r.get("scan"), "entry": r["entry"],
+                  "transfer_rays": r["transfer_rays"], "error_split": r["error_split"],
+                  "reference_noise": r.get("reference_noise"), "transfer_noise": r["transfer_noise"]}
+              for k, r in results.items()}
+    summary = {"sh_order": args.order, "spp": args.spp, "scenes": scenes, "table": table}
     (out / "validate_scenes.json").write_text(json.dumps(summary, indent=1) + "\n")
     print(f"{'option':32s}" + "".join(f"{name + ' ' + label:>22s}" for name in results for _, label in FIGURES))
     for option in [row["option"] for row in table if row["scene"] == "small"]:

@@ -179,13 +179,20 @@ def test_the_transfer_on_a_cluster_is_the_single_process_one(occluders):
     rays = EmbreeRays([sub], threads=2)
     try:
         want, rep = sh_transfer(sub.vertices, N, sub.faces, sub.albedo, rays, 1, 16, 2, seed=5, block=1500)
+        # the adaptive estimate's second pass (chosen vertices, not a range) too
+        want_a, _ = sh_transfer(sub.vertices, N, sub.faces, sub.albedo, rays, 1, 16, 2, seed=5, block=1500,
+                                adaptive=0.5)
         with cluster.Cluster("local:2") as c:
             runner = bake_tasks.transfer_blocks(c)
             got, crep = sh_transfer(sub.vertices, N, sub.faces, sub.albedo, rays, 1, 16, 2, seed=5, block=1500,
                                     map_blocks=runner)
+            got_a, arep = sh_transfer(sub.vertices, N, sub.faces, sub.albedo, rays, 1, 16, 2, seed=5, block=1500,
+                                      map_blocks=bake_tasks.transfer_blocks(c), adaptive=0.5)
     finally:
         rays.close()
     assert np.array_equal(got, want)
+    assert np.array_equal(got_a, want_a) and arep["noise"]["adaptive"]["vertices_refined"] > 0
+    assert np.array_equal(rep["noise_per_vertex"], crep["noise_per_vertex"])
     assert np.abs(want).max() > 0 and rep["bounce_matrix_nonzeros"] == crep["bounce_matrix_nonzeros"] > 0
     assert runner.report["tasks"] == -(-sub.n_verts // 1500) and runner.report["workers"] == 2
 

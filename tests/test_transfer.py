@@ -224,11 +224,35 @@ def test_adaptive_rays_go_where_the_noise_is():
         ref = sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, 4096, 4, seed=99)[0].astype(np.float64) @ w
         (Tu, ru), (Ta, ra) = [sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, 64, 4, seed=0, sky=w,
                                           adaptive=a) for a in (0.0, 0.5)]
+        with pytest.raises(ValueError, match="0 to 0.75"):
+            sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, 64, 4, adaptive=0.8)
+        with pytest.raises(ValueError, match="too few to measure the noise"):
+            sh_transfer(mesh.vertices, N, mesh.faces, albedo, rays, 1, 4, 4, adaptive=0.5)
     finally:
         rays.close()
     err = [np.sqrt(np.mean((T.astype(np.float64) @ w - ref) ** 2)) for T in (Tu, Ta)]
     assert ra["transfer_rays"] <= ru["transfer_rays"]
     assert ra["noise"]["adaptive"]["vertices_refined"] > 0
     assert err[1] <= 0.85 * err[0]
-    with pytest.raises(ValueError, match="0 to 0.9"):
-        sh_transfer(mesh.vertices, N, mesh.faces, albedo, EmbreeRays([mesh]), 1, 64, 4, adaptive=1.0)
+    refined = ra["noise"]["adaptive"]
+    assert refined["rays_left_unused"] >= 0 and 0.4 <= refined["share_held_back"] <= 0.5
+
+
+def test_noise_estimate_of_an_open_plane_under_a_sloped_sky():
+    """Nothing in the way, a sky brighter to one side: the light changes smoothly with
+    elevation, which stratification resolves well. Groups tied to fixed places in the grid (the
+    lower ring of each pair always in one group) would see the slope as noise — many times the
+    noise two seeds measure; groups drawn per vertex and block stay within a small factor."""
+    mesh = _plane(30, 20.0)
+    N = vertex_normals(mesh.vertices, mesh.faces)
+    w = np.array([3.5, 1.2, 2.0, 0.8])
+    rays = EmbreeRays([mesh])
+    try:
+        runs = [sh_transfer(mesh.vertices, N, mesh.faces, np.full((mesh.n_verts, 3), 0.5), rays, 1, 64, 0, seed=s,
+                            sky=w) for s in (0, 1)]
+    finally:
+        rays.close()
+    E = [T.astype(np.float64) @ w for T, _ in runs]
+    measured = np.sqrt(np.mean((E[0] - E[1]) ** 2) / 2)
+    predicted = np.sqrt(np.mean(np.concatenate([r["noise_per_vertex"] for _, r in runs]).astype(np.float64) ** 2))
+    assert measured > 0 and measured <= predicted <= 3.0 * measured

@@ -4,10 +4,11 @@ the same answers as the single process:
 - **shadow rays** (:func:`shadow_bits`): the full-resolution occluders scattered once; a block
   of vertices (positions and normals, float64) and the step directions in, the block's bits
   packed 8 to a byte out;
-- **transfer rays** (:func:`transfer_blocks`): the runtime mesh, its albedo's luminance and the
-  stratified directions scattered once; a block of vertices and their random turns (drawn on
-  the client, in block order) in, the block's first-pass transfer and its rows of the bounce
-  matrix out; the bounces run on the client.
+- **transfer rays** (:func:`transfer_blocks`): the runtime mesh and its albedo's luminance
+  scattered once a pass; a block of vertices, their random turns and group keys (drawn on the
+  client, in block order) and the pass's stratified directions in, the block's transfer and
+  rows of the bounce matrix by group (and the groups' shares) out; the bounces, the noise and
+  the choice of the adaptive pass's vertices run on the client.
 """
 
 import time
@@ -89,11 +90,10 @@ def _worker_transfer(key, ctx):
         EmbreeRays([Mesh(ctx["V"], ctx["F"])], threads=1)))
 
 
-def _transfer_task(ctx, key, verts, angles, local, group):
+def _transfer_task(ctx, key, verts, angles, local, keys):
     t = time.perf_counter()
     full, rays = _worker_transfer(key, ctx)
-    T0g, Mg, n_sky, n_back = transfer_block(full, rays, verts, angles, local, group)
-    return T0g, Mg, n_sky, n_back, time.perf_counter() - t
+    return (*transfer_block(full, rays, verts, angles, local, keys), time.perf_counter() - t)
 
 
 def transfer_blocks(cluster, progress=None):
@@ -106,17 +106,18 @@ def transfer_blocks(cluster, progress=None):
         futures = [cluster.submit(_transfer_task, scattered, scattered.key, *job) for job in jobs]
         results = cluster.gather(futures, progress)
         scattered.release()
-        out = [r[:4] for r in results]
+        out = [r[:5] for r in results]
         ctx_bytes = sum(v.nbytes for v in context.values() if isinstance(v, np.ndarray)) * cluster.workers
-        received = sum(r[0].nbytes + r[1].data.nbytes + r[1].indices.nbytes + r[1].indptr.nbytes for r in out)
-        sent = sum(ang.nbytes + local.nbytes + group.nbytes + getattr(verts, "nbytes", 16)
-                   for verts, ang, local, group in jobs)
-        report = task_report(cluster, len(jobs), ctx_bytes, sent, received, [r[4] for r in results],
+        received = sum(r[0].nbytes + r[1].data.nbytes + r[1].indices.nbytes + r[1].indptr.nbytes + r[2].nbytes
+                       for r in out)
+        sent = sum(ang.nbytes + local.nbytes + keys.nbytes + getattr(verts, "nbytes", 16)
+                   for verts, ang, local, keys in jobs)
+        report = task_report(cluster, len(jobs), ctx_bytes, sent, received, [r[5] for r in results],
                              time.perf_counter() - t0)
-        if map_blocks.report:  # a second pass (the adaptive rays): the figures add up
-            for k in ("tasks", "bytes_sent", "bytes_received"):
-                if k in report and k in map_blocks.report:
-                    report[k] += map_blocks.report[k]
+        if map_blocks.report:  # a second pass (the adaptive rays): the counts add up, the times are the last pass's
+            for k in ("tasks", "bytes_scattered", "bytes_sent", "bytes_received"):
+                report[k] += map_blocks.report[k]
+            report["passes"] = map_blocks.report.get("passes", 1) + 1
         map_blocks.report = report
         return out
 

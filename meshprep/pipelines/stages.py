@@ -294,7 +294,7 @@ BAKE = Stage(
         Param("bounces", int, 4, "Interreflection bounces", low=0, high=64),
         Param("adaptive_transfer", float, 0.0, "Share of the transfer rays held back from the first pass and cast "
               "again where the estimated noise of a vertex's sky light is largest (three times its first-pass rays "
-              "there; the same rays in all); 0: the same rays at every vertex", low=0, high=0.9),
+              "there; no more rays in all); 0: the same rays at every vertex", low=0, high=0.75),
         Param("continuous_shadows", bool, False, "Shadows that sweep between steps: the time of every change of a "
               "vertex's shadow state, found by bisection with extra rays, as one more VEC4 attribute (_SHADOWTIME); "
               "the seed's mask alone by default"),
