@@ -172,9 +172,9 @@ def main(argv=None):
                     help="meshprep's picture at k x k samples a pixel, box-filtered as Mitsuba's film filters "
                          "(1: one sample a pixel — the silhouettes' aliasing then counts as error)")
     ap.add_argument("--scan", default=None,
-                    help="a real scan (any mesh meshprep reads; its z axis taken as up) stood on the scene's ground "
-                         "in the temple's place, scaled to --scan-height, instead of the temple: a scene that is not "
-                         "the temple")
+                    help="a real scan (any mesh meshprep reads) stood on the scene's ground in the temple's place, "
+                         "scaled to --scan-height, instead of the temple: a scene that is not the temple")
+    ap.add_argument("--scan-up", default="z", choices=("x", "y", "z"), help="the scan's axis that points up")
     ap.add_argument("--scan-height", type=float, default=12.0, help="the scan's height [m]")
     ap.add_argument("--adaptive", type=float, default=0.5,
                     help="the share of the transfer rays the adaptive estimate holds back for the noisiest vertices "
@@ -204,6 +204,9 @@ def main(argv=None):
     if args.scan:  # the scan, its base on the ground at the temple's centre, its height --scan-height
         scan = load_mesh(args.scan)
         scan_name = Path(args.scan).name
+        if args.scan_up != "z":  # a right-handed turn that takes the scan's up axis to z
+            turn = {"x": [[0, 1, 0], [0, 0, 1], [1, 0, 0]], "y": [[1, 0, 0], [0, 0, -1], [0, 1, 0]]}[args.scan_up]
+            scan = Mesh(scan.vertices @ np.array(turn, np.float64).T, scan.faces, None, scan.name)
         lo, hi = scan.bounds()
         k = args.scan_height / float(hi[2] - lo[2])
         base = temple.bounds()

@@ -6,9 +6,8 @@
 The scenes: the small synthetic temple, the medium one (synthesised when not given; the
 welded 2.5M-triangle model, so its transfer rays default to 64: the bounce matrix of 256 a
 vertex would not fit in this machine's memory), and one that is not the temple — a real scan
-(default: the ISTI-CNR gargoyle from ../shared/data; its file's z axis taken as up, so the
-gargoyle, whose file has y up, lies on its side) 12 m high on the small scene's ground, under
-its sky. Each scene's full figures are in OUT/<scene>/validate_bake.json (and its
+(default: the ISTI-CNR gargoyle from ../shared/data, whose file has y up: ``--scan-up``) stood
+30 m high on the small scene's ground, under its sky. Each scene's full figures are in OUT/<scene>/validate_bake.json (and its
 picture beside them); the table, in OUT/validate_scenes.json and on standard output, gives for
 every option the relative RMSE over every model pixel against the model reference, over the
 sunlit pixels, and against full path tracing, each with the reference's own noise (two seeds)
@@ -36,6 +35,10 @@ def main(argv=None):
     ap.add_argument("--small", default=None, help="the small synthetic scene's folder (default: synthesise it)")
     ap.add_argument("--medium", default=None, help="the medium synthetic scene's folder (default: synthesise it)")
     ap.add_argument("--scan", default=str(GARGOYLE), help="the real scan of the third scene")
+    ap.add_argument("--scan-up", default="y", choices=("x", "y", "z"),
+                    help="the scan's axis that points up (the gargoyle's file: y)")
+    ap.add_argument("--scan-height", type=float, default=30.0,
+                    help="the scan's height [m] (30: as much of the view as the temple's front)")
     ap.add_argument("--spp", type=int, default=256)
     ap.add_argument("--rays", type=int, default=256, help="transfer rays a vertex on small and the scan")
     ap.add_argument("--medium-rays", type=int, default=64, help="transfer rays a vertex on medium")
@@ -48,7 +51,8 @@ def main(argv=None):
     small = scene_folder(args.small, "small")
     runs = {"small": ["--scene", str(small), "--rays", str(args.rays)],
             "medium": ["--scene", str(scene_folder(args.medium, "medium")), "--rays", str(args.medium_rays)],
-            "scan": ["--scene", str(small), "--scan", args.scan, "--rays", str(args.rays)]}
+            "scan": ["--scene", str(small), "--scan", args.scan, "--scan-up", args.scan_up,
+                     "--scan-height", str(args.scan_height), "--rays", str(args.rays)]}
     results = {}
     for name, extra in runs.items():
         print(f"== {name}", flush=True)

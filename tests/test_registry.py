@@ -165,7 +165,9 @@ def test_a_run_calls_each_stage_once_and_hands_its_artefacts_on(small_scene, tmp
                      "make_buffers()": 1, "lod_streamed()": 1, "shadow_bits()": 1}, calls  # lod streams by default
     # bake laid its vertices out in the buffers stage's buffers, and took the sky stage's table
     out = tmp_path / "run"
-    assert (out / "bake" / "lapse.json").read_bytes() == (out / "sky" / "lapse.json").read_bytes()
+    # (the sky stage's table, each entry given the weights of the bounced sunlight, bake's default)
+    baked, sky = (json.loads((out / d / "lapse.json").read_text()) for d in ("bake", "sky"))
+    assert all(len(e.pop("sun_bounce_weights")) == 4 for e in baked["entries"]) and baked == sky
     from meshprep.formats.gltf import read_glb
 
     ours = read_glb(out / "bake" / "baked.glb")

@@ -121,3 +121,25 @@ def test_the_runtimes_add_the_bounced_sunlight(rng):
         r.release()
     c = step_constants({k: v for k, v in lapse["entries"][3].items() if k != "sun_bounce_weights"})
     assert c.bounce_weights is None  # a package without the option: nothing added
+
+
+def test_bounced_sunlight_is_the_default_and_can_be_left_out(small_run, tmp_path):
+    """`meshprep run` with no lighting option writes the bounced sunlight (bake's default: it
+    brings every scene measured closer to a full path tracer); `bake --no-bounced-sun` writes
+    the seed's package, without it, and the same transfer."""
+    import json
+    import subprocess
+    import sys
+
+    from meshprep.runtime.renderer import BakedPackage
+
+    pkg = BakedPackage.load(small_run / "bake")
+    assert pkg.bounced_sun and all(len(e["sun_bounce_weights"]) == 4 for e in pkg.lapse["entries"])
+    scene = json.loads((small_run / "run_report.json").read_text())["scene"]
+    r = subprocess.run([sys.executable, "-m", "meshprep", "-q", "bake", str(small_run / "cull" / "cull.ply"),
+                        "--scene", scene, "--lapse", str(small_run / "sky" / "lapse.json"), "--buffers",
+                        str(small_run / "buffers"), "--no-bounced-sun", "-o", str(tmp_path / "seed")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    seed = BakedPackage.load(tmp_path / "seed")
+    assert not seed.bounced_sun and "sun_bounce_weights" not in seed.lapse["entries"][0]
