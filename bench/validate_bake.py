@@ -366,6 +366,7 @@ def main(argv=None):
                       (((images["adaptive_transfer"] - sun_only) - sky_path) @ lum)[mask] ** 2))
                       / np.mean((reference @ lum)[mask]))},
               "bounced_sun_fit": fit, "triangles": int(mesh.n_faces), "refine": refined, "scan": scan_name,
+              "scan_up": args.scan_up if args.scan else None, "scan_height_m": args.scan_height if args.scan else None,
               "transfer_noise": {"uniform": trep["noise"], "adaptive": arep["noise"],
                                  "uniform_rays": trep["transfer_rays"], "adaptive_rays": arep["transfer_rays"]},
               "options": {k: {"relative_rmse_vs_model_reference": rel_rmse(img, reference),

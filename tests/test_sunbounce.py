@@ -143,3 +143,7 @@ def test_bounced_sunlight_is_the_default_and_can_be_left_out(small_run, tmp_path
     assert r.returncode == 0, r.stderr
     seed = BakedPackage.load(tmp_path / "seed")
     assert not seed.bounced_sun and "sun_bounce_weights" not in seed.lapse["entries"][0]
+    from meshprep.formats.gltf import read_glb
+
+    for a, b in zip(read_glb(small_run / "bake" / "baked.glb"), read_glb(tmp_path / "seed" / "baked.glb")):
+        assert np.array_equal(a["attributes"]["_SHTRANSFER"], b["attributes"]["_SHTRANSFER"])

@@ -241,8 +241,9 @@ def test_adaptive_rays_go_where_the_noise_is():
 def test_noise_estimate_of_an_open_plane_under_a_sloped_sky():
     """Nothing in the way, a sky brighter to one side: the light changes smoothly with
     elevation, which stratification resolves well. Groups tied to fixed places in the grid (the
-    lower ring of each pair always in one group) would see the slope as noise — many times the
-    noise two seeds measure; groups drawn per vertex and block stay within a small factor."""
+    lower ring of each pair always in one group) see the slope as noise — 3.8x the noise two seeds
+    measure, past the bound; groups drawn per vertex and block 2.5x (an upper estimate, within
+    the bound by a small margin)."""
     mesh = _plane(30, 20.0)
     N = vertex_normals(mesh.vertices, mesh.faces)
     w = np.array([3.5, 1.2, 2.0, 0.8])
@@ -256,3 +257,41 @@ def test_noise_estimate_of_an_open_plane_under_a_sloped_sky():
     measured = np.sqrt(np.mean((E[0] - E[1]) ** 2) / 2)
     predicted = np.sqrt(np.mean(np.concatenate([r["noise_per_vertex"] for _, r in runs]).astype(np.float64) ** 2))
     assert measured > 0 and measured <= predicted <= 3.0 * measured
+
+
+def test_stratum_groups_give_each_group_one_stratum_a_block(rng):
+    """Every 2 x 2 block of the grid gives each of the four groups one stratum, in an order that
+    varies from vertex to vertex and block to block; a vertex's groups depend on its key alone
+    (so blocks of any size, on any worker, draw the same)."""
+    from meshprep.bake.transfer import stratum_groups
+
+    keys = rng.integers(0, 2 ** 63, 500, dtype=np.uint64)
+    for s in (2, 3, 4, 7, 8):
+        g = stratum_groups(keys, s * s).reshape(-1, s, s)
+        h = s // 2 * 2
+        blocks = g[:, :h, :h].reshape(-1, h // 2, 2, h // 2, 2).transpose(0, 1, 3, 2, 4).reshape(len(keys), -1, 4)
+        assert (np.sort(blocks, axis=2) == np.arange(4)).all()
+        assert len({tuple(b) for b in blocks.reshape(-1, 4)}) == 24  # every order is drawn
+        assert g.min() >= 0 and g.max() <= 3
+        assert np.array_equal(stratum_groups(keys[100:200], s * s), stratum_groups(keys, s * s)[100:200])
+    assert (stratum_groups(keys, 1) == 0).all()
+
+
+def test_noise_of_unequal_groups_is_the_spread_of_the_weighted_sum(rng):
+    """Groups of 1, 2, 2 and 4 rays (an odd grid's leftovers): over many draws of independent
+    rays, the estimate's mean variance is the true variance of the sum (a per-ray variance over
+    the rays), not the unweighted groups' spread."""
+    from scipy import sparse
+
+    from meshprep.bake.transfer import transfer_noise
+
+    counts = np.array([1, 2, 2, 4])
+    R, trials = counts.sum(), 40_000
+    group = np.repeat(np.arange(4), counts)
+    f = rng.random((trials, R)) < 0.3  # each ray sees the sky with probability 0.3
+    X = np.stack([f[:, group == g].sum(axis=1) for g in range(4)], axis=1) / R  # each group's part of the mean
+    share = np.broadcast_to(counts / R, (trials, 4))
+    est = transfer_noise(X[:, :, None], sparse.csr_matrix((trials * 4, 1)), np.zeros((1, 1)), np.ones(1), share)
+    true_var = 0.3 * 0.7 / R
+    assert np.mean(est ** 2) == pytest.approx(true_var, rel=0.03)
+    assert np.var(X.sum(axis=1)) == pytest.approx(true_var, rel=0.03)

@@ -261,11 +261,13 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
     T0 = T0g.sum(axis=1)
     first = time.perf_counter() - t0
     # the bounces through the rows by group (summed as they go): one matrix in memory, not two
-    total, changes = converge(T0, lambda x, rows=Mg: (rows @ x).reshape(n, G, -1).sum(axis=1))
+    total, changes = converge(T0, lambda x, rows=Mg: (rows @ x).reshape(n, G, x.shape[-1]).sum(axis=1))
     weights = uniform_sky(order) if sky is None else np.asarray(sky, np.float64)
     noise = transfer_noise(T0g, Mg, total, weights, share)
-    M = _sum_groups(Mg, G)
+    # a vertex's G rows are consecutive: the summed matrix is the same arrays with one row a vertex
+    M = sparse.csr_matrix((Mg.data, Mg.indices, Mg.indptr[::G].copy()), shape=(n, len(V)))
     del Mg
+    M.sum_duplicates()
     n_all = n * R
     refined = None
     if adaptive > 0 and n:
@@ -306,7 +308,7 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
                    "rays_at_refined": int(R + R2), "first_pass_rays_per_vertex": int(R),
                    "noise_before_relative_rms": round(float(np.sqrt(np.mean(first_noise ** 2))) / mean_e, 6)}
     seconds = time.perf_counter() - t0
-    report = {"transfer_rays_per_vertex": round(n_all / n, 3) if n else float(R),
+    report = {"transfer_rays_per_vertex": int(R) if refined is None or not n else round(n_all / n, 3),
               "transfer_rays": int(n_all), "bounces": int(bounces),
               "bounce_change": changes, "sky_fraction": round(n_sky / n_all, 6) if n_all else 0.0,
               "back_face_fraction": round(n_back / n_all, 6) if n_all else 0.0, "bounce_matrix_nonzeros": int(M.nnz),
