@@ -11,6 +11,7 @@ kept as one row of a sparse matrix M (n_verts x n_verts), so a bounce is T_next 
 multiplies by the RGB albedo of the receiving vertex).
 """
 
+import itertools
 import math
 import time
 
@@ -23,7 +24,7 @@ from meshprep.sky import sh
 
 def stratified_cosine(n_rays, rng):
     """(s*s, 3) float64 local directions (z up), one per stratum of an s x s grid, s = round(sqrt(n))."""
-    s = max(1, int(round(math.sqrt(n_rays))))
+    s = _square(n_rays)
     i, j = np.meshgrid(np.arange(s), np.arange(s), indexing="ij")
     u1 = (i.reshape(-1) + rng.random(s * s)) / s
     u2 = (j.reshape(-1) + rng.random(s * s)) / s
@@ -37,7 +38,7 @@ def check_transfer_memory(n_verts, transfer_rays):
     an int32 column, per ray) would not fit in memory (:func:`meshprep.infra.limits.check_memory`)."""
     from meshprep.infra.limits import check_memory
 
-    R = max(1, int(round(math.sqrt(transfer_rays)))) ** 2
+    R = _square(transfer_rays) ** 2
     check_memory(n_verts * R * 3 * 12, f"--transfer-rays {transfer_rays} on {n_verts:,} vertices",
                  "lower --transfer-rays")
 
@@ -63,7 +64,7 @@ def _square(n_rays):
 
 
 #: the 24 orders of four groups over a 2 x 2 block of strata
-_ORDERS = np.array([p for p in __import__("itertools").permutations(range(4))], np.int64)
+_ORDERS = np.array(list(itertools.permutations(range(4))), np.int64)
 
 
 def _mix(x):
@@ -147,12 +148,14 @@ def transfer_block(ctx, rays, verts, angles, local, keys):
 
 
 def _sum_groups(Mg, G):
-    """The bounce rows summed over their G groups (rows b * G + g -> b)."""
+    """The bounce rows summed over their G groups (rows b * G + g -> b): a vertex's G rows are
+    consecutive, so the sum is the same arrays with one row a vertex (duplicates summed in
+    place; ``Mg`` is left sharing them: drop it)."""
     from scipy import sparse
 
-    B = Mg.shape[0] // G
-    A = sparse.csr_matrix((np.ones(B * G), (np.repeat(np.arange(B), G), np.arange(B * G))), shape=(B, B * G))
-    return (A @ Mg).tocsr()
+    M = sparse.csr_matrix((Mg.data, Mg.indices, Mg.indptr[::G].copy()), shape=(Mg.shape[0] // G, Mg.shape[1]))
+    M.sum_duplicates()
+    return M
 
 
 def transfer_noise(T0g, Mg, T, weights, share):
@@ -264,10 +267,8 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
     total, changes = converge(T0, lambda x, rows=Mg: (rows @ x).reshape(n, G, x.shape[-1]).sum(axis=1))
     weights = uniform_sky(order) if sky is None else np.asarray(sky, np.float64)
     noise = transfer_noise(T0g, Mg, total, weights, share)
-    # a vertex's G rows are consecutive: the summed matrix is the same arrays with one row a vertex
-    M = sparse.csr_matrix((Mg.data, Mg.indices, Mg.indptr[::G].copy()), shape=(n, len(V)))
+    M = _sum_groups(Mg, G)
     del Mg
-    M.sum_duplicates()
     n_all = n * R
     refined = None
     if adaptive > 0 and n:
@@ -292,7 +293,7 @@ def sh_transfer(vertices, normals, faces, albedo, rays, order=1, transfer_rays=2
             keep[pick] = False
             D = sparse.diags(np.where(keep, 1.0, a))
             E = sparse.csr_matrix((np.full(k, b), (pick, np.arange(k))), shape=(n, k))
-            M = (D @ M + E @ _sum_groups(Mg2, GROUPS)).tocsr()
+            M = (D @ M + E @ _sum_groups(Mg2.copy(), GROUPS)).tocsr()  # Mg2 measures the noise below
             total, changes = converge(T0, lambda x: M @ x)
             # the first pass's noise at the chosen vertices (measured with its own transfer at the
             # hits) and the second's, combined as their estimates are
@@ -327,7 +328,10 @@ def _ring_mean(x, F, n):
     value where it has none."""
     from scipy import sparse
 
-    A = sparse.csr_matrix((np.ones(F.size), (F.reshape(-1), np.repeat(np.arange(len(F)), 3))), shape=(n, len(F)))
+    from meshprep.core.certified import vertex_faces
+
+    off, around = vertex_faces(F, n)
+    A = sparse.csr_matrix((np.ones(len(around)), around, off), shape=(n, len(F)))  # vertex-face incidence
     P = (A @ A.T).tocsr()  # vertex-vertex, weighted by the faces they share
     P = (P - sparse.diags(P.diagonal())).tocsr()
     count = np.asarray(P.sum(axis=1)).ravel()
